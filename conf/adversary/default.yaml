@@ -1,0 +1,19 @@
+defaults:
+  - adversary_schema
+  - _self_
+
+# The transition adversary p~_theta: a categorical over K sigma-point cells per velocity dimension
+# (thesis 4.3), trained by the transition gradient (Theorem 3) with transition adjustment sampling
+# (Theorem 4). Only the tg_* algorithms use it.
+num_sigma_points: 9      # K, odd, >= 3; offsets n * std * sqrt(2 ln 2), n = -(K-1)/2..(K-1)/2
+std: null                # null: env.noise.std (a different value is refused)
+beta: 1.0                # weight of KL(p~ || p) in the adversary's objective (Objective 2)
+ratio_mode: exact        # exact: p~ reweights the nominal density per cell, p~/p is exact;
+                         # thesis: nearest sigma point vs Gaussian mass of a small interval (biased)
+ratio_clip: null         # per-step truncation of rho (V-trace style); null: none
+state_correction: false  # weight the agent's loss by d^{pi,theta}/d^pi (Eq. 3.8-3.10)
+state_ratio_clip: 10.0   # truncation of that cumulative product
+lr: 3.0e-4
+steps_per_round: 1       # adversary optimiser steps per agent minibatch step (Algorithm 3)
+collection: nominal      # nominal: data from p, ratios correct it (thesis); adversarial: noise from p~
+hidden_sizes: [64, 64]

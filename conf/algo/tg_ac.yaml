@@ -1,0 +1,20 @@
+defaults:
+  - algo_schema
+  - _self_
+
+# TG-AC (thesis Algorithm 2): actor-critic with ratio-weighted one-step TD errors.
+name: tg_ac
+gamma: 0.99
+lmbda: 0.0
+clip_epsilon: null
+clip_value: null
+num_epochs: 1
+num_minibatches: 1
+entropy_coeff: 0.0
+critic_coeff: 0.5
+normalize_advantage: true
+loss_critic_type: l2
+hidden_sizes: [64, 64]
+activation: tanh
+normalize_observations: true
+normalize_rewards: true

@@ -1,0 +1,20 @@
+defaults:
+  - algo_schema
+  - _self_
+
+# TG-PG (thesis Algorithm 1): REINFORCE with cumulative-ratio-weighted returns (lambda=1).
+name: tg_pg
+gamma: 0.99
+lmbda: 1.0
+clip_epsilon: null
+clip_value: null
+num_epochs: 1
+num_minibatches: 1
+entropy_coeff: 0.0
+critic_coeff: 0.5
+normalize_advantage: true
+loss_critic_type: l2
+hidden_sizes: [64, 64]
+activation: tanh
+normalize_observations: true
+normalize_rewards: true

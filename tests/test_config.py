@@ -1,0 +1,108 @@
+"""Every option of every config group composes, and bad values fail with the field's name."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from torchrl_tg.training.config import ConfigError, register_configs, validate_config
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir())
+
+
+def _compose(overrides=()):
+    register_configs()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+def test_groups_present():
+    assert {"env", "algo", "adversary", "collector", "optim", "logger", "eval"} <= set(GROUPS)
+
+
+@pytest.mark.parametrize(
+    "group,option",
+    [(g, p.stem) for g in GROUPS for p in sorted((CONF / g).glob("*.yaml"))],
+)
+def test_every_option_composes_and_validates(group, option):
+    overrides = [f"{group}={option}"]
+    if group == "algo" and option.startswith("tg_"):
+        overrides.append("env.noise.distribution=gaussian")
+    cfg = _compose(overrides)
+    validate_config(cfg)
+    assert OmegaConf.select(cfg, group) is not None
+
+
+def test_typo_fails_at_composition():
+    from omegaconf.errors import ConfigKeyError
+
+    with pytest.raises(Exception) as err:
+        _compose(["algo.gama=0.9"])
+    assert "gama" in str(err.value) or isinstance(err.value, ConfigKeyError)
+
+
+def test_wrong_type_fails_at_composition():
+    with pytest.raises(Exception) as err:
+        _compose(["algo.num_epochs=ten"])
+    assert "num_epochs" in str(err.value)
+
+
+@pytest.mark.parametrize(
+    "overrides,field",
+    [
+        (["env.id=NoSuchEnv-v0", "env.noise.velocity_indices=null"], "env.id"),
+        (["env.noise.std=-0.1"], "env.noise.std"),
+        (["env.noise.distribution=laplace"], "env.noise.distribution"),
+        (["collector.total_frames=1000"], "collector.total_frames"),
+        (["algo=tg_ppo", "adversary.num_sigma_points=8"], "adversary.num_sigma_points"),
+        (["algo=tg_ppo", "adversary.std=0.02"], "adversary.std"),
+        (["algo=tg_ppo", "env.noise.distribution=uniform"], "env.noise.distribution"),
+        (["algo=tg_ppo", "adversary.ratio_mode=approx"], "adversary.ratio_mode"),
+        (["collector.frames_per_batch=2000", "collector.num_envs=3"], "collector.frames_per_batch"),
+        (["algo.num_minibatches=30"], "algo.num_minibatches"),
+        (["device=tpu"], "device"),
+    ],
+)
+def test_bad_values_name_the_field(overrides, field):
+    cfg = _compose(overrides)
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        validate_config(cfg)
+
+
+def test_baselines_are_noise_settings_of_ppo():
+    for dist in ("none", "gaussian", "uniform"):
+        cfg = _compose(["algo=ppo", f"env.noise.distribution={dist}"])
+        validate_config(cfg)
+        assert cfg.algo.name == "ppo" and cfg.env.noise.distribution == dist
+
+
+def test_cleanrl_defaults():
+    cfg = _compose()
+    assert cfg.collector.frames_per_batch == 2048
+    assert (cfg.algo.num_epochs, cfg.algo.num_minibatches) == (10, 32)
+    assert (cfg.optim.lr, cfg.optim.anneal_lr, cfg.optim.max_grad_norm) == (3e-4, True, 0.5)
+    assert (cfg.algo.gamma, cfg.algo.lmbda, cfg.algo.clip_epsilon) == (0.99, 0.95, 0.2)
+    assert list(cfg.algo.hidden_sizes) == [64, 64] and cfg.algo.activation == "tanh"
+    assert cfg.algo.normalize_observations
+
+
+def test_constructor_keywords_have_config_fields():
+    """Each keyword of the configured constructors is reachable from the config."""
+    import inspect
+
+    from torchrl_tg.envs import NoisyVelocity
+    from torchrl_tg.modules import make_transition_adversary
+
+    cfg = _compose()
+    noise_fields = set(cfg.env.noise.keys())
+    nv = set(inspect.signature(NoisyVelocity.__init__).parameters) - {"self", "seed", "noise_source"}
+    assert nv <= noise_fields, nv - noise_fields
+    adv = set(inspect.signature(make_transition_adversary).parameters)
+    # shapes come from the env's specs, the normaliser is shared, std is env.noise.std
+    adv -= {"observation_dim", "action_dim", "velocity_dim", "normalizer", "device", "std", "activation"}
+    renamed = {"hidden_sizes": "hidden_sizes", "num_sigma_points": "num_sigma_points", "ratio_mode": "ratio_mode"}
+    assert {renamed.get(a, a) for a in adv} <= set(cfg.adversary.keys()), adv

@@ -1,0 +1,311 @@
+"""NoisyVelocity: transition noise written into a simulator's velocities.
+
+Thesis section 4.2 ("Stochastic Transition") makes deterministic simulators stochastic by adding
+small Gaussian noise to the velocity part of the state after each step (DR-G), or uniform noise on
+``[-sqrt(3) std, sqrt(3) std]`` (DR-U, 0.0173 for std 0.01). The environment returns the next state
+both with and without noise, so that the noise actually applied can be recovered.
+
+Keys written (see ``docs/CONTRACTS.md``):
+
+- ``("next", "observation")``: observation of the perturbed state, re-read from the simulator.
+- ``("next", "nominal_observation")``: observation the unperturbed step produced.
+- ``("next", "transition_noise")``: the noise xi_t applied, ``[*B, D]`` float32.
+
+On reset, ``nominal_observation`` equals ``observation`` and ``transition_noise`` is zero.
+
+Terminal steps: on a step whose ``done`` is set (terminated or truncated) no noise is applied and
+``transition_noise`` is zero, so ``observation == nominal_observation``. The terminal flag and
+reward were computed on the nominal state (perturbing it could make a "fallen" Hopper look
+healthy), nothing is ever simulated from it, and with envs that reset inside ``step`` the
+simulator already holds the next episode's initial state, which must not be perturbed. The zero on
+those steps is not a draw from the noise distribution: ratio-weighted estimators must mask done
+steps (their transition leaves the MDP anyway).
+
+Adding a simulator: see :mod:`torchrl_tg.envs.simulators` (:func:`register_simulator`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Composite, Unbounded
+from torchrl.envs import Compose, Transform
+
+from torchrl_tg.envs.simulators import SimulatorProtocol, find_simulator
+
+__all__ = ["NoisyVelocity", "NoiseSource"]
+
+NoiseSource = Callable[[TensorDictBase], torch.Tensor]
+_DISTRIBUTIONS = ("gaussian", "uniform", "none")
+
+
+class NoisyVelocity(Transform):
+    """Adds transition noise to the simulator's velocities after every step.
+
+    Thesis section 4.2: noise of standard deviation ``std`` is added to the velocity entries of the
+    simulator state (MuJoCo ``qvel``, CartPole ``x_dot``/``theta_dot``) after the base env's step,
+    so the next step starts from the perturbed state. Place it directly after the base env (before
+    any transform that rewrites the observation); it reads and writes the simulator through a
+    :class:`~torchrl_tg.envs.simulators.SimulatorProtocol` adapter found from the base env
+    (``GymEnv``/``GymWrapper``: by gym env id; other envs: a ``simulator_adapter()`` method or a
+    class registered with :func:`~torchrl_tg.envs.register_simulator`).
+
+    Args:
+        std (float): standard deviation of the noise (both distributions); ``>= 0``.
+        distribution (str): ``"gaussian"`` (DR-G), ``"uniform"`` on ``[-sqrt(3) std, sqrt(3) std]``
+            (DR-U), or ``"none"`` (no noise, keys still written). Defaults to ``"gaussian"``.
+        velocity_indices (sequence of int, optional): indices into the adapter's velocity vector
+            (MuJoCo: ``qvel``; CartPole: ``state``). Defaults to the registry entry of the env.
+
+    Keyword Args:
+        seed (int, optional): seed of the transform's own ``torch.Generator``. ``None`` seeds it
+            from OS entropy (so ``ParallelEnv`` workers get independent streams). Note that
+            ``TransformedEnv.set_seed`` seeds the base env only: use :meth:`set_seed` here, and
+            give each batched-env worker its own seed.
+        noise_source (callable, optional): ``fn(tensordict) -> Tensor[*B, D]`` that replaces the
+            nominal draw (``tensordict`` is the step input: root ``"observation"``, ``"action"``).
+            Used even with ``distribution="none"``.
+        observation_key (NestedKey): observation entry. Defaults to ``"observation"``.
+        nominal_observation_key (NestedKey): Defaults to ``"nominal_observation"``.
+        noise_key (NestedKey): Defaults to ``"transition_noise"``.
+        done_key (NestedKey): entry that marks terminal steps (no noise). Defaults to ``"done"``.
+
+    Raises:
+        ValueError: negative ``std``, unknown ``distribution``; when the env is attached, an env
+            without a simulator entry and no ``velocity_indices``, or out-of-range indices.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl.envs import GymEnv, TransformedEnv
+        >>> from torchrl.envs.utils import check_env_specs
+        >>> from torchrl_tg.envs import NoisyVelocity
+        >>> env = TransformedEnv(GymEnv("Hopper-v5"), NoisyVelocity(std=0.01, seed=0))
+        >>> check_env_specs(env)
+        >>> td = env.rollout(3)
+        >>> td["next", "transition_noise"].shape
+        torch.Size([3, 6])
+        >>> diff = td["next", "observation"] - td["next", "nominal_observation"]
+        >>> torch.allclose(diff[:, 5:].float(), td["next", "transition_noise"], atol=1e-6)
+        True
+        >>> bool((diff[:, :5] == 0).all())
+        True
+    """
+
+    def __init__(
+        self,
+        std: float,
+        distribution: Literal["gaussian", "uniform", "none"] = "gaussian",
+        velocity_indices: Sequence[int] | None = None,
+        *,
+        seed: int | None = None,
+        noise_source: NoiseSource | None = None,
+        observation_key: NestedKey = "observation",
+        nominal_observation_key: NestedKey = "nominal_observation",
+        noise_key: NestedKey = "transition_noise",
+        done_key: NestedKey = "done",
+    ) -> None:
+        std = float(std)
+        if not math.isfinite(std) or std < 0:
+            raise ValueError(f"NoisyVelocity: std must be a finite number >= 0, got {std}.")
+        if distribution not in _DISTRIBUTIONS:
+            raise ValueError(
+                f"NoisyVelocity: distribution must be one of {_DISTRIBUTIONS}, got {distribution!r}."
+            )
+        if velocity_indices is not None:
+            velocity_indices = tuple(int(i) for i in velocity_indices)
+            if not velocity_indices:
+                raise ValueError("NoisyVelocity: velocity_indices must not be empty.")
+        if noise_source is not None and not callable(noise_source):
+            raise ValueError("NoisyVelocity: noise_source must be callable or None.")
+        super().__init__(in_keys=[], out_keys=[])
+        self.distribution = distribution
+        self.register_buffer("std", torch.tensor(std, dtype=torch.float32))
+        # uniform on [-a, a] with a = sqrt(3) std has standard deviation std
+        self.register_buffer(
+            "uniform_half_width", torch.tensor(math.sqrt(3.0) * std, dtype=torch.float32)
+        )
+        self._requested_indices = velocity_indices
+        self.observation_key = observation_key
+        self.nominal_observation_key = nominal_observation_key
+        self.noise_key = noise_key
+        self.done_key = done_key
+        self.noise_source = noise_source
+        self._generator = torch.Generator()
+        self.set_seed(seed)
+        self._clear_cache()
+
+    # ------------------------------------------------------------------ configuration
+    def set_seed(self, seed: int | None) -> None:
+        """Reseeds the noise generator (``None``: from OS entropy)."""
+        if seed is None:
+            self._generator.seed()
+        else:
+            self._generator.manual_seed(int(seed))
+
+    def set_noise_source(self, fn: NoiseSource | None) -> None:
+        """Sets (or, with ``None``, removes) the callable that replaces the nominal draw."""
+        if fn is not None and not callable(fn):
+            raise ValueError("NoisyVelocity.set_noise_source expects a callable or None.")
+        self.noise_source = fn
+
+    def get_extra_state(self) -> dict[str, torch.Tensor]:
+        """Generator state, saved in ``state_dict`` so a checkpoint resumes the noise stream."""
+        return {"rng_state": self._generator.get_state()}
+
+    def set_extra_state(self, state: dict[str, torch.Tensor]) -> None:
+        self._generator.set_state(state["rng_state"])
+
+    # ------------------------------------------------------------------ simulator lookup
+    def _clear_cache(self) -> None:
+        self.__dict__["_adapter"] = None
+        self.__dict__["_indices"] = self._requested_indices
+        self.__dict__["_index_np"] = None
+
+    def set_container(self, container: Any) -> None:
+        super().set_container(container)
+        self._clear_cache()
+
+    def reset_parent(self) -> None:
+        super().reset_parent()
+        self._clear_cache()
+
+    def clone(self) -> NoisyVelocity:
+        out = super().clone()
+        gen = torch.Generator()
+        gen.set_state(self._generator.get_state())
+        out.__dict__["_generator"] = gen
+        out._clear_cache()
+        return out
+
+    def _base_env(self) -> Any:
+        parent = self.parent
+        if parent is None:
+            raise RuntimeError("NoisyVelocity must be attached to a TransformedEnv before use.")
+        transforms = parent.transform
+        transforms = list(transforms) if isinstance(transforms, Compose) else [transforms]
+        for t in transforms:
+            if self.observation_key in getattr(t, "out_keys", ()):
+                raise ValueError(
+                    f"NoisyVelocity must come before {type(t).__name__}, which rewrites "
+                    f"{self.observation_key!r}: it re-reads the raw observation from the simulator."
+                )
+        return parent.base_env
+
+    @property
+    def adapter(self) -> SimulatorProtocol:
+        """The simulator adapter of the base env (resolved on first use)."""
+        if self._adapter is None:
+            self._resolve()
+        return self._adapter
+
+    @property
+    def velocity_indices(self) -> tuple[int, ...]:
+        """Perturbed indices of the adapter's velocity vector (resolved from the env if needed)."""
+        if self._adapter is None:
+            self._resolve()
+        return self._indices
+
+    def _resolve(self) -> None:
+        from torchrl.envs.libs.gym import GymWrapper
+
+        base = self._base_env()
+        target = base
+        if isinstance(base, GymWrapper):
+            target = base._env
+            if hasattr(target, "num_envs"):
+                raise ValueError(
+                    "NoisyVelocity needs a single gym env per TorchRL env; use SerialEnv/ParallelEnv "
+                    "of TransformedEnv(GymEnv(...), NoisyVelocity(...)) instead of a vector env."
+                )
+        adapter, indices = find_simulator(target, self._requested_indices)
+        index_np = np.asarray(indices, dtype=np.int64)
+        if np.array_equal(index_np, np.arange(adapter.velocity_size)):
+            index_np = slice(None)  # whole vector: cheaper in-place add
+        self.__dict__["_adapter"] = adapter
+        self.__dict__["_indices"] = indices
+        self.__dict__["_index_np"] = index_np
+
+    # ------------------------------------------------------------------ specs
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        obs_spec = observation_spec[self.observation_key]
+        observation_spec[self.nominal_observation_key] = obs_spec.clone()
+        observation_spec[self.noise_key] = Unbounded(
+            shape=(*observation_spec.shape, len(self.velocity_indices)),
+            dtype=torch.float32,
+            device=obs_spec.device,
+        )
+        return observation_spec
+
+    # ------------------------------------------------------------------ hooks
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        obs = tensordict_reset.get(self.observation_key)
+        tensordict_reset.set(self.nominal_observation_key, obs.clone())
+        tensordict_reset.set(
+            self.noise_key,
+            torch.zeros((*obs.shape[:-1], len(self.velocity_indices)), device=obs.device),
+        )
+        return tensordict_reset
+
+    def _draw(self, tensordict: TensorDictBase, shape: tuple[int, ...]) -> torch.Tensor | None:
+        """The noise for this step, or ``None`` when there is none."""
+        if self.noise_source is not None:
+            noise = self.noise_source(tensordict)
+            if not isinstance(noise, torch.Tensor) or tuple(noise.shape) != shape:
+                got = tuple(noise.shape) if isinstance(noise, torch.Tensor) else type(noise)
+                raise ValueError(
+                    f"NoisyVelocity: noise_source must return a tensor of shape {shape} "
+                    f"([*batch, D] with D={shape[-1]} velocity dims), got {got}."
+                )
+            return noise.detach().to(device="cpu", dtype=torch.float32)
+        if self.distribution == "gaussian":
+            return torch.randn(shape, generator=self._generator).mul_(self.std)
+        if self.distribution == "uniform":
+            a = self.uniform_half_width
+            return torch.rand(shape, generator=self._generator).mul_(2 * a).sub_(a)
+        return None
+
+    def _step(
+        self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
+    ) -> TensorDictBase:
+        if self._adapter is None:
+            self._resolve()
+        nominal = next_tensordict.get(self.observation_key)
+        shape = (*nominal.shape[:-1], len(self._indices))
+        noise = self._draw(tensordict, shape)
+        done = next_tensordict.get(self.done_key, None)
+        any_live = True
+        if noise is not None and done is not None:
+            done = done.reshape(shape[:-1])
+            if done.any():
+                noise = noise.masked_fill(done.unsqueeze(-1).cpu(), 0.0)
+                any_live = not bool(done.all())
+        if noise is None or not any_live or (self.noise_source is not None and not noise.any()):
+            next_tensordict.set(self.nominal_observation_key, nominal.clone())
+            next_tensordict.set(
+                self.noise_key,
+                torch.zeros(shape, device=nominal.device) if noise is None else noise.to(nominal.device),
+            )
+            return next_tensordict
+        adapter = self._adapter
+        velocity = np.array(adapter.get_velocity(), dtype=np.float64)
+        velocity[..., self._index_np] += noise.numpy()
+        adapter.set_velocity(velocity)
+        perturbed = torch.as_tensor(adapter.observe(), dtype=nominal.dtype, device=nominal.device)
+        next_tensordict.set(self.nominal_observation_key, nominal)
+        next_tensordict.set(self.observation_key, perturbed.reshape(nominal.shape))
+        next_tensordict.set(self.noise_key, noise.to(nominal.device))
+        return next_tensordict
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(std={float(self.std)}, distribution={self.distribution!r}, "
+            f"velocity_indices={self._indices}, noise_source={self.noise_source is not None})"
+        )

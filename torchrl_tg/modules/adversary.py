@@ -1,0 +1,511 @@
+"""The transition adversary: a state-action-conditioned perturbation of the velocity-noise kernel.
+
+Thesis chapter 3 (Theorems 3 and 4) trains an adversarial transition kernel ``p~_theta(s'|s, a)``
+against the nominal one ``p(s'|s, a)``; section 4.3 parameterises it, per velocity dimension, by a
+categorical distribution over ``K`` sigma points ``n * std * sqrt(2 ln 2)``. This module implements
+that kernel over the velocity noise ``xi`` that :class:`~torchrl_tg.envs.NoisyVelocity` adds, in two
+modes (see :class:`TransitionAdversary`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Literal
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import nn
+
+from torchrl_tg.modules.normalization import ObservationNormalizer
+from torchrl_tg.modules.sigma_points import (
+    cell_index,
+    gaussian_log_density,
+    log_nominal_cell_probs,
+    sample_truncated_normal_in_cell,
+    sigma_point_offsets,
+    thesis_log_nominal_prob,
+    validate_sigma_point_args,
+)
+
+__all__ = ["SigmaPointKernel", "TransitionAdversary", "make_transition_adversary"]
+
+RatioMode = Literal["exact", "thesis"]
+_RATIO_MODES = ("exact", "thesis")
+
+
+def _validate_common(num_sigma_points, std, velocity_dim, ratio_mode) -> tuple[int, float, int]:
+    num_sigma_points, std = validate_sigma_point_args(num_sigma_points, std)
+    if isinstance(velocity_dim, bool) or not isinstance(velocity_dim, int) or velocity_dim < 1:
+        raise ValueError(f"velocity_dim must be an integer >= 1, got {velocity_dim!r}.")
+    if ratio_mode not in _RATIO_MODES:
+        raise ValueError(f"ratio_mode must be one of {_RATIO_MODES}, got {ratio_mode!r}.")
+    return num_sigma_points, std, velocity_dim
+
+
+class SigmaPointKernel(torch.distributions.Distribution):
+    """The adversary's kernel ``p~_theta(xi | s, a)`` over the noise, independent per dimension.
+
+    ``batch_shape`` is ``[*B, D]`` (one scalar noise per velocity dimension), ``event_shape`` is
+    ``[]``: :meth:`log_prob` returns per-dimension values; sum over the last dim for the joint.
+    All computations run in ``float64`` and are returned in the logits' dtype.
+
+    Args:
+        logits (Tensor): ``[*B, D, K]`` unnormalised log weights ``w_theta`` of the ``K`` cells.
+        nominal_logits (Tensor): ``[K]`` log nominal cell probabilities ``log P_nom`` (as stored by
+            the adversary; they are renormalised here, so rounding of the stored values cancels).
+
+    Keyword Args:
+        std (float): nominal noise standard deviation.
+        ratio_mode (str): ``"exact"`` or ``"thesis"`` (see :class:`TransitionAdversary`).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tg.modules.sigma_points import log_nominal_cell_probs
+        >>> nominal = log_nominal_cell_probs(9, 0.01, dtype=torch.float32)
+        >>> kernel = SigmaPointKernel(torch.randn(4, 2, 9), nominal, std=0.01)
+        >>> xi = kernel.sample(generator=torch.Generator().manual_seed(0))
+        >>> xi.shape, kernel.log_ratio(xi).shape, kernel.kl_to_nominal().shape
+        (torch.Size([4, 2]), torch.Size([4, 2]), torch.Size([4, 2]))
+    """
+
+    arg_constraints: dict = {}
+    support = torch.distributions.constraints.real
+    has_rsample = False
+
+    def __init__(
+        self,
+        logits: torch.Tensor,
+        nominal_logits: torch.Tensor,
+        *,
+        std: float,
+        ratio_mode: RatioMode = "exact",
+    ) -> None:
+        if logits.ndim < 2:
+            raise ValueError(f"logits must be shaped [*B, D, K], got {tuple(logits.shape)}.")
+        k = logits.shape[-1]
+        validate_sigma_point_args(k, std)
+        if ratio_mode not in _RATIO_MODES:
+            raise ValueError(f"ratio_mode must be one of {_RATIO_MODES}, got {ratio_mode!r}.")
+        if nominal_logits.shape != (k,):
+            raise ValueError(f"nominal_logits must be shaped [{k}], got {tuple(nominal_logits.shape)}.")
+        self.logits = logits
+        self.nominal_logits = nominal_logits
+        self.std = float(std)
+        self.ratio_mode = ratio_mode
+        self.num_sigma_points = k
+        super().__init__(batch_shape=logits.shape[:-1], validate_args=False)
+
+    @property
+    def out_dtype(self) -> torch.dtype:
+        return self.logits.dtype
+
+    @property
+    def log_weights(self) -> torch.Tensor:
+        """``log w_theta``: ``[*B, D, K]`` log cell probabilities (float64)."""
+        return torch.log_softmax(self.logits.to(torch.float64), -1)
+
+    @property
+    def log_nominal_weights(self) -> torch.Tensor:
+        """``log P_nom``: ``[K]`` log nominal cell probabilities (float64)."""
+        return torch.log_softmax(self.nominal_logits.to(torch.float64), -1)
+
+    @property
+    def log_cell_ratios(self) -> torch.Tensor:
+        """``log w_theta(k) - log P_nom(k)`` for every cell, ``[*B, D, K]`` (float64).
+
+        Computed as ``(l - n) - (logsumexp(l) - logsumexp(n))`` on equal-shaped operands, so that
+        logits equal to the nominal ones give exactly zero.
+        """
+        l64 = self.logits.to(torch.float64)
+        n64 = self.nominal_logits.to(torch.float64).expand_as(l64).contiguous()
+        return (l64 - n64) - (torch.logsumexp(l64, -1, keepdim=True) - torch.logsumexp(n64, -1, keepdim=True))
+
+    def _cells(self, value: torch.Tensor) -> torch.Tensor:
+        return cell_index(value, self.num_sigma_points, self.std)
+
+    def _gather(self, table: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
+        # table [*B, D, K], cells [*S, *B, D] -> [*S, *B, D]
+        table = table.expand(*cells.shape, self.num_sigma_points)
+        return table.gather(-1, cells.unsqueeze(-1)).squeeze(-1)
+
+    def log_ratio(self, value: torch.Tensor) -> torch.Tensor:
+        """Per-dimension ``log p~_theta(xi) - log p(xi)``, ``[*S, *B, D]``.
+
+        Exact mode: ``log w(cell(xi)) - log P_nom(cell(xi))``; thesis mode:
+        ``log w(nearest sigma point) - log Phi-mass[xi - eps, xi + eps]``.
+        """
+        cells = self._cells(value)
+        if self.ratio_mode == "exact":
+            out = self._gather(self.log_cell_ratios, cells)
+        else:
+            out = self._gather(self.log_weights, cells) - thesis_log_nominal_prob(value, self.std)
+        return out.to(self.out_dtype)
+
+    def nominal_log_prob(self, value: torch.Tensor) -> torch.Tensor:
+        """Per-dimension ``log p(xi)``: Gaussian log density (exact) or log interval mass (thesis)."""
+        if self.ratio_mode == "exact":
+            out = gaussian_log_density(value, self.std)
+        else:
+            out = thesis_log_nominal_prob(value, self.std)
+        return out.to(self.out_dtype)
+
+    def log_prob(self, value: torch.Tensor) -> torch.Tensor:
+        """Per-dimension ``log p~_theta(xi)``; differentiable in the logits.
+
+        Exact mode: ``log N(xi; 0, std) + log w(cell) - log P_nom(cell)`` (a density); thesis mode:
+        ``log w(nearest sigma point)`` (a probability of a sigma point).
+        """
+        cells = self._cells(value)
+        if self.ratio_mode == "exact":
+            out = gaussian_log_density(value, self.std) + self._gather(self.log_cell_ratios, cells)
+        else:
+            out = self._gather(self.log_weights, cells)
+        return out.to(self.out_dtype)
+
+    def kl_to_nominal(self) -> torch.Tensor:
+        """Closed-form per-dimension ``KL(w_theta || P_nom) = sum_k w_k (log w_k - log P_nom(k))``.
+
+        In exact mode this *is* ``KL(p~_theta || p)`` of the densities (the reweighting is
+        piecewise constant). In thesis mode it is the KL between the cell marginals, used as the
+        regulariser there as well. Shape ``[*B, D]``; differentiable in the logits.
+        """
+        log_w = self.log_weights
+        return (log_w.exp() * self.log_cell_ratios).sum(-1).to(self.out_dtype)
+
+    def entropy(self) -> torch.Tensor:  # pragma: no cover - convenience
+        """Entropy of the cell categorical (not of the continuous density), ``[*B, D]``."""
+        log_w = self.log_weights
+        return -(log_w.exp() * log_w).sum(-1).to(self.out_dtype)
+
+    @torch.no_grad()
+    def sample(
+        self, sample_shape: torch.Size | Sequence[int] = torch.Size(), generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """Draws noise ``[*sample_shape, *B, D]`` from ``p~_theta``.
+
+        Exact mode: a cell from ``w_theta``, then the nominal Gaussian truncated to that cell.
+        Thesis mode: the sigma point itself (the thesis samples a "bias factor" from the
+        categorical and multiplies it by the spacing ``std * sqrt(2 ln 2)``, section 4.2).
+        """
+        shape = torch.Size(sample_shape) + self.batch_shape
+        device = self.logits.device
+        cdf = self.log_weights.exp().cumsum(-1)
+        cdf = cdf.expand(*shape, self.num_sigma_points)
+        u = torch.rand(shape, generator=generator, dtype=torch.float64, device=device)
+        u = u * cdf[..., -1]
+        cells = (cdf < u.unsqueeze(-1)).sum(-1).clamp(max=self.num_sigma_points - 1)
+        if self.ratio_mode == "exact":
+            return sample_truncated_normal_in_cell(
+                cells, self.num_sigma_points, self.std, generator=generator, dtype=self.out_dtype
+            )
+        points = sigma_point_offsets(self.num_sigma_points, self.std, device=device)
+        return points[cells].to(self.out_dtype)
+
+
+class TransitionAdversary(TensorDictModuleBase):
+    """Adversarial velocity-noise kernel ``p~_theta(xi | s, a)`` over ``K`` sigma-point cells.
+
+    Reference: thesis chapter 3 (Theorem 3, the transition gradient; Theorem 4, transition
+    adjustment sampling) and sections 4.2-4.3 (sigma points ``n * std * sqrt(2 ln 2)``).
+
+    ``network`` maps ``concat(observation, action)`` (the observation first normalised by
+    ``normalizer`` if given) to logits ``[*B, D * K]``, reshaped to ``[*B, D, K]``: per velocity
+    dimension ``d``, a categorical ``w_theta(. | s, a)`` over the ``K`` cells (cell ``k`` = the
+    points nearest sigma point ``k``; boundaries at the midpoints, outer cells unbounded). Noise
+    dimensions are independent given ``(s, a)``.
+
+    **Exact mode** (``ratio_mode="exact"``, default). The kernel is a piecewise reweighting of the
+    nominal ``N(0, std^2)`` density: ``p~_theta(xi) = p(xi) * w_theta(cell(xi)) / P_nom(cell(xi))``
+    with ``P_nom`` the Gaussian mass of the cell. Hence ``rho = p~/p = w(cell) / P_nom(cell)``
+    exactly, ``E_p[rho] = 1``, ``KL(p~ || p)`` is the categorical ``KL(w || P_nom)``, sampling is
+    "cell from ``w``, then the Gaussian truncated to the cell", and at ``w = P_nom`` (the initial
+    state of :func:`make_transition_adversary`) the ratio is exactly 1 and the KL exactly 0.
+
+    **Thesis mode** (``ratio_mode="thesis"``), section 4.3 verbatim: ``p~(xi) = w(nearest sigma
+    point)`` and ``p(xi) = `` the Gaussian mass of ``[xi - eps, xi + eps]``,
+    ``eps = std * sqrt(2 ln 2) / 4``. The two are probabilities of different events (a whole cell
+    vs. an interval half a spacing wide), so the ratio is biased: at ``w = P_nom``,
+    ``E_p[rho] = 1.9947`` per dimension and ``E_p[log rho] = 0.639`` (measured by quadrature for
+    ``std = 0.01, K = 9``; both are independent of ``std``). The bias compounds: a step with
+    ``D`` velocity dimensions has ``E_p[rho_t] = 1.9947^D`` and the cumulative ratio over ``T``
+    steps ``1.9947^(D T)``. Samples are the sigma points themselves. The KL written is the same
+    categorical ``KL(w || P_nom)`` as in exact mode (thesis mode has no common density to compare).
+    The score ``grad log p~_theta(xi) = grad log w(cell(xi))`` is the same in both modes; only the
+    ratio weights differ.
+
+    Keys read: ``in_keys[0]`` (``"observation"``, raw), ``in_keys[1]`` (``"action"``), and, if
+    present, ``noise_key`` (``("next", "transition_noise")``, ``[*B, D]``). Keys written (see
+    ``docs/CONTRACTS.md``): ``"transition_logits"`` ``[*B, D, K]`` and ``"transition_kl"``
+    ``[*B, 1]`` always; if the noise is present also ``"transition_log_prob"``,
+    ``"nominal_transition_log_prob"``, ``"log_transition_ratio"`` (all ``[*B, 1]``, summed over
+    dimensions) and ``"log_transition_ratio_per_dim"`` ``[*B, D]``. ``transition_log_prob``,
+    ``log_transition_ratio(_per_dim)``, ``transition_kl`` and ``transition_logits`` carry gradients
+    to the network; ``nominal_transition_log_prob`` does not depend on it.
+
+    Actions: floating-point actions (continuous, or one-hot floats) are concatenated as they are.
+    Integer or boolean actions are read as one-hot if their last dimension has ``num_actions``
+    entries and the observation's rank, and otherwise as indices (shape ``[*B]`` or ``[*B, 1]``),
+    converted to one-hot floats with ``num_actions`` classes.
+
+    Args:
+        network (nn.Module): maps ``[*B, obs_dim + act_dim]`` to ``[*B, D * K]``.
+
+    Keyword Args:
+        std (float): the nominal noise standard deviation (the env's). Finite, > 0.
+        num_sigma_points (int): ``K``, odd and >= 3. Defaults to 9 (``n = -4..4``).
+        velocity_dim (int): ``D``, the number of noisy velocity dimensions, >= 1.
+        ratio_mode (str): ``"exact"`` (default) or ``"thesis"``.
+        in_keys (pair of NestedKey): observation and action keys.
+            Defaults to ``("observation", "action")``.
+        noise_key (NestedKey): the realised noise. Defaults to ``("next", "transition_noise")``.
+        normalizer (ObservationNormalizer, optional): applied to the observation before ``network``
+            (its statistics are not updated here).
+        num_actions (int, optional): number of discrete actions, needed for index actions.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_tg.modules import make_transition_adversary
+        >>> adv = make_transition_adversary(4, 1, velocity_dim=2, std=0.01)
+        >>> td = TensorDict(observation=torch.randn(3, 4), action=torch.randn(3, 1), batch_size=[3])
+        >>> xi = adv.sample_noise(td, generator=torch.Generator().manual_seed(0))
+        >>> td["next", "transition_noise"] = xi
+        >>> td = adv(td)
+        >>> td["transition_logits"].shape, td["log_transition_ratio"].shape
+        (torch.Size([3, 2, 9]), torch.Size([3, 1]))
+        >>> bool((td["log_transition_ratio"] == 0).all()), bool((td["transition_kl"] == 0).all())
+        (True, True)
+    """
+
+    LOGITS_KEY: NestedKey = "transition_logits"
+    LOG_PROB_KEY: NestedKey = "transition_log_prob"
+    NOMINAL_LOG_PROB_KEY: NestedKey = "nominal_transition_log_prob"
+    LOG_RATIO_KEY: NestedKey = "log_transition_ratio"
+    LOG_RATIO_PER_DIM_KEY: NestedKey = "log_transition_ratio_per_dim"
+    KL_KEY: NestedKey = "transition_kl"
+
+    def __init__(
+        self,
+        network: nn.Module,
+        *,
+        std: float,
+        num_sigma_points: int = 9,
+        velocity_dim: int,
+        ratio_mode: RatioMode = "exact",
+        in_keys: Sequence[NestedKey] = ("observation", "action"),
+        noise_key: NestedKey = ("next", "transition_noise"),
+        normalizer: ObservationNormalizer | None = None,
+        num_actions: int | None = None,
+    ) -> None:
+        num_sigma_points, std, velocity_dim = _validate_common(num_sigma_points, std, velocity_dim, ratio_mode)
+        if not isinstance(network, nn.Module):
+            raise TypeError(f"network must be an nn.Module, got {type(network).__name__}.")
+        in_keys = list(in_keys)
+        if len(in_keys) != 2:
+            raise ValueError(f"in_keys must be (observation_key, action_key), got {in_keys!r}.")
+        if normalizer is not None and not hasattr(normalizer, "normalize"):
+            raise TypeError("normalizer must provide normalize(tensor), e.g. an ObservationNormalizer.")
+        if num_actions is not None and (isinstance(num_actions, bool) or not isinstance(num_actions, int) or num_actions < 1):
+            raise ValueError(f"num_actions must be an integer >= 1 or None, got {num_actions!r}.")
+        super().__init__()
+        self.network = network
+        self.normalizer = normalizer
+        self.std = std
+        self.num_sigma_points = num_sigma_points
+        self.velocity_dim = velocity_dim
+        self.ratio_mode = ratio_mode
+        self.num_actions = num_actions
+        self.noise_key = noise_key
+        self.in_keys = [*in_keys, noise_key]
+        self.out_keys = [
+            self.LOGITS_KEY,
+            self.LOG_PROB_KEY,
+            self.NOMINAL_LOG_PROB_KEY,
+            self.LOG_RATIO_KEY,
+            self.LOG_RATIO_PER_DIM_KEY,
+            self.KL_KEY,
+        ]
+        self.register_buffer(
+            "nominal_logits",
+            log_nominal_cell_probs(num_sigma_points, std, dtype=torch.get_default_dtype()),
+        )
+
+    @property
+    def log_prob_key(self) -> NestedKey:
+        """Key of ``log p~_theta(xi | s, a)`` (ProbabilisticTensorDictModule convention)."""
+        return self.LOG_PROB_KEY
+
+    # --- inputs ---------------------------------------------------------------------------------
+    def _action_features(self, action: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        if action.is_floating_point():
+            return action.to(obs.dtype)
+        n = self.num_actions
+        if n is not None and action.ndim == obs.ndim and action.shape[-1] == n and n > 1:
+            return action.to(obs.dtype)  # integer/boolean one-hot
+        if action.ndim == obs.ndim:
+            if action.shape[-1] != 1:
+                raise ValueError(
+                    f"integer action of shape {tuple(action.shape)} is neither one-hot with "
+                    f"num_actions={n} entries nor an index shaped [*B] or [*B, 1]."
+                )
+            action = action.squeeze(-1)
+        if n is None:
+            raise ValueError("index actions need num_actions (the number of discrete actions).")
+        return nn.functional.one_hot(action.long(), n).to(obs.dtype)
+
+    def network_input(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """``concat(normalised observation, action features)`` for the network, ``[*B, F]``."""
+        obs = tensordict.get(self.in_keys[0])
+        if not obs.is_floating_point():
+            obs = obs.to(torch.get_default_dtype())
+        if self.normalizer is not None:
+            obs = self.normalizer.normalize(obs)
+        action = self._action_features(tensordict.get(self.in_keys[1]), obs)
+        batch = torch.broadcast_shapes(obs.shape[:-1], action.shape[:-1])
+        obs = obs.expand(*batch, obs.shape[-1])
+        action = action.expand(*batch, action.shape[-1])
+        return torch.cat([obs, action], -1)
+
+    def logits(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """Runs the network: logits ``[*B, D, K]``."""
+        out = self.network(self.network_input(tensordict))
+        dk = self.velocity_dim * self.num_sigma_points
+        if out.shape[-1] != dk:
+            raise ValueError(
+                f"network output has last dim {out.shape[-1]}, expected velocity_dim * num_sigma_points = {dk}."
+            )
+        return out.unflatten(-1, (self.velocity_dim, self.num_sigma_points))
+
+    def get_dist(self, tensordict: TensorDictBase) -> SigmaPointKernel:
+        """The kernel ``p~_theta(. | s, a)`` for the tensordict's observation and action."""
+        return self.dist_from_logits(self.logits(tensordict))
+
+    def dist_from_logits(self, logits: torch.Tensor) -> SigmaPointKernel:
+        """The kernel for given logits ``[*B, D, K]`` (e.g. stored ``"transition_logits"``)."""
+        return SigmaPointKernel(logits, self.nominal_logits, std=self.std, ratio_mode=self.ratio_mode)
+
+    # --- forward --------------------------------------------------------------------------------
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        logits = self.logits(tensordict)
+        dist = self.dist_from_logits(logits)
+        tensordict.set(self.LOGITS_KEY, logits)
+        tensordict.set(self.KL_KEY, dist.kl_to_nominal().sum(-1, keepdim=True))
+        noise = tensordict.get(self.noise_key, None)
+        if noise is not None:
+            if noise.shape[-1:] != (self.velocity_dim,):
+                raise ValueError(
+                    f"{self.noise_key!r} has shape {tuple(noise.shape)}, expected [*B, {self.velocity_dim}] "
+                    f"(velocity_dim={self.velocity_dim})."
+                )
+            per_dim = dist.log_ratio(noise)
+            nominal = dist.nominal_log_prob(noise).sum(-1, keepdim=True)
+            log_ratio = per_dim.sum(-1, keepdim=True)
+            tensordict.set(self.LOG_RATIO_PER_DIM_KEY, per_dim)
+            tensordict.set(self.LOG_RATIO_KEY, log_ratio)
+            tensordict.set(self.NOMINAL_LOG_PROB_KEY, nominal)
+            tensordict.set(self.LOG_PROB_KEY, nominal + log_ratio)
+        return tensordict
+
+    # --- sampling -------------------------------------------------------------------------------
+    @torch.no_grad()
+    def sample_noise(self, tensordict: TensorDictBase, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Draws ``xi ~ p~_theta(. | s, a)``, ``[*B, D]``, without gradients."""
+        return self.get_dist(tensordict).sample(generator=generator)
+
+    def noise_source(self, generator: torch.Generator | None = None) -> Callable[[TensorDictBase], torch.Tensor]:
+        """A callable ``fn(tensordict) -> Tensor[*B, D]`` sampling ``p~_theta`` (for ``NoisyVelocity``).
+
+        The callable reads the step's root ``observation`` / ``action`` (``s_t, a_t``), runs the
+        current network under ``torch.no_grad`` and samples; it holds a reference to this module,
+        so it follows later parameter updates.
+
+        Examples:
+            >>> import torch
+            >>> from tensordict import TensorDict
+            >>> from torchrl_tg.modules import make_transition_adversary
+            >>> adv = make_transition_adversary(3, 2, velocity_dim=1, std=0.1)
+            >>> fn = adv.noise_source(torch.Generator().manual_seed(0))
+            >>> td = TensorDict(observation=torch.zeros(5, 3), action=torch.zeros(5, 2), batch_size=[5])
+            >>> fn(td).shape
+            torch.Size([5, 1])
+        """
+
+        def fn(tensordict: TensorDictBase) -> torch.Tensor:
+            return self.sample_noise(tensordict, generator=generator)
+
+        return fn
+
+
+def make_transition_adversary(
+    observation_dim: int,
+    action_dim: int,
+    velocity_dim: int,
+    *,
+    std: float,
+    num_sigma_points: int = 9,
+    hidden_sizes: Sequence[int] = (64, 64),
+    activation: type[nn.Module] = nn.Tanh,
+    ratio_mode: RatioMode = "exact",
+    normalizer: ObservationNormalizer | None = None,
+    device: torch.device | str | None = None,
+) -> TransitionAdversary:
+    """Builds a :class:`TransitionAdversary` with an MLP initialised at the nominal kernel.
+
+    The MLP maps ``observation_dim + action_dim`` inputs through ``hidden_sizes`` (each followed by
+    ``activation``) to ``velocity_dim * num_sigma_points`` logits. Its last layer has zero weights
+    and bias ``log P_nom`` tiled over the dimensions, so at initialisation ``w_theta = P_nom`` for
+    every input: in exact mode the ratio is exactly 1 and the KL exactly 0.
+
+    Args:
+        observation_dim (int): observation size.
+        action_dim (int): action size; for discrete actions, the number of actions (index or
+            one-hot actions are both accepted, see :class:`TransitionAdversary`).
+        velocity_dim (int): number of noisy velocity dimensions ``D``.
+
+    Keyword Args:
+        std, num_sigma_points, ratio_mode, normalizer: as :class:`TransitionAdversary`.
+        hidden_sizes (sequence of int): hidden layer widths. Defaults to ``(64, 64)``.
+        activation (type): activation class. Defaults to ``torch.nn.Tanh``.
+        device: parameter device.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> adv = make_transition_adversary(4, 2, velocity_dim=2, std=0.05)  # CartPole-like
+        >>> td = TensorDict(observation=torch.randn(6, 4), action=torch.randint(2, (6,)),
+        ...                 batch_size=[6])
+        >>> td["next", "transition_noise"] = 0.05 * torch.randn(6, 2)
+        >>> adv(td)["transition_log_prob"].shape
+        torch.Size([6, 1])
+    """
+    num_sigma_points, std, velocity_dim = _validate_common(num_sigma_points, std, velocity_dim, ratio_mode)
+    for name, value in (("observation_dim", observation_dim), ("action_dim", action_dim)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}.")
+    hidden_sizes = list(hidden_sizes)
+    if any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in hidden_sizes):
+        raise ValueError(f"hidden_sizes must be positive integers, got {hidden_sizes!r}.")
+    layers: list[nn.Module] = []
+    width = observation_dim + action_dim
+    for h in hidden_sizes:
+        layers += [nn.Linear(width, h, device=device), activation()]
+        width = h
+    last = nn.Linear(width, velocity_dim * num_sigma_points, device=device)
+    nominal = log_nominal_cell_probs(num_sigma_points, std, dtype=torch.get_default_dtype(), device=device)
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(nominal.repeat(velocity_dim))
+    layers.append(last)
+    adversary = TransitionAdversary(
+        nn.Sequential(*layers),
+        std=std,
+        num_sigma_points=num_sigma_points,
+        velocity_dim=velocity_dim,
+        ratio_mode=ratio_mode,
+        normalizer=normalizer,
+        num_actions=action_dim,
+    )
+    return adversary.to(device) if device is not None else adversary
+

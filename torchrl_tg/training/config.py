@@ -1,0 +1,259 @@
+"""Typed schemas for the Hydra configuration tree in ``conf/``.
+
+Each config group (``env``, ``algo``, ``adversary``, ``collector``, ``optim``, ``logger``, ``eval``)
+has one dataclass schema here, registered in Hydra's ConfigStore as ``<group>/<group>_schema``.
+Every option file in ``conf/<group>/`` starts with ``defaults: [<group>_schema, _self_]``, so a
+misspelt key or a value of the wrong type fails when the config is composed, before any
+environment is built. :func:`validate_config` then checks the values (ranges, cross-field
+consistency) and raises a :class:`ConfigError` that names the offending field.
+
+Examples:
+    >>> from torchrl_tg.training.config import register_configs
+    >>> register_configs()  # idempotent; ``train.py`` calls it before ``@hydra.main``
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from omegaconf import MISSING
+
+ALGORITHMS = ("ppo", "ac", "pg", "tg_ppo", "tg_ac", "tg_pg")
+NOISE_DISTRIBUTIONS = ("gaussian", "uniform", "none")
+RATIO_MODES = ("exact", "thesis")
+COLLECTION_MODES = ("nominal", "adversarial")
+LOGGER_BACKENDS = ("csv", "wandb", "none")
+COLLECTOR_BACKENDS = ("single", "multisync")
+
+
+class ConfigError(ValueError):
+    """A configuration value is invalid; the message names the field."""
+
+
+@dataclass
+class NoiseConfig:
+    """Transition noise added to the simulator velocities after every step (thesis 4.2)."""
+
+    distribution: str = "gaussian"
+    std: float = 0.01
+    velocity_indices: list[int] | None = None
+
+
+@dataclass
+class EnvConfig:
+    """The environment node: a gymnasium id wrapped by TorchRL's ``GymEnv`` plus ``NoisyVelocity``."""
+
+    name: str = MISSING
+    id: str = MISSING
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    max_episode_steps: int | None = None
+
+
+@dataclass
+class AlgoConfig:
+    """Agent hyperparameters (defaults: CleanRL ``ppo_continuous_action``)."""
+
+    name: str = "ppo"
+    gamma: float = 0.99
+    lmbda: float = 0.95
+    clip_epsilon: float | None = 0.2
+    clip_value: float | None = 0.2
+    num_epochs: int = 10
+    num_minibatches: int = 32
+    entropy_coeff: float = 0.0
+    critic_coeff: float = 0.5
+    normalize_advantage: bool = True
+    loss_critic_type: str = "l2"
+    hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
+    activation: str = "tanh"
+    normalize_observations: bool = True
+    normalize_rewards: bool = True
+
+
+@dataclass
+class AdversaryConfig:
+    """The transition adversary p~_theta (used by the ``tg_*`` algorithms only)."""
+
+    num_sigma_points: int = 9
+    std: float | None = None  # None: the env's noise std; another value must equal it
+    beta: float = 1.0
+    ratio_mode: str = "exact"
+    ratio_clip: float | None = None
+    state_correction: bool = False
+    state_ratio_clip: float | None = 10.0
+    lr: float = 3.0e-4
+    steps_per_round: int = 1
+    collection: str = "nominal"
+    hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
+
+
+@dataclass
+class CollectorConfig:
+    """Data collection: TorchRL ``Collector`` (single process) or ``MultiSyncCollector``."""
+
+    backend: str = "single"
+    num_envs: int = 1
+    num_workers: int = 1
+    frames_per_batch: int = 2048
+    total_frames: int = 1_000_000
+
+
+@dataclass
+class OptimConfig:
+    """Adam for the agent; the adversary's learning rate lives in ``adversary.lr``."""
+
+    lr: float = 3.0e-4
+    eps: float = 1.0e-5
+    anneal_lr: bool = True
+    max_grad_norm: float | None = 0.5
+
+
+@dataclass
+class LoggerConfig:
+    """Metrics backend: CSV (default, no account), wandb (offline unless ``mode=online``) or none."""
+
+    backend: str = "csv"
+    project: str = "torchrl_tg"
+    mode: str = "offline"
+    log_interval: int = 1
+    progress_bar: bool = True
+
+
+@dataclass
+class EvalConfig:
+    """Periodic deterministic evaluation under the training noise."""
+
+    interval: int = 50_000
+    episodes: int = 5
+    max_steps: int = 1000
+
+
+@dataclass
+class TrainConfig:
+    """The primary config (``conf/config.yaml``)."""
+
+    env: EnvConfig = MISSING
+    algo: AlgoConfig = MISSING
+    adversary: AdversaryConfig = MISSING
+    collector: CollectorConfig = MISSING
+    optim: OptimConfig = MISSING
+    logger: LoggerConfig = MISSING
+    eval: EvalConfig = MISSING
+    seed: int = 0
+    device: str = "cpu"
+    torch_threads: int = 1
+    checkpoint_interval: int = 100_000
+    resume: str | None = None
+    stop_after_frames: int | None = None  # end early (for tests / pre-emption), checkpointing first
+    run_name: str | None = None
+
+
+_GROUPS: dict[str, type] = {
+    "env": EnvConfig,
+    "algo": AlgoConfig,
+    "adversary": AdversaryConfig,
+    "collector": CollectorConfig,
+    "optim": OptimConfig,
+    "logger": LoggerConfig,
+    "eval": EvalConfig,
+}
+
+
+def register_configs() -> None:
+    """Registers every schema in Hydra's ConfigStore (safe to call more than once)."""
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    cs.store(name="train_schema", node=TrainConfig)
+    for group, node in _GROUPS.items():
+        cs.store(group=group, name=f"{group}_schema", node=node)
+
+
+def _check(cond: bool, field_name: str, message: str) -> None:
+    if not cond:
+        raise ConfigError(f"{field_name}: {message}")
+
+
+def validate_config(cfg: Any) -> None:
+    """Checks values and cross-field consistency; raises :class:`ConfigError` naming the field.
+
+    Runs before any environment is built, so a bad sweep point fails in milliseconds.
+    """
+    from torchrl_tg.envs.simulators import known_env_ids
+
+    env, algo, adv, col = cfg.env, cfg.algo, cfg.adversary, cfg.collector
+    noise = env.noise
+    _check(
+        noise.distribution in NOISE_DISTRIBUTIONS,
+        "env.noise.distribution",
+        f"unknown distribution {noise.distribution!r}; expected one of {NOISE_DISTRIBUTIONS}",
+    )
+    _check(noise.std >= 0, "env.noise.std", f"must be >= 0, got {noise.std}")
+    if noise.velocity_indices is None:
+        _check(
+            env.id in known_env_ids(),
+            "env.id",
+            f"no velocity table entry for {env.id!r} (known: {sorted(known_env_ids())}); "
+            "set env.noise.velocity_indices or register a simulator adapter",
+        )
+    _check(algo.name in ALGORITHMS, "algo.name", f"unknown {algo.name!r}; expected {ALGORITHMS}")
+    _check(0 < algo.gamma <= 1, "algo.gamma", f"must be in (0, 1], got {algo.gamma}")
+    _check(0 <= algo.lmbda <= 1, "algo.lmbda", f"must be in [0, 1], got {algo.lmbda}")
+    _check(algo.num_epochs >= 1, "algo.num_epochs", "must be >= 1")
+    _check(algo.num_minibatches >= 1, "algo.num_minibatches", "must be >= 1")
+    _check(algo.activation in ("tanh", "relu", "elu"), "algo.activation", "tanh, relu or elu")
+    _check(col.backend in COLLECTOR_BACKENDS, "collector.backend", f"one of {COLLECTOR_BACKENDS}")
+    _check(col.num_envs >= 1, "collector.num_envs", "must be >= 1")
+    _check(col.num_workers >= 1, "collector.num_workers", "must be >= 1")
+    _check(
+        col.frames_per_batch % (col.num_envs * col.num_workers) == 0,
+        "collector.frames_per_batch",
+        f"{col.frames_per_batch} is not divisible by num_envs * num_workers "
+        f"= {col.num_envs * col.num_workers}",
+    )
+    _check(
+        col.total_frames >= col.frames_per_batch,
+        "collector.total_frames",
+        f"{col.total_frames} is smaller than one batch (collector.frames_per_batch="
+        f"{col.frames_per_batch})",
+    )
+    _check(
+        col.frames_per_batch % algo.num_minibatches == 0,
+        "algo.num_minibatches",
+        f"{algo.num_minibatches} does not divide collector.frames_per_batch={col.frames_per_batch}",
+    )
+    _check(cfg.optim.lr > 0, "optim.lr", "must be > 0")
+    _check(
+        cfg.logger.backend in LOGGER_BACKENDS, "logger.backend", f"one of {LOGGER_BACKENDS}"
+    )
+    _check(cfg.logger.mode in ("offline", "online", "disabled"), "logger.mode", "offline|online|disabled")
+    _check(cfg.device.split(":")[0] in ("cpu", "cuda", "mps"), "device", f"unknown {cfg.device!r}")
+    if algo.name.startswith("tg_"):
+        _check(
+            noise.distribution == "gaussian",
+            "env.noise.distribution",
+            f"the tg_* algorithms reweight Gaussian nominal noise; got {noise.distribution!r}",
+        )
+        _check(noise.std > 0, "env.noise.std", "the tg_* algorithms need env.noise.std > 0")
+        k = adv.num_sigma_points
+        _check(k >= 3 and k % 2 == 1, "adversary.num_sigma_points", f"must be odd and >= 3, got {k}")
+        if adv.std is not None:
+            _check(
+                abs(adv.std - noise.std) <= 1e-12 * max(1.0, noise.std),
+                "adversary.std",
+                f"adversary.std={adv.std} differs from env.noise.std={noise.std}; the adversary "
+                "reweights the env's own noise, so they must match (or leave adversary.std null)",
+            )
+        _check(adv.ratio_mode in RATIO_MODES, "adversary.ratio_mode", f"one of {RATIO_MODES}")
+        _check(adv.collection in COLLECTION_MODES, "adversary.collection", f"one of {COLLECTION_MODES}")
+        _check(adv.beta >= 0, "adversary.beta", f"must be >= 0, got {adv.beta}")
+        _check(adv.lr > 0, "adversary.lr", "must be > 0")
+        _check(adv.steps_per_round >= 1, "adversary.steps_per_round", "must be >= 1")
+        if adv.collection == "adversarial":
+            _check(
+                col.backend == "single",
+                "adversary.collection",
+                "adversarial collection samples noise from the live adversary in-process; "
+                "use collector.backend=single",
+            )

@@ -1,0 +1,43 @@
+"""Deterministic evaluation episodes, optionally under an attacking noise source."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
+
+
+@torch.no_grad()
+def evaluate_policy(
+    env: EnvBase,
+    policy: torch.nn.Module,
+    *,
+    episodes: int,
+    max_steps: int,
+    deterministic: bool = True,
+) -> dict[str, float]:
+    """Runs ``episodes`` full episodes of ``policy`` in ``env`` and returns return statistics.
+
+    Uses TorchRL's ``env.rollout`` with ``break_when_any_done=True``, one episode per call, so each
+    episode starts from a fresh reset. ``deterministic=True`` takes the distribution's mode/mean.
+
+    Returns:
+        ``{"return_mean", "return_std", "return_sem", "length_mean", "episodes"}``.
+    """
+    exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    returns, lengths = [], []
+    with set_exploration_type(exploration):
+        for _ in range(episodes):
+            td = env.rollout(max_steps, policy, break_when_any_done=True, auto_cast_to_device=True)
+            returns.append(float(td["next", "reward"].sum()))
+            lengths.append(int(td.shape[-1]))
+    r = torch.tensor(returns, dtype=torch.float64)
+    std = float(r.std(unbiased=True)) if len(returns) > 1 else 0.0
+    return {
+        "return_mean": float(r.mean()),
+        "return_std": std,
+        "return_sem": std / math.sqrt(len(returns)),
+        "length_mean": sum(lengths) / len(lengths),
+        "episodes": len(returns),
+    }

@@ -1,0 +1,357 @@
+"""Factories for the training graph, composed in this order by ``train.py``.
+
+``make_env`` -> ``make_models`` -> ``make_collector`` -> ``make_loss`` -> ``make_optimizers`` ->
+``make_logger``. Each takes the matching config node (see :mod:`torchrl_tg.training.config`), so a
+user who keeps their own loop can call any one of them alone.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from tensordict.nn import (
+    AddStateIndependentNormalScale,
+    NormalParamExtractor,  # noqa: F401  (re-exported for users building their own heads)
+    TensorDictModule,
+    TensorDictSequential,
+)
+from torch import nn
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.envs import (
+    ClipTransform,
+    Compose,
+    DoubleToFloat,
+    EnvBase,
+    RewardSum,
+    SerialEnv,
+    StepCounter,
+    TransformedEnv,
+)
+from torchrl.envs.libs.gym import GymEnv
+from torchrl.modules import MLP, ProbabilisticActor, ValueOperator
+from torchrl.modules.distributions import IndependentNormal
+from torchrl.objectives import ClipPPOLoss, PPOLoss, ValueEstimators
+
+from torchrl_tg.envs import NoisyVelocity
+from torchrl_tg.modules import ObservationNormalizer, RewardScaler, make_transition_adversary
+
+_ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
+
+
+# ----------------------------------------------------------------------------------------- env
+def make_single_env(
+    env_cfg: Any,
+    *,
+    seed: int | None = None,
+    noise_source: Callable | None = None,
+) -> TransformedEnv:
+    """One TorchRL env: ``GymEnv`` + ``NoisyVelocity`` + dtype cast, action clip and episode stats.
+
+    Args:
+        env_cfg: an ``env`` config node (``id``, ``noise``, ``max_episode_steps``).
+
+    Keyword Args:
+        seed: seeds the simulator (``set_seed``) and NoisyVelocity's own generator.
+        noise_source: optional callable replacing the nominal noise draw (see ``NoisyVelocity``).
+    """
+    kwargs = {}
+    if env_cfg.max_episode_steps is not None:
+        kwargs["max_episode_steps"] = int(env_cfg.max_episode_steps)
+    base = GymEnv(env_cfg.id, categorical_action_encoding=True, device="cpu", **kwargs)
+    noise = env_cfg.noise
+    indices = list(noise.velocity_indices) if noise.velocity_indices is not None else None
+    transforms = [
+        NoisyVelocity(
+            noise.std,
+            distribution=noise.distribution,
+            velocity_indices=indices,
+            seed=seed,
+            noise_source=noise_source,
+        ),
+        DoubleToFloat(),
+    ]
+    action_spec = base.action_spec
+    if action_spec.dtype.is_floating_point:
+        # CleanRL's ClipAction: the policy's (unclipped) sample is stored and scored; the simulator
+        # gets the clipped action.
+        low, high = action_spec.space.low, action_spec.space.high
+        if torch.all(low == low.flatten()[0]) and torch.all(high == high.flatten()[0]):
+            transforms.append(
+                ClipTransform(in_keys_inv=["action"], low=float(low.flatten()[0]),
+                              high=float(high.flatten()[0]))
+            )
+    transforms += [StepCounter(), RewardSum()]
+    env = TransformedEnv(base, Compose(*transforms))
+    if seed is not None:
+        env.set_seed(seed)
+    return env
+
+
+def make_env(
+    env_cfg: Any,
+    *,
+    num_envs: int = 1,
+    seed: int | None = None,
+    noise_source: Callable | None = None,
+) -> EnvBase:
+    """``num_envs`` copies of :func:`make_single_env` (a ``SerialEnv`` when more than one).
+
+    Env ``i`` is seeded with ``seed + i``.
+    """
+    if num_envs == 1:
+        return make_single_env(env_cfg, seed=seed, noise_source=noise_source)
+    fns = [
+        functools.partial(
+            make_single_env, env_cfg, seed=None if seed is None else seed + i,
+            noise_source=noise_source,
+        )
+        for i in range(num_envs)
+    ]
+    env = SerialEnv(num_envs, fns)
+    if seed is not None:
+        env.set_seed(seed)
+    return env
+
+
+# -------------------------------------------------------------------------------------- models
+@dataclass
+class Models:
+    """The networks of one run; ``adversary`` is ``None`` for the baselines."""
+
+    actor: ProbabilisticActor
+    critic: TensorDictSequential
+    normalizer: ObservationNormalizer
+    reward_scaler: RewardScaler | None
+    adversary: Any | None
+    discrete: bool
+
+    def state_dict(self) -> dict[str, Any]:
+        out = {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "normalizer": self.normalizer.state_dict(),
+        }
+        if self.reward_scaler is not None:
+            out["reward_scaler"] = self.reward_scaler.state_dict()
+        if self.adversary is not None:
+            out["adversary"] = self.adversary.state_dict()
+        return out
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.normalizer.load_state_dict(state["normalizer"])
+        if self.reward_scaler is not None:
+            self.reward_scaler.load_state_dict(state["reward_scaler"])
+        if self.adversary is not None:
+            self.adversary.load_state_dict(state["adversary"])
+
+
+def _mlp(in_dim: int, out_dim: int, hidden: list[int], activation: str, head_std: float) -> MLP:
+    """CleanRL's ``layer_init``: orthogonal weights (gain sqrt 2, head ``head_std``), zero bias."""
+    net = MLP(
+        in_features=in_dim,
+        out_features=out_dim,
+        num_cells=list(hidden),
+        activation_class=_ACTIVATIONS[activation],
+    )
+    linears = [m for m in net.modules() if isinstance(m, nn.Linear)]
+    for i, layer in enumerate(linears):
+        nn.init.orthogonal_(layer.weight, head_std if i == len(linears) - 1 else 2**0.5)
+        nn.init.zeros_(layer.bias)
+    return net
+
+
+def make_models(
+    algo_cfg: Any,
+    adversary_cfg: Any,
+    env_cfg: Any,
+    proof_env: EnvBase,
+    *,
+    device: torch.device | str = "cpu",
+) -> Models:
+    """Actor, critic, observation normaliser, reward scaler and (``tg_*``) the adversary.
+
+    Shapes come from ``proof_env``'s specs. Observation normalisation lives in the networks, not
+    in the env: one running mean/std (updated once per batch) shared by actor, critic and adversary,
+    so the env stays a cheap ``GymEnv`` chain and the statistics are checkpointed with the weights.
+    """
+    obs_spec = proof_env.observation_spec["observation"]
+    obs_dim = obs_spec.shape[-1]
+    action_spec = proof_env.action_spec
+    discrete = not action_spec.dtype.is_floating_point
+    normalizer = ObservationNormalizer(obs_dim, enabled=algo_cfg.normalize_observations).to(device)
+    hidden, act = list(algo_cfg.hidden_sizes), algo_cfg.activation
+
+    if discrete:
+        n_actions = int(action_spec.space.n)
+        head = TensorDictModule(
+            _mlp(obs_dim, n_actions, hidden, act, 0.01), ["observation_normalized"], ["logits"]
+        )
+        actor = ProbabilisticActor(
+            TensorDictSequential(normalizer, head),
+            in_keys=["logits"],
+            spec=action_spec,
+            distribution_class=torch.distributions.Categorical,
+            return_log_prob=True,
+        )
+        action_dim = n_actions
+    else:
+        action_dim = action_spec.shape[-1]
+        head = TensorDictModule(
+            nn.Sequential(
+                _mlp(obs_dim, action_dim, hidden, act, 0.01),
+                AddStateIndependentNormalScale(action_dim, scale_lb=1e-8),
+            ),
+            ["observation_normalized"],
+            ["loc", "scale"],
+        )
+        actor = ProbabilisticActor(
+            TensorDictSequential(normalizer, head),
+            in_keys=["loc", "scale"],
+            spec=action_spec,
+            distribution_class=IndependentNormal,
+            return_log_prob=True,
+        )
+    critic = TensorDictSequential(
+        normalizer,
+        ValueOperator(_mlp(obs_dim, 1, hidden, act, 1.0), in_keys=["observation_normalized"]),
+    )
+    actor, critic = actor.to(device), critic.to(device)
+    reward_scaler = (
+        RewardScaler(gamma=algo_cfg.gamma).to(device) if algo_cfg.normalize_rewards else None
+    )
+    adversary = None
+    if algo_cfg.name.startswith("tg_"):
+        velocity_dim = int(proof_env.observation_spec[("transition_noise")].shape[-1])
+        adversary = make_transition_adversary(
+            obs_dim,
+            action_dim,
+            velocity_dim,
+            std=env_cfg.noise.std,
+            num_sigma_points=adversary_cfg.num_sigma_points,
+            hidden_sizes=tuple(adversary_cfg.hidden_sizes),
+            ratio_mode=adversary_cfg.ratio_mode,
+            normalizer=normalizer,
+            device=device,
+        )
+    return Models(actor, critic, normalizer, reward_scaler, adversary, discrete)
+
+
+# ----------------------------------------------------------------------------------- collector
+def make_collector(
+    collector_cfg: Any,
+    env_cfg: Any,
+    policy: nn.Module,
+    *,
+    seed: int,
+    total_frames: int,
+    device: torch.device | str = "cpu",
+    noise_source: Callable | None = None,
+) -> Collector | MultiSyncCollector:
+    """TorchRL ``Collector`` (``backend=single``) or ``MultiSyncCollector`` (``backend=multisync``).
+
+    Collection runs on CPU; the policy runs on ``device``.
+    """
+    if collector_cfg.backend == "single":
+        env = make_env(env_cfg, num_envs=collector_cfg.num_envs, seed=seed, noise_source=noise_source)
+        return Collector(
+            env,
+            policy,
+            frames_per_batch=collector_cfg.frames_per_batch,
+            total_frames=total_frames,
+            env_device="cpu",
+            storing_device=device,
+            policy_device=device,
+        )
+    workers = collector_cfg.num_workers
+    fns = [
+        functools.partial(make_env, env_cfg, num_envs=collector_cfg.num_envs, seed=seed + 1000 * w)
+        for w in range(workers)
+    ]
+    return MultiSyncCollector(
+        fns,
+        policy,
+        frames_per_batch=collector_cfg.frames_per_batch,
+        total_frames=total_frames,
+        env_device="cpu",
+        storing_device=device,
+        policy_device=device,
+    )
+
+
+# ---------------------------------------------------------------------------------------- loss
+def make_loss(algo_cfg: Any, adversary_cfg: Any, models: Models) -> nn.Module:
+    """The loss module with its value estimator (GAE, or ratio-weighted GAE for ``tg_*``).
+
+    ``ppo`` uses TorchRL's ``ClipPPOLoss``; ``ac`` and ``pg`` use TorchRL's unclipped ``PPOLoss``
+    (with one epoch and one minibatch its gradient is the plain policy gradient) with lambda = 0
+    and 1; the ``tg_*`` algorithms use :class:`~torchrl_tg.objectives.TGPPOLoss`.
+    """
+    common = dict(
+        entropy_bonus=algo_cfg.entropy_coeff > 0,
+        entropy_coeff=algo_cfg.entropy_coeff,
+        critic_coeff=algo_cfg.critic_coeff,
+        loss_critic_type=algo_cfg.loss_critic_type,
+        normalize_advantage=algo_cfg.normalize_advantage,
+    )
+    if algo_cfg.name.startswith("tg_"):
+        from torchrl_tg.objectives import make_tg_loss
+
+        return make_tg_loss(algo_cfg, adversary_cfg, models, **common)
+    if algo_cfg.clip_epsilon is not None:
+        loss = ClipPPOLoss(
+            models.actor, models.critic, clip_epsilon=algo_cfg.clip_epsilon,
+            clip_value=algo_cfg.clip_value, **common,
+        )
+    else:
+        loss = PPOLoss(models.actor, models.critic, **common)
+    loss.make_value_estimator(ValueEstimators.GAE, gamma=algo_cfg.gamma, lmbda=algo_cfg.lmbda)
+    return loss
+
+
+# ---------------------------------------------------------------------------------- optimisers
+def make_optimizers(optim_cfg: Any, adversary_cfg: Any, models: Models) -> dict[str, torch.optim.Optimizer]:
+    """One Adam per player: ``agent`` (actor + critic) and, for ``tg_*``, ``adversary``."""
+    agent_params = list({id(p): p for p in [*models.actor.parameters(), *models.critic.parameters()]}.values())
+    opts = {"agent": torch.optim.Adam(agent_params, lr=optim_cfg.lr, eps=optim_cfg.eps)}
+    if models.adversary is not None:
+        opts["adversary"] = torch.optim.Adam(
+            [p for p in models.adversary.parameters() if p.requires_grad],
+            lr=adversary_cfg.lr, eps=optim_cfg.eps,
+        )
+    return opts
+
+
+# -------------------------------------------------------------------------------------- logger
+def make_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict | None = None):
+    """TorchRL ``CSVLogger`` / ``WandbLogger`` (offline by default), or ``None``.
+
+    wandb never prompts: ``WANDB_MODE`` is forced to ``offline`` unless ``mode=online``, and
+    ``WANDB_SILENT``/``WANDB_DISABLE_CODE`` keep it quiet and local.
+    """
+    if logger_cfg.backend == "none":
+        return None
+    if logger_cfg.backend == "csv":
+        from torchrl.record.loggers import CSVLogger
+
+        return CSVLogger(exp_name=run_name, log_dir=os.path.join(log_dir, "logs"))
+    from torchrl.record.loggers import WandbLogger
+
+    os.environ["WANDB_MODE"] = logger_cfg.mode
+    os.environ.setdefault("WANDB_SILENT", "true")
+    os.environ.setdefault("WANDB_DISABLE_CODE", "true")
+    logger = WandbLogger(
+        exp_name=run_name,
+        offline=logger_cfg.mode != "online",
+        save_dir=log_dir,
+        project=logger_cfg.project,
+        config=config,
+        mode=logger_cfg.mode,
+    )
+    return logger
