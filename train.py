@@ -27,6 +27,7 @@ import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_tg.training.checkpoint import CheckpointError
 from torchrl_tg.training.config import ConfigError, register_configs, validate_config
 
 register_configs()
@@ -77,7 +78,9 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> dict[str, Any]:
 
     # ---- graph
     proof_env = make_env(cfg.env, seed=cfg.seed)
-    models = make_models(algo, adv_cfg, cfg.env, proof_env, device=device)
+    n_envs = col.num_envs * col.num_workers
+    models = make_models(algo, adv_cfg, cfg.env, proof_env, device=device,
+                         env_batch_shape=(n_envs,) if n_envs > 1 else ())
     proof_env.close()
     loss = make_loss(algo, adv_cfg, models)
     optimizers = make_optimizers(cfg.optim, adv_cfg, models)
@@ -138,7 +141,7 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> dict[str, Any]:
                 for g in optimizers["agent"].param_groups:
                     g["lr"] = frac * cfg.optim.lr
             if models.reward_scaler is not None:
-                batch["next", "reward"] = models.reward_scaler(batch["next", "reward"], done)
+                batch["next", "reward"] = models.reward_scaler.scale(batch["next", "reward"], done)
             with torch.no_grad():
                 loss.value_estimator(batch)
             flat = batch.reshape(-1)
@@ -166,7 +169,8 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> dict[str, Any]:
                     for k, v in out.items():
                         if v.numel() == 1:
                             sums[k] = sums.get(k, 0.0) + float(v.detach())
-            models.normalizer.update(batch["observation"].reshape(-1, batch["observation"].shape[-1]))
+            if algo.normalize_observations:
+                models.normalizer.update(batch["observation"].reshape(-1, batch["observation"].shape[-1]))
         collector.update_policy_weights_()
 
         for k, v in sums.items():
@@ -225,6 +229,8 @@ def main(cfg: DictConfig) -> None:
         summary = run(cfg, output_dir)
     except ConfigError as err:
         raise SystemExit(f"config error: {err}") from None
+    except CheckpointError as err:
+        raise SystemExit(str(err)) from None
     print(f"done: {summary['frames']} frames; outputs in {output_dir}")
     print(f"  summary: {os.path.join(output_dir, 'summary.json')}")
     if cfg.logger.backend != "none":

@@ -135,7 +135,7 @@ class NoisyVelocity(Transform):
         self.nominal_observation_key = nominal_observation_key
         self.noise_key = noise_key
         self.done_key = done_key
-        self.noise_source = noise_source
+        self.__dict__["_noise_source"] = noise_source
         self._generator = torch.Generator()
         self.set_seed(seed)
         self._clear_cache()
@@ -148,11 +148,20 @@ class NoisyVelocity(Transform):
         else:
             self._generator.manual_seed(int(seed))
 
+    @property
+    def noise_source(self) -> NoiseSource | None:
+        """The callable replacing the nominal draw, or ``None`` (read-only; see below)."""
+        return self.__dict__["_noise_source"]
+
     def set_noise_source(self, fn: NoiseSource | None) -> None:
-        """Sets (or, with ``None``, removes) the callable that replaces the nominal draw."""
+        """Sets (or, with ``None``, removes) the callable that replaces the nominal draw.
+
+        The callable is kept as a plain reference, never registered as a submodule, so an
+        adversary module passed here stays out of this transform's ``state_dict``.
+        """
         if fn is not None and not callable(fn):
             raise ValueError("NoisyVelocity.set_noise_source expects a callable or None.")
-        self.noise_source = fn
+        self.__dict__["_noise_source"] = fn
 
     def get_extra_state(self) -> dict[str, torch.Tensor]:
         """Generator state, saved in ``state_dict`` so a checkpoint resumes the noise stream."""
@@ -256,8 +265,9 @@ class NoisyVelocity(Transform):
 
     def _draw(self, tensordict: TensorDictBase, shape: tuple[int, ...]) -> torch.Tensor | None:
         """The noise for this step, or ``None`` when there is none."""
-        if self.noise_source is not None:
-            noise = self.noise_source(tensordict)
+        source = self.__dict__["_noise_source"]
+        if source is not None:
+            noise = source(tensordict)
             if not isinstance(noise, torch.Tensor) or tuple(noise.shape) != shape:
                 got = tuple(noise.shape) if isinstance(noise, torch.Tensor) else type(noise)
                 raise ValueError(
@@ -287,7 +297,7 @@ class NoisyVelocity(Transform):
             if done.any():
                 noise = noise.masked_fill(done.unsqueeze(-1).cpu(), 0.0)
                 any_live = not bool(done.all())
-        if noise is None or not any_live or (self.noise_source is not None and not noise.any()):
+        if noise is None or not any_live:
             next_tensordict.set(self.nominal_observation_key, nominal.clone())
             next_tensordict.set(
                 self.noise_key,

@@ -137,7 +137,7 @@ def env_snapshot(env: EnvBase) -> list[dict[str, Any]]:
         out.append(
             {
                 "gym": _gym_state(leaf.base_env._env),
-                "noise_rng": [t.generator.get_state() for t in _noise_transforms(leaf)],
+                "noise_rng": [t.get_extra_state() for t in _noise_transforms(leaf)],
             }
         )
     return out
@@ -150,7 +150,7 @@ def restore_env_snapshot(env: EnvBase, snapshot: list[dict[str, Any]]) -> None:
     for leaf, snap in zip(leaves, snapshot):
         _set_gym_state(leaf.base_env._env, snap["gym"])
         for t, rng in zip(_noise_transforms(leaf), snap["noise_rng"]):
-            t.generator.set_state(rng)
+            t.set_extra_state(rng)
 
 
 # ----------------------------------------------------------------------------------- save/load

@@ -8,6 +8,7 @@ user who keeps their own loop can call any one of them alone.
 from __future__ import annotations
 
 import functools
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -173,6 +174,7 @@ def make_models(
     env_cfg: Any,
     proof_env: EnvBase,
     *,
+    env_batch_shape: tuple[int, ...] = (),
     device: torch.device | str = "cpu",
 ) -> Models:
     """Actor, critic, observation normaliser, reward scaler and (``tg_*``) the adversary.
@@ -180,12 +182,17 @@ def make_models(
     Shapes come from ``proof_env``'s specs. Observation normalisation lives in the networks, not
     in the env: one running mean/std (updated once per batch) shared by actor, critic and adversary,
     so the env stays a cheap ``GymEnv`` chain and the statistics are checkpointed with the weights.
+    ``env_batch_shape`` is the collector's batch shape without time (the reward scaler carries one
+    discounted return per environment).
     """
     obs_spec = proof_env.observation_spec["observation"]
     obs_dim = obs_spec.shape[-1]
     action_spec = proof_env.action_spec
     discrete = not action_spec.dtype.is_floating_point
-    normalizer = ObservationNormalizer(obs_dim, enabled=algo_cfg.normalize_observations).to(device)
+    # Disabled normalisation = a normaliser that is never updated and never clips (identity).
+    normalizer = ObservationNormalizer(
+        obs_dim, clip=10.0 if algo_cfg.normalize_observations else math.inf
+    ).to(device)
     hidden, act = list(algo_cfg.hidden_sizes), algo_cfg.activation
 
     if discrete:
@@ -224,7 +231,9 @@ def make_models(
     )
     actor, critic = actor.to(device), critic.to(device)
     reward_scaler = (
-        RewardScaler(gamma=algo_cfg.gamma).to(device) if algo_cfg.normalize_rewards else None
+        RewardScaler(env_batch_shape, gamma=algo_cfg.gamma).to(device)
+        if algo_cfg.normalize_rewards
+        else None
     )
     adversary = None
     if algo_cfg.name.startswith("tg_"):
