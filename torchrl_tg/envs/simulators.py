@@ -28,9 +28,12 @@ Notes on the table:
 - Hopper and Walker2d observe ``clip(qvel, -10, 10)``: the noise is written unclipped into
   ``qvel``, so where ``|qvel| ~ 10`` the observation difference is smaller than the noise.
   :attr:`SimulatorAdapter.observation_clip` reports the bounds.
-- Ant-v5 also observes contact forces (``cfrc_ext``), which depend on velocities; the MuJoCo
-  adapter recomputes them after the write (``mj_forward`` + ``mj_rnePostConstraint``, as the env
-  does after each step), so they change too.
+- The write is ``data.qvel[:] = qvel + noise``. Ant-v5 also observes contact forces
+  (``cfrc_ext``), which depend on velocities, so its adapter then runs ``mj_forward`` +
+  ``mj_rnePostConstraint`` (what ``set_state`` and the env's step do) and they change too; the
+  other built-in MuJoCo envs observe only ``qpos``/``qvel`` (and position-derived quantities), so
+  their adapters skip ``mj_forward``: same dynamics, since ``mj_step`` recomputes every derived
+  quantity from ``qpos``/``qvel``, but other derived fields of ``data`` stay stale until then.
 - Reacher's ``qvel[2:]`` are the target's slide joints (undamped, not observed): perturbing them
   makes the target drift, so the default perturbs the two arm joints only.
 - CartPole's "velocity vector" is the whole ``state = (x, x_dot, theta, theta_dot)``; the default
@@ -137,14 +140,20 @@ class SimulatorAdapter:
 class MujocoAdapter(SimulatorAdapter):
     """Adapter for gymnasium MuJoCo envs: the velocity vector is ``data.qvel``.
 
-    :meth:`set_velocity` does what ``env.unwrapped.set_state(qpos, qvel)`` does for the velocity
-    (``mj_forward``), without copying ``qpos``, plus ``mj_rnePostConstraint`` so contact forces
-    match what the env computes after a step. :meth:`observe` is the env's ``_get_obs()``.
+    :meth:`set_velocity` writes ``data.qvel`` in place. With ``forward=True`` it then does what
+    ``env.unwrapped.set_state(qpos, qvel)`` does (``mj_forward``), plus ``mj_rnePostConstraint`` as
+    the env does after each step, so velocity-dependent derived quantities (contact forces,
+    ``cvel``, sensors) describe the perturbed state. With ``forward=False`` they stay stale until
+    the next ``mj_step``; the dynamics are identical either way (``mj_step`` recomputes everything
+    from ``qpos``/``qvel``), so ``False`` is only safe, and cheaper (``mj_forward`` runs the contact
+    solver: up to a quarter of a Hopper step), when the observation reads nothing but
+    ``qpos``/``qvel`` and position-derived quantities. :meth:`observe` is the env's ``_get_obs()``.
 
     Args:
         env: a gymnasium MuJoCo env (wrapped or not).
 
     Keyword Args:
+        forward (bool): recompute derived quantities after the write. Defaults to ``True``.
         obs_velocity_offset (int, optional): observation index of ``qvel[0]``; velocities are then
             assumed contiguous. ``None`` (default) leaves the mapping unknown.
         observed (int, optional): how many leading ``qvel`` entries are observed (default: all).
@@ -155,6 +164,7 @@ class MujocoAdapter(SimulatorAdapter):
         self,
         env: Any,
         *,
+        forward: bool = True,
         obs_velocity_offset: int | None = None,
         observed: int | None = None,
         observation_clip: tuple[float, float] | None = None,
@@ -167,6 +177,7 @@ class MujocoAdapter(SimulatorAdapter):
         self._mj_forward = mujoco.mj_forward
         self._mj_rne_post = mujoco.mj_rnePostConstraint
         self.velocity_size = int(self._model.nv)
+        self.forward = forward
         self.observation_clip = observation_clip
         if obs_velocity_offset is not None:
             n_obs = self.velocity_size if observed is None else observed
@@ -179,8 +190,9 @@ class MujocoAdapter(SimulatorAdapter):
 
     def set_velocity(self, velocity: np.ndarray) -> None:
         self._data.qvel[:] = velocity
-        self._mj_forward(self._model, self._data)
-        self._mj_rne_post(self._model, self._data)
+        if self.forward:
+            self._mj_forward(self._model, self._data)
+            self._mj_rne_post(self._model, self._data)
 
     def observe(self) -> np.ndarray:
         return self._env._get_obs()
@@ -400,6 +412,7 @@ def _mujoco_factory(
     observed: int | None = None,
     clip: tuple[float, float] | None = None,
     fixed_offset: int | None = None,
+    forward: bool | Callable[[Any], bool] = False,
 ) -> Callable[[Any], MujocoAdapter]:
     """Factory for MuJoCo envs observing ``[qpos[k:], qvel, ...]`` (``k`` excluded positions)."""
 
@@ -411,18 +424,30 @@ def _mujoco_factory(
             excluded = getattr(u, "_exclude_current_positions_from_observation", True)
             offset = int(u.model.nq) - (positions_excluded if excluded else 0)
         return MujocoAdapter(
-            env, obs_velocity_offset=offset, observed=observed, observation_clip=clip
+            env,
+            forward=forward(u) if callable(forward) else forward,
+            obs_velocity_offset=offset,
+            observed=observed,
+            observation_clip=clip,
         )
 
     return factory
 
 
 def _register_builtins() -> None:
+    # forward=False (no mj_forward after the write) where the observation reads only qpos/qvel
+    # and position-derived quantities (Reacher's fingertip - target uses xpos): same dynamics.
     clip = (-10.0, 10.0)
     register_simulator("Hopper-v5", _mujoco_factory(1, clip=clip))
     register_simulator("Walker2d-v5", _mujoco_factory(1, clip=clip))
     register_simulator("HalfCheetah-v5", _mujoco_factory(1))
-    register_simulator("Ant-v5", _mujoco_factory(2))
+    # Ant observes contact forces (cfrc_ext) by default: recompute them after the write.
+    register_simulator(
+        "Ant-v5",
+        _mujoco_factory(
+            2, forward=lambda u: getattr(u, "_include_cfrc_ext_in_observation", True)
+        ),
+    )
     register_simulator("InvertedPendulum-v5", _mujoco_factory(0))
     # obs = cos(q[:2]), sin(q[:2]), qpos[2:], qvel[:2], fingertip - target: qvel[:2] at 6, 7.
     register_simulator(

@@ -13,7 +13,11 @@
 from __future__ import annotations
 
 from torchrl_tg.modules import sigma_points
-from torchrl_tg.modules.adversary import SigmaPointKernel, TransitionAdversary, make_transition_adversary
+from torchrl_tg.modules.adversary import (
+    SigmaPointKernel,
+    TransitionAdversary,
+    make_transition_adversary,
+)
 from torchrl_tg.modules.normalization import ObservationNormalizer, RewardScaler, RunningMeanStd
 
 __all__ = [

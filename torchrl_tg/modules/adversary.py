@@ -20,11 +20,11 @@ from torch import nn
 
 from torchrl_tg.modules.normalization import ObservationNormalizer
 from torchrl_tg.modules.sigma_points import (
+    _cell_tables,
     cell_index,
     gaussian_log_density,
     log_nominal_cell_probs,
     sample_truncated_normal_in_cell,
-    sigma_point_offsets,
     thesis_log_nominal_prob,
     validate_sigma_point_args,
 )
@@ -89,7 +89,9 @@ class SigmaPointKernel(torch.distributions.Distribution):
         if ratio_mode not in _RATIO_MODES:
             raise ValueError(f"ratio_mode must be one of {_RATIO_MODES}, got {ratio_mode!r}.")
         if nominal_logits.shape != (k,):
-            raise ValueError(f"nominal_logits must be shaped [{k}], got {tuple(nominal_logits.shape)}.")
+            raise ValueError(
+                f"nominal_logits must be shaped [{k}], got {tuple(nominal_logits.shape)}."
+            )
         self.logits = logits
         self.nominal_logits = nominal_logits
         self.std = float(std)
@@ -120,7 +122,9 @@ class SigmaPointKernel(torch.distributions.Distribution):
         """
         l64 = self.logits.to(torch.float64)
         n64 = self.nominal_logits.to(torch.float64).expand_as(l64).contiguous()
-        return (l64 - n64) - (torch.logsumexp(l64, -1, keepdim=True) - torch.logsumexp(n64, -1, keepdim=True))
+        return (l64 - n64) - (
+            torch.logsumexp(l64, -1, keepdim=True) - torch.logsumexp(n64, -1, keepdim=True)
+        )
 
     def _cells(self, value: torch.Tensor) -> torch.Tensor:
         return cell_index(value, self.num_sigma_points, self.std)
@@ -181,7 +185,9 @@ class SigmaPointKernel(torch.distributions.Distribution):
 
     @torch.no_grad()
     def sample(
-        self, sample_shape: torch.Size | Sequence[int] = torch.Size(), generator: torch.Generator | None = None
+        self,
+        sample_shape: torch.Size | Sequence[int] = (),
+        generator: torch.Generator | None = None,
     ) -> torch.Tensor:
         """Draws noise ``[*sample_shape, *B, D]`` from ``p~_theta``.
 
@@ -200,7 +206,7 @@ class SigmaPointKernel(torch.distributions.Distribution):
             return sample_truncated_normal_in_cell(
                 cells, self.num_sigma_points, self.std, generator=generator, dtype=self.out_dtype
             )
-        points = sigma_point_offsets(self.num_sigma_points, self.std, device=device)
+        points = _cell_tables(self.num_sigma_points, self.std, str(device)).points
         return points[cells].to(self.out_dtype)
 
 
@@ -299,15 +305,21 @@ class TransitionAdversary(TensorDictModuleBase):
         normalizer: ObservationNormalizer | None = None,
         num_actions: int | None = None,
     ) -> None:
-        num_sigma_points, std, velocity_dim = _validate_common(num_sigma_points, std, velocity_dim, ratio_mode)
+        num_sigma_points, std, velocity_dim = _validate_common(
+            num_sigma_points, std, velocity_dim, ratio_mode
+        )
         if not isinstance(network, nn.Module):
             raise TypeError(f"network must be an nn.Module, got {type(network).__name__}.")
         in_keys = list(in_keys)
         if len(in_keys) != 2:
             raise ValueError(f"in_keys must be (observation_key, action_key), got {in_keys!r}.")
         if normalizer is not None and not hasattr(normalizer, "normalize"):
-            raise TypeError("normalizer must provide normalize(tensor), e.g. an ObservationNormalizer.")
-        if num_actions is not None and (isinstance(num_actions, bool) or not isinstance(num_actions, int) or num_actions < 1):
+            raise TypeError(
+                "normalizer must provide normalize(tensor), e.g. an ObservationNormalizer."
+            )
+        if num_actions is not None and (
+            isinstance(num_actions, bool) or not isinstance(num_actions, int) or num_actions < 1
+        ):
             raise ValueError(f"num_actions must be an integer >= 1 or None, got {num_actions!r}.")
         super().__init__()
         self.network = network
@@ -384,7 +396,9 @@ class TransitionAdversary(TensorDictModuleBase):
 
     def dist_from_logits(self, logits: torch.Tensor) -> SigmaPointKernel:
         """The kernel for given logits ``[*B, D, K]`` (e.g. stored ``"transition_logits"``)."""
-        return SigmaPointKernel(logits, self.nominal_logits, std=self.std, ratio_mode=self.ratio_mode)
+        return SigmaPointKernel(
+            logits, self.nominal_logits, std=self.std, ratio_mode=self.ratio_mode
+        )
 
     # --- forward --------------------------------------------------------------------------------
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -410,11 +424,15 @@ class TransitionAdversary(TensorDictModuleBase):
 
     # --- sampling -------------------------------------------------------------------------------
     @torch.no_grad()
-    def sample_noise(self, tensordict: TensorDictBase, generator: torch.Generator | None = None) -> torch.Tensor:
+    def sample_noise(
+        self, tensordict: TensorDictBase, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
         """Draws ``xi ~ p~_theta(. | s, a)``, ``[*B, D]``, without gradients."""
         return self.get_dist(tensordict).sample(generator=generator)
 
-    def noise_source(self, generator: torch.Generator | None = None) -> Callable[[TensorDictBase], torch.Tensor]:
+    def noise_source(
+        self, generator: torch.Generator | None = None
+    ) -> Callable[[TensorDictBase], torch.Tensor]:
         """A callable ``fn(tensordict) -> Tensor[*B, D]`` sampling ``p~_theta`` (for ``NoisyVelocity``).
 
         The callable reads the step's root ``observation`` / ``action`` (``s_t, a_t``), runs the
@@ -480,7 +498,9 @@ def make_transition_adversary(
         >>> adv(td)["transition_log_prob"].shape
         torch.Size([6, 1])
     """
-    num_sigma_points, std, velocity_dim = _validate_common(num_sigma_points, std, velocity_dim, ratio_mode)
+    num_sigma_points, std, velocity_dim = _validate_common(
+        num_sigma_points, std, velocity_dim, ratio_mode
+    )
     for name, value in (("observation_dim", observation_dim), ("action_dim", action_dim)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}.")
@@ -493,7 +513,9 @@ def make_transition_adversary(
         layers += [nn.Linear(width, h, device=device), activation()]
         width = h
     last = nn.Linear(width, velocity_dim * num_sigma_points, device=device)
-    nominal = log_nominal_cell_probs(num_sigma_points, std, dtype=torch.get_default_dtype(), device=device)
+    nominal = log_nominal_cell_probs(
+        num_sigma_points, std, dtype=torch.get_default_dtype(), device=device
+    )
     with torch.no_grad():
         last.weight.zero_()
         last.bias.copy_(nominal.repeat(velocity_dim))
@@ -508,4 +530,3 @@ def make_transition_adversary(
         num_actions=action_dim,
     )
     return adversary.to(device) if device is not None else adversary
-

@@ -30,7 +30,9 @@ def _check_positive(name: str, value: float, *, allow_inf: bool = False) -> floa
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a number > 0, got {value!r}.") from None
     if math.isnan(v) or v <= 0 or (math.isinf(v) and not allow_inf):
-        raise ValueError(f"{name} must be a {'' if allow_inf else 'finite '}number > 0, got {value!r}.")
+        raise ValueError(
+            f"{name} must be a {'' if allow_inf else 'finite '}number > 0, got {value!r}."
+        )
     return v
 
 
@@ -65,8 +67,11 @@ class RunningMeanStd(nn.Module):
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
         """Merges all samples of ``x`` (shape ``[*N, *shape]``) into the statistics."""
-        if tuple(x.shape[x.ndim - len(self.shape) :]) != tuple(self.shape) or x.ndim < len(self.shape):
-            raise ValueError(f"expected samples with trailing shape {tuple(self.shape)}, got {tuple(x.shape)}.")
+        n_feat = len(self.shape)
+        if x.ndim < n_feat or tuple(x.shape[x.ndim - n_feat :]) != tuple(self.shape):
+            raise ValueError(
+                f"expected samples with trailing shape {tuple(self.shape)}, got {tuple(x.shape)}."
+            )
         x = x.detach().to(device=self.mean.device, dtype=torch.float64).reshape(-1, *self.shape)
         n = x.shape[0]
         if n == 0:
@@ -242,7 +247,9 @@ class RewardScaler(TensorDictModuleBase):
         self.returns.zero_()
 
     @torch.no_grad()
-    def scale(self, reward: torch.Tensor, done: torch.Tensor, *, update: bool = True) -> torch.Tensor:
+    def scale(
+        self, reward: torch.Tensor, done: torch.Tensor, *, update: bool = True
+    ) -> torch.Tensor:
         """Scales a batch of rewards ``[*B, T, 1]`` given episode ends ``done`` (same shape).
 
         With ``update=True`` (default) the carried returns and the running variance are advanced
@@ -256,7 +263,9 @@ class RewardScaler(TensorDictModuleBase):
                 f"batch_shape={tuple(self.batch_shape)}."
             )
         if done.shape != reward.shape:
-            raise ValueError(f"done must have reward's shape {tuple(reward.shape)}, got {tuple(done.shape)}.")
+            raise ValueError(
+                f"done must have reward's shape {tuple(reward.shape)}, got {tuple(done.shape)}."
+            )
         if update:
             r = reward.to(device=self.returns.device, dtype=torch.float64)
             d = done.to(device=self.returns.device, dtype=torch.bool)

@@ -28,7 +28,9 @@ Examples:
 
 from __future__ import annotations
 
+import functools
 import math
+from typing import NamedTuple
 
 import torch
 
@@ -94,6 +96,49 @@ def validate_sigma_point_args(num_sigma_points: int, std: float) -> tuple[int, f
 
 def _half(num_sigma_points: int) -> int:
     return (num_sigma_points - 1) // 2
+
+
+class _CellTables(NamedTuple):
+    points: torch.Tensor  # [K] sigma points (float64, physical units)
+    boundaries: torch.Tensor  # [K-1]
+    lo: torch.Tensor  # [K] lower cell edges (physical)
+    hi: torch.Tensor  # [K] upper cell edges (physical)
+    sign: torch.Tensor  # [K] +1 for cells at or below zero, -1 for mirrored (upper) cells
+    tail_lo: torch.Tensor  # [K] standardised edges of the cell's lower-tail mirror image
+    tail_hi: torch.Tensor
+    tail_cdf_lo: torch.Tensor  # [K] Phi(tail_lo), Phi(tail_hi)
+    tail_cdf_hi: torch.Tensor
+    any_underflow: bool
+
+
+@functools.lru_cache(maxsize=64)
+def _cell_tables(num_sigma_points: int, std: float, device: str) -> _CellTables:
+    """Per-(K, std, device) constants; arguments are validated here once."""
+    num_sigma_points, std = validate_sigma_point_args(num_sigma_points, std)
+    h = _half(num_sigma_points)
+    n = torch.arange(-h, h + 1, dtype=torch.float64, device=device)
+    points = n * (std * SIGMA_POINT_SPACING)
+    boundaries = (n[:-1] + 0.5) * (std * SIGMA_POINT_SPACING)
+    inf = torch.full((1,), math.inf, dtype=torch.float64, device=device)
+    lo, hi = torch.cat([-inf, boundaries]), torch.cat([boundaries, inf])
+    std_lo, std_hi = lo / std, hi / std
+    upper = n > 0
+    tail_lo = torch.where(upper, -std_hi, std_lo)
+    tail_hi = torch.where(upper, -std_lo, std_hi)
+    tail_cdf_lo, tail_cdf_hi = torch.special.ndtr(tail_lo), torch.special.ndtr(tail_hi)
+    sign = torch.where(upper, -1.0, 1.0).to(torch.float64)
+    return _CellTables(
+        points,
+        boundaries,
+        lo,
+        hi,
+        sign,
+        tail_lo,
+        tail_hi,
+        tail_cdf_lo,
+        tail_cdf_hi,
+        bool((tail_cdf_hi <= 1e-300).any()),
+    )
 
 
 def sigma_point_offsets(
@@ -265,7 +310,7 @@ def cell_index(noise: torch.Tensor, num_sigma_points: int, std: float) -> torch.
         tensor([[1, 1],
                 [2, 0]])
     """
-    b = cell_boundaries(num_sigma_points, std, device=noise.device)
+    b = _cell_tables(num_sigma_points, float(std), str(noise.device)).boundaries
     return torch.searchsorted(b, noise.to(torch.float64).contiguous(), right=False)
 
 
@@ -294,7 +339,8 @@ def sample_truncated_normal_in_cell(
     zero the mirrored form on the upper tail (``-ndtri(...)`` of ``Phi(-b), Phi(-a)``) is used, so
     far-tail cells keep their resolution. Where the cell's mass underflows even in ``float64``
     (beyond ~37 std) the exponential tail approximation ``a + Exp(a)`` truncated to the cell is used.
-    Draws are clamped into their cell.
+    Draws are then kept inside their cell ``(lower, upper]`` in the output dtype, so
+    :func:`cell_index` of a draw is its cell.
 
     Args:
         cell (Tensor): int64 cell indices in ``[0, K)``, any shape.
@@ -315,33 +361,32 @@ def sample_truncated_normal_in_cell(
         >>> bool((cell_index(x, 9, std=0.01) == cells).all())
         True
     """
-    num_sigma_points, std = validate_sigma_point_args(num_sigma_points, std)
     if dtype is None:
         dtype = torch.get_default_dtype()
-    device = cell.device
-    lo_all, hi_all = cell_edges(num_sigma_points, 1.0, device=device)
-    lo = lo_all[cell]
-    hi = hi_all[cell]
-    u = torch.rand(cell.shape, generator=generator, dtype=torch.float64, device=device)
-    upper_side = (lo + hi) > 0  # cells above zero (the outer-right one gives +inf)
-    # work on the lower tail: x ~ N truncated to [a, b] with a = lo (or -hi when mirrored)
-    a = torch.where(upper_side, -hi, lo)
-    b = torch.where(upper_side, -lo, hi)
-    cdf_a = torch.special.ndtr(a)
-    cdf_b = torch.special.ndtr(b)
+    t = _cell_tables(num_sigma_points, float(std), str(cell.device))
+    u = torch.rand(cell.shape, generator=generator, dtype=torch.float64, device=cell.device)
+    # every cell is mapped to its mirror image on the lower tail, [a, b] with b <= spacing / 2
+    a, b = t.tail_lo[cell], t.tail_hi[cell]
+    cdf_a, cdf_b = t.tail_cdf_lo[cell], t.tail_cdf_hi[cell]
     x = torch.special.ndtri(cdf_a + u * (cdf_b - cdf_a))
-    # far tail: mass underflowed. On the lower tail the density near b decays like exp(b (x - b)),
-    # b < 0, i.e. x = b - Exp(|b|) truncated to [a, b].
-    underflow = cdf_b <= 1e-300
-    if underflow.any():
+    if t.any_underflow:
+        # far tail: the cell's mass underflowed. There the density decays like exp(-|b| (b - x)),
+        # i.e. x = b - Exp(|b|), truncated to [a, b].
+        underflow = cdf_b <= 1e-300
         rate = (-b).clamp(min=1e-12)
         width = (b - a).clamp(max=1e300)
-        # inverse CDF of the truncated exponential on [0, width]
         e = -torch.log1p(-u * (-torch.expm1(-rate * width))) / rate
         x = torch.where(underflow, b - e, x)
-    x = torch.maximum(torch.minimum(x, b), a)
-    x = torch.where(upper_side, -x, x)
-    return (x * std).to(dtype)
+    x = torch.maximum(torch.minimum(x, b), a) * t.sign[cell] * std
+    # Keep every draw inside its cell (lo, hi] *after* scaling and casting, as cell_index sees it:
+    # rounding can otherwise put a draw on, or one ulp past, a boundary.
+    lo_phys, hi_phys = t.lo[cell], t.hi[cell]
+    out = x.to(dtype)
+    below = out.to(torch.float64) <= lo_phys
+    out = torch.where(below, torch.nextafter(out, torch.full_like(out, math.inf)), out)
+    above = out.to(torch.float64) > hi_phys
+    out = torch.where(above, torch.nextafter(out, torch.full_like(out, -math.inf)), out)
+    return out
 
 
 def thesis_epsilon(std: float) -> float:

@@ -13,13 +13,13 @@ It is registered in TorchRL's value-estimator registry under the string key
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Literal
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torchrl.objectives.utils import register_value_estimator
 from torchrl.objectives.value import GAE
 
@@ -166,6 +166,31 @@ class RatioWeightedGAE(GAE):
         self.state_ratio_clip = state_ratio_clip
         self.monte_carlo = monte_carlo
         self.rerun_adversary = rerun_adversary
+
+    def set_keys(self, **kwargs) -> None:
+        """Sets tensordict key names; unknown names raise ``KeyError``.
+
+        (TorchRL's version looks names up in the dataclass ``__dict__``, which misses inherited
+        fields, so it is re-implemented on ``__dataclass_fields__``.)
+        """
+        fields = self._AcceptedKeys.__dataclass_fields__
+        for name, value in kwargs.items():
+            if name not in fields:
+                raise KeyError(f"{name} is not an accepted tensordict key for {type(self).__name__}.")
+            if value is None:
+                raise ValueError("tensordict keys cannot be None")
+            if not isinstance(value, (str, tuple)):
+                raise ValueError(f"key name must be a NestedKey, got {type(value)}")
+            kwargs[name] = unravel_key(value)
+        if "value" in kwargs and hasattr(self.value_network, "out_keys"):
+            if kwargs["value"] not in self.value_network.out_keys:
+                raise KeyError(
+                    f"value key {kwargs['value']!r} not found in value network out_keys "
+                    f"{self.value_network.out_keys}"
+                )
+        conf = asdict(self.default_keys() if self._tensor_keys is None else self._tensor_keys)
+        conf.update(kwargs)
+        self._tensor_keys = self._AcceptedKeys(**conf)
 
     @classmethod
     def for_loss(cls, loss_module, **hyperparams):

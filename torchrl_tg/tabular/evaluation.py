@@ -179,7 +179,7 @@ def _penalized_backup(Pt: torch.Tensor, beta: float, maximize: bool) -> Backup:
         log_z = torch.logsumexp(a, dim=-1)
         log_ratio = a - log_z[..., None]  # log(q / p) + log p
         q = log_ratio.exp()
-        cost = torch.where(Pt > 0, -sign * beta * (log_ratio - logp), torch.zeros_like(g))
+        cost = torch.where(Pt > 0, sign * beta * (log_ratio - logp), torch.zeros_like(g))
         return -sign * beta * log_z, q, cost
 
     return backup
@@ -247,7 +247,7 @@ def worst_case_kernel(
         >>> pi = lake.deterministic_policy({0: 1, 2: 2})
         >>> q = worst_case_kernel(lake.P, lake.R, pi, 0.8, 0.05, lake.terminal)
         >>> np.round(q[0, 1], 3).tolist()  # more mass on the hole (state 1) than [0.2, 0.2, 0.6, 0]
-        [0.225, 0.306, 0.469, 0.0]
+        [0.216, 0.323, 0.461, 0.0]
     """
     return robust_policy_evaluation(
         P, R, pi, gamma, radius, terminal, maximize=maximize, return_kernel=True
@@ -315,8 +315,8 @@ def penalized_adversary(
         >>> lake = make_frozenlake("2x2")
         >>> pi = lake.deterministic_policy({0: 1, 2: 2})
         >>> q = penalized_adversary(lake.P, lake.R, pi, 1.0, 2.0, lake.terminal)
-        >>> np.round(q[0, 1], 3).tolist()
-        [0.211, 0.239, 0.55, 0.0]
+        >>> np.round(q[0, 1], 3).tolist()  # the self-loop keeps its nominal 0.2 (see docs)
+        [0.2, 0.299, 0.501, 0.0]
     """
     return penalized_policy_evaluation(
         P, R, pi, gamma, beta, terminal, maximize=maximize, return_kernel=True

@@ -180,7 +180,9 @@ def validate_config(cfg: Any) -> None:
 
     Runs before any environment is built, so a bad sweep point fails in milliseconds.
     """
-    from torchrl_tg.envs.simulators import known_env_ids
+    from torchrl_tg.envs.simulators import registered_simulators
+
+    known_ids = {k for k in registered_simulators() if isinstance(k, str)}
 
     env, algo, adv, col = cfg.env, cfg.algo, cfg.adversary, cfg.collector
     noise = env.noise
@@ -190,11 +192,22 @@ def validate_config(cfg: Any) -> None:
         f"unknown distribution {noise.distribution!r}; expected one of {NOISE_DISTRIBUTIONS}",
     )
     _check(noise.std >= 0, "env.noise.std", f"must be >= 0, got {noise.std}")
+    import difflib
+
+    import gymnasium
+
+    _check(
+        env.id in gymnasium.envs.registry,
+        "env.id",
+        f"unknown gymnasium env id {env.id!r}"
+        + (f" (did you mean {close[0]!r}?)" if (close := difflib.get_close_matches(
+            env.id, list(gymnasium.envs.registry), n=1)) else ""),
+    )
     if noise.velocity_indices is None:
         _check(
-            env.id in known_env_ids(),
+            env.id in known_ids,
             "env.id",
-            f"no velocity table entry for {env.id!r} (known: {sorted(known_env_ids())}); "
+            f"no velocity table entry for {env.id!r} (known: {sorted(known_ids)}); "
             "set env.noise.velocity_indices or register a simulator adapter",
         )
     _check(algo.name in ALGORITHMS, "algo.name", f"unknown {algo.name!r}; expected {ALGORITHMS}")

@@ -277,6 +277,7 @@ def make_collector(
             env_device="cpu",
             storing_device=device,
             policy_device=device,
+            auto_register_policy_transforms=False,
         )
     workers = collector_cfg.num_workers
     fns = [
@@ -291,6 +292,7 @@ def make_collector(
         env_device="cpu",
         storing_device=device,
         policy_device=device,
+        auto_register_policy_transforms=False,
     )
 
 

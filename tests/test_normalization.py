@@ -1,0 +1,190 @@
+"""Tests of ObservationNormalizer / RewardScaler against per-step loop references of gym's wrappers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_tg.modules import ObservationNormalizer, RewardScaler, RunningMeanStd
+
+
+class _GymRunningMeanStd:
+    """numpy reimplementation of gym's RunningMeanStd, fed one sample at a time."""
+
+    def __init__(self, shape, epsilon=1e-4):
+        self.mean = np.zeros(shape, np.float64)
+        self.var = np.ones(shape, np.float64)
+        self.count = epsilon
+
+    def update_one(self, x):
+        # gym: update(x[None]) -> batch_mean = x, batch_var = 0, batch_count = 1
+        delta = x - self.mean
+        tot = self.count + 1
+        new_mean = self.mean + delta / tot
+        m2 = self.var * self.count + 0.0 + delta**2 * self.count * 1 / tot
+        self.mean, self.var, self.count = new_mean, m2 / tot, tot
+
+
+@pytest.fixture(autouse=True)
+def _restore_rng():
+    state = torch.random.get_rng_state()
+    torch.manual_seed(0)
+    yield
+    torch.random.set_rng_state(state)
+
+
+class TestObservationNormalizer:
+    @pytest.mark.parametrize("batch_shapes", [[(7,), (1,), (30,)], [(2, 4), (3, 5)], [()]])
+    def test_batch_merge_equals_sequential(self, batch_shapes):
+        dim = 3
+        norm = ObservationNormalizer(dim)
+        ref = _GymRunningMeanStd(dim)
+        for i, shape in enumerate(batch_shapes):
+            x = torch.randn(*shape, dim, dtype=torch.float64) * (i + 2) + 3 * i
+            norm.update(x.float() if i % 2 else x)
+            for row in (
+                x.reshape(-1, dim).float().double().numpy() if i % 2 else x.reshape(-1, dim).numpy()
+            ):
+                ref.update_one(row)
+        np.testing.assert_allclose(norm.mean.numpy(), ref.mean, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(norm.var.numpy(), ref.var, rtol=1e-10, atol=1e-12)
+        assert math.isclose(norm.count.item(), ref.count, rel_tol=1e-12)
+
+    def test_normalize_forward_and_clip(self):
+        norm = ObservationNormalizer(2, clip=3.0)
+        norm.update(torch.tensor([[0.0, 10.0], [2.0, 30.0], [4.0, 20.0]]))
+        x = torch.tensor([[1.0, 20.0], [100.0, -100.0]])
+        ref = ((x.double() - norm.mean) / torch.sqrt(norm.var + 1e-8)).clamp(-3, 3).float()
+        torch.testing.assert_close(norm.normalize(x), ref)
+        td = TensorDict(observation=x, keep=torch.ones(2), batch_size=[2])
+        out = norm(td)
+        torch.testing.assert_close(out["observation_normalized"], ref)
+        assert torch.equal(out["observation"], x) and torch.equal(out["keep"], torch.ones(2))
+        # forward does not update the statistics
+        before = norm.mean.clone()
+        norm(td)
+        assert torch.equal(norm.mean, before)
+        assert norm.normalize(x.double()).dtype == torch.float64
+
+    def test_default_clip_is_ten_and_keys(self):
+        norm = ObservationNormalizer(1, in_keys=("agent", "obs"), out_keys="o")
+        norm.update(torch.zeros(1000, 1))
+        td = TensorDict({("agent", "obs"): torch.tensor([[5.0]])}, batch_size=[1])
+        assert norm(td)["o"].item() == 10.0
+        norm.update(TensorDict({("agent", "obs"): torch.ones(4, 1)}, batch_size=[4]))
+        assert norm.count.item() > 1000
+
+    def test_state_dict_roundtrip(self):
+        norm = ObservationNormalizer((2, 3))
+        norm.update(torch.randn(10, 2, 3) * 4)
+        other = ObservationNormalizer((2, 3))
+        other.load_state_dict(norm.state_dict())
+        x = torch.randn(5, 2, 3)
+        torch.testing.assert_close(other.normalize(x), norm.normalize(x))
+
+    def test_bad_input(self):
+        with pytest.raises(ValueError, match="shape"):
+            ObservationNormalizer(0)
+        with pytest.raises(ValueError, match="clip"):
+            ObservationNormalizer(2, clip=0.0)
+        with pytest.raises(ValueError, match="epsilon"):
+            ObservationNormalizer(2, epsilon=-1.0)
+        with pytest.raises(ValueError, match="trailing shape"):
+            ObservationNormalizer(2).update(torch.zeros(4, 3))
+
+    def test_rms_empty_batch_noop(self):
+        rms = RunningMeanStd(2)
+        rms.update(torch.zeros(0, 2))
+        assert rms.count.item() == pytest.approx(1e-4)
+
+
+def _reward_loop_reference(batches, gamma, epsilon=1e-8, clip=10.0):
+    """Per-step loop of gym<=0.23 NormalizeReward over envs, batch-scaled at the batch's end."""
+    rms = _GymRunningMeanStd(())
+    returns = None
+    outputs = []
+    for reward, done in batches:
+        reward = reward.numpy().astype(np.float64)[..., 0]  # [*B, T]
+        done = done.numpy()[..., 0]
+        flat_r = reward.reshape(-1, reward.shape[-1])
+        flat_d = done.reshape(-1, done.shape[-1])
+        if returns is None:
+            returns = np.zeros(flat_r.shape[0])
+        for t in range(flat_r.shape[1]):
+            for e in range(flat_r.shape[0]):
+                returns[e] = returns[e] * gamma + flat_r[e, t]
+                rms.update_one(returns[e])
+                if flat_d[e, t]:
+                    returns[e] = 0.0
+        outputs.append(np.clip(reward / np.sqrt(rms.var + epsilon), -clip, clip)[..., None])
+    return outputs, rms, returns
+
+
+class TestRewardScaler:
+    @pytest.mark.parametrize("batch", [(), (3,), (2, 2)])
+    def test_matches_loop_reference(self, batch):
+        gamma = 0.9
+        g = torch.Generator().manual_seed(1)
+        batches = []
+        for T in (6, 4, 9):
+            reward = torch.randn(*batch, T, 1, generator=g) * 2 + 1
+            done = torch.rand(*batch, T, 1, generator=g) < 0.2
+            batches.append((reward, done))
+        scaler = RewardScaler(batch, gamma=gamma)
+        outs = [scaler.scale(r, d) for r, d in batches]
+        ref_outs, ref_rms, ref_returns = _reward_loop_reference(batches, gamma)
+        for out, ref in zip(outs, ref_outs, strict=True):
+            np.testing.assert_allclose(out.numpy(), ref, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(scaler.var.numpy(), ref_rms.var, rtol=1e-10)
+        np.testing.assert_allclose(
+            scaler.returns.reshape(-1).numpy(), ref_returns, rtol=1e-10, atol=1e-12
+        )
+
+    def test_hand_computed_returns_and_clip(self):
+        scaler = RewardScaler((), gamma=0.5, clip=1.0)
+        reward = torch.tensor([1.0, 2.0, 4.0, 8.0]).view(4, 1)
+        done = torch.tensor([False, True, False, False]).view(4, 1)
+        out = scaler.scale(reward, done)
+        # returns: 1, 2.5 (episode ends), 4, 10
+        assert scaler.returns.item() == 10.0
+        rets = np.array([1.0, 2.5, 4.0, 10.0])
+        ref = _GymRunningMeanStd(())
+        for r in rets:
+            ref.update_one(r)
+        assert scaler.var.item() == pytest.approx(ref.var)
+        assert out.max().item() == 1.0
+        # update=False changes nothing
+        before = (scaler.var.clone(), scaler.returns.clone())
+        scaler.scale(reward, done, update=False)
+        assert torch.equal(scaler.var, before[0]) and torch.equal(scaler.returns, before[1])
+        scaler.reset_returns()
+        assert scaler.returns.item() == 0.0
+
+    def test_tensordict_forward_and_state(self):
+        scaler = RewardScaler((2,), gamma=0.99)
+        td = TensorDict(
+            {
+                ("next", "reward"): torch.ones(2, 5, 1),
+                ("next", "done"): torch.zeros(2, 5, 1, dtype=torch.bool),
+            },
+            batch_size=[2, 5],
+        )
+        out = scaler(td)
+        assert out["next", "reward"].shape == (2, 5, 1)
+        assert set(scaler.state_dict()) == {"returns", "rms.mean", "rms.var", "rms.count"}
+        fresh = RewardScaler((2,), gamma=0.99)
+        fresh.load_state_dict(scaler.state_dict())
+        assert torch.equal(fresh.returns, scaler.returns)
+
+    def test_bad_input(self):
+        with pytest.raises(ValueError, match="gamma"):
+            RewardScaler((), gamma=1.5)
+        scaler = RewardScaler((2,))
+        with pytest.raises(ValueError, match="batch_shape"):
+            scaler.scale(torch.zeros(3, 4, 1), torch.zeros(3, 4, 1, dtype=torch.bool))
+        with pytest.raises(ValueError, match=r"\[\*B, T, 1\]"):
+            scaler.scale(torch.zeros(2, 4), torch.zeros(2, 4, dtype=torch.bool))
