@@ -55,6 +55,7 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> dict[str, Any]:
     from torchrl_tg.training.factories import (
         make_collector,
         make_env,
+        make_fused_objective,
         make_logger,
         make_loss,
         make_models,
@@ -83,6 +84,7 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> dict[str, Any]:
                          env_batch_shape=(n_envs,) if n_envs > 1 else ())
     proof_env.close()
     loss = make_loss(algo, adv_cfg, models)
+    fused = make_fused_objective(algo, models) if algo.fused_update else None
     optimizers = make_optimizers(cfg.optim, adv_cfg, models)
     frames, iteration = 0, 0
     if payload is not None:
@@ -145,13 +147,14 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> dict[str, Any]:
             with torch.no_grad():
                 loss.value_estimator(batch)
             flat = batch.reshape(-1)
+            data = fused.gather(flat) if fused is not None else None
             sums: dict[str, float] = {}
             n_updates = 0
             for _ in range(algo.num_epochs):
                 perm = torch.randperm(flat.numel(), device=flat.device)
                 for start in range(0, flat.numel(), minibatch):
-                    mb = flat[perm[start : start + minibatch]]
-                    out = loss(mb)
+                    idx = perm[start : start + minibatch]
+                    out = fused(data, idx) if fused is not None else loss(flat[idx])
                     agent_loss = sum(v for k, v in out.items() if k.startswith("loss_") and k != "loss_adversary")
                     for opt in optimizers.values():
                         opt.zero_grad(set_to_none=True)
@@ -163,7 +166,7 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> dict[str, Any]:
                         opt.step()
                     for _extra in range(adv_cfg.steps_per_round - 1 if "adversary" in optimizers else 0):
                         optimizers["adversary"].zero_grad(set_to_none=True)
-                        loss(mb)["loss_adversary"].backward()
+                        loss(flat[idx])["loss_adversary"].backward()
                         optimizers["adversary"].step()
                     n_updates += 1
                     for k, v in out.items():

@@ -3,7 +3,8 @@
 Measures, on one env with random actions and one torch thread:
 
 1. raw gymnasium (``env.step`` / ``env.reset`` on done);
-2. TorchRL ``GymEnv`` (``step_and_maybe_reset``, the collector's inner loop);
+2. TorchRL ``GymEnv`` (``step_and_maybe_reset``, the collector's inner loop), and the same
+   inside an empty ``TransformedEnv`` (TorchRL's wrapper cost alone, for reference);
 3. ``GymEnv`` + ``NoisyVelocity(distribution="none")`` (the vanilla-PPO configuration);
 4. ``GymEnv`` + ``NoisyVelocity(std, "gaussian")`` (DR-G) and 5. ``"uniform"`` (DR-U).
 
@@ -29,7 +30,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from torchrl.envs import GymEnv, TransformedEnv  # noqa: E402
+from torchrl.envs import Compose, GymEnv, TransformedEnv  # noqa: E402
 
 from torchrl_tg.envs import NoisyVelocity  # noqa: E402
 
@@ -84,6 +85,7 @@ def main() -> None:
     variants = {
         "raw gymnasium": lambda: bench_raw(args.env, actions_np),
         "GymEnv": lambda: bench_torchrl(args.env, actions_t),
+        "TransformedEnv(GymEnv, Compose())": lambda: bench_torchrl(args.env, actions_t, Compose()),
         "GymEnv+NoisyVelocity(none)": lambda: bench_torchrl(
             args.env, actions_t, NoisyVelocity(args.std, "none", seed=0)
         ),
@@ -106,12 +108,10 @@ def main() -> None:
         f"{args.env}: {args.steps} random-action steps x {args.reps} reps, "
         f"torch threads={torch.get_num_threads()}, median steps/s"
     )
-    print(f"{'variant':34s} {'steps/s':>9s} {'min':>9s} {'max':>9s} {'/GymEnv':>8s} {'/raw':>7s}")
+    print(f"{'variant':36s} {'steps/s':>9s} {'min':>9s} {'max':>9s} {'/GymEnv':>8s} {'/raw':>7s}")
     for name, v in results.items():
         m = medians[name]
-        print(
-            f"{name:34s} {m:9.0f} {min(v):9.0f} {max(v):9.0f} {m / gymenv:8.2f} {m / raw:7.2f}"
-        )
+        print(f"{name:36s} {m:9.0f} {min(v):9.0f} {max(v):9.0f} {m / gymenv:8.2f} {m / raw:7.2f}")
 
 
 if __name__ == "__main__":

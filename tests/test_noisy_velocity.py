@@ -266,7 +266,9 @@ def test_noise_distribution(distribution):
     if distribution == "uniform":
         assert noise.abs().max() <= half + 1e-7
         assert noise.abs().max() > 0.99 * half
-        torch.testing.assert_close(env.transform.uniform_half_width.item(), 0.01732, atol=1e-5, rtol=0)
+        torch.testing.assert_close(
+            env.transform.uniform_half_width.item(), 0.01732, atol=1e-5, rtol=0
+        )
     else:
         assert ((noise.abs() > half).double().mean() - 0.0833).abs() < 0.01  # P(|Z| > sqrt 3)
 
@@ -307,9 +309,7 @@ def test_no_noise_on_done_steps():
     noise = td["next", "transition_noise"]
     assert (noise[done] == 0).all()
     assert (noise[~done] != 0).all()
-    assert torch.equal(
-        td["next", "observation"][done], td["next", "nominal_observation"][done]
-    )
+    assert torch.equal(td["next", "observation"][done], td["next", "nominal_observation"][done])
 
 
 @pytest.mark.parametrize(
@@ -332,7 +332,7 @@ def test_bad_indices_and_unknown_env():
     with pytest.raises(ValueError, match=r"\[0, 3\)"):
         make_env(velocity_indices=[0, 3]).reset()
     with pytest.raises(ValueError, match="distinct"):
-        make_env(velocity_indices=[1, 1]).observation_spec
+        _ = make_env(velocity_indices=[1, 1]).observation_spec
     unregister_simulator(LinearEnv)
     with pytest.raises(ValueError, match="LinearEnv.*register_simulator"):
         make_env().reset()

@@ -73,11 +73,60 @@ def test_simulator_holds_the_perturbed_state(env_id):
         torch.testing.assert_close(obs[obs_idx], observed_vel.to(obs.dtype), atol=1e-6, rtol=0)
         # observation - nominal: the noise on velocity entries (through the env's clip), 0 elsewhere
         nominal_vel = vel[list(idx)] - noise  # unclipped velocity before the write
-        expected = noise if clip is None else (vel[list(idx)].clamp(*clip) - nominal_vel.clamp(*clip))
+        expected = (
+            noise if clip is None else (vel[list(idx)].clamp(*clip) - nominal_vel.clamp(*clip))
+        )
         torch.testing.assert_close(obs[obs_idx] - nominal[obs_idx], expected, atol=1e-6, rtol=0)
         assert torch.equal(obs[other], nominal[other])
         td = step_mdp(td)
     assert n_live > 10
+
+
+ALL_MUJOCO = [
+    "Hopper-v5",
+    "Walker2d-v5",
+    "HalfCheetah-v5",
+    "Ant-v5",
+    "InvertedPendulum-v5",
+    "Reacher-v5",
+]
+
+
+@pytest.mark.skipif(not HAS_MUJOCO, reason="mujoco not installed")
+@pytest.mark.parametrize("env_id", ALL_MUJOCO)
+def test_builtin_tables(env_id):
+    """Every built-in entry: noise only on its documented observation entries."""
+    env = make_env(env_id, std=0.01)
+    t = env.transform
+    obs_idx = velocity_observation_indices(t.adapter, t.velocity_indices)
+    seen = [j for j in obs_idx if j is not None]
+    td = env.rollout(20, break_when_any_done=False)
+    diff = td["next", "observation"] - td["next", "nominal_observation"]
+    noise = td["next", "transition_noise"].double()
+    cols = [k for k, j in enumerate(obs_idx) if j is not None]
+    expected = noise[:, cols]
+    clip = t.adapter.observation_clip
+    if clip is not None:  # entries at the clip bound before or after the write are exempt
+        nominal = td["next", "nominal_observation"][:, seen]
+        observed = td["next", "observation"][:, seen]
+        inside = (nominal.abs() < clip[1]) & (observed.abs() < clip[1])
+        expected = torch.where(inside, expected, diff[:, seen])
+    torch.testing.assert_close(diff[:, seen], expected, atol=1e-9, rtol=0)
+    other = [i for i in range(diff.shape[-1]) if i not in seen]
+    assert (diff[:, other] == 0).all()
+
+
+@pytest.mark.skipif(not HAS_MUJOCO, reason="mujoco not installed")
+def test_mujoco_write_keeps_dynamics_of_set_state():
+    """Skipping set_state's mj_forward changes nothing in the dynamics (bitwise)."""
+    outs = []
+    for forward in (True, False):
+        env = make_env("Hopper-v5", std=0.05, seed=1)
+        env.transform.adapter.forward = forward
+        torch.manual_seed(0)
+        outs.append(env.rollout(100, break_when_any_done=False))
+    assert torch.equal(outs[0]["next", "observation"], outs[1]["next", "observation"])
+    assert torch.equal(outs[0]["next", "reward"], outs[1]["next", "reward"])
 
 
 def test_hopper_clip_is_reported():

@@ -52,10 +52,12 @@ SHAPES = [(9, 1), (3, 9, 1), (2, 3, 9, 1)]
 @pytest.mark.parametrize("lmbda", [0.0, 0.8, 1.0])
 def test_vectorised_matches_loop(shape, ratio_clip, state_correction, state_ratio_clip, lmbda):
     v, nv, r, done, term, lr = _random_inputs(shape)
-    kw = dict(ratio_clip=ratio_clip, state_correction=state_correction, state_ratio_clip=state_ratio_clip)
+    kw = dict(
+        ratio_clip=ratio_clip, state_correction=state_correction, state_ratio_clip=state_ratio_clip
+    )
     ref = ratio_weighted_gae_loop(0.93, lmbda, v, nv, r, done, term, lr, **kw)
     out = ratio_weighted_gae_terms(0.93, lmbda, v, nv, r, done, term, lr, **kw)
-    for name, a, b in zip(ref._fields, ref, out):
+    for name, a, b in zip(ref._fields, ref, out, strict=True):
         torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-10, msg=name)
     # the public wrapper returns the same tensors
     res = ratio_weighted_gae(0.93, lmbda, v, nv, r, done, term, lr, **kw)
@@ -66,8 +68,14 @@ def test_vectorised_matches_loop(shape, ratio_clip, state_correction, state_rati
 
 def test_long_horizon_float32_matches_loop():
     # T = 300 exercises many doubling steps; float32 like real training data
-    v, nv, r, done, term, lr = _random_inputs((2, 300, 1), p_done=0.02, dtype=torch.float32, log_ratio_scale=0.1)
-    ref = ratio_weighted_gae_terms(0.99, 0.95, *(t.double() if t.is_floating_point() else t for t in (v, nv, r, done, term, lr)))
+    v, nv, r, done, term, lr = _random_inputs(
+        (2, 300, 1), p_done=0.02, dtype=torch.float32, log_ratio_scale=0.1
+    )
+    ref = ratio_weighted_gae_terms(
+        0.99,
+        0.95,
+        *(t.double() if t.is_floating_point() else t for t in (v, nv, r, done, term, lr)),
+    )
     out = ratio_weighted_gae_terms(0.99, 0.95, v, nv, r, done, term, lr)
     torch.testing.assert_close(out.advantage, ref.advantage.float(), rtol=1e-4, atol=1e-4)
 
@@ -96,7 +104,7 @@ def test_time_dim():
     out = ratio_weighted_gae_terms(0.9, 0.8, v, nv, r, done, term, lr, state_correction=True)
     tr = [t.transpose(0, 1) for t in (v, nv, r, done, term, lr)]
     out_t = ratio_weighted_gae_terms(0.9, 0.8, *tr, state_correction=True, time_dim=0)
-    for a, b in zip(out, out_t):
+    for a, b in zip(out, out_t, strict=True):
         torch.testing.assert_close(b.transpose(0, 1), a)
 
 
@@ -109,14 +117,27 @@ def test_constant_ratio_closed_form(c):
     done = torch.zeros(T, 1, dtype=torch.bool)
     log_ratio = torch.full((T, 1), math.log(c), dtype=torch.float64)
     out = ratio_weighted_gae_terms(
-        gamma, lmbda, zeros, zeros, reward, done, done, log_ratio, state_correction=True, state_ratio_clip=None
+        gamma,
+        lmbda,
+        zeros,
+        zeros,
+        reward,
+        done,
+        done,
+        log_ratio,
+        state_correction=True,
+        state_ratio_clip=None,
     )
     q = gamma * lmbda * c
     n = torch.arange(T, 0, -1, dtype=torch.float64).unsqueeze(-1)
     torch.testing.assert_close(out.advantage, c * r * (1 - q**n) / (1 - q))
     torch.testing.assert_close(out.transition_advantage, r * (1 - q**n) / (1 - q))
-    torch.testing.assert_close(out.state_weight, c ** torch.arange(T, dtype=torch.float64).unsqueeze(-1))
-    torch.testing.assert_close(out.log_cumulative_ratio, math.log(c) * (torch.arange(T) + 1.0).double().unsqueeze(-1))
+    torch.testing.assert_close(
+        out.state_weight, c ** torch.arange(T, dtype=torch.float64).unsqueeze(-1)
+    )
+    torch.testing.assert_close(
+        out.log_cumulative_ratio, math.log(c) * (torch.arange(T) + 1.0).double().unsqueeze(-1)
+    )
 
 
 def _three_step(terminated_at_1=False):
@@ -132,30 +153,57 @@ def test_three_step_by_hand():
     # gamma = 0.5, lambda = 1, rho = (2, 0.5, 1):
     # delta = (1 + 1 - 1, 0 + 1.5 - 2, 2 + 2 - 3) = (1, -0.5, 1)
     # A_2 = 1;  A_1 = 0.5 (-0.5 + 0.5 * 1) = 0;  A_0 = 2 (1 + 0.5 * 0) = 2
-    out = ratio_weighted_gae_terms(0.5, 1.0, *_three_step(), state_correction=True, state_ratio_clip=None)
-    torch.testing.assert_close(out.advantage.squeeze(-1), torch.tensor([2.0, 0.0, 1.0], dtype=torch.float64))
-    torch.testing.assert_close(out.value_target.squeeze(-1), torch.tensor([3.0, 2.0, 4.0], dtype=torch.float64))
-    torch.testing.assert_close(out.transition_advantage.squeeze(-1), torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64))
-    torch.testing.assert_close(out.state_weight.squeeze(-1), torch.tensor([1.0, 2.0, 1.0], dtype=torch.float64))
+    out = ratio_weighted_gae_terms(
+        0.5, 1.0, *_three_step(), state_correction=True, state_ratio_clip=None
+    )
+    torch.testing.assert_close(
+        out.advantage.squeeze(-1), torch.tensor([2.0, 0.0, 1.0], dtype=torch.float64)
+    )
+    torch.testing.assert_close(
+        out.value_target.squeeze(-1), torch.tensor([3.0, 2.0, 4.0], dtype=torch.float64)
+    )
+    torch.testing.assert_close(
+        out.transition_advantage.squeeze(-1), torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64)
+    )
+    torch.testing.assert_close(
+        out.state_weight.squeeze(-1), torch.tensor([1.0, 2.0, 1.0], dtype=torch.float64)
+    )
     # the same with s_2 terminal: delta_1 = -2, A_1 = 0.5 * -2 = -1 (no trace past the end),
     # A_0 = 2 (1 + 0.5 * -1) = 1, and the next episode's first step has state weight 1
-    out = ratio_weighted_gae_terms(0.5, 1.0, *_three_step(True), state_correction=True, state_ratio_clip=None)
-    torch.testing.assert_close(out.advantage.squeeze(-1), torch.tensor([1.0, -1.0, 1.0], dtype=torch.float64))
-    torch.testing.assert_close(out.state_weight.squeeze(-1), torch.tensor([1.0, 2.0, 1.0], dtype=torch.float64))
-    torch.testing.assert_close(out.log_cumulative_ratio.squeeze(-1).exp(), torch.tensor([2.0, 1.0, 1.0], dtype=torch.float64))
+    out = ratio_weighted_gae_terms(
+        0.5, 1.0, *_three_step(True), state_correction=True, state_ratio_clip=None
+    )
+    torch.testing.assert_close(
+        out.advantage.squeeze(-1), torch.tensor([1.0, -1.0, 1.0], dtype=torch.float64)
+    )
+    torch.testing.assert_close(
+        out.state_weight.squeeze(-1), torch.tensor([1.0, 2.0, 1.0], dtype=torch.float64)
+    )
+    torch.testing.assert_close(
+        out.log_cumulative_ratio.squeeze(-1).exp(),
+        torch.tensor([2.0, 1.0, 1.0], dtype=torch.float64),
+    )
 
 
 def test_truncation():
     # ratio_clip = 1: rho = (1, 0.5, 1), A_1 = 0, A_0 = 1 * (1 + 0) = 1
-    out = ratio_weighted_gae_terms(0.5, 1.0, *_three_step(), ratio_clip=1.0, state_correction=True, state_ratio_clip=1.5)
-    torch.testing.assert_close(out.advantage.squeeze(-1), torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64))
-    torch.testing.assert_close(out.state_weight.squeeze(-1), torch.tensor([1.0, 1.5, 1.0], dtype=torch.float64))
+    out = ratio_weighted_gae_terms(
+        0.5, 1.0, *_three_step(), ratio_clip=1.0, state_correction=True, state_ratio_clip=1.5
+    )
+    torch.testing.assert_close(
+        out.advantage.squeeze(-1), torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64)
+    )
+    torch.testing.assert_close(
+        out.state_weight.squeeze(-1), torch.tensor([1.0, 1.5, 1.0], dtype=torch.float64)
+    )
     # truncation == clamping the log-ratio in the advantage
     v, nv, r, done, term, lr = _random_inputs((4, 10, 1), log_ratio_scale=1.0)
     a = ratio_weighted_gae_terms(0.9, 0.9, v, nv, r, done, term, lr, ratio_clip=1.2)
     b = ratio_weighted_gae_terms(0.9, 0.9, v, nv, r, done, term, lr.clamp_max(math.log(1.2)))
     torch.testing.assert_close(a.advantage, b.advantage)
-    w = ratio_weighted_gae_terms(0.9, 0.9, v, nv, r, done, term, lr, state_correction=True, state_ratio_clip=1.2).state_weight
+    w = ratio_weighted_gae_terms(
+        0.9, 0.9, v, nv, r, done, term, lr, state_correction=True, state_ratio_clip=1.2
+    ).state_weight
     assert w.max() <= 1.2 + 1e-12
 
 
@@ -166,8 +214,16 @@ def test_state_weight_resets_at_episode_start():
     done[2] = True  # truncated (not terminated): the next step starts a new episode
     zeros = torch.zeros_like(log_ratio)
     out = ratio_weighted_gae_terms(
-        0.9, 0.9, zeros, zeros, zeros, done, torch.zeros_like(done), log_ratio,
-        state_correction=True, state_ratio_clip=None,
+        0.9,
+        0.9,
+        zeros,
+        zeros,
+        zeros,
+        done,
+        torch.zeros_like(done),
+        log_ratio,
+        state_correction=True,
+        state_ratio_clip=None,
     )
     expected = torch.tensor([1, 1.5, 1.5**2, 1, 1.5, 1.5**2, 1.5**3, 1.5**4], dtype=torch.float64)
     torch.testing.assert_close(out.state_weight.squeeze(-1), expected)
@@ -213,9 +269,17 @@ def test_expectation_equals_gae_under_perturbed_kernel():
     log_ratio = (q.log() - p.log())[paths].unsqueeze(-1)
     prob_p = p[paths].prod(-1)
     prob_q = q[paths].prod(-1)
-    rw = ratio_weighted_gae_terms(gamma, lmbda, v, nv, r, done, done, log_ratio, state_correction=True, state_ratio_clip=None)
+    rw = ratio_weighted_gae_terms(
+        gamma, lmbda, v, nv, r, done, done, log_ratio, state_correction=True, state_ratio_clip=None
+    )
     plain, _ = generalized_advantage_estimate(
-        torch.tensor(gamma, dtype=torch.float64), torch.tensor(lmbda, dtype=torch.float64), v, nv, r, done, done
+        torch.tensor(gamma, dtype=torch.float64),
+        torch.tensor(lmbda, dtype=torch.float64),
+        v,
+        nv,
+        r,
+        done,
+        done,
     )
     # t = 0 needs no state weight; later steps need w_t = prod_{i<t} rho_i for the law of s_t
     lhs = (prob_p[:, None] * rw.state_weight[..., 0] * rw.advantage[..., 0]).sum(0)
@@ -223,7 +287,9 @@ def test_expectation_equals_gae_under_perturbed_kernel():
     torch.testing.assert_close(lhs, rhs)
     # the state weight reweights the state distribution: E_p[w_t f(s_t)] = E_p~[f(s_t)]
     f = torch.randn(S, dtype=torch.float64)[s[:, :-1]]
-    torch.testing.assert_close((prob_p[:, None] * rw.state_weight[..., 0] * f).sum(0), (prob_q[:, None] * f).sum(0))
+    torch.testing.assert_close(
+        (prob_p[:, None] * rw.state_weight[..., 0] * f).sum(0), (prob_q[:, None] * f).sum(0)
+    )
 
 
 # ------------------------------------------------------------------------------------------------
@@ -292,8 +358,12 @@ def test_estimator_unit_ratio_equals_torchrl_gae():
 def test_estimator_runs_adversary_and_matches_functional():
     critic, adversary = _critic(), _adversary()
     est = RatioWeightedGAE(
-        gamma=0.9, lmbda=0.8, value_network=critic, adversary_network=adversary,
-        state_correction=True, ratio_clip=3.0,
+        gamma=0.9,
+        lmbda=0.8,
+        value_network=critic,
+        adversary_network=adversary,
+        state_correction=True,
+        ratio_clip=3.0,
     )
     data = est(_batch())
     assert not data["log_transition_ratio"].requires_grad
@@ -301,8 +371,16 @@ def test_estimator_runs_adversary_and_matches_functional():
         v = critic(data.select("observation").clone())["state_value"]
         nv = critic(data["next"].select("observation").clone())["state_value"]
     ref = ratio_weighted_gae_terms(
-        0.9, 0.8, v, nv, data["next", "reward"], data["next", "done"], data["next", "terminated"],
-        data["log_transition_ratio"], ratio_clip=3.0, state_correction=True,
+        0.9,
+        0.8,
+        v,
+        nv,
+        data["next", "reward"],
+        data["next", "done"],
+        data["next", "terminated"],
+        data["log_transition_ratio"],
+        ratio_clip=3.0,
+        state_correction=True,
     )
     for name in ("advantage", "value_target", "transition_advantage", "state_weight"):
         torch.testing.assert_close(data[name], getattr(ref, name), msg=name)
@@ -321,7 +399,13 @@ def test_estimator_runs_adversary_and_matches_functional():
 def test_estimator_adversarial_mode_ignores_ratios():
     critic, adversary = _critic(), _adversary()
     data = _batch()
-    ours = RatioWeightedGAE(gamma=0.9, lmbda=0.8, value_network=critic, adversary_network=adversary, collection="adversarial")(data.clone())
+    ours = RatioWeightedGAE(
+        gamma=0.9,
+        lmbda=0.8,
+        value_network=critic,
+        adversary_network=adversary,
+        collection="adversarial",
+    )(data.clone())
     ref = GAE(gamma=0.9, lmbda=0.8, value_network=critic)(data.clone())
     torch.testing.assert_close(ours["advantage"], ref["advantage"], rtol=1e-5, atol=1e-5)
     assert "transition_log_prob" in ours.keys()  # recorded for the adversary's behaviour prob
@@ -333,13 +417,17 @@ def test_estimator_monte_carlo_mode():
     data = _batch()
     data["log_transition_ratio"] = 0.2 * torch.randn(3, 10, 1)
     out = RatioWeightedGAE(gamma=0.9, lmbda=0.5, value_network=critic, monte_carlo=True)(data)
-    G, psi = ratio_weighted_return(0.9, data["next", "reward"], data["next", "done"], data["log_transition_ratio"])
+    G, psi = ratio_weighted_return(
+        0.9, data["next", "reward"], data["next", "done"], data["log_transition_ratio"]
+    )
     v = data["state_value"]
     torch.testing.assert_close(out["value_target"], G)
     torch.testing.assert_close(out["advantage"], G - v)
     torch.testing.assert_close(out["transition_advantage"], psi - v)
     # without a critic the baseline is 0
-    out = RatioWeightedGAE(gamma=0.9, lmbda=1.0, value_network=None, monte_carlo=True)(data.exclude("state_value"))
+    out = RatioWeightedGAE(gamma=0.9, lmbda=1.0, value_network=None, monte_carlo=True)(
+        data.exclude("state_value")
+    )
     torch.testing.assert_close(out["advantage"], G)
 
 

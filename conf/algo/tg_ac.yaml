@@ -11,10 +11,11 @@ clip_value: null
 num_epochs: 1
 num_minibatches: 1
 entropy_coeff: 0.0
-critic_coeff: 0.5
+critic_coeff: 0.25       # CleanRL: vf_coef 0.5 x the 0.5 inside its v_loss; TorchRL's l2 has no 1/2
 normalize_advantage: true
 loss_critic_type: l2
 hidden_sizes: [64, 64]
 activation: tanh
 normalize_observations: true
 normalize_rewards: true
+fused_update: true             # tensor-level minibatch loss, equal to TorchRL's (tests/test_fused.py), ~4x faster

@@ -76,7 +76,7 @@ def test_robust_fixed_point_against_brute_force(random_mdp, ball_sampler):
 
 
 def test_robust_with_terminal_and_gamma_one(random_mdp):
-    P, R, pi, term = random_mdp(3, S=6, A=2, n_terminal=2)
+    P, R, pi, term = random_mdp(3, S=6, A=2, n_terminal=2, reward_low=0.0)
     Q, q = robust_policy_evaluation(P, R, pi, 1.0, 0.05, term, return_kernel=True)
     assert (Q[term] == 0).all()
     np.testing.assert_allclose(policy_evaluation(q, R, pi, 1.0, term), Q, atol=1e-9)
@@ -101,7 +101,8 @@ def test_optimistic_kernel(random_mdp):
 
 @pytest.mark.parametrize("beta", [0.1, 1.0, 10.0])
 def test_penalized_matches_evaluation_under_adversary(random_mdp, beta, kl_fn):
-    P, R, pi, term = random_mdp(6, S=5, A=3, sparsity=0.3, n_terminal=1)
+    # non-negative rewards: with gamma = 1 a minimising adversary gains nothing by stalling
+    P, R, pi, term = random_mdp(6, S=5, A=3, sparsity=0.3, n_terminal=1, reward_low=0.0)
     for gamma in (0.9, 1.0):
         Q = penalized_policy_evaluation(P, R, pi, gamma, beta, term)
         q = penalized_adversary(P, R, pi, gamma, beta, term)

@@ -43,6 +43,7 @@ __all__ = ["NoisyVelocity", "NoiseSource"]
 
 NoiseSource = Callable[[TensorDictBase], torch.Tensor]
 _DISTRIBUTIONS = ("gaussian", "uniform", "none")
+_F32 = torch.float32  # transition_noise dtype, whatever torch's default dtype is
 
 
 class NoisyVelocity(Transform):
@@ -235,7 +236,7 @@ class NoisyVelocity(Transform):
         adapter, indices = find_simulator(target, self._requested_indices)
         index_np = np.asarray(indices, dtype=np.int64)
         if np.array_equal(index_np, np.arange(adapter.velocity_size)):
-            index_np = slice(None)  # whole vector: cheaper in-place add
+            index_np = None  # whole vector: plain in-place add
         self.__dict__["_adapter"] = adapter
         self.__dict__["_indices"] = indices
         self.__dict__["_index_np"] = index_np
@@ -246,7 +247,7 @@ class NoisyVelocity(Transform):
         observation_spec[self.nominal_observation_key] = obs_spec.clone()
         observation_spec[self.noise_key] = Unbounded(
             shape=(*observation_spec.shape, len(self.velocity_indices)),
-            dtype=torch.float32,
+            dtype=_F32,
             device=obs_spec.device,
         )
         return observation_spec
@@ -259,7 +260,9 @@ class NoisyVelocity(Transform):
         tensordict_reset.set(self.nominal_observation_key, obs.clone())
         tensordict_reset.set(
             self.noise_key,
-            torch.zeros((*obs.shape[:-1], len(self.velocity_indices)), device=obs.device),
+            torch.zeros(
+                (*obs.shape[:-1], len(self.velocity_indices)), dtype=_F32, device=obs.device
+            ),
         )
         return tensordict_reset
 
@@ -274,17 +277,15 @@ class NoisyVelocity(Transform):
                     f"NoisyVelocity: noise_source must return a tensor of shape {shape} "
                     f"([*batch, D] with D={shape[-1]} velocity dims), got {got}."
                 )
-            return noise.detach().to(device="cpu", dtype=torch.float32)
+            return noise.detach().to(device="cpu", dtype=_F32)
         if self.distribution == "gaussian":
-            return torch.randn(shape, generator=self._generator).mul_(self.std)
+            return torch.randn(shape, generator=self._generator, dtype=_F32).mul_(self.std)
         if self.distribution == "uniform":
             a = self.uniform_half_width
-            return torch.rand(shape, generator=self._generator).mul_(2 * a).sub_(a)
+            return torch.rand(shape, generator=self._generator, dtype=_F32).mul_(2 * a).sub_(a)
         return None
 
-    def _step(
-        self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
-    ) -> TensorDictBase:
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         if self._adapter is None:
             self._resolve()
         nominal = next_tensordict.get(self.observation_key)
@@ -292,25 +293,32 @@ class NoisyVelocity(Transform):
         noise = self._draw(tensordict, shape)
         done = next_tensordict.get(self.done_key, None)
         any_live = True
-        if noise is not None and done is not None:
+        if noise is not None and done is not None and done.any():
             done = done.reshape(shape[:-1])
-            if done.any():
-                noise = noise.masked_fill(done.unsqueeze(-1).cpu(), 0.0)
-                any_live = not bool(done.all())
+            noise = noise.masked_fill(done.unsqueeze(-1).cpu(), 0.0)
+            any_live = not bool(done.all())
         if noise is None or not any_live:
             next_tensordict.set(self.nominal_observation_key, nominal.clone())
             next_tensordict.set(
                 self.noise_key,
-                torch.zeros(shape, device=nominal.device) if noise is None else noise.to(nominal.device),
+                torch.zeros(shape, dtype=_F32, device=nominal.device)
+                if noise is None
+                else noise.to(nominal.device),
             )
             return next_tensordict
         adapter = self._adapter
         velocity = np.array(adapter.get_velocity(), dtype=np.float64)
-        velocity[..., self._index_np] += noise.numpy()
+        index = self._index_np
+        if index is None:  # the whole velocity vector
+            velocity += noise.numpy()
+        else:
+            velocity[..., index] += noise.numpy()
         adapter.set_velocity(velocity)
         perturbed = torch.as_tensor(adapter.observe(), dtype=nominal.dtype, device=nominal.device)
+        if perturbed.shape != nominal.shape:
+            perturbed = perturbed.reshape(nominal.shape)
         next_tensordict.set(self.nominal_observation_key, nominal)
-        next_tensordict.set(self.observation_key, perturbed.reshape(nominal.shape))
+        next_tensordict.set(self.observation_key, perturbed)
         next_tensordict.set(self.noise_key, noise.to(nominal.device))
         return next_tensordict
 

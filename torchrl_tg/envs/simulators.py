@@ -28,12 +28,15 @@ Notes on the table:
 - Hopper and Walker2d observe ``clip(qvel, -10, 10)``: the noise is written unclipped into
   ``qvel``, so where ``|qvel| ~ 10`` the observation difference is smaller than the noise.
   :attr:`SimulatorAdapter.observation_clip` reports the bounds.
-- The write is ``data.qvel[:] = qvel + noise``. Ant-v5 also observes contact forces
-  (``cfrc_ext``), which depend on velocities, so its adapter then runs ``mj_forward`` +
-  ``mj_rnePostConstraint`` (what ``set_state`` and the env's step do) and they change too; the
-  other built-in MuJoCo envs observe only ``qpos``/``qvel`` (and position-derived quantities), so
-  their adapters skip ``mj_forward``: same dynamics, since ``mj_step`` recomputes every derived
-  quantity from ``qpos``/``qvel``, but other derived fields of ``data`` stay stale until then.
+- The write is ``data.qvel[:] = qvel + noise``, without the ``mj_forward`` that
+  ``env.unwrapped.set_state`` adds. The dynamics are identical (``mj_step`` recomputes every
+  derived quantity from ``qpos``/``qvel``; checked bitwise on all six envs), and gymnasium's own
+  derived observations already lag by one substep (Ant's contact forces ``cfrc_ext``, Reacher's
+  ``xpos``-based fingertip vector come from the start of the last substep), so without
+  ``mj_forward`` the perturbed observation differs from the nominal one *only* in the velocity
+  entries, and Ant's torso-``xpos`` based reward is computed as in the unperturbed env. With
+  ``mj_forward`` those entries would jump to freshly computed values on perturbed steps only.
+  ``MujocoAdapter(forward=True)`` restores ``set_state`` semantics.
 - Reacher's ``qvel[2:]`` are the target's slide joints (undamped, not observed): perturbing them
   makes the target drift, so the default perturbs the two arm joints only.
 - CartPole's "velocity vector" is the whole ``state = (x, x_dot, theta, theta_dot)``; the default
@@ -104,7 +107,7 @@ class SimulatorProtocol(Protocol):
         ...
 
     def observe(self) -> np.ndarray:
-        """The observation of the current (perturbed) state, ``[*B, obs_dim]``."""
+        """The observation of the current state, ``[*B, obs_dim]``: a new array (not copied)."""
         ...
 
 
@@ -143,17 +146,17 @@ class MujocoAdapter(SimulatorAdapter):
     :meth:`set_velocity` writes ``data.qvel`` in place. With ``forward=True`` it then does what
     ``env.unwrapped.set_state(qpos, qvel)`` does (``mj_forward``), plus ``mj_rnePostConstraint`` as
     the env does after each step, so velocity-dependent derived quantities (contact forces,
-    ``cvel``, sensors) describe the perturbed state. With ``forward=False`` they stay stale until
-    the next ``mj_step``; the dynamics are identical either way (``mj_step`` recomputes everything
-    from ``qpos``/``qvel``), so ``False`` is only safe, and cheaper (``mj_forward`` runs the contact
-    solver: up to a quarter of a Hopper step), when the observation reads nothing but
-    ``qpos``/``qvel`` and position-derived quantities. :meth:`observe` is the env's ``_get_obs()``.
+    ``cvel``, sensors) are recomputed at the perturbed state. With ``forward=False`` (default) they
+    keep the values of the unperturbed step, i.e. the one-substep lag gymnasium observations
+    already have; the dynamics are identical either way (``mj_step`` recomputes everything from
+    ``qpos``/``qvel``), and ``False`` is cheaper (``mj_forward`` runs the contact solver: up to a
+    quarter of a Hopper step). :meth:`observe` is the env's ``_get_obs()``.
 
     Args:
         env: a gymnasium MuJoCo env (wrapped or not).
 
     Keyword Args:
-        forward (bool): recompute derived quantities after the write. Defaults to ``True``.
+        forward (bool): recompute derived quantities after the write. Defaults to ``False``.
         obs_velocity_offset (int, optional): observation index of ``qvel[0]``; velocities are then
             assumed contiguous. ``None`` (default) leaves the mapping unknown.
         observed (int, optional): how many leading ``qvel`` entries are observed (default: all).
@@ -164,7 +167,7 @@ class MujocoAdapter(SimulatorAdapter):
         self,
         env: Any,
         *,
-        forward: bool = True,
+        forward: bool = False,
         obs_velocity_offset: int | None = None,
         observed: int | None = None,
         observation_clip: tuple[float, float] | None = None,
@@ -400,9 +403,7 @@ def velocity_observation_indices(
     """
     table = getattr(adapter, "velocity_observation_indices", None)
     if table is None:
-        raise ValueError(
-            f"{type(adapter).__name__} does not declare velocity_observation_indices."
-        )
+        raise ValueError(f"{type(adapter).__name__} does not declare velocity_observation_indices.")
     return tuple(table[i] for i in velocity_indices)
 
 
@@ -412,7 +413,6 @@ def _mujoco_factory(
     observed: int | None = None,
     clip: tuple[float, float] | None = None,
     fixed_offset: int | None = None,
-    forward: bool | Callable[[Any], bool] = False,
 ) -> Callable[[Any], MujocoAdapter]:
     """Factory for MuJoCo envs observing ``[qpos[k:], qvel, ...]`` (``k`` excluded positions)."""
 
@@ -425,7 +425,6 @@ def _mujoco_factory(
             offset = int(u.model.nq) - (positions_excluded if excluded else 0)
         return MujocoAdapter(
             env,
-            forward=forward(u) if callable(forward) else forward,
             obs_velocity_offset=offset,
             observed=observed,
             observation_clip=clip,
@@ -435,19 +434,11 @@ def _mujoco_factory(
 
 
 def _register_builtins() -> None:
-    # forward=False (no mj_forward after the write) where the observation reads only qpos/qvel
-    # and position-derived quantities (Reacher's fingertip - target uses xpos): same dynamics.
     clip = (-10.0, 10.0)
     register_simulator("Hopper-v5", _mujoco_factory(1, clip=clip))
     register_simulator("Walker2d-v5", _mujoco_factory(1, clip=clip))
     register_simulator("HalfCheetah-v5", _mujoco_factory(1))
-    # Ant observes contact forces (cfrc_ext) by default: recompute them after the write.
-    register_simulator(
-        "Ant-v5",
-        _mujoco_factory(
-            2, forward=lambda u: getattr(u, "_include_cfrc_ext_in_observation", True)
-        ),
-    )
+    register_simulator("Ant-v5", _mujoco_factory(2))
     register_simulator("InvertedPendulum-v5", _mujoco_factory(0))
     # obs = cos(q[:2]), sin(q[:2]), qpos[2:], qvel[:2], fingertip - target: qvel[:2] at 6, 7.
     register_simulator(

@@ -126,8 +126,7 @@ def _shift_left(x: torch.Tensor) -> torch.Tensor:
 
 def _check(state_value, next_state_value, reward, done, terminated, log_ratio):
     shapes = {
-        tuple(t.shape)
-        for t in (state_value, next_state_value, reward, done, terminated, log_ratio)
+        tuple(t.shape) for t in (state_value, next_state_value, reward, done, terminated, log_ratio)
     }
     if len(shapes) != 1:
         raise RuntimeError(SHAPE_ERR.format(sorted(shapes)))
@@ -189,8 +188,15 @@ def ratio_weighted_gae_terms(
     if time_dim != -2:
         move = lambda t: t.movedim(time_dim, -2)  # noqa: E731
         out = ratio_weighted_gae_terms(
-            gamma, lmbda, *(move(t) for t in (state_value, next_state_value, reward, done, terminated, log_ratio)),
-            ratio_clip=ratio_clip, state_correction=state_correction, state_ratio_clip=state_ratio_clip,
+            gamma,
+            lmbda,
+            *(
+                move(t)
+                for t in (state_value, next_state_value, reward, done, terminated, log_ratio)
+            ),
+            ratio_clip=ratio_clip,
+            state_correction=state_correction,
+            state_ratio_clip=state_ratio_clip,
         )
         return RatioWeightedGAEOutput(*(t.movedim(-2, time_dim) for t in out))
     _check(state_value, next_state_value, reward, done, terminated, log_ratio)
@@ -286,9 +292,18 @@ def ratio_weighted_gae(
         tensor([1., 1., 1.])
     """
     out = ratio_weighted_gae_terms(
-        gamma, lmbda, state_value, next_state_value, reward, done, terminated, log_ratio,
-        ratio_clip=ratio_clip, state_correction=state_correction,
-        state_ratio_clip=state_ratio_clip, time_dim=time_dim,
+        gamma,
+        lmbda,
+        state_value,
+        next_state_value,
+        reward,
+        done,
+        terminated,
+        log_ratio,
+        ratio_clip=ratio_clip,
+        state_correction=state_correction,
+        state_ratio_clip=state_ratio_clip,
+        time_dim=time_dim,
     )
     if state_correction:
         return out.advantage, out.value_target, out.state_weight
@@ -392,8 +407,16 @@ def ratio_weighted_return(
     """
     zeros = torch.zeros_like(reward)
     out = ratio_weighted_gae_terms(
-        gamma, 1.0, zeros, zeros, reward, done, done, log_ratio,
-        ratio_clip=ratio_clip, time_dim=time_dim,
+        gamma,
+        1.0,
+        zeros,
+        zeros,
+        reward,
+        done,
+        done,
+        log_ratio,
+        ratio_clip=ratio_clip,
+        time_dim=time_dim,
     )
     return out.advantage, out.transition_advantage
 

@@ -234,7 +234,11 @@ class TGPPOLoss(ClipPPOLoss):
             raise ValueError(f"collection must be 'nominal' or 'adversarial', got {collection!r}.")
         if beta < 0:
             raise ValueError(f"beta must be >= 0, got {beta}.")
-        if clip_epsilon is not None and not isinstance(clip_epsilon, (tuple, list)) and clip_epsilon <= 0:
+        if (
+            clip_epsilon is not None
+            and not isinstance(clip_epsilon, (tuple, list))
+            and clip_epsilon <= 0
+        ):
             raise ValueError(f"clip_epsilon must be > 0 or None, got {clip_epsilon}.")
         if critic_network is None:
             critic_coeff = None
@@ -438,7 +442,9 @@ class TGPPOLoss(ClipPPOLoss):
             td_out.set("ratio_max", ratio.max())
             log_w = tensordict.get(keys.log_cumulative_ratio, None)
             if log_w is None:
-                log_w = torch.zeros_like(log_ratio) if self.collection == "adversarial" else log_ratio
+                log_w = (
+                    torch.zeros_like(log_ratio) if self.collection == "adversarial" else log_ratio
+                )
             td_out.set("ess", effective_sample_size(log_w))
             td_out.set("kl", kl.detach().mean())
         return td_out

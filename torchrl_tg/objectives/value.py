@@ -176,7 +176,9 @@ class RatioWeightedGAE(GAE):
         fields = self._AcceptedKeys.__dataclass_fields__
         for name, value in kwargs.items():
             if name not in fields:
-                raise KeyError(f"{name} is not an accepted tensordict key for {type(self).__name__}.")
+                raise KeyError(
+                    f"{name} is not an accepted tensordict key for {type(self).__name__}."
+                )
             if value is None:
                 raise ValueError("tensordict keys cannot be None")
             if not isinstance(value, (str, tuple)):
@@ -241,7 +243,11 @@ class RatioWeightedGAE(GAE):
             return value, next_value.detach()
 
         def call(data, p):
-            ctx = p.to_module(net, preserve_module_state=False) if p is not None else contextlib.nullcontext()
+            ctx = (
+                p.to_module(net, preserve_module_state=False)
+                if p is not None
+                else contextlib.nullcontext()
+            )
             with ctx:
                 return net(data.select(*net.in_keys, strict=False)).get(key)
 
@@ -331,5 +337,7 @@ class RatioWeightedGAE(GAE):
 
     def value_estimate(self, tensordict, params=None, target_params=None, time_dim=None, **kwargs):
         """Returns the ratio-weighted value target (runs :meth:`forward` on a shallow copy)."""
-        td = self.forward(tensordict.copy(), params=params, target_params=target_params, time_dim=time_dim)
+        td = self.forward(
+            tensordict.copy(), params=params, target_params=target_params, time_dim=time_dim
+        )
         return td.get(self.tensor_keys.value_target)

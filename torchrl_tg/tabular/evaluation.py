@@ -154,7 +154,11 @@ def _solve_fixed_point(
         except NonTerminatingError:
             V_new = TV
         V = V_new
-    raise RuntimeError(f"robust evaluation did not converge in {max_iter} iterations (tol {tol:g})")
+    raise RuntimeError(
+        f"robust evaluation did not converge in {max_iter} iterations (tol {tol:g}); with gamma = 1 "
+        "the adversary may be able to delay termination indefinitely (unbounded or non-unique value): "
+        "use gamma < 1 or a step limit"
+    )
 
 
 def _robust_backup(Pt: torch.Tensor, radius: torch.Tensor, maximize: bool) -> Backup:

@@ -62,13 +62,14 @@ class AlgoConfig:
     num_epochs: int = 10
     num_minibatches: int = 32
     entropy_coeff: float = 0.0
-    critic_coeff: float = 0.5
+    critic_coeff: float = 0.25
     normalize_advantage: bool = True
     loss_critic_type: str = "l2"
     hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
     activation: str = "tanh"
     normalize_observations: bool = True
     normalize_rewards: bool = True
+    fused_update: bool = True
 
 
 @dataclass

@@ -40,6 +40,7 @@ from torchrl.objectives import ClipPPOLoss, PPOLoss, ValueEstimators
 
 from torchrl_tg.envs import NoisyVelocity
 from torchrl_tg.modules import ObservationNormalizer, RewardScaler, make_transition_adversary
+from torchrl_tg.objectives.fused import FusedPPOObjective
 
 _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
@@ -122,10 +123,17 @@ def make_env(
 # -------------------------------------------------------------------------------------- models
 @dataclass
 class Models:
-    """The networks of one run; ``adversary`` is ``None`` for the baselines."""
+    """The networks of one run; ``adversary`` is ``None`` for the baselines.
+
+    ``policy_head`` (normalised observation -> ``(loc, scale)`` or ``logits``) and ``value_head``
+    (normalised observation -> value) are the plain ``nn.Module`` cores of ``actor`` and ``critic``
+    (same parameters), for tensor-level code such as the fused update.
+    """
 
     actor: ProbabilisticActor
     critic: TensorDictSequential
+    policy_head: nn.Module
+    value_head: nn.Module
     normalizer: ObservationNormalizer
     reward_scaler: RewardScaler | None
     adversary: Any | None
@@ -197,9 +205,8 @@ def make_models(
 
     if discrete:
         n_actions = int(action_spec.space.n)
-        head = TensorDictModule(
-            _mlp(obs_dim, n_actions, hidden, act, 0.01), ["observation_normalized"], ["logits"]
-        )
+        policy_head = _mlp(obs_dim, n_actions, hidden, act, 0.01)
+        head = TensorDictModule(policy_head, ["observation_normalized"], ["logits"])
         actor = ProbabilisticActor(
             TensorDictSequential(normalizer, head),
             in_keys=["logits"],
@@ -210,14 +217,11 @@ def make_models(
         action_dim = n_actions
     else:
         action_dim = action_spec.shape[-1]
-        head = TensorDictModule(
-            nn.Sequential(
-                _mlp(obs_dim, action_dim, hidden, act, 0.01),
-                AddStateIndependentNormalScale(action_dim, scale_lb=1e-8),
-            ),
-            ["observation_normalized"],
-            ["loc", "scale"],
+        policy_head = nn.Sequential(
+            _mlp(obs_dim, action_dim, hidden, act, 0.01),
+            AddStateIndependentNormalScale(action_dim, scale_lb=1e-8),
         )
+        head = TensorDictModule(policy_head, ["observation_normalized"], ["loc", "scale"])
         actor = ProbabilisticActor(
             TensorDictSequential(normalizer, head),
             in_keys=["loc", "scale"],
@@ -225,9 +229,9 @@ def make_models(
             distribution_class=IndependentNormal,
             return_log_prob=True,
         )
+    value_head = _mlp(obs_dim, 1, hidden, act, 1.0)
     critic = TensorDictSequential(
-        normalizer,
-        ValueOperator(_mlp(obs_dim, 1, hidden, act, 1.0), in_keys=["observation_normalized"]),
+        normalizer, ValueOperator(value_head, in_keys=["observation_normalized"])
     )
     actor, critic = actor.to(device), critic.to(device)
     reward_scaler = (
@@ -249,7 +253,7 @@ def make_models(
             normalizer=normalizer,
             device=device,
         )
-    return Models(actor, critic, normalizer, reward_scaler, adversary, discrete)
+    return Models(actor, critic, policy_head, value_head, normalizer, reward_scaler, adversary, discrete)
 
 
 # ----------------------------------------------------------------------------------- collector
@@ -326,15 +330,31 @@ def make_loss(algo_cfg: Any, adversary_cfg: Any, models: Models) -> nn.Module:
     return loss
 
 
+def make_fused_objective(algo_cfg: Any, models: Models) -> FusedPPOObjective | None:
+    """The tensor-level minibatch objective equal to :func:`make_loss`'s agent losses.
+
+    ``None`` for the ``tg_*`` algorithms, whose minibatch step runs the full TG loss module.
+    """
+    if algo_cfg.name.startswith("tg_"):
+        return None
+    return FusedPPOObjective(
+        models.normalizer, models.policy_head, models.value_head, discrete=models.discrete,
+        clip_epsilon=algo_cfg.clip_epsilon, clip_value=algo_cfg.clip_value,
+        entropy_coeff=algo_cfg.entropy_coeff, critic_coeff=algo_cfg.critic_coeff,
+        normalize_advantage=algo_cfg.normalize_advantage,
+    )
+
+
 # ---------------------------------------------------------------------------------- optimisers
 def make_optimizers(optim_cfg: Any, adversary_cfg: Any, models: Models) -> dict[str, torch.optim.Optimizer]:
     """One Adam per player: ``agent`` (actor + critic) and, for ``tg_*``, ``adversary``."""
     agent_params = list({id(p): p for p in [*models.actor.parameters(), *models.critic.parameters()]}.values())
-    opts = {"agent": torch.optim.Adam(agent_params, lr=optim_cfg.lr, eps=optim_cfg.eps)}
+    # fused=True: one C++ kernel for the whole step, ~0.5 ms faster per minibatch on CPU
+    opts = {"agent": torch.optim.Adam(agent_params, lr=optim_cfg.lr, eps=optim_cfg.eps, fused=True)}
     if models.adversary is not None:
         opts["adversary"] = torch.optim.Adam(
             [p for p in models.adversary.parameters() if p.requires_grad],
-            lr=adversary_cfg.lr, eps=optim_cfg.eps,
+            lr=adversary_cfg.lr, eps=optim_cfg.eps, fused=True,
         )
     return opts
 

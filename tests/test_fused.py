@@ -1,0 +1,81 @@
+"""The fused minibatch objective equals TorchRL's PPO losses (values and gradients)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from tests.test_train import ROOT
+from torchrl_tg.objectives.fused import FusedPPOObjective
+from torchrl_tg.training.config import register_configs
+from torchrl_tg.training.factories import make_env, make_loss, make_models
+
+
+def _setup(env, overrides=()):
+    register_configs()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=[f"env={env}", *overrides])
+    proof = make_env(cfg.env, seed=0)
+    models = make_models(cfg.algo, cfg.adversary, cfg.env, proof)
+    # non-trivial normaliser statistics and a non-zero policy so clipping and ratios matter
+    models.normalizer.update(torch.randn(500, proof.observation_spec["observation"].shape[-1]) * 3 + 1)
+    loss = make_loss(cfg.algo, cfg.adversary, models)
+    from torchrl.collectors import Collector
+
+    collector = Collector(make_env(cfg.env, seed=0), models.actor, frames_per_batch=256,
+                          total_frames=256, auto_register_policy_transforms=False)
+    batch = next(iter(collector))
+    collector.shutdown()
+    with torch.no_grad():
+        loss.value_estimator(batch)
+        # perturb the policy so that the new/old log-ratio is far from 0 and clipping is active
+        for p in models.policy_head.parameters():
+            p.add_(0.15 * torch.randn_like(p))
+    return cfg, models, loss, batch.reshape(-1)
+
+
+def _fused(cfg, models):
+    a = cfg.algo
+    return FusedPPOObjective(
+        models.normalizer, models.policy_head, models.value_head, discrete=models.discrete,
+        clip_epsilon=a.clip_epsilon, clip_value=a.clip_value, entropy_coeff=a.entropy_coeff,
+        critic_coeff=a.critic_coeff, normalize_advantage=a.normalize_advantage,
+    )
+
+
+@pytest.mark.parametrize("env", ["hopper", "cartpole"])
+@pytest.mark.parametrize(
+    "overrides",
+    [(), ("algo.entropy_coeff=0.01",), ("algo.clip_value=null",), ("algo=ac",)],
+)
+def test_fused_equals_torchrl_loss(env, overrides):
+    cfg, models, loss, flat = _setup(env, overrides)
+    fused = _fused(cfg, models)
+    data = fused.gather(flat)
+    idx = torch.randperm(flat.numel())[:64]
+    params = [p for p in [*models.policy_head.parameters(), *models.value_head.parameters()]]
+
+    ref = loss(flat[idx])
+    ref_total = sum(v for k, v in ref.items() if k.startswith("loss_"))
+    ref_grads = torch.autograd.grad(ref_total, params)
+    out = fused(data, idx)
+    total = sum(v for k, v in out.items() if k.startswith("loss_"))
+    grads = torch.autograd.grad(total, params)
+
+    assert {k for k in out if k.startswith("loss_")} == {k for k in ref.keys() if k.startswith("loss_")}
+    for k in out:
+        if k.startswith("loss_"):
+            torch.testing.assert_close(out[k], ref[k], rtol=1e-5, atol=1e-6)
+    if cfg.algo.clip_epsilon is not None:
+        torch.testing.assert_close(out["clip_fraction"], ref["clip_fraction"])
+        assert 0 < float(out["clip_fraction"]) < 1, "clipping should be active in this test"
+    for g, r in zip(grads, ref_grads):
+        torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-6)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="clip_epsilon"):
+        FusedPPOObjective(torch.nn.Identity(), torch.nn.Identity(), torch.nn.Identity(), discrete=True,
+                          clip_epsilon=-0.1, clip_value=None, entropy_coeff=0, critic_coeff=1,
+                          normalize_advantage=False)
