@@ -84,7 +84,7 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> dict[str, Any]:
                          env_batch_shape=(n_envs,) if n_envs > 1 else ())
     proof_env.close()
     loss = make_loss(algo, adv_cfg, models)
-    fused = make_fused_objective(algo, models) if algo.fused_update else None
+    fused = make_fused_objective(algo, adv_cfg, models) if algo.fused_update else None
     optimizers = make_optimizers(cfg.optim, adv_cfg, models)
     frames, iteration = 0, 0
     if payload is not None:
@@ -166,7 +166,8 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> dict[str, Any]:
                         opt.step()
                     for _extra in range(adv_cfg.steps_per_round - 1 if "adversary" in optimizers else 0):
                         optimizers["adversary"].zero_grad(set_to_none=True)
-                        loss(flat[idx])["loss_adversary"].backward()
+                        extra = fused.adversary_loss(data, idx) if fused is not None else loss.loss_adversary(flat[idx])
+                        extra["loss_adversary"].backward()
                         optimizers["adversary"].step()
                     n_updates += 1
                     for k, v in out.items():

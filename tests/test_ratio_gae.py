@@ -378,12 +378,16 @@ def test_estimator_runs_adversary_and_matches_functional():
         data["next", "reward"],
         data["next", "done"],
         data["next", "terminated"],
-        data["log_transition_ratio"],
+        # the estimator treats done steps as noise-free (docs/CONTRACTS.md): ratio 1 there
+        data["log_transition_ratio"].masked_fill(data["next", "done"], 0.0),
         ratio_clip=3.0,
         state_correction=True,
     )
-    for name in ("advantage", "value_target", "transition_advantage", "state_weight"):
+    for name in ("advantage", "value_target", "state_weight"):
         torch.testing.assert_close(data[name], getattr(ref, name), msg=name)
+    torch.testing.assert_close(
+        data["transition_advantage"], ref.transition_advantage.masked_fill(data["next", "done"], 0.0)
+    )
     torch.testing.assert_close(data["log_cumulative_transition_ratio"], ref.log_cumulative_ratio)
     # the key is present now: the adversary is not run again unless asked
     with torch.no_grad():
@@ -417,13 +421,14 @@ def test_estimator_monte_carlo_mode():
     data = _batch()
     data["log_transition_ratio"] = 0.2 * torch.randn(3, 10, 1)
     out = RatioWeightedGAE(gamma=0.9, lmbda=0.5, value_network=critic, monte_carlo=True)(data)
+    done = data["next", "done"]
     G, psi = ratio_weighted_return(
-        0.9, data["next", "reward"], data["next", "done"], data["log_transition_ratio"]
+        0.9, data["next", "reward"], done, data["log_transition_ratio"].masked_fill(done, 0.0)
     )
     v = data["state_value"]
     torch.testing.assert_close(out["value_target"], G)
     torch.testing.assert_close(out["advantage"], G - v)
-    torch.testing.assert_close(out["transition_advantage"], psi - v)
+    torch.testing.assert_close(out["transition_advantage"], (psi - v).masked_fill(done, 0.0))
     # without a critic the baseline is 0
     out = RatioWeightedGAE(gamma=0.9, lmbda=1.0, value_network=None, monte_carlo=True)(
         data.exclude("state_value")

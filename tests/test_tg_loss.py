@@ -219,8 +219,9 @@ def test_adversarial_collection():
     # at the collecting adversary the gradient is the on-policy score function + beta grad KL
     flat = data.reshape(-1)
     td = adversary(flat.select(*adversary.in_keys).clone())
+    valid = (~flat["next", "done"]).float()  # done steps carry no noise: no score, no KL
     expected = (
-        flat["transition_advantage"] * td["transition_log_prob"] + 0.2 * td["transition_kl"]
+        (flat["transition_advantage"] * td["transition_log_prob"] + 0.2 * td["transition_kl"]) * valid
     ).mean()
     params = list(adversary.parameters())
     for g, g_ref in zip(grads(out["loss_adversary"], params), grads(expected, params), strict=True):
@@ -233,7 +234,8 @@ def test_adversarial_collection():
 def _adversary_outputs(adversary, data):
     with torch.no_grad():
         out = adversary(data.select(*adversary.in_keys).clone())
-    return out["log_transition_ratio"].exp()
+    # done steps carry no noise (docs/CONTRACTS.md): their ratio is 1
+    return out["log_transition_ratio"].exp().masked_fill(data["next", "done"], 1.0)
 
 
 def test_tg_ac_against_loop_reference():
@@ -263,7 +265,8 @@ def test_tg_ac_against_loop_reference():
             crit = crit + coeff * (A + v - critic.module(data["observation"][b, t])) ** 2
             # adversary: sg(rho delta) grad log p~ (value rho_theta delta) + beta KL
             lr = adv_td["log_transition_ratio"][b, t]
-            adv_terms.append(delta * lr.exp() + beta * adv_td["transition_kl"][b, t])
+            valid = 0.0 if data["next", "done"][b, t] else 1.0
+            adv_terms.append(valid * (delta * lr.exp() + beta * adv_td["transition_kl"][b, t]))
     torch.testing.assert_close(
         out["loss_objective"], (obj / (B * T)).squeeze(), rtol=1e-5, atol=1e-6
     )
@@ -317,7 +320,8 @@ def test_tg_pg_against_loop_reference(with_critic):
         assert "loss_critic" not in out.keys()
     adv_td = adversary(data.select(*adversary.in_keys).clone())
     ref_adv = (
-        psi * adv_td["log_transition_ratio"][..., 0].exp() + beta * adv_td["transition_kl"][..., 0]
+        (psi * adv_td["log_transition_ratio"][..., 0].exp() + beta * adv_td["transition_kl"][..., 0])
+        * (~done)
     ).mean()
     torch.testing.assert_close(out["loss_adversary"], ref_adv, rtol=1e-5, atol=1e-6)
     params = list(adversary.parameters())
@@ -503,6 +507,30 @@ def test_transition_gradient_is_unbiased_on_tabular_problem(mode):
     importlib.util.find_spec("torchrl_tg.modules.adversary") is None,
     reason="TransitionAdversary not available",
 )
+def test_done_steps_carry_no_ratio_and_no_adversary_signal():
+    actor, critic, adversary = make_actor(), make_critic(), make_adversary()
+    loss = TGPPOLoss(actor, critic, adversary, beta=0.5)
+    loss.make_value_estimator(gamma=GAMMA, lmbda=LMBDA)
+    data = make_batch(actor, p_done=0.5)
+    loss.value_estimator(data)
+    done = data["next", "done"]
+    assert done.any() and (~done).any()
+    assert (data["transition_advantage"][done] == 0).all()
+    # changing the noise of done steps changes nothing (their ratio is 1 whatever the adversary says)
+    other = make_batch(actor, p_done=0.5)
+    other.update(data.select("observation", "action", "action_log_prob"))
+    other["next"] = data["next"].clone()
+    other["next", "transition_noise"] = torch.where(
+        done, (data["next", "transition_noise"] + 1) % K, data["next", "transition_noise"]
+    )
+    loss.value_estimator(other)
+    torch.testing.assert_close(other["advantage"], data["advantage"])
+    flat = data.reshape(-1)[done.reshape(-1)]
+    out = loss.loss_adversary(flat)
+    g = grads(out["loss_adversary"], list(adversary.parameters()))
+    assert all(x is None or (x == 0).all() for x in g)
+
+
 def test_with_transition_adversary():
     from torchrl_tg.modules import make_transition_adversary
 

@@ -13,7 +13,7 @@ num_epochs: 1
 num_minibatches: 1
 entropy_coeff: 0.0
 critic_coeff: 0.25       # CleanRL: vf_coef 0.5 x the 0.5 inside its v_loss; TorchRL's l2 has no 1/2
-normalize_advantage: true
+normalize_advantage: false   # Algorithms 1-2 use the raw (ratio-weighted) advantage
 loss_critic_type: l2
 hidden_sizes: [64, 64]
 activation: tanh

@@ -78,8 +78,15 @@ class NoisyVelocity(Transform):
         done_key (NestedKey): entry that marks terminal steps (no noise). Defaults to ``"done"``.
 
     Raises:
-        ValueError: negative ``std``, unknown ``distribution``; when the env is attached, an env
-            without a simulator entry and no ``velocity_indices``, or out-of-range indices.
+        ValueError: at construction, a negative or non-finite ``std``, an unknown
+            ``distribution``, empty ``velocity_indices`` or a non-callable ``noise_source``; when
+            TorchRL first builds the env's specs (lazily: first ``reset``, ``step`` or spec access,
+            e.g. in ``check_env_specs`` or a collector's constructor), an env without a simulator
+            entry and no ``velocity_indices``, out-of-range indices, or a preceding transform that
+            rewrites the observation; at a step, a ``noise_source`` output of the wrong shape.
+
+    The generator state is part of ``state_dict()`` (``get_extra_state``), so a checkpointed env
+    resumes the same noise stream; ``std`` is a buffer.
 
     Examples:
         >>> import torch
@@ -324,6 +331,6 @@ class NoisyVelocity(Transform):
 
     def __repr__(self) -> str:
         return (
-            f"{type(self).__name__}(std={float(self.std)}, distribution={self.distribution!r}, "
+            f"{type(self).__name__}(std={float(self.std):.6g}, distribution={self.distribution!r}, "
             f"velocity_indices={self._indices}, noise_source={self.noise_source is not None})"
         )

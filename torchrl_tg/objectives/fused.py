@@ -12,7 +12,11 @@ minibatch with the same modules (normaliser, policy head, value head: no paramet
 the transition-gradient terms, against :class:`~torchrl_tg.objectives.TGPPOLoss`.
 
 The advantage (plain or ratio-weighted GAE) is still computed per batch by the TorchRL value
-estimator of the matching loss module; only the per-minibatch part is fused.
+estimator of the matching loss module; only the per-minibatch part is fused. With an ``adversary``
+the objective also returns ``loss_adversary``, the same transition-gradient surrogate as
+:meth:`~torchrl_tg.objectives.TGPPOLoss.loss_adversary` (same function,
+:func:`~torchrl_tg.objectives.functional.transition_gradient_surrogate`), evaluated from the
+adversary's network on precomputed inputs.
 """
 
 from __future__ import annotations
@@ -24,6 +28,8 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
+from torchrl_tg.objectives.functional import effective_sample_size, transition_gradient_surrogate
+
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
 
@@ -31,9 +37,10 @@ class FusedPPOObjective(nn.Module):
     """PPO's clipped surrogate, value loss and entropy bonus on flat tensors.
 
     Matches ``ClipPPOLoss`` (``clip_epsilon`` set) or ``PPOLoss`` (``clip_epsilon=None``) with
-    ``loss_critic_type="l2"``, optional value clipping, per-minibatch advantage standardisation
-    (``(A - mean) / std.clamp_min(1e-6)``, unbiased std, as TorchRL) and an optional per-sample
-    weight (the state-distribution correction of TG-PPO).
+    ``loss_critic_type="l2"``, optional value clipping and per-minibatch advantage standardisation
+    (``(A - mean) / std.clamp_min(1e-6)``, unbiased std, as TorchRL); with an adversary it matches
+    :class:`~torchrl_tg.objectives.TGPPOLoss` (advantage times ``state_weight`` before
+    standardisation, and ``loss_adversary``).
 
     Args:
         normalizer: the shared :class:`~torchrl_tg.modules.ObservationNormalizer`.
@@ -47,6 +54,10 @@ class FusedPPOObjective(nn.Module):
         entropy_coeff (float): entropy bonus weight (0 disables the entropy term).
         critic_coeff (float): value-loss weight.
         normalize_advantage (bool): standardise the advantage per minibatch.
+        adversary (TransitionAdversary, optional): adds ``loss_adversary`` and its diagnostics.
+        beta (float): KL weight of the adversary's loss.
+        collection (str): ``"nominal"`` (data from p) or ``"adversarial"`` (data from the
+            adversary that collected it; its stored log-ratio is the behaviour kernel).
 
     Examples:
         >>> import torch
@@ -80,7 +91,14 @@ class FusedPPOObjective(nn.Module):
         entropy_coeff: float,
         critic_coeff: float,
         normalize_advantage: bool,
+        adversary: nn.Module | None = None,
+        beta: float = 0.0,
+        collection: str = "nominal",
     ) -> None:
+        if collection not in ("nominal", "adversarial"):
+            raise ValueError(f"collection must be 'nominal' or 'adversarial', got {collection!r}")
+        if beta < 0:
+            raise ValueError(f"beta must be >= 0, got {beta!r}")
         if clip_epsilon is not None and not clip_epsilon > 0:
             raise ValueError(f"clip_epsilon must be > 0 or None, got {clip_epsilon!r}")
         if clip_value is not None and not clip_value > 0:
@@ -95,6 +113,9 @@ class FusedPPOObjective(nn.Module):
         self.entropy_coeff = float(entropy_coeff)
         self.critic_coeff = float(critic_coeff)
         self.normalize_advantage = normalize_advantage
+        self.adversary = adversary
+        self.beta = float(beta)
+        self.collection = collection
 
     #: batch entries read by :meth:`gather` (``state_weight`` only if present).
     keys = ("observation", "action", "action_log_prob", "advantage", "value_target", "state_value")
@@ -107,7 +128,43 @@ class FusedPPOObjective(nn.Module):
             out["state_weight"] = batch.get("state_weight").reshape(n, -1).contiguous()
         # the normalised observation is a pure function of the (frozen-for-this-batch) statistics
         out["observation_normalized"] = self.normalizer.normalize(out["observation"])
+        if self.adversary is not None:
+            flat = batch.reshape(n)
+            out["adversary_input"] = self.adversary.network_input(flat)
+            out["transition_noise"] = flat.get(("next", "transition_noise"))
+            out["transition_advantage"] = flat.get("transition_advantage").reshape(n, 1)
+            weight = flat.get("state_weight").reshape(n, 1)
+            # done steps carry no noise (docs/CONTRACTS.md): no score term and no KL there
+            out["adversary_weight"] = weight * (~flat.get(("next", "done"))).reshape(n, 1).to(weight.dtype)
+            behaviour = flat.get("log_transition_ratio").reshape(n, 1)
+            out["behaviour_log_ratio"] = (
+                behaviour if self.collection == "adversarial" else torch.zeros_like(behaviour)
+            )
+            log_w = flat.get("log_cumulative_transition_ratio", None)
+            if log_w is None or self.collection == "adversarial":
+                log_w = torch.zeros_like(behaviour)
+            out["ess"] = effective_sample_size(log_w)
         return out
+
+    def adversary_loss(self, data: dict[str, torch.Tensor], idx: torch.Tensor) -> dict[str, Any]:
+        """``loss_adversary`` and its diagnostics on the minibatch ``idx`` (as ``TGPPOLoss``)."""
+        adv = self.adversary
+        logits = adv.network(data["adversary_input"][idx]).unflatten(
+            -1, (adv.velocity_dim, adv.num_sigma_points)
+        )
+        dist = adv.dist_from_logits(logits)
+        log_ratio = dist.log_ratio(data["transition_noise"][idx]).sum(-1, keepdim=True)
+        kl = dist.kl_to_nominal().sum(-1, keepdim=True)
+        # log p~ - log q: the nominal density cancels in both modes, leaving log-ratio differences
+        per_sample = transition_gradient_surrogate(
+            log_ratio, data["behaviour_log_ratio"][idx], data["transition_advantage"][idx],
+            data["adversary_weight"][idx], transition_kl=kl, beta=self.beta,
+        )
+        with torch.no_grad():
+            ratio = log_ratio.exp()
+            diag = {"ratio_mean": ratio.mean(), "ratio_max": ratio.max(), "kl": kl.mean(),
+                    "ess": data["ess"]}
+        return {"loss_adversary": per_sample.mean(), **diag}
 
     def log_prob_and_entropy(self, obs_n: torch.Tensor, action: torch.Tensor):
         """Current log pi(a|s) ``[N]`` and entropy ``[N]`` from the policy head."""
@@ -128,6 +185,8 @@ class FusedPPOObjective(nn.Module):
         action = data["action"][idx]
         old_logp = data["action_log_prob"][idx]
         adv = data["advantage"][idx]
+        if "state_weight" in data:  # TG-PPO weights the advantage before standardising it
+            adv = adv * data["state_weight"][idx]
         if self.normalize_advantage and adv.numel() > 1:
             adv = (adv - adv.mean()) / adv.std().clamp_min(torch.finfo(torch.float).resolution)
         logp, entropy = self.log_prob_and_entropy(obs_n, action)
@@ -140,8 +199,6 @@ class FusedPPOObjective(nn.Module):
         else:
             gain = gain1
             clip_fraction = torch.zeros(())
-        if "state_weight" in data:
-            gain = gain * data["state_weight"][idx]
         value = self.value_head(obs_n)
         target = data["value_target"][idx]
         loss_value = (target - value) ** 2
@@ -159,4 +216,6 @@ class FusedPPOObjective(nn.Module):
             out["clip_fraction"] = clip_fraction
             out["kl_approx"] = (old_logp - logp).mean()
             out["entropy"] = entropy.mean()
+        if self.adversary is not None:
+            out.update(self.adversary_loss(data, idx))
         return out

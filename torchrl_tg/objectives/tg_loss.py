@@ -418,6 +418,10 @@ class TGPPOLoss(ClipPPOLoss):
         log_ratio = out.get(keys.log_transition_ratio)
         kl = out.get(keys.transition_kl)
         weight = tensordict.get(keys.state_weight, None)
+        done = tensordict.get(("next", keys.done), None)
+        if done is not None:  # done steps carry no noise (docs/CONTRACTS.md): no score, no KL
+            valid = (~done).to(log_prob.dtype).view_as(log_prob)
+            weight = valid if weight is None else weight.view_as(log_prob) * valid
         if self.collection == "nominal":
             behavior_log_prob = (log_prob - log_ratio).detach()  # log p
         else:

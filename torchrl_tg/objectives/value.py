@@ -298,7 +298,8 @@ class RatioWeightedGAE(GAE):
         log_ratio = tensordict.get(keys.log_transition_ratio, None)
         if log_ratio is None or self.collection == "adversarial":
             log_ratio = torch.zeros_like(reward)
-        log_ratio = log_ratio.detach()
+        # NoisyVelocity applies no noise on done steps (docs/CONTRACTS.md): their ratio is 1.
+        log_ratio = log_ratio.detach().masked_fill(done, 0.0)
         gamma = self.gamma.to(reward.device)
         lmbda = self.lmbda.to(reward.device)
         steps_to_next_obs = tensordict.get(keys.steps_to_next_obs, None)
@@ -331,7 +332,8 @@ class RatioWeightedGAE(GAE):
         tensordict.set(keys.advantage, advantage)
         tensordict.set(keys.value_target, value_target)
         tensordict.set(keys.state_weight, out.state_weight.detach())
-        tensordict.set(keys.transition_advantage, transition_advantage)
+        # ... and no transition-gradient signal: nothing is simulated from a done step's noise.
+        tensordict.set(keys.transition_advantage, transition_advantage.masked_fill(done, 0.0))
         tensordict.set(keys.log_cumulative_ratio, out.log_cumulative_ratio.detach())
         return tensordict
 

@@ -130,6 +130,20 @@ def _set_gym_state(gym_env, state: dict[str, Any]) -> None:
         wrapper = wrapper.env
 
 
+def gym_env_state(gym_env) -> dict[str, Any]:
+    """Snapshot of one gymnasium env: simulator state, ``np_random``, ``TimeLimit`` counters.
+
+    Public name of the helper :func:`env_snapshot` uses per leaf env (also used by
+    :class:`~torchrl_tg.collectors.VectorCollector`).
+    """
+    return _gym_state(gym_env)
+
+
+def set_gym_env_state(gym_env, state: dict[str, Any]) -> None:
+    """Restores :func:`gym_env_state`'s output into ``gym_env``."""
+    _set_gym_state(gym_env, state)
+
+
 def env_snapshot(env: EnvBase) -> list[dict[str, Any]]:
     """Simulator, simulator-RNG and noise-generator state of every leaf env."""
     out = []
@@ -179,7 +193,10 @@ def save_checkpoint(
         "torch_rng": torch.get_rng_state(),
         "extra": extra or {},
     }
-    if collector is not None and getattr(collector, "_carrier", None) is not None:
+    if collector is not None and callable(getattr(collector, "collector_state", None)):
+        # torchrl_tg's own collectors (VectorCollector) snapshot themselves
+        payload["collector_state"] = collector.collector_state()
+    elif collector is not None and getattr(collector, "_carrier", None) is not None:
         carrier = collector._carrier.cpu()
         payload["carrier"] = {
             "batch_size": list(carrier.batch_size),
@@ -228,8 +245,21 @@ def load_checkpoint(path: str | os.PathLike, *, config: dict) -> dict[str, Any]:
 
 def restore_collector_state(collector, payload: dict[str, Any]) -> None:
     """Puts the carried step tensordict and the simulators back where the checkpoint left them."""
+    if "collector_state" in payload:
+        if not callable(getattr(collector, "load_collector_state", None)):
+            raise CheckpointError(
+                "resume: the checkpoint was written by collector.backend=vector; resume it with the "
+                "same backend"
+            )
+        collector.load_collector_state(payload["collector_state"])
+        return
     if "carrier" not in payload:
         return
+    if getattr(collector, "_carrier", None) is None:
+        raise CheckpointError(
+            "resume: the checkpoint was written by a TorchRL collector (collector.backend=single or "
+            "multisync); resume it with the same backend"
+        )
     carrier = TensorDict(payload["carrier"]["data"], batch_size=payload["carrier"]["batch_size"])
     collector._carrier.update_(carrier.unflatten_keys("/"))
     restore_env_snapshot(collector.env, payload["env"])

@@ -24,7 +24,7 @@ NOISE_DISTRIBUTIONS = ("gaussian", "uniform", "none")
 RATIO_MODES = ("exact", "thesis")
 COLLECTION_MODES = ("nominal", "adversarial")
 LOGGER_BACKENDS = ("csv", "wandb", "none")
-COLLECTOR_BACKENDS = ("single", "multisync")
+COLLECTOR_BACKENDS = ("single", "multisync", "vector")
 
 
 class ConfigError(ValueError):
@@ -91,7 +91,8 @@ class AdversaryConfig:
 
 @dataclass
 class CollectorConfig:
-    """Data collection: TorchRL ``Collector`` (single process) or ``MultiSyncCollector``."""
+    """Data collection: TorchRL ``Collector`` (``single``), ``MultiSyncCollector`` (``multisync``) or
+    torchrl_tg's lean in-process ``VectorCollector`` (``vector``: same data, 2-3x faster)."""
 
     backend: str = "single"
     num_envs: int = 1
@@ -266,8 +267,8 @@ def validate_config(cfg: Any) -> None:
         _check(adv.steps_per_round >= 1, "adversary.steps_per_round", "must be >= 1")
         if adv.collection == "adversarial":
             _check(
-                col.backend == "single",
+                col.backend in ("single", "vector"),
                 "adversary.collection",
                 "adversarial collection samples noise from the live adversary in-process; "
-                "use collector.backend=single",
+                "use collector.backend=single or vector",
             )

@@ -36,7 +36,7 @@ from torchrl.envs import (
 from torchrl.envs.libs.gym import GymEnv
 from torchrl.modules import MLP, ProbabilisticActor, ValueOperator
 from torchrl.modules.distributions import IndependentNormal
-from torchrl.objectives import ClipPPOLoss, PPOLoss, ValueEstimators
+from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
 from torchrl_tg.envs import NoisyVelocity
 from torchrl_tg.modules import ObservationNormalizer, RewardScaler, make_transition_adversary
@@ -266,11 +266,37 @@ def make_collector(
     total_frames: int,
     device: torch.device | str = "cpu",
     noise_source: Callable | None = None,
-) -> Collector | MultiSyncCollector:
-    """TorchRL ``Collector`` (``backend=single``) or ``MultiSyncCollector`` (``backend=multisync``).
+) -> Any:
+    """TorchRL ``Collector`` (``backend=single``), ``MultiSyncCollector`` (``backend=multisync``)
+    or torchrl_tg's :class:`~torchrl_tg.collectors.VectorCollector` (``backend=vector``).
 
-    Collection runs on CPU; the policy runs on ``device``.
+    Collection runs on CPU; the policy runs on ``device`` (``vector``: CPU only). ``vector`` yields
+    the same keys, values and random draws as ``single`` for a fixed seed, 2-3x faster.
     """
+    if collector_cfg.backend == "vector":
+        import gymnasium as gym
+
+        from torchrl_tg.collectors import VectorCollector
+
+        if torch.device(device).type != "cpu":
+            raise ValueError("collector.backend=vector runs the policy in-process on CPU; use device=cpu")
+        if collector_cfg.num_workers != 1:
+            raise ValueError("collector.backend=vector is single-process: set collector.num_workers=1")
+        kwargs = {}
+        if env_cfg.max_episode_steps is not None:
+            kwargs["max_episode_steps"] = int(env_cfg.max_episode_steps)
+        noise = env_cfg.noise
+        return VectorCollector(
+            [functools.partial(gym.make, env_cfg.id, **kwargs)] * collector_cfg.num_envs,
+            policy,
+            frames_per_batch=collector_cfg.frames_per_batch,
+            total_frames=total_frames,
+            noise_std=noise.std,
+            noise_distribution=noise.distribution,
+            velocity_indices=list(noise.velocity_indices) if noise.velocity_indices is not None else None,
+            seed=seed,
+            noise_source=noise_source,
+        )
     if collector_cfg.backend == "single":
         env = make_env(env_cfg, num_envs=collector_cfg.num_envs, seed=seed, noise_source=noise_source)
         return Collector(
@@ -302,12 +328,17 @@ def make_collector(
 
 # ---------------------------------------------------------------------------------------- loss
 def make_loss(algo_cfg: Any, adversary_cfg: Any, models: Models) -> nn.Module:
-    """The loss module with its value estimator (GAE, or ratio-weighted GAE for ``tg_*``).
+    """The loss module with its value estimator.
 
-    ``ppo`` uses TorchRL's ``ClipPPOLoss``; ``ac`` and ``pg`` use TorchRL's unclipped ``PPOLoss``
-    (with one epoch and one minibatch its gradient is the plain policy gradient) with lambda = 0
-    and 1; the ``tg_*`` algorithms use :class:`~torchrl_tg.objectives.TGPPOLoss`.
+    ``ppo`` is TorchRL's ``ClipPPOLoss`` with TorchRL's ``GAE``. Every other algorithm is a
+    configuration of :class:`~torchrl_tg.objectives.TGPPOLoss` with
+    :class:`~torchrl_tg.objectives.RatioWeightedGAE`: ``tg_ppo`` (clipped, lambda 0.95),
+    ``tg_ac`` (:class:`~torchrl_tg.objectives.TGACLoss`, lambda 0), ``tg_pg``
+    (:class:`~torchrl_tg.objectives.TGPGLoss`, Monte-Carlo returns), and ``ac``/``pg`` the same two
+    without an adversary (all ratios 1), so each baseline shares its TG variant's code path.
     """
+    from torchrl_tg.objectives import TGACLoss, TGPGLoss, TGPPOLoss
+
     common = dict(
         entropy_bonus=algo_cfg.entropy_coeff > 0,
         entropy_coeff=algo_cfg.entropy_coeff,
@@ -315,33 +346,47 @@ def make_loss(algo_cfg: Any, adversary_cfg: Any, models: Models) -> nn.Module:
         loss_critic_type=algo_cfg.loss_critic_type,
         normalize_advantage=algo_cfg.normalize_advantage,
     )
-    if algo_cfg.name.startswith("tg_"):
-        from torchrl_tg.objectives import make_tg_loss
-
-        return make_tg_loss(algo_cfg, adversary_cfg, models, **common)
-    if algo_cfg.clip_epsilon is not None:
+    if algo_cfg.name == "ppo":
         loss = ClipPPOLoss(
             models.actor, models.critic, clip_epsilon=algo_cfg.clip_epsilon,
             clip_value=algo_cfg.clip_value, **common,
         )
-    else:
-        loss = PPOLoss(models.actor, models.critic, **common)
-    loss.make_value_estimator(ValueEstimators.GAE, gamma=algo_cfg.gamma, lmbda=algo_cfg.lmbda)
+        loss.make_value_estimator(ValueEstimators.GAE, gamma=algo_cfg.gamma, lmbda=algo_cfg.lmbda)
+        return loss
+    cls = {"tg_ppo": TGPPOLoss, "tg_ac": TGACLoss, "ac": TGACLoss, "tg_pg": TGPGLoss, "pg": TGPGLoss}[
+        algo_cfg.name
+    ]
+    tg = models.adversary is not None
+    loss = cls(
+        models.actor, models.critic, models.adversary,
+        clip_epsilon=algo_cfg.clip_epsilon,
+        clip_value=algo_cfg.clip_value,
+        beta=adversary_cfg.beta if tg else 0.0,
+        collection=adversary_cfg.collection if tg else "nominal",
+        **common,
+    )
+    estimator = dict(gamma=algo_cfg.gamma, lmbda=algo_cfg.lmbda)
+    if tg:
+        estimator.update(
+            ratio_clip=adversary_cfg.ratio_clip,
+            state_correction=adversary_cfg.state_correction,
+            state_ratio_clip=adversary_cfg.state_ratio_clip,
+        )
+    loss.make_value_estimator(**estimator)
     return loss
 
 
-def make_fused_objective(algo_cfg: Any, models: Models) -> FusedPPOObjective | None:
-    """The tensor-level minibatch objective equal to :func:`make_loss`'s agent losses.
-
-    ``None`` for the ``tg_*`` algorithms, whose minibatch step runs the full TG loss module.
-    """
-    if algo_cfg.name.startswith("tg_"):
-        return None
+def make_fused_objective(algo_cfg: Any, adversary_cfg: Any, models: Models) -> FusedPPOObjective:
+    """The tensor-level minibatch objective equal to :func:`make_loss`'s (``tests/test_fused.py``)."""
+    tg = models.adversary is not None
     return FusedPPOObjective(
         models.normalizer, models.policy_head, models.value_head, discrete=models.discrete,
         clip_epsilon=algo_cfg.clip_epsilon, clip_value=algo_cfg.clip_value,
         entropy_coeff=algo_cfg.entropy_coeff, critic_coeff=algo_cfg.critic_coeff,
         normalize_advantage=algo_cfg.normalize_advantage,
+        adversary=models.adversary,
+        beta=adversary_cfg.beta if tg else 0.0,
+        collection=adversary_cfg.collection if tg else "nominal",
     )
 
 

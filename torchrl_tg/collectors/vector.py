@@ -1,0 +1,499 @@
+"""VectorCollector: a lean single-process collector over ``num_envs`` gymnasium simulators.
+
+Why this exists instead of TorchRL's ``Collector``
+--------------------------------------------------
+Measured on the project's 2-core machines (Hopper-v5, 1 torch thread, one env, 2,048 steps, the
+pipeline of :func:`torchrl_tg.training.factories.make_collector`: ``GymEnv`` + ``NoisyVelocity`` +
+``DoubleToFloat`` + ``ClipTransform`` + ``StepCounter`` + ``RewardSum``, ``ProbabilisticActor``):
+
+==============================================  ===================
+raw ``gymnasium`` stepping, random actions       ~8,800 steps/s
+TorchRL ``Collector`` (the pipeline above)        ~450-820 frames/s
+this collector, same keys and values              see ``docs/results/throughput.md``
+==============================================  ===================
+
+A cProfile of one TorchRL batch (``benchmarks/throughput.py --profile``) splits a step's ~1.2 ms
+into: the actor call on a TensorDict ~39 % (of which the MLP itself ~7 %; tensordict 0.14.3's
+``TensorDict.from_any`` runs ``importlib.util.find_spec("h5py")`` for every output tensor, ~10 %),
+the transform chain and TensorDict plumbing of ``step_and_maybe_reset`` ~45 %, and the MuJoCo step
+itself only ~8 %. None of that is maths: it is per-step Python bookkeeping around ~25 small tensors.
+
+This collector computes exactly what that pipeline computes, step for step and bit for bit (tested
+against TorchRL's ``Collector`` for a fixed seed, with noise and a stochastic policy):
+
+- it steps the gymnasium envs directly (numpy) and writes into preallocated time-major numpy and
+  torch buffers, building one TensorDict per batch instead of ~10 per step;
+- it applies the velocity noise through the same simulator adapters
+  (:func:`torchrl_tg.envs.simulators.find_simulator`) with :class:`~torchrl_tg.envs.NoisyVelocity`'s
+  semantics: one draw of ``D`` values per env and step from the env's own ``torch.Generator``
+  (seeded ``seed + i`` like the transform), zero noise and ``observation == nominal_observation`` on
+  done steps, an optional ``noise_source(td) -> Tensor[N, D]`` called once per step on the batched
+  ``[N]`` step TensorDict (root ``observation``, ``action`` and the policy's outputs);
+- it clips continuous actions to the action bounds for the simulator only and stores the unclipped
+  sample (``ClipTransform(in_keys_inv=["action"])``, CleanRL's ``ClipAction``);
+- it resets finished envs in the same step: ``("next", ...)`` holds the final transition and the
+  next root entries the reset observation, ``step_count`` and ``episode_reward`` restart at 0;
+- it runs the actor through :class:`~torchrl_tg.collectors.policy.LeanPolicy` (same distribution,
+  same random draws, ~5x cheaper than a TensorDict call).
+
+Batches carry the keys and dtypes of the TorchRL pipeline (see ``docs/CONTRACTS.md``) with batch
+shape ``[num_envs, T]``, or ``[T]`` for one env (what TorchRL's ``Collector`` yields for an unbatched
+env), so losses, value estimators and ``train.py`` are unchanged.
+
+Checkpoints: :meth:`VectorCollector.state_dict` holds the carried step state, every simulator's
+state (MuJoCo ``mj_getState(mjSTATE_INTEGRATION)``, CartPole ``state``), its ``np_random`` and
+``TimeLimit`` counters (:func:`torchrl_tg.training.checkpoint.gym_env_state`), the noise generators
+and the trajectory counter; everything is a tensor, number, list or dict, so it loads with
+``torch.load(weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any, Literal
+
+import math
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import InteractionType
+from torch import nn
+
+from torchrl_tg.collectors.policy import LeanPolicy
+from torchrl_tg.envs.simulators import find_simulator
+
+__all__ = ["VectorCollector", "torchrl_seed_chain"]
+
+_DISTRIBUTIONS = ("gaussian", "uniform", "none")
+_INTERACTIONS = {
+    "random": InteractionType.RANDOM,
+    "deterministic": InteractionType.DETERMINISTIC,
+    "mode": InteractionType.MODE,
+    "mean": InteractionType.MEAN,
+}
+
+
+def torchrl_seed_chain(seed: int, n: int) -> list[int]:
+    """The simulator seeds TorchRL gives ``n`` envs of a ``SerialEnv`` seeded with ``seed``.
+
+    ``SerialEnv.set_seed`` seeds env 0 with ``seed`` and env ``i + 1`` with
+    ``torchrl._utils.seed_generator(seed_i)`` (private; pinned torchrl 0.14, tested against
+    ``make_env`` in ``tests/test_vector_collector.py``).
+    """
+    from torchrl._utils import seed_generator
+
+    out = [int(seed)]
+    for _ in range(n - 1):
+        out.append(int(seed_generator(out[-1])))
+    return out
+
+
+class VectorCollector:
+    """Collects ``[num_envs, T]`` batches from gymnasium simulators with velocity noise.
+
+    A drop-in for the ``Collector`` built by :func:`~torchrl_tg.training.factories.make_collector`
+    (same keys, dtypes, values and random draws for a fixed seed); see the module docstring for
+    why it exists and what it reproduces.
+
+    Args:
+        env_fns (sequence of callables): one ``() -> gymnasium.Env`` per environment.
+        policy (nn.Module): a TensorDict actor reading ``"observation"`` (e.g. the project's
+            ``ProbabilisticActor``). Run through :class:`LeanPolicy` when its structure allows,
+            otherwise called on a TensorDict.
+
+    Keyword Args:
+        frames_per_batch (int): frames per yielded batch; a multiple of ``num_envs``.
+        total_frames (int): iteration stops once this many frames were yielded; ``-1``: never.
+        noise_std (float): standard deviation of the velocity noise. Defaults to ``0.0``.
+        noise_distribution (str): ``"gaussian"``, ``"uniform"`` (on ``[-sqrt(3) std, sqrt(3) std]``)
+            or ``"none"``. Defaults to ``"gaussian"``.
+        velocity_indices (sequence of int, optional): perturbed velocity entries (default: the
+            simulator registry's).
+        seed (int, optional): env ``i``'s simulator is seeded with the ``i``-th seed of
+            :func:`torchrl_seed_chain` and its noise generator with ``seed + i`` (what
+            ``make_env`` does); ``None``: unseeded.
+        noise_source (callable, optional): ``fn(td) -> Tensor[N, D]`` replacing the nominal draw,
+            called once per step on the ``[N]`` step TensorDict (used even with
+            ``noise_distribution="none"``).
+        clip_actions (bool): clip continuous actions to the action space for the simulator
+            (the stored action stays unclipped). Defaults to ``True``.
+        exploration_type (str): ``"random"`` (TorchRL's collector default), ``"deterministic"``,
+            ``"mode"`` or ``"mean"``.
+        track_traj_ids (bool): write ``("collector", "traj_ids")``. Defaults to ``True``.
+
+    Examples:
+        >>> import gymnasium as gym
+        >>> import torch
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.modules import ProbabilisticActor
+        >>> from torchrl_tg.collectors import VectorCollector
+        >>> net = TensorDictModule(torch.nn.Linear(4, 2), ["observation"], ["logits"])
+        >>> actor = ProbabilisticActor(net, in_keys=["logits"], return_log_prob=True,
+        ...                            distribution_class=torch.distributions.Categorical)
+        >>> col = VectorCollector([lambda: gym.make("CartPole-v1")] * 2, actor, frames_per_batch=32,
+        ...                       total_frames=64, noise_std=0.01, seed=0)
+        >>> batch = next(iter(col))
+        >>> batch.batch_size
+        torch.Size([2, 16])
+        >>> batch["next", "transition_noise"].shape
+        torch.Size([2, 16, 2])
+        >>> col.shutdown()
+    """
+
+    def __init__(
+        self,
+        env_fns: Sequence[Callable[[], Any]],
+        policy: nn.Module,
+        *,
+        frames_per_batch: int,
+        total_frames: int = -1,
+        noise_std: float = 0.0,
+        noise_distribution: Literal["gaussian", "uniform", "none"] = "gaussian",
+        velocity_indices: Sequence[int] | None = None,
+        seed: int | None = None,
+        noise_source: Callable[[TensorDictBase], torch.Tensor] | None = None,
+        clip_actions: bool = True,
+        exploration_type: Literal["random", "deterministic", "mode", "mean"] = "random",
+        track_traj_ids: bool = True,
+    ) -> None:
+        n = len(env_fns)
+        if n < 1:
+            raise ValueError("VectorCollector: env_fns must not be empty.")
+        if frames_per_batch < n or frames_per_batch % n:
+            raise ValueError(
+                f"VectorCollector: frames_per_batch={frames_per_batch} must be a positive multiple "
+                f"of num_envs={n}."
+            )
+        if noise_distribution not in _DISTRIBUTIONS:
+            raise ValueError(f"VectorCollector: noise_distribution must be one of {_DISTRIBUTIONS}.")
+        noise_std = float(noise_std)
+        if not math.isfinite(noise_std) or noise_std < 0:
+            raise ValueError(f"VectorCollector: noise_std must be finite and >= 0, got {noise_std}.")
+        if exploration_type not in _INTERACTIONS:
+            raise ValueError(f"VectorCollector: exploration_type must be one of {tuple(_INTERACTIONS)}.")
+        if noise_source is not None and not callable(noise_source):
+            raise ValueError("VectorCollector: noise_source must be callable or None.")
+        self.num_envs = n
+        self.frames_per_batch = int(frames_per_batch)
+        self.total_frames = int(total_frames)
+        self.policy = policy
+        self.noise_distribution = noise_distribution
+        self.noise_source = noise_source
+        self.track_traj_ids = track_traj_ids
+        self._interaction = _INTERACTIONS[exploration_type]
+        # NoisyVelocity's constants, as float32 tensors (same rounding as the transform)
+        self._std = torch.tensor(noise_std, dtype=torch.float32)
+        self._half_width = torch.tensor(math.sqrt(3.0) * noise_std, dtype=torch.float32)
+        self._lean = LeanPolicy.from_actor(policy)
+
+        self.envs = [fn() for fn in env_fns]
+        adapters, indices = [], None
+        for env in self.envs:
+            adapter, idx = find_simulator(env, velocity_indices)
+            adapters.append(adapter)
+            indices = idx
+        self._adapters = adapters
+        self.velocity_indices = tuple(indices)
+        index_np = np.asarray(indices, dtype=np.int64)
+        self._index_np = slice(None) if np.array_equal(index_np, np.arange(adapters[0].velocity_size)) else index_np
+        self.noise_dim = len(indices)
+
+        space = self.envs[0].action_space
+        self.discrete = not np.issubdtype(space.dtype, np.floating)
+        self._low = self._high = None
+        if not self.discrete and clip_actions:
+            low, high = np.asarray(space.low), np.asarray(space.high)
+            if np.all(low == low.flat[0]) and np.all(high == high.flat[0]):
+                self._low, self._high = float(low.flat[0]), float(high.flat[0])
+            else:
+                self._low, self._high = torch.as_tensor(low), torch.as_tensor(high)
+        self.obs_dim = int(np.prod(self.envs[0].observation_space.shape))
+
+        self._generators = [torch.Generator() for _ in range(n)]
+        self._seed = seed
+        self._frames = 0
+        self._next_traj = 0
+        self._started = False
+        self.set_seed(seed)
+
+    # ------------------------------------------------------------------ seeding / reset
+    def set_seed(self, seed: int | None) -> None:
+        """Seeds simulators (TorchRL's chain) and noise generators (``seed + i``); resets on next use."""
+        self._seed = seed
+        for i, g in enumerate(self._generators):
+            if seed is None:
+                g.seed()
+            else:
+                g.manual_seed(int(seed) + i)
+        self._started = False
+
+    def _reset_all(self) -> None:
+        n = self.num_envs
+        seeds = torchrl_seed_chain(self._seed, n) if self._seed is not None else [None] * n
+        self._obs = np.zeros((n, self.obs_dim), np.float32)
+        for i, env in enumerate(self.envs):
+            if seeds[i] is not None:
+                env.reset(seed=seeds[i])  # GymEnv.set_seed: reset(seed=...) ...
+            self._obs[i] = env.reset()[0]  # ... then the collector's first reset
+        self._nominal = self._obs.copy()
+        self._noise = np.zeros((n, self.noise_dim), np.float32)
+        self._steps = np.zeros(n, np.int64)
+        self._returns = np.zeros(n, np.float32)
+        self._traj = np.arange(n, dtype=np.int64)
+        self._next_traj = n
+        self._started = True
+
+    def reset(self) -> None:
+        """Resets every env (episode counters and carried state restart)."""
+        self._reset_all()
+
+    # ------------------------------------------------------------------ policy
+    def _policy_outputs(self, obs: torch.Tensor) -> dict[Any, torch.Tensor]:
+        if self._lean is not None:
+            return self._lean({"observation": obs}, self._interaction)
+        from tensordict.nn import set_interaction_type
+
+        td = TensorDict({"observation": obs}, batch_size=obs.shape[:-1])
+        with set_interaction_type(self._interaction):
+            td = self.policy(td)
+        return {k: td.get(k) for k in td.keys(True, True) if k != "observation"}
+
+    def _draw_noise(self, td_fn: Callable[[], TensorDictBase]) -> np.ndarray | None:
+        n, d = self.num_envs, self.noise_dim
+        if self.noise_source is not None:
+            noise = self.noise_source(td_fn())
+            if not isinstance(noise, torch.Tensor) or tuple(noise.shape) != (n, d):
+                got = tuple(noise.shape) if isinstance(noise, torch.Tensor) else type(noise)
+                raise ValueError(
+                    f"VectorCollector: noise_source must return a tensor of shape {(n, d)} "
+                    f"([num_envs, D] with D={d} velocity dims), got {got}."
+                )
+            return noise.detach().to(device="cpu", dtype=torch.float32).numpy()
+        if self.noise_distribution == "gaussian":
+            return torch.stack(
+                [torch.randn((d,), generator=g).mul_(self._std) for g in self._generators]
+            ).numpy()
+        if self.noise_distribution == "uniform":
+            a = self._half_width
+            return torch.stack(
+                [torch.rand((d,), generator=g).mul_(2 * a).sub_(a) for g in self._generators]
+            ).numpy()
+        return None
+
+    # ------------------------------------------------------------------ collection
+    @torch.no_grad()
+    def rollout(self) -> TensorDictBase:
+        """Collects one batch of ``frames_per_batch`` frames."""
+        if not self._started:
+            self._reset_all()
+        n, T = self.num_envs, self.frames_per_batch // self.num_envs
+        O, D = self.obs_dim, self.noise_dim
+        f32 = np.float32
+        # time-major numpy buffers for the env side
+        obs_b, nom_b, noise_b = np.empty((T, n, O), f32), np.empty((T, n, O), f32), np.empty((T, n, D), f32)
+        steps_b, ret_b, traj_b = np.empty((T, n), np.int64), np.empty((T, n), f32), np.empty((T, n), np.int64)
+        nobs_b, nnom_b, nnoise_b = np.empty((T, n, O), f32), np.empty((T, n, O), f32), np.zeros((T, n, D), f32)
+        rew_b, nret_b = np.empty((T, n), f32), np.empty((T, n), f32)
+        term_b, trunc_b = np.empty((T, n), bool), np.empty((T, n), bool)
+        pol_b: dict[Any, torch.Tensor] = {}
+
+        envs, adapters, idx = self.envs, self._adapters, self._index_np
+        cur_obs, cur_nom, cur_noise = self._obs, self._nominal, self._noise
+        cur_steps, cur_ret, cur_traj = self._steps, self._returns, self._traj
+        single = n == 1
+        discrete, low, high = self.discrete, self._low, self._high
+        for t in range(T):
+            obs_b[t] = cur_obs
+            nom_b[t] = cur_nom
+            noise_b[t] = cur_noise
+            steps_b[t] = cur_steps
+            ret_b[t] = cur_ret
+            traj_b[t] = cur_traj
+            obs_t = torch.from_numpy(obs_b[t])
+            # one env: run the policy unbatched, like TorchRL on a batch-less env (same kernels)
+            out = self._policy_outputs(obs_t[0] if single else obs_t)
+            if t == 0:
+                for k, v in out.items():
+                    if k != "observation":
+                        pol_b[k] = torch.empty((T, n, *v.shape[(0 if single else 1):]), dtype=v.dtype)
+            for k, buf in pol_b.items():
+                buf[t] = out[k]
+            action = out["action"]
+            if discrete:
+                act_np = action.reshape(n).tolist()
+            else:
+                sim_action = action if low is None else action.clamp(low, high)
+                act_np = sim_action.reshape(n, -1).numpy()
+
+            def step_td(t=t) -> TensorDictBase:
+                return TensorDict(
+                    {"observation": torch.from_numpy(obs_b[t]),
+                     "nominal_observation": torch.from_numpy(nom_b[t]),
+                     **{k: b[t] for k, b in pol_b.items()}},
+                    batch_size=[n],
+                )
+
+            noise = self._draw_noise(step_td)
+            for i in range(n):
+                env = envs[i]
+                o, r, term, trunc, _ = env.step(act_np[i])
+                done = term or trunc
+                if noise is not None and not done:
+                    adapter = adapters[i]
+                    velocity = np.array(adapter.get_velocity(), dtype=np.float64)
+                    velocity[idx] += noise[i]
+                    adapter.set_velocity(velocity)
+                    nobs_b[t, i] = adapter.observe()
+                    nnom_b[t, i] = o
+                    nnoise_b[t, i] = noise[i]
+                else:
+                    nobs_b[t, i] = o
+                    nnom_b[t, i] = o
+                r32 = f32(r)
+                rew_b[t, i] = r32
+                nret_b[t, i] = cur_ret[i] + r32
+                term_b[t, i] = term
+                trunc_b[t, i] = trunc
+                if done:
+                    cur_obs[i] = env.reset()[0]
+                    cur_nom[i] = cur_obs[i]
+                    cur_noise[i] = 0.0
+                    cur_steps[i] = 0
+                    cur_ret[i] = 0.0
+                    cur_traj[i] = self._next_traj
+                    self._next_traj += 1
+                else:
+                    cur_obs[i] = nobs_b[t, i]
+                    cur_nom[i] = nnom_b[t, i]
+                    cur_noise[i] = nnoise_b[t, i]
+                    cur_steps[i] += 1
+                    cur_ret[i] = nret_b[t, i]
+        self._frames += n * T
+        return self._assemble(
+            n, T, obs_b, nom_b, noise_b, steps_b, ret_b, traj_b, nobs_b, nnom_b, nnoise_b,
+            rew_b, nret_b, term_b, trunc_b, pol_b,
+        )
+
+    def _assemble(self, n, T, obs_b, nom_b, noise_b, steps_b, ret_b, traj_b, nobs_b, nnom_b,
+                  nnoise_b, rew_b, nret_b, term_b, trunc_b, pol_b) -> TensorDictBase:
+        def env_major(x: np.ndarray | torch.Tensor, *, col: bool = False) -> torch.Tensor:
+            x = torch.from_numpy(x) if isinstance(x, np.ndarray) else x
+            x = x.transpose(0, 1)
+            if col:
+                x = x.unsqueeze(-1)
+            return x.contiguous()
+
+        term, trunc = env_major(term_b, col=True), env_major(trunc_b, col=True)
+        steps = env_major(steps_b, col=True)
+        false = torch.zeros_like(term)
+        root = {
+            "observation": env_major(obs_b),
+            "nominal_observation": env_major(nom_b),
+            "transition_noise": env_major(noise_b),
+            "step_count": steps,
+            "episode_reward": env_major(ret_b, col=True),
+            "done": false,
+            "terminated": false.clone(),
+            "truncated": false.clone(),
+            **{k: env_major(v) for k, v in pol_b.items()},
+        }
+        nxt = {
+            "observation": env_major(nobs_b),
+            "nominal_observation": env_major(nnom_b),
+            "transition_noise": env_major(nnoise_b),
+            "reward": env_major(rew_b, col=True),
+            "episode_reward": env_major(nret_b, col=True),
+            "step_count": steps + 1,
+            "terminated": term,
+            "truncated": trunc,
+            "done": term | trunc,
+        }
+        root["next"] = TensorDict(nxt, batch_size=[n, T])
+        if self.track_traj_ids:
+            root["collector"] = TensorDict({"traj_ids": env_major(traj_b)}, batch_size=[n, T])
+        td = TensorDict(root, batch_size=[n, T])
+        if n == 1:
+            td = td.squeeze(0)
+        return td
+
+    def __iter__(self) -> Iterator[TensorDictBase]:
+        yielded = 0
+        while self.total_frames < 0 or yielded < self.total_frames:
+            batch = self.rollout()
+            yielded += batch.numel()
+            yield batch
+
+    # ------------------------------------------------------------------ Collector-like API
+    def update_policy_weights_(self, *args: Any, **kwargs: Any) -> None:
+        """No-op: the policy runs in-process and shares the trainer's parameters."""
+
+    def shutdown(self) -> None:
+        """Closes the simulators."""
+        for env in self.envs:
+            env.close()
+
+    def set_noise_source(self, fn: Callable[[TensorDictBase], torch.Tensor] | None) -> None:
+        """Sets (or removes, with ``None``) the callable replacing the nominal noise draw."""
+        if fn is not None and not callable(fn):
+            raise ValueError("VectorCollector.set_noise_source expects a callable or None.")
+        self.noise_source = fn
+
+    # ------------------------------------------------------------------ checkpointing
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue collection exactly (``weights_only``-loadable)."""
+        from torchrl_tg.training.checkpoint import gym_env_state
+
+        if not self._started:
+            self._reset_all()
+        return {
+            "num_envs": self.num_envs,
+            "carrier": {
+                "observation": torch.from_numpy(self._obs.copy()),
+                "nominal_observation": torch.from_numpy(self._nominal.copy()),
+                "transition_noise": torch.from_numpy(self._noise.copy()),
+                "step_count": torch.from_numpy(self._steps.copy()),
+                "episode_reward": torch.from_numpy(self._returns.copy()),
+                "traj_ids": torch.from_numpy(self._traj.copy()),
+            },
+            "next_traj_id": int(self._next_traj),
+            "frames": int(self._frames),
+            "envs": [gym_env_state(env) for env in self.envs],
+            "noise_rng": [g.get_state() for g in self._generators],
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores :meth:`state_dict`'s output (same ``num_envs``)."""
+        from torchrl_tg.training.checkpoint import CheckpointError, set_gym_env_state
+
+        if int(state["num_envs"]) != self.num_envs:
+            raise CheckpointError(
+                f"checkpoint has {state['num_envs']} envs, this collector has {self.num_envs}"
+            )
+        if not self._started:
+            self._reset_all()  # gymnasium refuses step() before a reset; the state is overwritten
+        c = state["carrier"]
+        self._obs = c["observation"].numpy().astype(np.float32, copy=True)
+        self._nominal = c["nominal_observation"].numpy().astype(np.float32, copy=True)
+        self._noise = c["transition_noise"].numpy().astype(np.float32, copy=True)
+        self._steps = c["step_count"].numpy().astype(np.int64, copy=True)
+        self._returns = c["episode_reward"].numpy().astype(np.float32, copy=True)
+        self._traj = c["traj_ids"].numpy().astype(np.int64, copy=True)
+        self._next_traj = int(state["next_traj_id"])
+        self._frames = int(state.get("frames", 0))
+        for env, snap in zip(self.envs, state["envs"]):
+            set_gym_env_state(env, snap)
+        for g, rng in zip(self._generators, state["noise_rng"]):
+            g.set_state(rng)
+        self._started = True
+
+    #: names :mod:`torchrl_tg.training.checkpoint` looks for (``Collector.state_dict`` means
+    #: something else in TorchRL, so the checkpoint code dispatches on these)
+    collector_state = state_dict
+    load_collector_state = load_state_dict
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(num_envs={self.num_envs}, frames_per_batch={self.frames_per_batch}, "
+            f"noise={self.noise_distribution}:{float(self._std)}, lean_policy={self._lean is not None})"
+        )
