@@ -13,6 +13,7 @@ from torchrl_tg.training.factories import make_env, make_loss, make_models
 
 
 def _setup(env, overrides=()):
+    torch.manual_seed(0)
     register_configs()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose(config_name="config", overrides=[f"env={env}", *overrides])
@@ -29,10 +30,19 @@ def _setup(env, overrides=()):
     collector.shutdown()
     with torch.no_grad():
         loss.value_estimator(batch)
-        # perturb the policy so that the new/old log-ratio is far from 0 and clipping is active
-        for p in models.policy_head.parameters():
-            p.add_(0.15 * torch.randn_like(p))
-    return cfg, models, loss, batch.reshape(-1)
+        # perturb the policy until the new/old log-ratios straddle the clip range
+        flat = batch.reshape(-1)
+        obs_n = models.normalizer.normalize(flat["observation"])
+        start = [p.clone() for p in models.policy_head.parameters()]
+        for scale in (0.01, 0.02, 0.05, 0.1, 0.2, 0.4):
+            for p, p0 in zip(models.policy_head.parameters(), start):
+                p.copy_(p0 + scale * torch.randn_like(p))
+            fused = _fused(cfg, models)
+            logp, _ = fused.log_prob_and_entropy(obs_n, flat["action"])
+            clipped = ((logp - flat["action_log_prob"]).abs() > 0.2).float().mean()
+            if 0.2 < clipped < 0.8:
+                break
+    return cfg, models, loss, flat
 
 
 def _fused(cfg, models):
@@ -79,3 +89,61 @@ def test_bad_arguments():
         FusedPPOObjective(torch.nn.Identity(), torch.nn.Identity(), torch.nn.Identity(), discrete=True,
                           clip_epsilon=-0.1, clip_value=None, entropy_coeff=0, critic_coeff=1,
                           normalize_advantage=False)
+
+
+@pytest.mark.parametrize("env", ["hopper", "cartpole"])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ("algo=tg_ppo",),
+        ("algo=tg_ppo", "adversary.state_correction=true", "algo.entropy_coeff=0.01"),
+        ("algo=tg_ac",),
+        ("algo=tg_pg",),
+        ("algo=ac",),
+        ("algo=pg",),
+        ("algo=tg_ppo", "adversary.ratio_mode=thesis"),
+    ],
+)
+def test_fused_equals_tg_loss(env, overrides):
+    """Agent and adversary parts equal TGPPOLoss (and TGAC/TGPG) with a non-nominal adversary."""
+    cfg, models, loss, flat = _setup(env, overrides)
+    if models.adversary is not None:
+        with torch.no_grad():
+            for p in models.adversary.parameters():
+                p.add_(0.3 * torch.randn_like(p))
+        # recompute ratios and ratio-weighted advantages with the perturbed adversary
+        for key in ("log_transition_ratio", "advantage"):
+            flat.del_(key) if key in flat.keys() else None
+        batch = flat.reshape(1, -1)
+        with torch.no_grad():
+            loss.value_estimator(batch)
+        flat = batch.reshape(-1)
+    fused = FusedPPOObjective(
+        models.normalizer, models.policy_head, models.value_head, discrete=models.discrete,
+        clip_epsilon=cfg.algo.clip_epsilon, clip_value=cfg.algo.clip_value,
+        entropy_coeff=cfg.algo.entropy_coeff, critic_coeff=cfg.algo.critic_coeff,
+        normalize_advantage=cfg.algo.normalize_advantage, adversary=models.adversary,
+        beta=cfg.adversary.beta if models.adversary is not None else 0.0,
+    )
+    data = fused.gather(flat)
+    idx = torch.randperm(flat.numel())[:64]
+    ref = loss(flat[idx])
+    out = fused(data, idx)
+    loss_keys = {k for k in ref.keys() if k.startswith("loss_")}
+    assert {k for k in out if k.startswith("loss_")} == loss_keys
+    params = [*models.policy_head.parameters(), *models.value_head.parameters()]
+    if models.adversary is not None:
+        params += list(models.adversary.parameters())
+        for k in ("ratio_mean", "ratio_max", "kl"):
+            torch.testing.assert_close(out[k], ref[k], rtol=1e-5, atol=1e-6)
+        assert float(ref["kl"]) > 0
+    for k in loss_keys:
+        torch.testing.assert_close(out[k], ref[k], rtol=1e-5, atol=1e-6)
+    total = sum(out[k] for k in loss_keys)
+    ref_total = sum(ref[k] for k in loss_keys)
+    for g, r in zip(torch.autograd.grad(total, params, allow_unused=True),
+                    torch.autograd.grad(ref_total, params, allow_unused=True)):
+        if r is None:
+            assert g is None or (g == 0).all()
+        else:  # thesis-mode ratios reach ~1e2, so float32 rounding scales with the gradient
+            torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-6 + 1e-5 * float(r.abs().max()))

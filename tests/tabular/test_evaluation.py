@@ -156,3 +156,13 @@ def test_validation_errors(random_mdp):
         robust_policy_evaluation(P, R, pi, 0.9, -1.0)
     with pytest.raises(ValueError, match=r"beta"):
         penalized_policy_evaluation(P, R, pi, 0.9, 0.0)
+
+
+def test_ascent_is_descent_on_negated_reward(random_mdp):
+    """max_q q.g - beta KL  ==  -(min_q q.(-g) + beta KL): the fixed-policy 'ascent' experiment."""
+    P, R, pi, term = random_mdp(10, S=4, A=2, n_terminal=1)
+    q_up = penalized_adversary(P, R, pi, 0.9, 0.5, term, maximize=True)
+    q_neg = penalized_adversary(P, -R, pi, 0.9, 0.5, term)
+    np.testing.assert_allclose(q_up, q_neg, atol=1e-12)
+    np.testing.assert_allclose(penalized_policy_evaluation(P, R, pi, 0.9, 0.5, term, maximize=True),
+                               -penalized_policy_evaluation(P, -R, pi, 0.9, 0.5, term), atol=1e-10)

@@ -38,8 +38,10 @@ from tensordict.nn import (
     TensorDictModule,
     TensorDictSequential,
 )
+from tensordict.nn.probabilistic import interaction_type
 from tensordict.utils import NestedKey
 from torch import nn
+from torchrl.modules.distributions.utils import sample_and_log_prob
 
 __all__ = ["LeanPolicy"]
 
@@ -71,6 +73,7 @@ class LeanPolicy:
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.envs import ExplorationType, set_exploration_type
         >>> from torchrl.modules import ProbabilisticActor
         >>> from torchrl_tg.collectors.policy import LeanPolicy
         >>> net = TensorDictModule(torch.nn.Linear(3, 2), ["observation"], ["logits"])
@@ -78,10 +81,11 @@ class LeanPolicy:
         ...                            distribution_class=torch.distributions.Categorical)
         >>> lean = LeanPolicy.from_actor(actor)
         >>> obs = torch.randn(4, 3)
-        >>> torch.manual_seed(0); out = lean({"observation": obs})  # doctest: +ELLIPSIS
-        <...>
-        >>> torch.manual_seed(0); td = actor(TensorDict(observation=obs, batch_size=[4]))  # doctest: +ELLIPSIS
-        <...>
+        >>> with set_exploration_type(ExplorationType.RANDOM):
+        ...     _ = torch.manual_seed(0)
+        ...     out = lean({"observation": obs})
+        ...     _ = torch.manual_seed(0)
+        ...     td = actor(TensorDict(observation=obs, batch_size=[4]))
         >>> bool((out["action"] == td["action"]).all())
         True
     """
@@ -140,10 +144,15 @@ class LeanPolicy:
     def __call__(
         self,
         values: dict[NestedKey, torch.Tensor],
-        interaction: InteractionType = InteractionType.RANDOM,
+        interaction: InteractionType | None = None,
     ) -> dict[NestedKey, torch.Tensor]:
-        """Fills ``values`` (which holds the inputs, e.g. ``"observation"``) with every output."""
-        from torchrl.modules.distributions.utils import sample_and_log_prob
+        """Fills ``values`` (which holds the inputs, e.g. ``"observation"``) with every output.
+
+        ``interaction`` defaults to what the actor would use: the active
+        ``set_exploration_type`` context, else the module's ``default_interaction_type``.
+        """
+        if interaction is None:
+            interaction = interaction_type() or self._prob.default_interaction_type
 
         for step in self._steps:
             step(values)

@@ -60,18 +60,22 @@ def _check_rows(p: torch.Tensor, g: torch.Tensor) -> None:
         raise ValueError(f"p: rows must sum to 1 (within {ROW_TOL:g})")
 
 
-def _tilt(logp: torch.Tensor, hn: torch.Tensor, c: torch.Tensor, log_t: torch.Tensor):
-    """Tilted distribution q_t ~ p exp(-t hn) with KL(q_t||p) and d KL / d log t (rows at once)."""
+def _tilt(p: torch.Tensor, hn: torch.Tensor, c: torch.Tensor, log_t: torch.Tensor):
+    """Tilted distribution q_t ~ p exp(-t hn) with KL(q_t||p) and d KL / d log t (rows at once).
+
+    ``hn`` lies in [0, 1] on the support. For t <= 1 the exponent is centred at ``c = E_p[hn]``
+    (no cancellation for small KL); above, at the minimum 0 (then exp(-t hn) <= 1 and the
+    normaliser is at least p(argmin) > 0). Either way a single exp per entry, no overflow.
+    """
     t = log_t.exp()
-    # centre by E_p[hn] for t <= 1 (no cancellation for small KL), by 0 (the minimum) above
     shift = torch.where(t <= 1.0, c, torch.zeros_like(c))
     hs = hn - shift[..., None]
-    a = logp - t[..., None] * hs
-    log_z = torch.logsumexp(a, dim=-1)
-    q = torch.exp(a - log_z[..., None])
+    w = p * torch.exp(-t[..., None] * hs)
+    z = w.sum(-1)
+    q = w / z[..., None]
     mean = (q * hs).sum(-1)
-    kl = -t * mean - log_z
-    var = (q * (hs - mean[..., None]) ** 2).sum(-1)
+    kl = -t * mean - z.log()
+    var = (q * hs * hs).sum(-1) - mean * mean
     return q, kl, t * t * var
 
 
@@ -99,24 +103,29 @@ def _robust_rows(
     lam = torch.where(saturated, torch.zeros_like(lam), lam)
 
     if bool(active.any()):
-        idx = torch.nonzero(active).squeeze(-1)
-        pa, ha, eps = p[idx], h[idx], radius[idx]
-        sa = span[idx]
-        hn = ha / sa[..., None]
-        logp = torch.where(pa > 0, pa.log(), torch.full_like(pa, float("-inf")))
+        every = bool(active.all())
+        idx = None if every else torch.nonzero(active).squeeze(-1)
+
+        def pick(x):
+            return x if every else x[idx]
+
+        pa, eps, sa = pick(p), pick(radius), pick(span)
+        hn = pick(h) / sa[..., None]
         c = (pa * hn).sum(-1)
-        var_p = (pa * (hn - c[..., None]) ** 2).sum(-1)
+        var_p = (pa * hn * hn).sum(-1) - c * c
         lo = torch.full_like(eps, _LOG_T_LO)
         hi = torch.full_like(eps, _LOG_T_HI)
-        u = (0.5 * torch.log(2 * eps / var_p)).clamp(_LOG_T_LO + 1, _LOG_T_HI - 1)
+        u = (0.5 * torch.log(2 * eps / var_p.clamp_min(1e-300))).clamp(_LOG_T_LO + 1, _LOG_T_HI - 1)
         log_eps = eps.log()
+        converged = False
         for _ in range(max_iter):
-            qa, kl, dkl = _tilt(logp, hn, c, u)
+            qa, kl, dkl = _tilt(pa, hn, c, u)
             over = kl > eps
             hi = torch.where(over, u, hi)
             lo = torch.where(over, lo, u)
             done = ((kl - eps).abs() <= rtol * eps) | ((hi - lo) < 1e-13)
             if bool(done.all()):
+                converged = True
                 break
             pos = kl > 0
             psi = torch.where(pos, kl.clamp_min(1e-300).log() - log_eps, torch.zeros_like(kl))
@@ -126,9 +135,13 @@ def _robust_rows(
             bad = ~pos | (dpsi <= 0) | (u_new <= lo) | (u_new >= hi) | ~torch.isfinite(u_new)
             u_new = torch.where(bad, 0.5 * (lo + hi), u_new)
             u = torch.where(done, u, u_new)
-        qa, kl, _ = _tilt(logp, hn, c, u)
-        q[idx] = qa
-        lam[idx] = sa / u.exp()
+        if not converged:
+            qa, kl, _ = _tilt(pa, hn, c, u)
+        if every:
+            q, lam = qa, sa / u.exp()
+        else:
+            q[idx] = qa
+            lam[idx] = sa / u.exp()
 
     value = torch.where(support, q * g, torch.zeros_like(g)).sum(-1)
     return value, q, lam
