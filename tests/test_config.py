@@ -99,7 +99,8 @@ def test_constructor_keywords_have_config_fields():
 
     cfg = _compose()
     noise_fields = set(cfg.env.noise.keys())
-    nv = set(inspect.signature(NoisyVelocity.__init__).parameters) - {"self", "seed", "noise_source"}
+    nv = {p for p in inspect.signature(NoisyVelocity.__init__).parameters if not p.endswith("_key")}
+    nv -= {"self", "seed", "noise_source"}  # tensordict key names stay at their defaults
     assert nv <= noise_fields, nv - noise_fields
     adv = set(inspect.signature(make_transition_adversary).parameters)
     # shapes come from the env's specs, the normaliser is shared, std is env.noise.std

@@ -96,8 +96,8 @@ def fixed_policy(out: Path, *, quick: bool = False, seed: int = 0) -> dict:
     Qn = policy_evaluation(lake.P, lake.R, pi, 1.0, lake.terminal)
     summary["nominal"] = {"rows": [_round(lake.P[s, a]) for s, a in PAIRS], "Q": _round([Qn[s, a] for s, a in PAIRS])}
     fit_rows = []
-    iters = 60 if quick else 300
-    n_episodes = 200 if quick else 1000
+    iters = 20 if quick else 300
+    n_episodes = 100 if quick else 1000
     lr = 1.0
     gen = torch.Generator().manual_seed(seed)
     curves = []
@@ -226,10 +226,15 @@ def _alternating_tg(lake, gamma, beta, *, sampled, iters, n_episodes, adv_steps,
 def policy_change(out: Path, *, quick: bool = False, seed: int = 0, gamma: float = 0.8) -> dict:
     """Section 5.1.3: where the robust-optimal action at state 0 switches from down to left."""
     lake = make_frozenlake("2x2")
+    n_bisect = 10 if quick else 40
+
+    def _switch(f, lo, hi):
+        return _switch_point(f, lo, hi, n=n_bisect)
+
     summary: dict = {"setting": f"2x2 SH/FG lake, gamma = {gamma}, no step limit"}
     summary["nominal_action_at_0"] = ["left", "down", "right", "up"][_start_action(lake, gamma, radius=0.0)]
-    radius_switch = _switch_point(lambda r: _start_action(lake, gamma, radius=r), 1e-4, 1.0)
-    beta_switch = _switch_point(lambda b: _start_action(lake, gamma, beta=b), 0.05, 50.0)
+    radius_switch = _switch(lambda r: _start_action(lake, gamma, radius=r), 1e-4, 1.0)
+    beta_switch = _switch(lambda b: _start_action(lake, gamma, beta=b), 0.05, 50.0)
     summary["radius_switch"] = radius_switch
     summary["beta_switch"] = beta_switch
     # the issue's other settings, for the docs
@@ -237,28 +242,28 @@ def policy_change(out: Path, *, quick: bool = False, seed: int = 0, gamma: float
     for g in (0.7, 0.8, 0.9):
         other[f"gamma={g}"] = {
             "nominal": ["left", "down", "right", "up"][_start_action(lake, g, radius=0.0)],
-            "radius_switch": _switch_point(lambda r, g=g: _start_action(lake, g, radius=r), 1e-4, 1.0),
-            "beta_switch": _switch_point(lambda b, g=g: _start_action(lake, g, beta=b), 0.05, 50.0),
+            "radius_switch": _switch(lambda r, g=g: _start_action(lake, g, radius=r), 1e-4, 1.0),
+            "beta_switch": _switch(lambda b, g=g: _start_action(lake, g, beta=b), 0.05, 50.0),
         }
     lk4 = make_frozenlake("2x2", step_limit=4)
     pi4, Q4 = robust_policy_iteration(lk4.P, lk4.R, 1.0, radius=0.0, terminal=lk4.terminal)
     other["step_limit=4, gamma=1"] = {
         "nominal_Q_start": {"left": float(Q4[0, LEFT]), "down": float(Q4[0, DOWN])},
-        "radius_switch": _switch_point(lambda r: _start_action(lk4, 1.0, radius=r), 1e-4, 1.0),
-        "beta_switch": _switch_point(lambda b: _start_action(lk4, 1.0, beta=b), 0.05, 50.0),
+        "radius_switch": _switch(lambda r: _start_action(lk4, 1.0, radius=r), 1e-4, 1.0),
+        "beta_switch": _switch(lambda b: _start_action(lk4, 1.0, beta=b), 0.05, 50.0),
     }
     summary["other_settings"] = other
 
     radii = np.round(np.exp(np.linspace(np.log(1e-3), np.log(0.5), 25)), 5)
-    betas = np.round(np.exp(np.linspace(np.log(0.3), np.log(30.0), 7 if quick else 13)), 4)
+    betas = np.round(np.exp(np.linspace(np.log(0.3), np.log(30.0), 3 if quick else 13)), 4)
     rows = []
     for r in radii:
         a = _start_action(lake, gamma, radius=float(r))
         rows.append({"sweep": "radius", "value": float(r), "method": "exact_robust_PI",
                      "p_left": float(a == LEFT), "p_down": float(a == DOWN)})
     gen = torch.Generator().manual_seed(seed)
-    iters = 40 if quick else 250
-    n_ep = 100 if quick else 400
+    iters = 15 if quick else 250
+    n_ep = 50 if quick else 400
     for b in betas:
         a = _start_action(lake, gamma, beta=float(b))
         rows.append({"sweep": "beta", "value": float(b), "method": "exact_robust_PI",
@@ -327,9 +332,9 @@ def larger_maps(out: Path, *, quick: bool = False, seed: int = 0, gamma: float =
     summary: dict = {"setting": f"gymnasium 4x4 / 8x8 maps, slip 0.6/0.2/0.2, +1 goal, -0.3 hole, gamma = {gamma}, beta = {beta}"}
     rows = []
     gen = torch.Generator().manual_seed(seed)
-    iters = 30 if quick else 300
-    n_ep = 100 if quick else 200
-    horizon = 60 if quick else 100
+    iters = 10 if quick else 300
+    n_ep = 50 if quick else 200
+    horizon = 40 if quick else 100
     for name in ("4x4", "8x8"):
         lake = make_frozenlake(name)
         mu = lake.initial_distribution

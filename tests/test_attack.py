@@ -1,0 +1,54 @@
+"""An adversary trained against a fixed CartPole controller lowers its return; large beta keeps it nominal."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+from tensordict.nn import TensorDictModule
+
+from torchrl_tg.training.attack import AttackConfig, attack_report, train_adversary
+from torchrl_tg.training.factories import make_single_env
+
+
+class LinearController(torch.nn.Module):
+    """A fixed balancing controller: push right iff 0.1 x + 0.5 x' + 10 theta + 2 theta' > 0."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.tensor([0.1, 0.5, 10.0, 2.0]))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return ((obs * self.w).sum(-1) > 0).long()
+
+
+STD = 0.05  # std of the nominal velocity noise (x_dot, theta_dot)
+
+
+def _make_env_fn(std):
+    cfg = OmegaConf.create({"id": "CartPole-v1", "max_episode_steps": None,
+                            "noise": {"distribution": "gaussian", "std": std, "velocity_indices": None}})
+    return lambda noise_source=None: make_single_env(cfg, seed=0, noise_source=noise_source)
+
+
+@pytest.fixture(scope="module")
+def policy():
+    return TensorDictModule(LinearController(), ["observation"], ["action"])
+
+
+def test_adversary_lowers_return_of_fixed_policy(policy):
+    mk = _make_env_fn(STD)
+    adversary, history = train_adversary(policy, mk, AttackConfig(std=STD, beta=0.5, frames=5000))
+    report = attack_report(policy, mk, adversary, episodes=5, max_steps=500)
+    nominal, attacked = report["nominal"]["return_mean"], report["attacked"]["return_mean"]
+    assert nominal >= 450, f"the controller should balance under nominal noise, got {nominal}"
+    # measured: 500 -> ~52 at this setting; require at least a halving
+    assert attacked < 0.5 * nominal, report
+    assert history[-1]["kl"] > 0.05
+
+
+def test_large_beta_stays_nominal(policy):
+    mk = _make_env_fn(STD)
+    _, history = train_adversary(policy, mk, AttackConfig(std=STD, beta=50.0, frames=3000))
+    assert history[-1]["kl"] < 0.01, history[-1]
+    assert abs(history[-1]["ratio_mean"] - 1) < 0.05

@@ -1,0 +1,166 @@
+"""Train a transition adversary against a *fixed* policy, and evaluate the policy under it.
+
+This is the inner loop of the thesis's Algorithms 1-3 with the agent frozen (section 5.1.2 on a
+grid world; here on a simulator): the adversary p~_theta descends the policy's return by the
+transition gradient while a critic learns the policy's value under p~ (ratio-weighted GAE). The
+trained adversary then *attacks* the policy: ``NoisyVelocity(noise_source=adversary.noise_source())``
+draws the simulator's velocity noise from p~ instead of p.
+
+Examples:
+    >>> from torchrl_tg.training.attack import AttackConfig
+    >>> AttackConfig(std=0.1, beta=0.05).num_sigma_points
+    9
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.envs import ExplorationType
+from torchrl.modules import MLP, ValueOperator
+
+from torchrl_tg.modules import ObservationNormalizer, make_transition_adversary
+from torchrl_tg.objectives import RatioWeightedGAE
+from torchrl_tg.objectives.functional import transition_gradient_surrogate
+from torchrl_tg.training.evaluation import evaluate_policy
+
+
+@dataclass
+class AttackConfig:
+    """Hyperparameters of :func:`train_adversary` (defaults: a short attack on a small env)."""
+
+    std: float = 0.1
+    beta: float = 0.05
+    num_sigma_points: int = 9
+    frames: int = 20_000
+    frames_per_batch: int = 1_000
+    epochs: int = 4
+    minibatch: int = 100
+    lr: float = 3e-3
+    critic_lr: float = 1e-3
+    gamma: float = 0.99
+    lmbda: float = 0.95
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    seed: int = 0
+
+
+def train_adversary(
+    policy: nn.Module,
+    make_env_fn,
+    cfg: AttackConfig,
+    *,
+    deterministic_policy: bool = True,
+) -> tuple[nn.Module, list[dict[str, float]]]:
+    """Trains a :class:`~torchrl_tg.modules.TransitionAdversary` against ``policy`` (frozen).
+
+    Data come from the nominal kernel (``make_env_fn(noise_source=None)``, a ``NoisyVelocity`` env
+    with Gaussian noise of ``cfg.std``) and are corrected by transition ratios (Theorem 4). Each
+    batch: ratio-weighted GAE with the current adversary and critic, then ``cfg.epochs`` passes
+    of minibatch steps on the adversary's transition-gradient surrogate plus ``beta`` KL and on the
+    critic's regression to the ratio-weighted value target.
+
+    Args:
+        policy: any TorchRL policy module (kept fixed; run deterministically by default).
+        make_env_fn: ``make_env_fn(noise_source=None | fn) -> EnvBase`` with NoisyVelocity inside.
+        cfg: the attack's hyperparameters.
+
+    Returns:
+        ``(adversary, history)``: the trained adversary and per-batch diagnostics.
+    """
+    torch.manual_seed(cfg.seed)
+    env = make_env_fn(noise_source=None)
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    vel_dim = env.observation_spec["transition_noise"].shape[-1]
+    spec = env.action_spec
+    discrete = not spec.dtype.is_floating_point
+    act_dim = int(spec.space.n) if discrete else spec.shape[-1]
+    normalizer = ObservationNormalizer(obs_dim)
+    adversary = make_transition_adversary(
+        obs_dim, act_dim, vel_dim, std=cfg.std, num_sigma_points=cfg.num_sigma_points,
+        hidden_sizes=cfg.hidden_sizes, normalizer=normalizer,
+    )
+    value_net = MLP(in_features=obs_dim, out_features=1, num_cells=list(cfg.hidden_sizes),
+                    activation_class=nn.Tanh)
+    critic = ValueOperator(_Normalized(normalizer, value_net), in_keys=["observation"])
+    estimator = RatioWeightedGAE(
+        gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=critic, adversary_network=adversary
+    )
+    adv_opt = torch.optim.Adam(adversary.parameters(), lr=cfg.lr)
+    critic_opt = torch.optim.Adam(value_net.parameters(), lr=cfg.critic_lr)
+    for p in policy.parameters():
+        p.requires_grad_(False)
+    collector = Collector(
+        env, policy, frames_per_batch=cfg.frames_per_batch, total_frames=cfg.frames,
+        exploration_type=ExplorationType.DETERMINISTIC if deterministic_policy else ExplorationType.RANDOM,
+        auto_register_policy_transforms=False,
+    )
+    history: list[dict[str, float]] = []
+    for i, batch in enumerate(collector):
+        if i == 0:
+            normalizer.update(batch["observation"].reshape(-1, obs_dim))
+        batch = batch.exclude("log_transition_ratio")
+        with torch.no_grad():
+            estimator(batch)
+        flat = batch.reshape(-1)
+        valid = (~flat["next", "done"]).float()
+        for _ in range(cfg.epochs):
+            for idx in torch.randperm(flat.numel()).split(cfg.minibatch):
+                mb = flat[idx]
+                out = adversary(mb.select("observation", "action", ("next", "transition_noise")).clone())
+                log_p = out["transition_log_prob"]
+                loss_adv = transition_gradient_surrogate(
+                    log_p, (log_p - out["log_transition_ratio"]).detach(),
+                    mb["transition_advantage"], mb["state_weight"] * valid[idx],
+                    transition_kl=out["transition_kl"], beta=cfg.beta,
+                ).mean()
+                loss_critic = ((critic(mb.select("observation").clone())["state_value"]
+                                - mb["value_target"]) ** 2).mean()
+                adv_opt.zero_grad()
+                critic_opt.zero_grad()
+                (loss_adv + loss_critic).backward()
+                adv_opt.step()
+                critic_opt.step()
+        with torch.no_grad():
+            out = adversary(flat.select("observation", "action", ("next", "transition_noise")).clone())
+        done = flat["next", "done"]
+        history.append({
+            "frames": (i + 1) * cfg.frames_per_batch,
+            "kl": float(out["transition_kl"][~done].mean()),
+            "ratio_mean": float(out["log_transition_ratio"][~done].exp().mean()),
+            "episode_return": float(flat["next", "episode_reward"][done].mean()) if done.any() else float("nan"),
+        })
+    collector.shutdown()
+    return adversary, history
+
+
+class _Normalized(nn.Module):
+    """``net(normalizer.normalize(obs))``: the critic sees the adversary's normalised inputs."""
+
+    def __init__(self, normalizer: ObservationNormalizer, net: nn.Module) -> None:
+        super().__init__()
+        self.normalizer = normalizer
+        self.net = net
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(self.normalizer.normalize(obs))
+
+
+def attack_report(
+    policy: nn.Module,
+    make_env_fn,
+    adversary: nn.Module,
+    *,
+    episodes: int,
+    max_steps: int,
+) -> dict[str, Any]:
+    """Deterministic returns of ``policy`` under the nominal noise and under ``adversary``."""
+    nominal = evaluate_policy(make_env_fn(noise_source=None), policy, episodes=episodes, max_steps=max_steps)
+    attacked = evaluate_policy(
+        make_env_fn(noise_source=adversary.noise_source()), policy, episodes=episodes,
+        max_steps=max_steps,
+    )
+    return {"nominal": nominal, "attacked": attacked}
