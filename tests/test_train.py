@@ -106,3 +106,33 @@ def test_wandb_offline(tmp_path, monkeypatch):
     cfg = compose_cfg(["env=cartpole", *TINY, "logger=wandb"])
     train.run(cfg, tmp_path)
     assert list(tmp_path.rglob("offline-run-*")), "no offline wandb run written"
+
+
+def test_robustness_cli_evaluates_runs(tmp_path):
+    from torchrl_tg.training import robustness
+
+    for algo in ("ppo", "tg_ppo"):
+        train.run(compose_cfg(["env=cartpole", f"algo={algo}", *TINY]), tmp_path / algo)
+    robustness.main([str(tmp_path / "ppo"), str(tmp_path / "tg_ppo"), "--std", "0.01", "0.1",
+                     "--episodes", "2", "--out", str(tmp_path / "out")])
+    summary = json.loads((tmp_path / "out" / "robustness.json").read_text())
+    assert set(summary["CartPole-v1"]) == {"ppo-G", "tg_ppo"}
+    assert set(summary["CartPole-v1"]["tg_ppo"]) == {"0.01", "0.1"}
+    assert (tmp_path / "out" / "robustness.png").stat().st_size > 0
+    rows = (tmp_path / "out" / "robustness.csv").read_text().splitlines()
+    assert len(rows) == 1 + 4
+
+
+@pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_joblib_launcher") is None,
+                    reason="hydra-joblib-launcher not installed")
+def test_multirun_sweep_with_joblib(tmp_path):
+    import subprocess
+
+    cmd = [sys.executable, str(ROOT / "train.py"), "-m", "hydra/launcher=joblib",
+           "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={tmp_path}", "env=cartpole",
+           "algo=ppo,tg_ppo", "logger=none", *[o for o in TINY if not o.startswith("logger")]]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    summaries = sorted(tmp_path.rglob("summary.json"))
+    assert len(summaries) == 2
+    assert {json.loads(p.read_text())["config"]["algo"]["name"] for p in summaries} == {"ppo", "tg_ppo"}
