@@ -130,8 +130,20 @@ class FusedPPOObjective(nn.Module):
         out["observation_normalized"] = self.normalizer.normalize(out["observation"])
         if self.adversary is not None:
             flat = batch.reshape(n)
-            out["adversary_input"] = self.adversary.network_input(flat)
-            out["transition_noise"] = flat.get(("next", "transition_noise"))
+            adv = self.adversary
+            out["adversary_input"] = adv.network_input(flat)
+            # Per batch, the realised noise fixes each sample's cell and the theta-free part of its
+            # log-ratio: log rho = log w_theta(cell) + offset (offset = -log P_nom(cell) in exact mode,
+            # -log Phi-mass[xi +- eps] in thesis mode). Minibatches then need one log_softmax.
+            noise = flat.get(("next", "transition_noise"))
+            with torch.no_grad():
+                dist = adv.dist_from_logits(adv.network(out["adversary_input"]).unflatten(
+                    -1, (adv.velocity_dim, adv.num_sigma_points)))
+                cells = dist._cells(noise)
+                log_w = dist.log_weights.gather(-1, cells.unsqueeze(-1)).squeeze(-1)
+                out["cells"] = cells.unsqueeze(-1)
+                out["log_ratio_offset"] = (dist.log_ratio(noise).to(torch.float64) - log_w).to(noise.dtype)
+            out["log_nominal_cell"] = torch.log_softmax(adv.nominal_logits.float(), -1)
             out["transition_advantage"] = flat.get("transition_advantage").reshape(n, 1)
             weight = flat.get("state_weight").reshape(n, 1)
             # done steps carry no noise (docs/CONTRACTS.md): no score term and no KL there
@@ -152,9 +164,11 @@ class FusedPPOObjective(nn.Module):
         logits = adv.network(data["adversary_input"][idx]).unflatten(
             -1, (adv.velocity_dim, adv.num_sigma_points)
         )
-        dist = adv.dist_from_logits(logits)
-        log_ratio = dist.log_ratio(data["transition_noise"][idx]).sum(-1, keepdim=True)
-        kl = dist.kl_to_nominal().sum(-1, keepdim=True)
+        log_w = torch.log_softmax(logits, -1)  # [n, D, K]
+        log_ratio = (log_w.gather(-1, data["cells"][idx]).squeeze(-1) + data["log_ratio_offset"][idx]).sum(
+            -1, keepdim=True
+        )
+        kl = (log_w.exp() * (log_w - data["log_nominal_cell"])).sum((-1, -2)).unsqueeze(-1)
         # log p~ - log q: the nominal density cancels in both modes, leaving log-ratio differences
         per_sample = transition_gradient_surrogate(
             log_ratio, data["behaviour_log_ratio"][idx], data["transition_advantage"][idx],

@@ -60,23 +60,19 @@ def _check_rows(p: torch.Tensor, g: torch.Tensor) -> None:
         raise ValueError(f"p: rows must sum to 1 (within {ROW_TOL:g})")
 
 
-def _tilt(p: torch.Tensor, hn: torch.Tensor, c: torch.Tensor, log_t: torch.Tensor):
-    """Tilted distribution q_t ~ p exp(-t hn) with KL(q_t||p) and d KL / d log t (rows at once).
+def _tilt(p: torch.Tensor, hn: torch.Tensor, log_t: torch.Tensor):
+    """Moments of the tilt q_t ~ p exp(-t hn): (unnormalised w, Z, KL(q_t||p), d KL / d log t).
 
-    ``hn`` lies in [0, 1] on the support. For t <= 1 the exponent is centred at ``c = E_p[hn]``
-    (no cancellation for small KL); above, at the minimum 0 (then exp(-t hn) <= 1 and the
-    normaliser is at least p(argmin) > 0). Either way a single exp per entry, no overflow.
+    ``hn`` lies in [0, 1] on the support, so ``exp(-t hn) <= 1`` and ``Z >= p(argmin) > 0``: no
+    overflow, one exp per entry, and ``q_t`` is only formed once at the end.
     """
     t = log_t.exp()
-    shift = torch.where(t <= 1.0, c, torch.zeros_like(c))
-    hs = hn - shift[..., None]
-    w = p * torch.exp(-t[..., None] * hs)
+    w = p * torch.exp(-t[..., None] * hn)
     z = w.sum(-1)
-    q = w / z[..., None]
-    mean = (q * hs).sum(-1)
-    kl = -t * mean - z.log()
-    var = (q * hs * hs).sum(-1) - mean * mean
-    return q, kl, t * t * var
+    m1 = torch.linalg.vecdot(w, hn) / z
+    m2 = torch.linalg.vecdot(w * hn, hn) / z
+    kl = -t * m1 - z.log()
+    return w, z, kl, t * t * (m2 - m1 * m1).clamp_min(0.0)
 
 
 def _robust_rows(
@@ -119,7 +115,7 @@ def _robust_rows(
         log_eps = eps.log()
         converged = False
         for _ in range(max_iter):
-            qa, kl, dkl = _tilt(pa, hn, c, u)
+            w, z, kl, dkl = _tilt(pa, hn, u)
             over = kl > eps
             hi = torch.where(over, u, hi)
             lo = torch.where(over, lo, u)
@@ -136,7 +132,8 @@ def _robust_rows(
             u_new = torch.where(bad, 0.5 * (lo + hi), u_new)
             u = torch.where(done, u, u_new)
         if not converged:
-            qa, kl, _ = _tilt(pa, hn, c, u)
+            w, z, kl, _ = _tilt(pa, hn, u)
+        qa = w / z[..., None]
         if every:
             q, lam = qa, sa / u.exp()
         else:
