@@ -101,7 +101,7 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> dict[str, Any]:
     if payload is not None:
         ckpt.restore_collector_state(collector, payload)
         torch.set_rng_state(payload["torch_rng"])
-    eval_env = make_env(cfg.env, seed=cfg.seed + 10_000, noise_source=noise_source)
+    eval_env = make_env(cfg.env, seed=cfg.seed + 10_000)  # always the nominal training noise
     logger = make_logger(cfg.logger, run_name=run_name, log_dir=str(output_dir), config=plain_cfg)
 
     agent_params = [p for g in optimizers["agent"].param_groups for p in g["params"]]

@@ -69,8 +69,9 @@ def _tilt(p: torch.Tensor, hn: torch.Tensor, log_t: torch.Tensor):
     t = log_t.exp()
     w = p * torch.exp(-t[..., None] * hn)
     z = w.sum(-1)
-    m1 = torch.linalg.vecdot(w, hn) / z
-    m2 = torch.linalg.vecdot(w * hn, hn) / z
+    wh = w * hn
+    m1 = wh.sum(-1) / z
+    m2 = torch.einsum("...i,...i->...", wh, hn) / z
     kl = -t * m1 - z.log()
     return w, z, kl, t * t * (m2 - m1 * m1).clamp_min(0.0)
 
