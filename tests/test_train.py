@@ -122,6 +122,13 @@ def test_robustness_cli_evaluates_runs(tmp_path):
     rows = (tmp_path / "out" / "robustness.csv").read_text().splitlines()
     assert len(rows) == 1 + 4
 
+    from torchrl_tg.training import summarize
+
+    summarize.main([str(tmp_path / "ppo"), str(tmp_path / "tg_ppo"), "--out", str(tmp_path / "sum")])
+    table = json.loads((tmp_path / "sum" / "summary.json").read_text())
+    assert table["CartPole-v1"]["tg_ppo"]["seeds"] == 1
+    assert (tmp_path / "sum" / "curves.png").stat().st_size > 0
+
 
 @pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_joblib_launcher") is None,
                     reason="hydra-joblib-launcher not installed")
