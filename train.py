@@ -105,6 +105,9 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> dict[str, Any]:
     logger = make_logger(cfg.logger, run_name=run_name, log_dir=str(output_dir), config=plain_cfg)
 
     agent_params = [p for g in optimizers["agent"].param_groups for p in g["params"]]
+    # plain Python values for the minibatch loop: an OmegaConf attribute read costs ~90 us
+    max_grad_norm = cfg.optim.max_grad_norm
+    extra_adversary_steps = adv_cfg.steps_per_round - 1 if "adversary" in optimizers else 0
     num_batches = col.total_frames // col.frames_per_batch
     minibatch = col.frames_per_batch // algo.num_minibatches
     stop_at = cfg.stop_after_frames or col.total_frames
@@ -155,16 +158,15 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> dict[str, Any]:
                 for start in range(0, flat.numel(), minibatch):
                     idx = perm[start : start + minibatch]
                     out = fused(data, idx) if fused is not None else loss(flat[idx])
-                    agent_loss = sum(v for k, v in out.items() if k.startswith("loss_") and k != "loss_adversary")
                     for opt in optimizers.values():
                         opt.zero_grad(set_to_none=True)
-                    total = agent_loss + out["loss_adversary"] if "loss_adversary" in out.keys() else agent_loss
-                    total.backward()
-                    if cfg.optim.max_grad_norm is not None:
-                        torch.nn.utils.clip_grad_norm_(agent_params, cfg.optim.max_grad_norm)
+                    # one backward for both players: their graphs are disjoint (tests/test_tg_loss.py)
+                    sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+                    if max_grad_norm is not None:
+                        torch.nn.utils.clip_grad_norm_(agent_params, max_grad_norm, foreach=True)
                     for opt in optimizers.values():
                         opt.step()
-                    for _extra in range(adv_cfg.steps_per_round - 1 if "adversary" in optimizers else 0):
+                    for _extra in range(extra_adversary_steps):
                         optimizers["adversary"].zero_grad(set_to_none=True)
                         extra = fused.adversary_loss(data, idx) if fused is not None else loss.loss_adversary(flat[idx])
                         extra["loss_adversary"].backward()

@@ -7,7 +7,7 @@ defaults:
   - env: hopper
   - algo: ppo
   - adversary: default
-  - collector: single
+  - collector: vector
   - optim: adam
   - logger: csv
   - eval: default

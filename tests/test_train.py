@@ -43,8 +43,9 @@ def _params(path):
 
 @pytest.mark.parametrize("env", ["cartpole", "hopper"])
 @pytest.mark.parametrize("algo", ["ppo", "tg_ppo"])
-def test_smoke(tmp_path, env, algo):
-    cfg = compose_cfg([f"env={env}", f"algo={algo}", *TINY])
+@pytest.mark.parametrize("collector", ["vector", "single"])
+def test_smoke(tmp_path, env, algo, collector):
+    cfg = compose_cfg([f"env={env}", f"algo={algo}", f"collector={collector}", *TINY])
     summary = train.run(cfg, tmp_path)
     assert summary["frames"] == 256
     data = json.loads((tmp_path / "summary.json").read_text())
@@ -65,10 +66,13 @@ def test_other_algorithms_run(tmp_path, algo):
     assert train.run(cfg, tmp_path)["frames"] == 256
 
 
-@pytest.mark.parametrize("env,algo", [("hopper", "ppo"), ("cartpole", "tg_ppo")])
-def test_resume_is_exact(tmp_path, env, algo):
-    base = [f"env={env}", f"algo={algo}", *TINY[2:], "collector.frames_per_batch=128",
-            "collector.total_frames=512", "checkpoint_interval=128"]
+@pytest.mark.parametrize(
+    "env,algo,collector",
+    [("hopper", "ppo", "single"), ("cartpole", "tg_ppo", "single"), ("hopper", "tg_ppo", "vector")],
+)
+def test_resume_is_exact(tmp_path, env, algo, collector):
+    base = [f"env={env}", f"algo={algo}", f"collector={collector}", *TINY[2:],
+            "collector.frames_per_batch=128", "collector.total_frames=512", "checkpoint_interval=128"]
     full = train.run(compose_cfg(base), tmp_path / "full")
     train.run(compose_cfg([*base, "stop_after_frames=256"]), tmp_path / "part1")
     part2 = train.run(compose_cfg([*base, f"resume={tmp_path / 'part1'}"]), tmp_path / "part2")

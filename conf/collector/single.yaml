@@ -2,7 +2,7 @@ defaults:
   - collector_schema
   - _self_
 
-# One process; num_envs > 1 batches environments in that process.
+# TorchRL Collector, one process, 1 env x 2048 steps (num_envs > 1: a SerialEnv in that process).
 backend: single
 num_envs: 1
 num_workers: 1

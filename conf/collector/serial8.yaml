@@ -2,7 +2,7 @@ defaults:
   - collector_schema
   - _self_
 
-# 8 environments x 256 steps per batch in one process (same 2048 frames per batch).
+# TorchRL Collector over a SerialEnv of 8 environments x 256 steps (2048 frames per batch).
 backend: single
 num_envs: 8
 num_workers: 1
