@@ -107,7 +107,9 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> dict[str, Any]:
     agent_params = [p for g in optimizers["agent"].param_groups for p in g["params"]]
     # plain Python values for the minibatch loop: an OmegaConf attribute read costs ~90 us
     max_grad_norm = cfg.optim.max_grad_norm
-    extra_adversary_steps = adv_cfg.steps_per_round - 1 if "adversary" in optimizers else 0
+    tg = "adversary" in optimizers
+    extra_adversary_steps = adv_cfg.steps_per_round - 1 if tg else 0
+    adversary_every = adv_cfg.update_every if tg else 1
     num_batches = col.total_frames // col.frames_per_batch
     minibatch = col.frames_per_batch // algo.num_minibatches
     stop_at = cfg.stop_after_frames or col.total_frames
@@ -151,37 +153,46 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> dict[str, Any]:
                 loss.value_estimator(batch)
             flat = batch.reshape(-1)
             data = fused.gather(flat) if fused is not None else None
-            sums: dict[str, float] = {}
+            sums: dict[str, list[float]] = {}  # metric -> [total, count]
             n_updates = 0
             for _ in range(algo.num_epochs):
                 perm = torch.randperm(flat.numel(), device=flat.device)
                 for start in range(0, flat.numel(), minibatch):
                     idx = perm[start : start + minibatch]
-                    out = fused(data, idx) if fused is not None else loss(flat[idx])
+                    adversary_turn = tg and n_updates % adversary_every == 0
+                    if fused is not None:
+                        out = dict(fused(data, idx, with_adversary=adversary_turn))
+                    else:
+                        out = dict(loss(flat[idx]).items())
+                        if not adversary_turn:
+                            out.pop("loss_adversary", None)
                     for opt in optimizers.values():
                         opt.zero_grad(set_to_none=True)
                     # one backward for both players: their graphs are disjoint (tests/test_tg_loss.py)
                     sum(v for k, v in out.items() if k.startswith("loss_")).backward()
                     if max_grad_norm is not None:
                         torch.nn.utils.clip_grad_norm_(agent_params, max_grad_norm, foreach=True)
-                    for opt in optimizers.values():
-                        opt.step()
-                    for _extra in range(extra_adversary_steps):
-                        optimizers["adversary"].zero_grad(set_to_none=True)
-                        extra = fused.adversary_loss(data, idx) if fused is not None else loss.loss_adversary(flat[idx])
-                        extra["loss_adversary"].backward()
+                    optimizers["agent"].step()
+                    if adversary_turn:
                         optimizers["adversary"].step()
+                        for _extra in range(extra_adversary_steps):
+                            optimizers["adversary"].zero_grad(set_to_none=True)
+                            step = fused.adversary_loss(data, idx) if fused is not None else loss.loss_adversary(flat[idx])
+                            step["loss_adversary"].backward()
+                            optimizers["adversary"].step()
                     n_updates += 1
                     for k, v in out.items():
                         if v.numel() == 1:
-                            sums[k] = sums.get(k, 0.0) + float(v.detach())
+                            acc = sums.setdefault(k, [0.0, 0])
+                            acc[0] += float(v.detach())
+                            acc[1] += 1
             if algo.normalize_observations:
                 models.normalizer.update(batch["observation"].reshape(-1, batch["observation"].shape[-1]))
         collector.update_policy_weights_()
 
-        for k, v in sums.items():
+        for k, (total, count) in sums.items():
             prefix = "adversary/" if k in ADVERSARY_METRICS else "train/"
-            metrics[prefix + (k if k != "loss_adversary" else "loss")] = v / n_updates
+            metrics[prefix + (k if k != "loss_adversary" else "loss")] = total / count
         metrics["train/lr"] = optimizers["agent"].param_groups[0]["lr"]
         times = timeit.todict(percall=False)
         metrics["time/collect"] = times.get("collect", 0.0)

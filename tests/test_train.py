@@ -147,3 +147,15 @@ def test_multirun_sweep_with_joblib(tmp_path):
     summaries = sorted(tmp_path.rglob("summary.json"))
     assert len(summaries) == 2
     assert {json.loads(p.read_text())["config"]["algo"]["name"] for p in summaries} == {"ppo", "tg_ppo"}
+
+
+@pytest.mark.parametrize("every,steps,expected", [(1, 1, 8), (2, 1, 4), (4, 3, 6)])
+def test_adversary_schedule(tmp_path, every, steps, expected):
+    """1 batch x 2 epochs x 4 minibatches = 8 agent steps; the adversary steps on every n-th."""
+    cfg = compose_cfg(["env=cartpole", "algo=tg_ppo", *TINY, "collector.total_frames=128",
+                       f"adversary.update_every={every}", f"adversary.steps_per_round={steps}"])
+    train.run(cfg, tmp_path)
+    state = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=True)
+    agent_steps = {float(s["step"]) for s in state["optimizers"]["agent"]["state"].values()}
+    adv_steps = {float(s["step"]) for s in state["optimizers"]["adversary"]["state"].values()}
+    assert agent_steps == {8.0} and adv_steps == {float(expected)}

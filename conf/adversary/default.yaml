@@ -14,6 +14,8 @@ ratio_clip: null         # per-step truncation of rho (V-trace style); null: non
 state_correction: false  # weight the agent's loss by d^{pi,theta}/d^pi (Eq. 3.8-3.10)
 state_ratio_clip: 10.0   # truncation of that cumulative product
 lr: 3.0e-4
-steps_per_round: 1       # adversary optimiser steps per agent minibatch step (Algorithm 3)
+steps_per_round: 1       # adversary optimiser steps per adversary turn (Algorithm 3: one per agent step)
+update_every: 1          # the adversary takes its turn on every n-th agent minibatch (1: strict
+                         # alternation; larger values trade adversary updates for throughput)
 collection: nominal      # nominal: data from p, ratios correct it (thesis); adversarial: noise from p~
 hidden_sizes: [64, 64]

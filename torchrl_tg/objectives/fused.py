@@ -193,8 +193,13 @@ class FusedPPOObjective(nn.Module):
         entropy = (0.5 + _LOG_SQRT_2PI + log_scale).sum(-1).expand_as(logp)
         return logp, entropy
 
-    def forward(self, data: dict[str, torch.Tensor], idx: torch.Tensor) -> dict[str, Any]:
-        """Losses and detached diagnostics on the minibatch ``idx`` of gathered ``data``."""
+    def forward(
+        self, data: dict[str, torch.Tensor], idx: torch.Tensor, *, with_adversary: bool = True
+    ) -> dict[str, Any]:
+        """Losses and detached diagnostics on the minibatch ``idx`` of gathered ``data``.
+
+        ``with_adversary=False`` skips the adversary's term (a step where only the agent learns).
+        """
         obs_n = data["observation_normalized"][idx]
         action = data["action"][idx]
         old_logp = data["action_log_prob"][idx]
@@ -230,6 +235,6 @@ class FusedPPOObjective(nn.Module):
             out["clip_fraction"] = clip_fraction
             out["kl_approx"] = (old_logp - logp).mean()
             out["entropy"] = entropy.mean()
-        if self.adversary is not None:
+        if self.adversary is not None and with_adversary:
             out.update(self.adversary_loss(data, idx))
         return out

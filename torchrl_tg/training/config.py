@@ -85,6 +85,7 @@ class AdversaryConfig:
     state_ratio_clip: float | None = 10.0
     lr: float = 3.0e-4
     steps_per_round: int = 1
+    update_every: int = 1  # adversary steps on every n-th agent minibatch step (1: Algorithm 3)
     collection: str = "nominal"
     hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
 
@@ -265,6 +266,7 @@ def validate_config(cfg: Any) -> None:
         _check(adv.beta >= 0, "adversary.beta", f"must be >= 0, got {adv.beta}")
         _check(adv.lr > 0, "adversary.lr", "must be > 0")
         _check(adv.steps_per_round >= 1, "adversary.steps_per_round", "must be >= 1")
+        _check(adv.update_every >= 1, "adversary.update_every", "must be >= 1")
         if adv.collection == "adversarial":
             _check(
                 col.backend in ("single", "vector"),
