@@ -131,7 +131,7 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> dict[str, Any]:
     data_iter = iter(collector)
     while frames < min(stop_at, col.total_frames):
         with timeit("collect"):
-            batch = next(data_iter)
+            batch = next(data_iter).to(device)  # a no-op unless collection ran on another device
         frames += batch.numel()
         iteration += 1
         metrics: dict[str, float] = {}

@@ -294,3 +294,30 @@ def test_train_resume_with_vector_backend(tmp_path):
     for group in a["models"]:
         for k, v in a["models"][group].items():
             assert torch.equal(v, b["models"][group][k]), (group, k)
+
+
+def test_weights_from_refreshes_the_collecting_copy():
+    """With a separate trainer copy (device != cpu in train.py), update_policy_weights_ syncs it."""
+    import copy
+
+    cfg, models = _setup("hopper", 1, frames=16)
+    trainer_actor = models.actor
+    collecting = copy.deepcopy(trainer_actor)
+    col = VectorCollector([lambda: gym.make("Hopper-v5")], collecting, frames_per_batch=16,
+                          total_frames=48, noise_std=0.01, seed=0, weights_from=trainer_actor,
+                          exploration_type="deterministic")
+    batches = iter(col)
+    with torch.no_grad():
+        for p in trainer_actor.parameters():
+            p.add_(0.5)
+
+    def trainer_loc(batch):
+        with torch.no_grad():
+            return trainer_actor(batch.select("observation").clone())["loc"]
+
+    stale = next(batches)
+    assert not torch.allclose(stale["loc"], trainer_loc(stale))
+    col.update_policy_weights_()
+    fresh = next(batches)
+    torch.testing.assert_close(fresh["loc"], trainer_loc(fresh))
+    col.shutdown()

@@ -121,6 +121,9 @@ class VectorCollector:
         exploration_type (str): ``"random"`` (TorchRL's collector default), ``"deterministic"``,
             ``"mode"`` or ``"mean"``.
         track_traj_ids (bool): write ``("collector", "traj_ids")``. Defaults to ``True``.
+        weights_from (nn.Module, optional): a module with ``policy``'s structure (e.g. the trainer's
+            copy on an accelerator) whose weights :meth:`update_policy_weights_` copies into
+            ``policy``; ``None`` (default): ``policy`` *is* the trainer's module.
 
     Examples:
         >>> import gymnasium as gym
@@ -156,6 +159,7 @@ class VectorCollector:
         clip_actions: bool = True,
         exploration_type: Literal["random", "deterministic", "mode", "mean"] = "random",
         track_traj_ids: bool = True,
+        weights_from: nn.Module | None = None,
     ) -> None:
         n = len(env_fns)
         if n < 1:
@@ -178,6 +182,7 @@ class VectorCollector:
         self.frames_per_batch = int(frames_per_batch)
         self.total_frames = int(total_frames)
         self.policy = policy
+        self.weights_from = weights_from
         self.noise_distribution = noise_distribution
         self.noise_source = noise_source
         self.track_traj_ids = track_traj_ids
@@ -426,7 +431,13 @@ class VectorCollector:
 
     # ------------------------------------------------------------------ Collector-like API
     def update_policy_weights_(self, *args: Any, **kwargs: Any) -> None:
-        """No-op: the policy runs in-process and shares the trainer's parameters."""
+        """Copies ``weights_from``'s parameters and buffers into the collecting policy.
+
+        A no-op without ``weights_from``: the policy then shares the trainer's parameters.
+        """
+        if self.weights_from is not None:
+            with torch.no_grad():
+                self.policy.load_state_dict(self.weights_from.state_dict())
 
     def shutdown(self) -> None:
         """Closes the simulators."""

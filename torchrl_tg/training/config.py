@@ -267,6 +267,11 @@ def validate_config(cfg: Any) -> None:
         _check(adv.lr > 0, "adversary.lr", "must be > 0")
         _check(adv.steps_per_round >= 1, "adversary.steps_per_round", "must be >= 1")
         _check(adv.update_every >= 1, "adversary.update_every", "must be >= 1")
+        if adv.collection == "adversarial" and cfg.device.split(":")[0] != "cpu":
+            raise ConfigError(
+                "adversary.collection: adversarial collection samples the noise from the adversary "
+                "in the CPU collection loop; use device=cpu (or collection=nominal)"
+            )
         if adv.collection == "adversarial":
             _check(
                 col.backend in ("single", "vector"),

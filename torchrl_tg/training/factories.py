@@ -7,6 +7,7 @@ user who keeps their own loop can call any one of them alone.
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 import os
@@ -270,16 +271,19 @@ def make_collector(
     """TorchRL ``Collector`` (``backend=single``), ``MultiSyncCollector`` (``backend=multisync``)
     or torchrl_tg's :class:`~torchrl_tg.collectors.VectorCollector` (``backend=vector``).
 
-    Collection runs on CPU; the policy runs on ``device`` (``vector``: CPU only). ``vector`` yields
-    the same keys, values and random draws as ``single`` for a fixed seed, 2-3x faster.
+    Collection runs on CPU; the policy runs on ``device``, except for ``vector``, which steps a
+    CPU copy of the policy whose weights ``update_policy_weights_()`` refreshes from ``policy``
+    (batches are then moved to ``device`` by the trainer). ``vector`` yields the same keys, values
+    and random draws as ``single`` for a fixed seed, 2-3x faster.
     """
     if collector_cfg.backend == "vector":
         import gymnasium as gym
 
         from torchrl_tg.collectors import VectorCollector
 
+        weights_from = None
         if torch.device(device).type != "cpu":
-            raise ValueError("collector.backend=vector runs the policy in-process on CPU; use device=cpu")
+            weights_from, policy = policy, copy.deepcopy(policy).to("cpu")
         if collector_cfg.num_workers != 1:
             raise ValueError("collector.backend=vector is single-process: set collector.num_workers=1")
         kwargs = {}
@@ -296,6 +300,7 @@ def make_collector(
             velocity_indices=list(noise.velocity_indices) if noise.velocity_indices is not None else None,
             seed=seed,
             noise_source=noise_source,
+            weights_from=weights_from,
         )
     if collector_cfg.backend == "single":
         env = make_env(env_cfg, num_envs=collector_cfg.num_envs, seed=seed, noise_source=noise_source)
