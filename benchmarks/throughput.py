@@ -11,6 +11,10 @@ One command, one run, one machine, so the ratios are comparable even when absolu
 - ``train``: ``train.run(cfg, outdir)`` end to end for PPO and TG-PPO with each collector backend,
   ``logger=none``, one final 1-episode evaluation; frames/s is measured differentially
   (``(t(1 + K batches) - t(1 batch)) / (K batches)``), so setup and the final evaluation cancel;
+  ``tg_ppo@every4`` is TG-PPO with ``adversary.update_every=4`` (the adversary steps on every 4th
+  agent minibatch), reported with its ratio to PPO in the same pipeline (the adversary's overhead);
+- ``scale``: TorchRL's ``MultiSyncCollector`` (``collector=multisync``) with ``--workers`` processes of
+  4 envs each, after the start-up batch, with the scaling efficiency ``fps(w) / (w fps(1))``;
 - ``sb3``: Stable-Baselines3 PPO with matched hyperparameters (CleanRL's: ``n_steps`` x ``n_envs`` =
   2048, 32 minibatches of 64, 10 epochs, lr 3e-4 annealed linearly, GAE 0.95, clip 0.2, 64-64 tanh
   MLPs, ``VecNormalize`` on observations and rewards, ``make_vec_env``), timed after one warm-up
@@ -54,7 +58,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 ENV_NAMES = {"Hopper-v5": "hopper", "HalfCheetah-v5": "halfcheetah"}
-PARTS = ("raw", "collect", "train", "sb3")
+PARTS = ("raw", "collect", "train", "sb3", "scale")
 
 
 # ------------------------------------------------------------------------------------- helpers
@@ -153,11 +157,17 @@ def bench_collect(env_key: str, n: int, variant: str, batches: int) -> float:
 
 
 # --------------------------------------------------------------------------------------- train
+def _algo_overrides(algo: str) -> list[str]:
+    """``tg_ppo@every4`` -> ``algo=tg_ppo adversary.update_every=4`` (the throughput knob)."""
+    name, _, every = algo.partition("@every")
+    return [f"algo={name}"] + ([f"adversary.update_every={int(every)}"] if every else [])
+
+
 def _train_seconds(env_key: str, n: int, algo: str, backend: str, n_batches: int) -> float:
     import train
 
     cfg = compose_cfg([
-        f"env={env_key}", f"algo={algo}", *layout_overrides(n), f"collector.backend={backend}",
+        f"env={env_key}", *_algo_overrides(algo), *layout_overrides(n), f"collector.backend={backend}",
         f"collector.total_frames={2048 * n_batches}", "logger=none", "logger.progress_bar=false",
         "eval.episodes=1", "eval.max_steps=10", "eval.interval=100000000",
         "checkpoint_interval=100000000",
@@ -173,6 +183,29 @@ def bench_train(env_key: str, n: int, algo: str, backend: str, batches: int) -> 
     t1 = _train_seconds(env_key, n, algo, backend, 1)
     tk = _train_seconds(env_key, n, algo, backend, 1 + batches)
     return 2048 * batches / max(tk - t1, 1e-9)
+
+
+# ----------------------------------------------------------------------------------- scale-out
+def bench_scale(env_key: str, workers: int, batches: int) -> float:
+    """TorchRL ``MultiSyncCollector`` frames/s with ``workers`` processes of 4 envs each.
+
+    The first batch (worker start-up, 20-30 s with ``spawn``) is excluded.
+    """
+    from torchrl_tg.training.factories import make_collector
+
+    cfg, models = _models(env_key, 4 * workers, algo="ppo")
+    cfg.collector.backend = "multisync"
+    cfg.collector.num_workers = workers
+    cfg.collector.num_envs = 4
+    collector = make_collector(cfg.collector, cfg.env, models.actor, seed=0,
+                               total_frames=2048 * (batches + 1))
+    it = iter(collector)
+    next(it)
+    start = time.perf_counter()
+    frames = sum(next(it).numel() for _ in range(batches))
+    elapsed = time.perf_counter() - start
+    collector.shutdown()
+    return frames / elapsed
 
 
 # ----------------------------------------------------------------------------------------- sb3
@@ -265,6 +298,10 @@ def write_markdown(results: dict, path: Path) -> str:
                     cell += f" ({_fmt(e['ratio_raw'], True)} raw)"
                 if e.get("ratio_sb3") is not None:
                     cell += f" ({_fmt(e['ratio_sb3'], True)} SB3)"
+                if e.get("ratio_ppo") is not None:
+                    cell += f" ({_fmt(e['ratio_ppo'], True)} PPO)"
+                if e.get("scaling_efficiency") is not None:
+                    cell += f" (efficiency {e['scaling_efficiency']:.0%})"
                 cells.append(cell)
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("")
@@ -286,7 +323,10 @@ def main() -> None:
     p.add_argument("--parts", default=",".join(PARTS), help=f"comma list of {PARTS}")
     p.add_argument("--envs", default="Hopper-v5,HalfCheetah-v5")
     p.add_argument("--layouts", default="1x2048,8x256", help="NUM_ENVSxSTEPS, frames must be 2048")
-    p.add_argument("--algos", default="ppo,tg_ppo")
+    p.add_argument("--algos", default="ppo,tg_ppo,tg_ppo@every4",
+                   help="algo names; NAME@everyK sets adversary.update_every=K")
+    p.add_argument("--workers", type=int, nargs="+", default=[1, 2],
+                   help="MultiSyncCollector worker counts for the 'scale' part")
     p.add_argument("--backends", default="vector,single", help="collector backends for training")
     p.add_argument("--reps", type=int, default=None, help="repetitions (default 3, quick 1)")
     p.add_argument("--batches", type=int, default=None, help="2048-frame batches (default 4, quick 2)")
@@ -333,9 +373,15 @@ def main() -> None:
         if "train" in parts:
             for algo in args.algos.split(","):
                 for backend in args.backends.split(","):
-                    label = {"ppo": "PPO", "tg_ppo": "TG-PPO"}.get(algo, algo)
+                    name, _, every = algo.partition("@every")
+                    label = {"ppo": "PPO", "tg_ppo": "TG-PPO"}.get(name, name)
+                    label += f" (adversary every {every} steps)" if every else ""
                     out[f"{label} train.py (collector={backend})"] = (
                         "train", functools.partial(bench_train, key, n, algo, backend, batches))
+        if "scale" in parts and n == 1:  # once per env: its own layout (workers x 4 envs)
+            for w in args.workers:
+                out[f"MultiSyncCollector, {w} worker(s) x 4 envs"] = (
+                    "scale", functools.partial(bench_scale, key, w, batches))
         if "sb3" in parts:
             out["SB3 PPO (VecNormalize)"] = ("sb3", functools.partial(bench_sb3, env_id, n, batches))
         return out
@@ -376,6 +422,16 @@ def main() -> None:
                     entry["ratio_raw"] = med / raw
                 if kind in ("train", "sb3") and sb3:
                     entry["ratio_sb3"] = med / sb3
+                if kind == "train" and name.startswith("TG-PPO"):
+                    backend = name[name.index("(collector="):]
+                    ppo = _median(samples.get(f"PPO train.py {backend}", []))
+                    if ppo:
+                        entry["ratio_ppo"] = med / ppo  # the adversary's overhead, same pipeline
+                if kind == "scale":
+                    one = _median(samples.get("MultiSyncCollector, 1 worker(s) x 4 envs", []))
+                    w = int(name.split(", ")[1].split(" ")[0])
+                    if one:
+                        entry["scaling_efficiency"] = med / (one * w)
                 res[name] = entry
             results["envs"][env_id][f"{n}x{t}"] = res
             out = Path(args.out)
