@@ -159,3 +159,15 @@ def test_adversary_schedule(tmp_path, every, steps, expected):
     agent_steps = {float(s["step"]) for s in state["optimizers"]["agent"]["state"].values()}
     adv_steps = {float(s["step"]) for s in state["optimizers"]["adversary"]["state"].values()}
     assert agent_steps == {8.0} and adv_steps == {float(expected)}
+
+
+@pytest.mark.parametrize("collector", ["vector", "single"])
+def test_adversarial_collection_trains(tmp_path, collector):
+    """collection=adversarial: the env draws its noise from the live adversary, which still learns."""
+    cfg = compose_cfg(["env=hopper", "algo=tg_ppo", f"collector={collector}", *TINY,
+                       "adversary.collection=adversarial", "adversary.lr=1e-2"])
+    train.run(cfg, tmp_path)
+    kl = (next(tmp_path.rglob("adversary/kl.csv"))).read_text().splitlines()
+    assert float(kl[-1].split(",")[1]) > 0  # the adversary moved away from the nominal kernel
+    ratio = (next(tmp_path.rglob("adversary/ratio_mean.csv"))).read_text().splitlines()
+    assert float(ratio[-1].split(",")[1]) > 0
