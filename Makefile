@@ -22,6 +22,7 @@ train: $(VENV)/.installed
 		eval.interval=20480 eval.episodes=5 checkpoint_interval=51200
 
 test: $(VENV)/.installed
+	$(PY) -m ruff check torchrl_tg tests train.py benchmarks examples
 	$(PY) -m pytest -q -m "not slow" --doctest-modules torchrl_tg tests
 
 lint: $(VENV)/.installed

@@ -47,8 +47,8 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike) -> dict[str, Any]:
     Returns the summary that is also written to ``<output_dir>/summary.json``.
     """
     validate_config(cfg)  # clear errors naming the field, before any env is built
-    from tqdm import tqdm
     from torchrl import timeit
+    from tqdm import tqdm
 
     from torchrl_tg.training import checkpoint as ckpt
     from torchrl_tg.training.evaluation import evaluate_policy

@@ -14,7 +14,6 @@ from hydra import compose, initialize_config_dir
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import train  # noqa: E402
-
 from torchrl_tg.training.checkpoint import CheckpointError  # noqa: E402
 from torchrl_tg.training.config import ConfigError, register_configs  # noqa: E402
 

@@ -49,10 +49,9 @@ and the trajectory counter; everything is a tensor, number, list or dict, so it 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, Literal
-
-import math
 
 import numpy as np
 import torch
@@ -293,12 +292,12 @@ class VectorCollector:
         if not self._started:
             self._reset_all()
         n, T = self.num_envs, self.frames_per_batch // self.num_envs
-        O, D = self.obs_dim, self.noise_dim
+        obs_dim, D = self.obs_dim, self.noise_dim
         f32 = np.float32
         # time-major numpy buffers for the env side
-        obs_b, nom_b, noise_b = np.empty((T, n, O), f32), np.empty((T, n, O), f32), np.empty((T, n, D), f32)
+        obs_b, nom_b, noise_b = np.empty((T, n, obs_dim), f32), np.empty((T, n, obs_dim), f32), np.empty((T, n, D), f32)
         steps_b, ret_b, traj_b = np.empty((T, n), np.int64), np.empty((T, n), f32), np.empty((T, n), np.int64)
-        nobs_b, nnom_b, nnoise_b = np.empty((T, n, O), f32), np.empty((T, n, O), f32), np.zeros((T, n, D), f32)
+        nobs_b, nnom_b, nnoise_b = np.empty((T, n, obs_dim), f32), np.empty((T, n, obs_dim), f32), np.zeros((T, n, D), f32)
         rew_b, nret_b = np.empty((T, n), f32), np.empty((T, n), f32)
         term_b, trunc_b = np.empty((T, n), bool), np.empty((T, n), bool)
         pol_b: dict[Any, torch.Tensor] = {}

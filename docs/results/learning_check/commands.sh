@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The learning check of issue 3: TG-PPO vs vanilla PPO vs DR-G PPO on InvertedPendulum-v5
-# (100k frames, 3 seeds) and Hopper-v5 (300k frames, 2 seeds), trained under Gaussian velocity
+# (100k frames, 3 seeds) and Hopper-v5 (300k frames, 3 seeds), trained under Gaussian velocity
 # noise std 0.01 (TG-PPO, DR-G) or none (vanilla), then evaluated under std 0.01 and 0.1.
 # Two runs at a time on a 2-core machine. Run from the repository root.
 set -euo pipefail
@@ -12,7 +12,7 @@ for s in 0 1 2; do
   echo "env=inverted_pendulum algo=ppo env.noise.distribution=gaussian seed=$s collector.total_frames=100352 eval.interval=20480 hydra.run.dir=runs/learning/ip_ppo-G_s$s"
   echo "env=inverted_pendulum algo=ppo env.noise.distribution=none seed=$s collector.total_frames=100352 eval.interval=20480 hydra.run.dir=runs/learning/ip_ppo_s$s"
 done
-for s in 0 1; do
+for s in 0 1 2; do
   echo "env=hopper algo=tg_ppo seed=$s collector.total_frames=301056 eval.interval=100352 hydra.run.dir=runs/learning/hopper_tg_ppo_s$s"
   echo "env=hopper algo=ppo env.noise.distribution=gaussian seed=$s collector.total_frames=301056 eval.interval=100352 hydra.run.dir=runs/learning/hopper_ppo-G_s$s"
   echo "env=hopper algo=ppo env.noise.distribution=none seed=$s collector.total_frames=301056 eval.interval=100352 hydra.run.dir=runs/learning/hopper_ppo_s$s"
@@ -22,3 +22,4 @@ $PY -m torchrl_tg.training.robustness runs/learning/ip_* --std 0.01 0.1 --episod
     --out docs/results/learning_check/inverted_pendulum
 $PY -m torchrl_tg.training.robustness runs/learning/hopper_* --std 0.01 0.1 --episodes 10 \
     --out docs/results/learning_check/hopper
+$PY -m torchrl_tg.training.summarize runs/learning/* --out docs/results/learning_check/training
