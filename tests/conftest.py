@@ -11,15 +11,17 @@ import torch
 
 @pytest.fixture(autouse=True)
 def _restore_rng_state():
-    """Restores the global torch (CPU and CUDA), numpy and ``random`` RNG states after every test.
+    """Seeds torch with 0 before every test and restores all global RNG states after it.
 
-    Tests may seed or consume the global generators freely; the next test sees the state the
-    previous one started from, so results do not depend on test order.
+    Every test starts from the same torch state (results do not depend on test order or on which
+    tests ran before), and may seed or consume the global generators (torch CPU and CUDA, numpy,
+    ``random``) freely.
     """
     torch_state = torch.get_rng_state()
     numpy_state = np.random.get_state()
     python_state = random.getstate()
     cuda_state = torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None
+    torch.manual_seed(0)
     try:
         yield
     finally:

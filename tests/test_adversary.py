@@ -26,14 +26,6 @@ THESIS_INIT_MEAN_RATIO = 1.9947
 THESIS_INIT_MEAN_LOG_RATIO = 0.639
 
 
-@pytest.fixture(autouse=True)
-def _restore_rng():
-    state = torch.random.get_rng_state()
-    torch.manual_seed(0)
-    yield
-    torch.random.set_rng_state(state)
-
-
 def _gen(seed: int = 0) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
 

@@ -29,14 +29,6 @@ class _GymRunningMeanStd:
         self.mean, self.var, self.count = new_mean, m2 / tot, tot
 
 
-@pytest.fixture(autouse=True)
-def _restore_rng():
-    state = torch.random.get_rng_state()
-    torch.manual_seed(0)
-    yield
-    torch.random.set_rng_state(state)
-
-
 class TestObservationNormalizer:
     @pytest.mark.parametrize("batch_shapes", [[(7,), (1,), (30,)], [(2, 4), (3, 5)], [()]])
     def test_batch_merge_equals_sequential(self, batch_shapes):

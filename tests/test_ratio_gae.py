@@ -25,14 +25,6 @@ from torchrl_tg.objectives import (
 )
 
 
-@pytest.fixture(autouse=True)
-def _restore_rng():
-    state = torch.random.get_rng_state()
-    torch.manual_seed(0)
-    yield
-    torch.random.set_rng_state(state)
-
-
 def _random_inputs(shape, p_done=0.25, dtype=torch.float64, log_ratio_scale=0.5):
     v, nv, r = torch.randn(3, *shape, dtype=dtype)
     done = torch.rand(shape) < p_done

@@ -28,14 +28,6 @@ OBS, ACT, K = 3, 2, 3
 GAMMA, LMBDA = 0.9, 0.8
 
 
-@pytest.fixture(autouse=True)
-def _restore_rng():
-    state = torch.random.get_rng_state()
-    torch.manual_seed(0)
-    yield
-    torch.random.set_rng_state(state)
-
-
 class LinearAdversary(torch.nn.Module):
     """Categorical over K noise cells: logits = nominal + Linear([obs, onehot(action)]).
 

@@ -302,26 +302,7 @@ def make_collector(
             noise_source=noise_source,
             weights_from=weights_from,
         )
-    if collector_cfg.backend == "single":
-        env = make_env(env_cfg, num_envs=collector_cfg.num_envs, seed=seed, noise_source=noise_source)
-        return Collector(
-            env,
-            policy,
-            frames_per_batch=collector_cfg.frames_per_batch,
-            total_frames=total_frames,
-            env_device="cpu",
-            storing_device=device,
-            policy_device=device,
-            auto_register_policy_transforms=False,
-        )
-    workers = collector_cfg.num_workers
-    fns = [
-        functools.partial(make_env, env_cfg, num_envs=collector_cfg.num_envs, seed=seed + 1000 * w)
-        for w in range(workers)
-    ]
-    return MultiSyncCollector(
-        fns,
-        policy,
+    common = dict(
         frames_per_batch=collector_cfg.frames_per_batch,
         total_frames=total_frames,
         env_device="cpu",
@@ -329,6 +310,14 @@ def make_collector(
         policy_device=device,
         auto_register_policy_transforms=False,
     )
+    if collector_cfg.backend == "single":
+        env = make_env(env_cfg, num_envs=collector_cfg.num_envs, seed=seed, noise_source=noise_source)
+        return Collector(env, policy, **common)
+    fns = [
+        functools.partial(make_env, env_cfg, num_envs=collector_cfg.num_envs, seed=seed + 1000 * w)
+        for w in range(collector_cfg.num_workers)
+    ]
+    return MultiSyncCollector(fns, policy, **common)
 
 
 # ---------------------------------------------------------------------------------------- loss
