@@ -454,7 +454,34 @@ class TGPPOLoss(ClipPPOLoss):
         return td_out
 
 
-class TGACLoss(TGPPOLoss):
+class _UnclippedTGLoss(TGPPOLoss):
+    """:class:`TGPPOLoss` with the defaults of the thesis's on-policy Algorithms 1-2.
+
+    ``clip_epsilon=None`` (the unclipped importance-sampled surrogate) and no advantage
+    normalisation; subclasses set the value estimator's defaults.
+    """
+
+    def __init__(
+        self,
+        actor_network,
+        critic_network=None,
+        adversary_network=None,
+        *,
+        clip_epsilon: float | None = None,
+        normalize_advantage: bool = False,
+        **kwargs,
+    ):
+        super().__init__(
+            actor_network,
+            critic_network,
+            adversary_network,
+            clip_epsilon=clip_epsilon,
+            normalize_advantage=normalize_advantage,
+            **kwargs,
+        )
+
+
+class TGACLoss(_UnclippedTGLoss):
     """TG-AC (thesis Algorithm 2): :class:`TGPPOLoss` configured as a one-step actor-critic.
 
     Defaults: ``clip_epsilon=None`` (unclipped ``-rho_t delta_t log pi`` surrogate), no advantage
@@ -478,27 +505,8 @@ class TGACLoss(TGPPOLoss):
 
     _default_estimator_kwargs = {"lmbda": 0.0}
 
-    def __init__(
-        self,
-        actor_network,
-        critic_network=None,
-        adversary_network=None,
-        *,
-        clip_epsilon: float | None = None,
-        normalize_advantage: bool = False,
-        **kwargs,
-    ):
-        super().__init__(
-            actor_network,
-            critic_network,
-            adversary_network,
-            clip_epsilon=clip_epsilon,
-            normalize_advantage=normalize_advantage,
-            **kwargs,
-        )
 
-
-class TGPGLoss(TGPPOLoss):
+class TGPGLoss(_UnclippedTGLoss):
     """TG-PG (thesis Algorithm 1): REINFORCE with cumulative-ratio-weighted returns.
 
     :class:`TGPPOLoss` configured with ``clip_epsilon=None``, no advantage normalisation and the
@@ -521,25 +529,6 @@ class TGPGLoss(TGPPOLoss):
     """
 
     _default_estimator_kwargs = {"lmbda": 1.0, "monte_carlo": True}
-
-    def __init__(
-        self,
-        actor_network,
-        critic_network=None,
-        adversary_network=None,
-        *,
-        clip_epsilon: float | None = None,
-        normalize_advantage: bool = False,
-        **kwargs,
-    ):
-        super().__init__(
-            actor_network,
-            critic_network,
-            adversary_network,
-            clip_epsilon=clip_epsilon,
-            normalize_advantage=normalize_advantage,
-            **kwargs,
-        )
 
 
 # ValueEstimators is re-exported for users configuring TorchRL estimators on these losses
