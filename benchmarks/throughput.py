@@ -13,6 +13,8 @@ One command, one run, one machine, so the ratios are comparable even when absolu
   (``(t(1 + K batches) - t(1 batch)) / (K batches)``), so setup and the final evaluation cancel;
   ``tg_ppo@every4`` is TG-PPO with ``adversary.update_every=4`` (the adversary steps on every 4th
   agent minibatch), reported with its ratio to PPO in the same pipeline (the adversary's overhead);
+  ``ppo@unfused`` runs TorchRL's ``ClipPPOLoss`` per minibatch instead of the fused objective, so
+  the four (collector, update) combinations give the before/after of both optimisations;
 - ``scale``: TorchRL's ``MultiSyncCollector`` (``collector=multisync``) with ``--workers`` processes of
   4 envs each, after the start-up batch, with the scaling efficiency ``fps(w) / (w fps(1))``;
 - ``sb3``: Stable-Baselines3 PPO with matched hyperparameters (CleanRL's: ``n_steps`` x ``n_envs`` =
@@ -158,9 +160,26 @@ def bench_collect(env_key: str, n: int, variant: str, batches: int) -> float:
 
 # --------------------------------------------------------------------------------------- train
 def _algo_overrides(algo: str) -> list[str]:
-    """``tg_ppo@every4`` -> ``algo=tg_ppo adversary.update_every=4`` (the throughput knob)."""
-    name, _, every = algo.partition("@every")
-    return [f"algo={name}"] + ([f"adversary.update_every={int(every)}"] if every else [])
+    """``NAME[@everyK][@unfused]``: ``@everyK`` sets ``adversary.update_every=K`` (the throughput
+    knob), ``@unfused`` runs TorchRL's loss module per minibatch instead of the fused objective."""
+    name, *mods = algo.split("@")
+    out = [f"algo={name}"]
+    for mod in mods:
+        if mod.startswith("every"):
+            out.append(f"adversary.update_every={int(mod[5:])}")
+        elif mod == "unfused":
+            out.append("algo.fused_update=false")
+        else:
+            raise ValueError(f"unknown algo modifier @{mod} in {algo!r}")
+    return out
+
+
+def _algo_label(algo: str) -> str:
+    name, *mods = algo.split("@")
+    label = {"ppo": "PPO", "tg_ppo": "TG-PPO"}.get(name, name)
+    for mod in mods:
+        label += f" (adversary every {mod[5:]} steps)" if mod.startswith("every") else " (TorchRL loss per minibatch)"
+    return label
 
 
 def _train_seconds(env_key: str, n: int, algo: str, backend: str, n_batches: int) -> float:
@@ -323,8 +342,9 @@ def main() -> None:
     p.add_argument("--parts", default=",".join(PARTS), help=f"comma list of {PARTS}")
     p.add_argument("--envs", default="Hopper-v5,HalfCheetah-v5")
     p.add_argument("--layouts", default="1x2048,8x256", help="NUM_ENVSxSTEPS, frames must be 2048")
-    p.add_argument("--algos", default="ppo,tg_ppo,tg_ppo@every4",
-                   help="algo names; NAME@everyK sets adversary.update_every=K")
+    p.add_argument("--algos", default="ppo,tg_ppo,tg_ppo@every4,ppo@unfused",
+                   help="algo names; @everyK sets adversary.update_every=K, @unfused uses "
+                        "TorchRL's loss module per minibatch (the before/after of the fused update)")
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2],
                    help="MultiSyncCollector worker counts for the 'scale' part")
     p.add_argument("--backends", default="vector,single", help="collector backends for training")
@@ -373,10 +393,7 @@ def main() -> None:
         if "train" in parts:
             for algo in args.algos.split(","):
                 for backend in args.backends.split(","):
-                    name, _, every = algo.partition("@every")
-                    label = {"ppo": "PPO", "tg_ppo": "TG-PPO"}.get(name, name)
-                    label += f" (adversary every {every} steps)" if every else ""
-                    out[f"{label} train.py (collector={backend})"] = (
+                    out[f"{_algo_label(algo)} train.py (collector={backend})"] = (
                         "train", functools.partial(bench_train, key, n, algo, backend, batches))
         if "scale" in parts and n == 1:  # once per env: its own layout (workers x 4 envs)
             for w in args.workers:
@@ -422,7 +439,7 @@ def main() -> None:
                     entry["ratio_raw"] = med / raw
                 if kind in ("train", "sb3") and sb3:
                     entry["ratio_sb3"] = med / sb3
-                if kind == "train" and name.startswith("TG-PPO"):
+                if kind == "train" and name.startswith("TG-PPO") and "(TorchRL loss" not in name:
                     backend = name[name.index("(collector="):]
                     ppo = _median(samples.get(f"PPO train.py {backend}", []))
                     if ppo:
