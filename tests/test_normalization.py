@@ -180,3 +180,19 @@ class TestRewardScaler:
             scaler.scale(torch.zeros(3, 4, 1), torch.zeros(3, 4, 1, dtype=torch.bool))
         with pytest.raises(ValueError, match=r"\[\*B, T, 1\]"):
             scaler.scale(torch.zeros(2, 4), torch.zeros(2, 4, dtype=torch.bool))
+
+
+def test_normalize_cache_follows_updates_and_loads():
+    """The cached cast statistics are refreshed by update() and load_state_dict()."""
+    norm = ObservationNormalizer(3)
+    x = torch.randn(5, 3)
+    first = norm.normalize(x)
+    norm.update(torch.randn(100, 3) * 4 + 2)
+    second = norm.normalize(x)
+    assert not torch.allclose(first, second)
+    fresh = ObservationNormalizer(3)
+    fresh.normalize(x)  # fill its cache with the prior statistics
+    fresh.load_state_dict(norm.state_dict())
+    torch.testing.assert_close(fresh.normalize(x), second)
+    expected = ((x.double() - norm.mean) / torch.sqrt(norm.var + 1e-8)).float().clamp(-10, 10)
+    torch.testing.assert_close(second, expected)

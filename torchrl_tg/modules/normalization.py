@@ -159,11 +159,27 @@ class ObservationNormalizer(TensorDictModuleBase):
             observations = observations.get(self.in_keys[0])
         self.rms.update(observations)
 
+    def _cast_stats(self, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(mean, sqrt(var + eps))`` cast to ``dtype``/``device``, cached until the buffers change.
+
+        The collection loop normalises one observation per step; recomputing the cast statistics
+        each time was ~10% of a 1-env step. Any in-place write to the buffers (``update``,
+        ``load_state_dict``) bumps their version counters, which invalidates the cache.
+        """
+        mean, var = self.rms.mean, self.rms.var
+        key = (mean._version, var._version, mean.data_ptr(), var.data_ptr(), dtype, device)
+        cache = self.__dict__.get("_stats_cache")
+        if cache is None or cache[0] != key:
+            stats = (mean.to(device=device, dtype=dtype),
+                     torch.sqrt(var + self.epsilon).to(device=device, dtype=dtype))
+            cache = (key, stats)
+            self.__dict__["_stats_cache"] = cache
+        return cache[1]
+
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
         """``clip((x - mean) / sqrt(var + epsilon))`` in ``x``'s dtype (float) and device."""
         dtype = x.dtype if x.is_floating_point() else torch.get_default_dtype()
-        mean = self.rms.mean.to(device=x.device, dtype=dtype)
-        scale = torch.sqrt(self.rms.var + self.epsilon).to(device=x.device, dtype=dtype)
+        mean, scale = self._cast_stats(dtype, x.device)
         out = (x.to(dtype) - mean) / scale
         if math.isfinite(self.clip):
             out = out.clamp(-self.clip, self.clip)
