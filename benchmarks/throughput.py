@@ -91,20 +91,14 @@ def bench_raw(env_id: str, n: int, steps: int) -> float:
     """Random-action env steps/s: a plain loop for 1 env, ``SyncVectorEnv`` (same-step reset) for n."""
     rng = np.random.default_rng(0)
     if n == 1:
-        env = gym.make(env_id)
-        env.reset(seed=0)
-        for _ in range(200):  # warm-up
-            env.step(env.action_space.sample())
-        acts = rng.uniform(env.action_space.low, env.action_space.high,
-                           size=(steps, *env.action_space.shape)).astype(np.float32)
-        start = time.perf_counter()
-        for a in acts:
-            _, _, term, trunc, _ = env.step(a)
-            if term or trunc:
-                env.reset()
-        elapsed = time.perf_counter() - start
-        env.close()
-        return steps / elapsed
+        from env_steps import (
+            bench_raw as bench_raw_single,  # the same loop as benchmarks/env_steps.py
+        )
+
+        space = gym.make(env_id).action_space
+        acts = rng.uniform(space.low, space.high, size=(steps, *space.shape)).astype(np.float32)
+        bench_raw_single(env_id, acts[:200])  # warm-up
+        return bench_raw_single(env_id, acts)
     venv = gym.vector.SyncVectorEnv([lambda: gym.make(env_id)] * n,
                                     autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
     venv.reset(seed=0)
