@@ -14,7 +14,10 @@ Examples:
 
 from __future__ import annotations
 
+import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from omegaconf import MISSING
@@ -171,6 +174,36 @@ def register_configs() -> None:
     cs.store(name="train_schema", node=TrainConfig)
     for group, node in _GROUPS.items():
         cs.store(group=group, name=f"{group}_schema", node=node)
+
+
+#: the repository's ``conf/`` folder (the default of :func:`compose_config`).
+CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+
+
+def compose_config(overrides: Sequence[str] = (), *, config_dir: str | os.PathLike | None = None,
+                   config_name: str = "config") -> Any:
+    """Composes the training config as ``train.py`` would, outside a Hydra app.
+
+    Args:
+        overrides: Hydra command-line overrides, e.g. ``["algo=tg_ppo", "env=hopper"]``.
+
+    Keyword Args:
+        config_dir: the config folder (default: the repository's ``conf/``).
+        config_name: the primary config's name.
+
+    Examples:
+        >>> cfg = compose_config(["algo=tg_ppo", "env=cartpole"])
+        >>> cfg.algo.name, cfg.adversary.name
+        ('ppo', 'tg')
+    """
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    register_configs()
+    if GlobalHydra.instance().is_initialized():  # inside a running Hydra app or another compose
+        GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(config_dir or CONF_DIR), version_base="1.3"):
+        return compose(config_name=config_name, overrides=list(overrides))
 
 
 def _check(cond: bool, field_name: str, message: str) -> None:
