@@ -1,7 +1,11 @@
 """The thesis's FrozenLake experiments (section 5.1), reproduced with exact references.
 
-Run one experiment per command; each writes a CSV, a JSON summary and a PNG figure under
-``--out``::
+Library use: :func:`run_experiment` returns an experiment's summary and tables (row dicts), and
+writes them (CSV tables, a JSON summary and a PNG figure) only when given ``out``;
+:func:`fixed_policy`, :func:`policy_change` and :func:`larger_maps` return the summary alone.
+
+Command line (one experiment per command, writing into ``--out``; ``torchrl-tg-tabular`` is the
+same program once the package is installed)::
 
     python -m torchrl_tg.tabular.experiments fixed-policy  --out docs/results/tabular
     python -m torchrl_tg.tabular.experiments policy-change --out docs/results/tabular
@@ -28,6 +32,7 @@ import csv
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -64,6 +69,12 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
         writer.writerows(rows)
 
 
+def _out_dir(out: str | Path) -> Path:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
 def _round(x, n=4):
     return np.round(np.asarray(x, dtype=float), n).tolist()
 
@@ -86,8 +97,16 @@ def _fit_beta(lake, pi, target, ascent, betas):
     return errs, i_rows, i_q
 
 
-def fixed_policy(out: Path, *, quick: bool = False, seed: int = 0) -> dict:
-    """Section 5.1.2: gradient descent/ascent with the transition gradient on the 2x2 lake."""
+def fixed_policy(out: str | Path | None = None, *, quick: bool = False, seed: int = 0) -> dict:
+    """Section 5.1.2: gradient descent/ascent with the transition gradient on the 2x2 lake.
+
+    Returns the summary (``fixed_policy.json``); with ``out``, writes it there with
+    ``fixed_policy_curves.csv``, ``fixed_policy_beta_fit.csv`` and ``fixed_policy.png``.
+    """
+    return run_experiment("fixed-policy", out=out, quick=quick, seed=seed)["summary"]
+
+
+def _fixed_policy(*, quick: bool, seed: int) -> tuple[dict, dict[str, list[dict]]]:
     lake = make_frozenlake("2x2")
     pi = lake.deterministic_policy({0: DOWN, 2: RIGHT})
     mu = lake.initial_distribution
@@ -148,14 +167,11 @@ def fixed_policy(out: Path, *, quick: bool = False, seed: int = 0) -> dict:
     # the penalised adversary never moves the self-loop mass of a visited pair (see docs)
     summary["note"] = ("q*(s|s,a) = p(s|s,a) for the self-loops of both visited pairs at every beta, "
                        "since Q(s,a) = V(s) there; the thesis's 0.21 (row 0) cannot come from this objective")
-    _write_csv(out / "fixed_policy_curves.csv", curves)
-    _write_csv(out / "fixed_policy_beta_fit.csv", fit_rows)
-    (out / "fixed_policy.json").write_text(json.dumps(summary, indent=2))
-    _plot_fixed_policy(out / "fixed_policy.png", curves, summary)
-    return summary
+    return summary, {"fixed_policy_curves": curves, "fixed_policy_beta_fit": fit_rows}
 
 
-def _plot_fixed_policy(path: Path, curves: list[dict], summary: dict) -> None:
+def _plot_fixed_policy(path: Path, tables: dict[str, list[dict]], summary: dict) -> None:
+    curves = tables["fixed_policy_curves"]
     import matplotlib
 
     matplotlib.use("Agg")
@@ -223,8 +239,17 @@ def _alternating_tg(lake, gamma, beta, *, sampled, iters, n_episodes, adv_steps,
     return _softmax(w), theta
 
 
-def policy_change(out: Path, *, quick: bool = False, seed: int = 0, gamma: float = 0.8) -> dict:
-    """Section 5.1.3: where the robust-optimal action at state 0 switches from down to left."""
+def policy_change(out: str | Path | None = None, *, quick: bool = False, seed: int = 0,
+                  gamma: float = 0.8) -> dict:
+    """Section 5.1.3: where the robust-optimal action at state 0 switches from down to left.
+
+    Returns the summary (``policy_change.json``); with ``out``, writes it there with
+    ``policy_change.csv`` and ``policy_change.png``.
+    """
+    return run_experiment("policy-change", out=out, quick=quick, seed=seed, gamma=gamma)["summary"]
+
+
+def _policy_change(*, quick: bool, seed: int, gamma: float = 0.8) -> tuple[dict, dict[str, list[dict]]]:
     lake = make_frozenlake("2x2")
     n_bisect = 10 if quick else 40
 
@@ -237,7 +262,7 @@ def policy_change(out: Path, *, quick: bool = False, seed: int = 0, gamma: float
     beta_switch = _switch(lambda b: _start_action(lake, gamma, beta=b), 0.05, 50.0)
     summary["radius_switch"] = radius_switch
     summary["beta_switch"] = beta_switch
-    # the issue's other settings, for the docs
+    # neighbouring settings (gamma 0.7 / 0.9, a 4-step limit), for the docs
     other = {}
     for g in (0.7, 0.8, 0.9):
         other[f"gamma={g}"] = {
@@ -285,13 +310,11 @@ def policy_change(out: Path, *, quick: bool = False, seed: int = 0, gamma: float
         }
     summary["tg_budget"] = {"iterations": iters, "episodes_per_step": n_ep, "adversary_steps": 3,
                             "lr_adversary": 1.0, "lr_policy": 20.0, "horizon": 40}
-    _write_csv(out / "policy_change.csv", rows)
-    (out / "policy_change.json").write_text(json.dumps(summary, indent=2))
-    _plot_policy_change(out / "policy_change.png", rows, summary)
-    return summary
+    return summary, {"policy_change": rows}
 
 
-def _plot_policy_change(path: Path, rows: list[dict], summary: dict) -> None:
+def _plot_policy_change(path: Path, tables: dict[str, list[dict]], summary: dict) -> None:
+    rows = tables["policy_change"]
     import matplotlib
 
     matplotlib.use("Agg")
@@ -327,8 +350,18 @@ def _plot_policy_change(path: Path, rows: list[dict], summary: dict) -> None:
 
 
 # ----------------------------------------------------------------------------- larger maps
-def larger_maps(out: Path, *, quick: bool = False, seed: int = 0, gamma: float = 0.9, beta: float = 1.0) -> dict:
-    """Sample-based TG adversary vs the exact penalised robust value on the 4x4 and 8x8 maps."""
+def larger_maps(out: str | Path | None = None, *, quick: bool = False, seed: int = 0, gamma: float = 0.9,
+                beta: float = 1.0) -> dict:
+    """Sample-based TG adversary vs the exact penalised robust value on the 4x4 and 8x8 maps.
+
+    Returns the summary (``larger_maps.json``); with ``out``, writes it there with
+    ``larger_maps.csv`` and ``larger_maps.png``.
+    """
+    return run_experiment("larger-maps", out=out, quick=quick, seed=seed, gamma=gamma, beta=beta)["summary"]
+
+
+def _larger_maps(*, quick: bool, seed: int, gamma: float = 0.9,
+                 beta: float = 1.0) -> tuple[dict, dict[str, list[dict]]]:
     summary: dict = {"setting": f"gymnasium 4x4 / 8x8 maps, slip 0.6/0.2/0.2, +1 goal, -0.3 hole, gamma = {gamma}, beta = {beta}"}
     rows = []
     gen = torch.Generator().manual_seed(seed)
@@ -368,13 +401,11 @@ def larger_maps(out: Path, *, quick: bool = False, seed: int = 0, gamma: float =
         summary[name] = {"J_nominal": J_nom, "J_exact_penalized": J_star, "J_learned": last["J_learned"],
                          "rel_err_J_final": last["rel_err_J"], "max_abs_err_Q_visited_final": last["max_abs_err_Q_visited"],
                          "episodes": last["episodes"], "seconds": round(time.perf_counter() - t0, 1)}
-    _write_csv(out / "larger_maps.csv", rows)
-    (out / "larger_maps.json").write_text(json.dumps(summary, indent=2))
-    _plot_larger_maps(out / "larger_maps.png", rows)
-    return summary
+    return summary, {"larger_maps": rows}
 
 
-def _plot_larger_maps(path: Path, rows: list[dict]) -> None:
+def _plot_larger_maps(path: Path, tables: dict[str, list[dict]], summary: dict) -> None:
+    rows = tables["larger_maps"]
     import matplotlib
 
     matplotlib.use("Agg")
@@ -396,22 +427,70 @@ def _plot_larger_maps(path: Path, rows: list[dict]) -> None:
     plt.close(fig)
 
 
+#: experiment name -> (computation, file stem of its JSON and PNG, figure).
+_EXPERIMENTS = {
+    "fixed-policy": (_fixed_policy, "fixed_policy", _plot_fixed_policy),
+    "policy-change": (_policy_change, "policy_change", _plot_policy_change),
+    "larger-maps": (_larger_maps, "larger_maps", _plot_larger_maps),
+}
+#: the experiments' public functions, by command-line name.
 EXPERIMENTS = {"fixed-policy": fixed_policy, "policy-change": policy_change, "larger-maps": larger_maps}
 
 
-def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m torchrl_tg.tabular.experiments", description=__doc__.splitlines()[0])
-    parser.add_argument("experiment", choices=sorted(EXPERIMENTS))
+def run_experiment(name: str, *, out: str | Path | None = None, quick: bool = False, seed: int = 0,
+                   **settings: float) -> dict[str, Any]:
+    """Runs one experiment and returns its summary and tables; writes them only if ``out`` is given.
+
+    Args:
+        name: ``"fixed-policy"``, ``"policy-change"`` or ``"larger-maps"``.
+
+    Keyword Args:
+        out: if given, a folder (created) that receives ``<table>.csv`` for each table,
+            ``<stem>.json`` (the summary) and ``<stem>.png``.
+        quick: tiny budgets (a smoke test, not a result).
+        seed: seed of the sample-based estimators' generator.
+        **settings: the experiment's own settings (``gamma`` for ``policy-change``; ``gamma`` and
+            ``beta`` for ``larger-maps``).
+
+    Returns:
+        ``{"name", "summary", "tables"}``: the summary dict (what ``<stem>.json`` holds) and
+        ``{table name: list of row dicts}`` (what each ``<table>.csv`` holds).
+
+    Raises:
+        ValueError: an unknown experiment name.
+
+    Examples:
+        >>> from torchrl_tg.tabular.experiments import run_experiment
+        >>> res = run_experiment("larger-maps", quick=True)  # no files written
+        >>> sorted(res["tables"]), res["summary"]["4x4"]["episodes"]
+        (['larger_maps'], 500)
+    """
+    if name not in _EXPERIMENTS:
+        raise ValueError(f"experiment: unknown name {name!r}; expected one of {sorted(_EXPERIMENTS)}")
+    compute, stem, plot = _EXPERIMENTS[name]
+    summary, tables = compute(quick=quick, seed=seed, **settings)
+    if out is not None:
+        out = _out_dir(out)
+        for table, rows in tables.items():
+            _write_csv(out / f"{table}.csv", rows)
+        (out / f"{stem}.json").write_text(json.dumps(summary, indent=2))
+        plot(out / f"{stem}.png", tables, summary)
+    return {"name": name, "summary": summary, "tables": tables}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``torchrl-tg-tabular``: parses the arguments and calls :func:`run_experiment`."""
+    parser = argparse.ArgumentParser(prog="torchrl-tg-tabular", description=__doc__.splitlines()[0])
+    parser.add_argument("experiment", choices=sorted(_EXPERIMENTS))
     parser.add_argument("--out", type=Path, required=True, help="output folder (created)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="tiny budgets (smoke test)")
     args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
-    summary = EXPERIMENTS[args.experiment](args.out, quick=args.quick, seed=args.seed)
-    print(json.dumps(summary, indent=2))
-    return summary
+    result = run_experiment(args.experiment, out=args.out, quick=args.quick, seed=args.seed)
+    print(json.dumps(result["summary"], indent=2))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

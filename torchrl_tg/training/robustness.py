@@ -1,16 +1,29 @@
 """Evaluate trained runs under other noise levels (the thesis's "1x" and "10x" tables).
 
-    python -m torchrl_tg.training.robustness RUN_DIR [RUN_DIR ...] --std 0.01 0.1 \\
-        --episodes 20 --out docs/results/learning_check
+Library use (returns data; writes files only when ``out`` is given)::
 
-Each ``RUN_DIR`` is a ``train.py`` output directory (``checkpoints/last.pt`` + config). The policy
-is rebuilt from the checkpoint's own config, loaded with ``weights_only=True``, and run
-deterministically for ``--episodes`` episodes under Gaussian velocity noise of each ``--std``.
-Writes ``robustness.csv`` (one row per run and std), ``robustness.json`` (grouped means and
-standard errors per algorithm label) and ``robustness.png``.
+    from torchrl_tg.training.robustness import evaluate_robustness
+    report = evaluate_robustness(["outputs/run_a", "outputs/run_b"], stds=[0.01, 0.1], episodes=20)
+    report["rows"]     # one dict per run and std
+    report["summary"]  # {env: {label: {str(std): {"mean", "sem", "seeds"}}}}
 
-The label of a run is ``<algo>`` with ``-G``/``-U`` appended for Gaussian/uniform training noise of
-the PPO baseline (``ppo`` trained without noise is vanilla PPO, ``ppo-G`` is DR-G, ``ppo-U`` DR-U).
+Command line (the same function, writing ``robustness.csv``, ``robustness.json`` and
+``robustness.png`` into ``--out``)::
+
+    torchrl-tg-robustness RUN_DIR [RUN_DIR ...] --std 0.01 0.1 --episodes 20 --out DIR
+    python -m torchrl_tg.training.robustness RUN_DIR [RUN_DIR ...] --std 0.01 0.1 --out DIR
+
+Each ``RUN_DIR`` is a training run's output directory (``checkpoints/last.pt`` holds the weights
+and the config). The policy is rebuilt from the checkpoint's own config, loaded with
+``weights_only=True``, and run deterministically for ``episodes`` episodes under Gaussian velocity
+noise of each ``std``. The summary groups runs by environment and label: the mean over runs
+(seeds) of each run's mean return, and the standard error across them
+(:func:`torchrl_tg.stats.sample_stats`).
+
+The label of a run (:func:`run_label`) is the method's name (``tg_ppo``, ``ppo``, ``tg_ac``, ...;
+:func:`torchrl_tg.training.config.method_label`), with ``-G``/``-U`` appended for a baseline
+without an adversary trained under Gaussian/uniform noise: ``ppo`` is vanilla PPO, ``ppo-G`` DR-G
+and ``ppo-U`` DR-U.
 """
 
 from __future__ import annotations
@@ -20,29 +33,97 @@ import csv
 import json
 import math
 from collections import defaultdict
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
 from omegaconf import OmegaConf
 
-from torchrl_tg.training.checkpoint import resolve_checkpoint_path
+from torchrl_tg.stats import sample_stats
+from torchrl_tg.training.checkpoint import CheckpointError, resolve_checkpoint_path
+from torchrl_tg.training.config import has_adversary, method_label
 from torchrl_tg.training.evaluation import evaluate_policy
 from torchrl_tg.training.factories import make_env, make_models
 
+#: Suffix of a baseline's label per training-noise distribution (DR-G, DR-U; none is vanilla).
+NOISE_SUFFIX = {"none": "", "gaussian": "-G", "uniform": "-U"}
+#: ``algo.name`` of run folders written before the adversary was a config group of its own.
+_LEGACY_TG_PRESETS = {"tg_ppo": "ppo", "tg_ac": "ac", "tg_pg": "pg"}
+
+
+def upgrade_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """A stored run config in today's layout (plain dict): ``adversary.name`` is always set.
+
+    Run folders written before the agent algorithm and the adversary were separate choices store
+    ``algo.name: tg_ppo`` (or ``tg_ac``, ``tg_pg``) and no ``adversary.name``; they become
+    ``algo.name: ppo`` + ``adversary.name: tg``, and every other old config gets
+    ``adversary.name: none``. A config that already names its adversary is returned unchanged.
+
+    Examples:
+        >>> from torchrl_tg.training.robustness import upgrade_config
+        >>> c = upgrade_config({"algo": {"name": "tg_ppo"}, "adversary": {"beta": 1.0}})
+        >>> c["algo"]["name"], c["adversary"]["name"], c["adversary"]["beta"]
+        ('ppo', 'tg', 1.0)
+        >>> upgrade_config({"algo": {"name": "ppo"}, "adversary": {}})["adversary"]["name"]
+        'none'
+    """
+    out = OmegaConf.to_container(cfg, resolve=False) if OmegaConf.is_config(cfg) else dict(cfg)
+    out = json.loads(json.dumps(out))  # a deep copy of plain data
+    algo = out.get("algo") or {}
+    adversary = out.setdefault("adversary", {}) or {}
+    out["adversary"] = adversary
+    if adversary.get("name") is None:
+        name = algo.get("name")
+        if name in _LEGACY_TG_PRESETS:
+            algo["name"] = _LEGACY_TG_PRESETS[name]
+            adversary["name"] = "tg"
+        else:
+            adversary["name"] = "none"
+    return out
+
 
 def run_label(cfg: Any) -> str:
-    """``tg_ppo``, ``ppo`` (vanilla), ``ppo-G`` (DR-G) or ``ppo-U`` (DR-U), etc."""
-    name = cfg.algo.name
-    if not name.startswith("tg_"):
-        name += {"none": "", "gaussian": "-G", "uniform": "-U"}[cfg.env.noise.distribution]
-    return name
+    """``tg_ppo``, ``ppo`` (vanilla), ``ppo-G`` (DR-G) or ``ppo-U`` (DR-U), and so on.
+
+    ``cfg`` is a run's stored config (DictConfig or plain dict, old or new layout).
+
+    Examples:
+        >>> from torchrl_tg.training.robustness import run_label
+        >>> run_label({"algo": {"name": "ppo"}, "adversary": {"name": "tg"},
+        ...            "env": {"noise": {"distribution": "gaussian"}}})
+        'tg_ppo'
+        >>> run_label({"algo": {"name": "ppo"}, "adversary": {"name": "none"},
+        ...            "env": {"noise": {"distribution": "uniform"}}})
+        'ppo-U'
+    """
+    cfg = upgrade_config(cfg)
+    label = method_label(cfg)
+    if not has_adversary(cfg):
+        dist = cfg["env"]["noise"]["distribution"]
+        if dist not in NOISE_SUFFIX:
+            raise ValueError(f"env.noise.distribution: unknown distribution {dist!r}; "
+                             f"expected one of {tuple(NOISE_SUFFIX)}")
+        label += NOISE_SUFFIX[dist]
+    return label
 
 
-def load_policy(run_dir: str | Path):
-    """``(cfg, models)`` of a finished or checkpointed run."""
-    payload = torch.load(resolve_checkpoint_path(run_dir), weights_only=True, map_location="cpu")
-    cfg = OmegaConf.create(payload["config"])
+def load_policy(run_dir: str | Path) -> tuple[Any, Any, int]:
+    """``(cfg, models, frames)`` of a finished or checkpointed run (config in today's layout).
+
+    Raises:
+        ValueError: no readable checkpoint in ``run_dir``.
+    """
+    try:
+        path = resolve_checkpoint_path(run_dir)
+    except CheckpointError as err:
+        raise ValueError(f"run {str(run_dir)!r}: no checkpoint (looked for checkpoints/last.pt)") from err
+    try:
+        payload = torch.load(path, weights_only=True, map_location="cpu")
+        stored = payload["config"]
+    except Exception as err:  # noqa: BLE001  (any unpickling error means "not our checkpoint")
+        raise ValueError(f"run {str(run_dir)!r}: {str(path)!r} is not a readable checkpoint ({err})") from err
+    cfg = OmegaConf.create(upgrade_config(stored))
     proof = make_env(cfg.env, seed=0)
     n_envs = cfg.collector.num_envs * cfg.collector.num_workers
     models = make_models(cfg.algo, cfg.adversary, cfg.env, proof,
@@ -52,35 +133,101 @@ def load_policy(run_dir: str | Path):
     return cfg, models, payload["frames"]
 
 
-def evaluate_runs(run_dirs: list[str], stds: list[float], episodes: int, seed: int = 12345) -> list[dict]:
+def evaluate_runs(run_dirs: Sequence[str | Path], stds: Sequence[float], episodes: int,
+                  seed: int = 12345) -> list[dict[str, Any]]:
+    """One row per run and evaluation std: the run's identity and :func:`evaluate_policy`'s stats."""
     rows = []
     for run in run_dirs:
         cfg, models, frames = load_policy(run)
+        label = run_label(cfg)
         for std in stds:
             env_cfg = OmegaConf.merge(cfg.env, {"noise": {"distribution": "gaussian", "std": std}})
             env = make_env(env_cfg, seed=seed)
             stats = evaluate_policy(env, models.actor, episodes=episodes, max_steps=cfg.eval.max_steps)
             env.close()
-            rows.append({"run": str(run), "label": run_label(cfg), "env": cfg.env.id, "seed": cfg.seed,
+            rows.append({"run": str(run), "label": label, "env": cfg.env.id, "seed": cfg.seed,
                          "frames": frames, "eval_std": std, **stats})
     return rows
 
 
-def summarise(rows: list[dict]) -> dict[str, Any]:
-    """Mean over seeds of each run's mean return, and the standard error across seeds."""
+def summarise(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Mean over seeds of each run's mean return, and the standard error across seeds.
+
+    Returns:
+        ``{env: {label: {str(eval_std): {"mean", "sem", "seeds"}}}}``; ``sem`` is ``nan`` for a
+        single seed.
+
+    Examples:
+        >>> from torchrl_tg.training.robustness import summarise
+        >>> rows = [{"env": "E", "label": "ppo", "eval_std": 0.1, "return_mean": r} for r in (2.0, 4.0)]
+        >>> summarise(rows)
+        {'E': {'ppo': {'0.1': {'mean': 3.0, 'sem': 1.0, 'seeds': 2}}}}
+    """
     groups: dict[tuple, list[float]] = defaultdict(list)
     for r in rows:
         groups[(r["env"], r["label"], r["eval_std"])].append(r["return_mean"])
-    out = {}
+    out: dict[str, Any] = {}
     for (env, label, std), vals in sorted(groups.items()):
-        t = torch.tensor(vals, dtype=torch.float64)
-        sem = float(t.std(unbiased=True)) / math.sqrt(len(vals)) if len(vals) > 1 else float("nan")
-        out.setdefault(env, {}).setdefault(label, {})[str(std)] = {
-            "mean": float(t.mean()), "sem": sem, "seeds": len(vals)}
+        s = sample_stats(vals)
+        out.setdefault(env, {}).setdefault(label, {})[str(std)] = {"mean": s.mean, "sem": s.sem, "seeds": s.n}
     return out
 
 
-def plot(summary: dict, path: Path) -> None:
+def evaluate_robustness(
+    run_dirs: Sequence[str | Path],
+    *,
+    stds: Sequence[float] = (0.01, 0.1),
+    episodes: int = 20,
+    seed: int = 12345,
+    out: str | Path | None = None,
+) -> dict[str, Any]:
+    """Evaluates each run's policy under Gaussian velocity noise of each std, and groups the results.
+
+    Args:
+        run_dirs: training run directories (each with ``checkpoints/last.pt``).
+
+    Keyword Args:
+        stds: evaluation noise standard deviations (each ``>= 0``).
+        episodes: deterministic episodes per run and std (``>= 1``).
+        seed: the evaluation environments' seed.
+        out: if given, a folder (created) that receives ``robustness.csv`` (the rows),
+            ``robustness.json`` (the summary) and ``robustness.png`` (a bar chart).
+
+    Returns:
+        ``{"rows": [...], "summary": {...}}``: :func:`evaluate_runs`'s rows and :func:`summarise`'s
+        summary, exactly what the files hold.
+
+    Raises:
+        ValueError: no run, a negative std, fewer than one episode, or a run without a checkpoint.
+    """
+    run_dirs, stds = list(run_dirs), [float(s) for s in stds]
+    if not run_dirs:
+        raise ValueError("run_dirs: need at least one run directory")
+    if not stds or any(not s >= 0 for s in stds):
+        raise ValueError(f"stds: need one or more values >= 0, got {stds}")
+    if int(episodes) != episodes or episodes < 1:
+        raise ValueError(f"episodes: must be an integer >= 1, got {episodes}")
+    rows = evaluate_runs(run_dirs, stds, int(episodes), seed=seed)
+    summary = summarise(rows)
+    if out is not None:
+        write_report(rows, summary, out)
+    return {"rows": rows, "summary": summary}
+
+
+def write_report(rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], out: str | Path) -> None:
+    """Writes ``robustness.csv``, ``robustness.json`` and ``robustness.png`` into ``out`` (created)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "robustness.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    (out / "robustness.json").write_text(json.dumps(summary, indent=2))
+    plot(summary, out / "robustness.png")
+
+
+def plot(summary: Mapping[str, Any], path: Path) -> None:
+    """Bar chart of the summary: one panel per env, one bar group per evaluation std."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -103,30 +250,31 @@ def plot(summary: dict, path: Path) -> None:
         ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description="Evaluate train.py runs under other noise levels.")
-    p.add_argument("runs", nargs="+")
-    p.add_argument("--std", type=float, nargs="+", default=[0.01, 0.1])
-    p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--out", required=True)
+def main(argv: Sequence[str] | None = None) -> int:
+    """``torchrl-tg-robustness``: parses the arguments and calls :func:`evaluate_robustness`."""
+    p = argparse.ArgumentParser(prog="torchrl-tg-robustness",
+                                description="Evaluate training runs under other noise levels.")
+    p.add_argument("runs", nargs="+", help="training run directories (with checkpoints/last.pt)")
+    p.add_argument("--std", type=float, nargs="+", default=[0.01, 0.1], help="evaluation noise stds")
+    p.add_argument("--episodes", type=int, default=20, help="deterministic episodes per run and std")
+    p.add_argument("--seed", type=int, default=12345, help="evaluation environments' seed")
+    p.add_argument("--out", required=True, help="output folder (created)")
     a = p.parse_args(argv)
     if any(s < 0 for s in a.std):
         p.error(f"--std must be >= 0, got {a.std}")
+    if a.episodes < 1:
+        p.error(f"--episodes must be >= 1, got {a.episodes}")
     torch.set_num_threads(1)
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    rows = evaluate_runs(a.runs, a.std, a.episodes)
-    with open(out / "robustness.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    summary = summarise(rows)
-    (out / "robustness.json").write_text(json.dumps(summary, indent=2))
-    plot(summary, out / "robustness.png")
-    print(json.dumps(summary, indent=2))
+    try:
+        report = evaluate_robustness(a.runs, stds=a.std, episodes=a.episodes, seed=a.seed, out=a.out)
+    except ValueError as err:
+        p.exit(2, f"{p.prog}: error: {err}\n")
+    print(json.dumps(report["summary"], indent=2))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

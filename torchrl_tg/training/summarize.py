@@ -1,10 +1,22 @@
-"""Collect finished ``train.py`` runs into a table and a learning-curve figure.
+"""Collect finished training runs into a table and a learning-curve figure.
 
+Library use (returns data; writes files only when ``out`` is given)::
+
+    from torchrl_tg.training.summarize import summarize_runs
+    report = summarize_runs(["outputs/run_a", "outputs/run_b"])
+    report["rows"]     # one dict per finished run
+    report["summary"]  # {env: {label: {"final_return_mean", "sem_over_seeds", "seeds", "per_seed"}}}
+
+Command line (the same function, writing ``runs.csv``, ``summary.json`` and ``curves.png`` into
+``--out``)::
+
+    torchrl-tg-summarize RUN_DIR [RUN_DIR ...] --out DIR
     python -m torchrl_tg.training.summarize RUN_DIR [RUN_DIR ...] --out DIR
 
-Reads each run's ``summary.json`` (final deterministic evaluation) and its CSV logs
-(``eval/return_mean`` over frames) and writes ``DIR/runs.csv`` (one row per run),
-``DIR/summary.json`` (mean and standard error over seeds per env and label) and ``DIR/curves.png``.
+Reads each run's ``summary.json`` (final deterministic evaluation, the run's config) and its CSV
+logs (``eval/return_mean`` over frames). Directories without ``summary.json`` (unfinished runs)
+are skipped. Runs are labelled by :func:`torchrl_tg.training.robustness.run_label`; the summary's
+standard error over seeds comes from :func:`torchrl_tg.stats.sample_stats`.
 """
 
 from __future__ import annotations
@@ -12,68 +24,114 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 from collections import defaultdict
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
-from omegaconf import OmegaConf
-
+from torchrl_tg.stats import sample_stats
 from torchrl_tg.training.robustness import run_label
 
 
-def _curve(run: Path) -> list[tuple[int, float]]:
-    files = sorted(run.glob("logs/*/scalars/eval/return_mean.csv"))
+def curve(run: str | Path) -> list[tuple[int, float]]:
+    """``(frames, eval/return_mean)`` points of a run's CSV log (empty if it has none)."""
+    files = sorted(Path(run).glob("logs/*/scalars/eval/return_mean.csv"))
     if not files:
         return []
     rows = [line.split(",") for line in files[0].read_text().splitlines() if line]
     return [(int(float(s)), float(v)) for s, v in rows]
 
 
-def collect(run_dirs: list[str]) -> list[dict]:
+def collect(run_dirs: Sequence[str | Path]) -> list[dict[str, Any]]:
+    """One row per finished run (``summary.json`` present): identity and final evaluation."""
     rows = []
     for r in run_dirs:
         run = Path(r)
         summary_path = run / "summary.json"
         if not summary_path.is_file():
             continue
-        s = json.loads(summary_path.read_text())
-        cfg = OmegaConf.create(s["config"])
-        ev = s["final_eval"]
+        try:
+            s = json.loads(summary_path.read_text())
+            cfg = s["config"]
+            ev = s["final_eval"]
+            env_id, seed, frames = cfg["env"]["id"], cfg["seed"], s["frames"]
+        except (ValueError, KeyError, TypeError) as err:
+            raise ValueError(f"run {str(run)!r}: {str(summary_path)!r} is not a training summary "
+                             f"(missing or unreadable {err})") from err
         rows.append({
-            "run": str(run), "env": cfg.env.id, "label": run_label(cfg), "seed": cfg.seed,
-            "frames": s["frames"], "final_return_mean": ev.get("return_mean"),
+            "run": str(run), "env": env_id, "label": run_label(cfg), "seed": seed,
+            "frames": frames, "final_return_mean": ev.get("return_mean"),
             "final_return_sem": ev.get("return_sem"), "final_episodes": ev.get("episodes"),
             "train_return_last100": s.get("train_return_last100"),
         })
     return rows
 
 
-def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description="Summarise train.py runs.")
-    p.add_argument("runs", nargs="+")
-    p.add_argument("--out", required=True)
-    a = p.parse_args(argv)
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    rows = collect(a.runs)
+def group_final_returns(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Mean and standard error over seeds of the final evaluation return, per env and label.
+
+    Returns:
+        ``{env: {label: {"final_return_mean", "sem_over_seeds", "seeds", "per_seed"}}}``;
+        ``sem_over_seeds`` is ``nan`` for a single seed.
+
+    Examples:
+        >>> from torchrl_tg.training.summarize import group_final_returns
+        >>> rows = [{"env": "E", "label": "tg_ppo", "final_return_mean": r} for r in (1.0, 2.0, 3.0, 4.0)]
+        >>> g = group_final_returns(rows)["E"]["tg_ppo"]
+        >>> g["final_return_mean"], round(g["sem_over_seeds"], 6), g["seeds"], g["per_seed"]
+        (2.5, 0.645497, 4, [1.0, 2.0, 3.0, 4.0])
+    """
+    groups: dict[tuple[str, str], list[float]] = defaultdict(list)
+    for r in rows:
+        groups[(r["env"], r["label"])].append(r["final_return_mean"])
+    summary: dict[str, Any] = {}
+    for (env, label), vals in sorted(groups.items()):
+        s = sample_stats(vals)
+        summary.setdefault(env, {})[label] = {"final_return_mean": s.mean, "sem_over_seeds": s.sem,
+                                              "seeds": s.n, "per_seed": vals}
+    return summary
+
+
+def summarize_runs(run_dirs: Sequence[str | Path], *, out: str | Path | None = None) -> dict[str, Any]:
+    """Collects finished runs and groups their final returns over seeds.
+
+    Args:
+        run_dirs: training run directories; those without ``summary.json`` are skipped.
+
+    Keyword Args:
+        out: if given, a folder (created) that receives ``runs.csv`` (the rows), ``summary.json``
+            (the grouped summary) and ``curves.png`` (evaluation return over frames per run).
+
+    Returns:
+        ``{"rows": [...], "summary": {...}}``: :func:`collect`'s rows and
+        :func:`group_final_returns`' summary, exactly what the files hold.
+
+    Raises:
+        ValueError: none of ``run_dirs`` is a finished run, or a ``summary.json`` is malformed.
+    """
+    rows = collect(run_dirs)
     if not rows:
-        raise SystemExit("summarize: no finished run (summary.json) among the given directories")
+        raise ValueError("no finished run (summary.json) among the given directories")
+    summary = group_final_returns(rows)
+    if out is not None:
+        write_report(rows, summary, out)
+    return {"rows": rows, "summary": summary}
+
+
+def write_report(rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], out: str | Path) -> None:
+    """Writes ``runs.csv``, ``summary.json`` and ``curves.png`` into ``out`` (created)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     with open(out / "runs.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    groups: dict[tuple[str, str], list[float]] = defaultdict(list)
-    for r in rows:
-        groups[(r["env"], r["label"])].append(r["final_return_mean"])
-    summary: dict = {}
-    for (env, label), vals in sorted(groups.items()):
-        n = len(vals)
-        mean = sum(vals) / n
-        sd = math.sqrt(sum((v - mean) ** 2 for v in vals) / (n - 1)) if n > 1 else float("nan")
-        summary.setdefault(env, {})[label] = {"final_return_mean": mean, "sem_over_seeds": sd / math.sqrt(n),
-                                              "seeds": n, "per_seed": vals}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    plot_curves(rows, out / "curves.png")
 
+
+def plot_curves(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
+    """One panel per env: each run's deterministic evaluation return over frames."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -85,7 +143,7 @@ def main(argv: list[str] | None = None) -> None:
         for r in rows:
             if r["env"] != env:
                 continue
-            pts = _curve(Path(r["run"]))
+            pts = curve(r["run"])
             if pts:
                 ax.plot(*zip(*pts), label=f"{r['label']} s{r['seed']}", alpha=0.8)
         ax.set_title(env)
@@ -93,9 +151,23 @@ def main(argv: list[str] | None = None) -> None:
         ax.set_ylabel("eval return (deterministic)")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out / "curves.png", dpi=120)
-    print(json.dumps(summary, indent=2))
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``torchrl-tg-summarize``: parses the arguments and calls :func:`summarize_runs`."""
+    p = argparse.ArgumentParser(prog="torchrl-tg-summarize", description="Summarise training runs.")
+    p.add_argument("runs", nargs="+", help="training run directories (with summary.json)")
+    p.add_argument("--out", required=True, help="output folder (created)")
+    a = p.parse_args(argv)
+    try:
+        report = summarize_runs(a.runs, out=a.out)
+    except ValueError as err:
+        p.exit(2, f"{p.prog}: error: {err}\n")
+    print(json.dumps(report["summary"], indent=2))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
