@@ -10,14 +10,16 @@ modes (see :class:`TransitionAdversary`).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, fields
 from typing import Literal
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 
+from torchrl_tg._kwargs import strict_kwargs
 from torchrl_tg.modules.normalization import ObservationNormalizer
 from torchrl_tg.modules.sigma_points import (
     _cell_tables,
@@ -74,6 +76,7 @@ class SigmaPointKernel(torch.distributions.Distribution):
     support = torch.distributions.constraints.real
     has_rsample = False
 
+    @strict_kwargs()
     def __init__(
         self,
         logits: torch.Tensor,
@@ -126,7 +129,8 @@ class SigmaPointKernel(torch.distributions.Distribution):
             torch.logsumexp(l64, -1, keepdim=True) - torch.logsumexp(n64, -1, keepdim=True)
         )
 
-    def _cells(self, value: torch.Tensor) -> torch.Tensor:
+    def cells(self, value: torch.Tensor) -> torch.Tensor:
+        """Index of the sigma-point cell of each noise value, ``[*S, *B, D]`` (``int64``)."""
         return cell_index(value, self.num_sigma_points, self.std)
 
     def _gather(self, table: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
@@ -140,7 +144,7 @@ class SigmaPointKernel(torch.distributions.Distribution):
         Exact mode: ``log w(cell(xi)) - log P_nom(cell(xi))``; thesis mode:
         ``log w(nearest sigma point) - log Phi-mass[xi - eps, xi + eps]``.
         """
-        cells = self._cells(value)
+        cells = self.cells(value)
         if self.ratio_mode == "exact":
             out = self._gather(self.log_cell_ratios, cells)
         else:
@@ -161,7 +165,7 @@ class SigmaPointKernel(torch.distributions.Distribution):
         Exact mode: ``log N(xi; 0, std) + log w(cell) - log P_nom(cell)`` (a density); thesis mode:
         ``log w(nearest sigma point)`` (a probability of a sigma point).
         """
-        cells = self._cells(value)
+        cells = self.cells(value)
         if self.ratio_mode == "exact":
             out = gaussian_log_density(value, self.std) + self._gather(self.log_cell_ratios, cells)
         else:
@@ -248,7 +252,16 @@ class TransitionAdversary(TensorDictModuleBase):
     ``"nominal_transition_log_prob"``, ``"log_transition_ratio"`` (all ``[*B, 1]``, summed over
     dimensions) and ``"log_transition_ratio_per_dim"`` ``[*B, D]``. ``transition_log_prob``,
     ``log_transition_ratio(_per_dim)``, ``transition_kl`` and ``transition_logits`` carry gradients
-    to the network; ``nominal_transition_log_prob`` does not depend on it.
+    to the network; ``nominal_transition_log_prob`` does not depend on it. Every key is
+    configurable: ``in_keys``, ``noise_key`` and ``out_keys`` at construction, or
+    :meth:`set_keys` by name (the fields of :attr:`tensor_keys`); a
+    :class:`~torchrl_tg.objectives.TGPPOLoss` built on the adversary adopts its keys, and
+    ``loss.set_keys(...)`` renames them here too.
+
+    **Cell helpers** (for tensor-level code such as the fused update, which precomputes the network
+    input once per batch): :meth:`logits_from_input`, :meth:`cell_log_probs`,
+    :meth:`cell_decomposition`, :meth:`log_ratio_from_cell_log_probs`,
+    :meth:`kl_from_cell_log_probs`. They compute what :meth:`forward` writes, in the logits' dtype.
 
     Actions: floating-point actions (continuous, or one-hot floats) are concatenated as they are.
     Integer or boolean actions are read as one-hot if their last dimension has ``num_actions``
@@ -266,6 +279,9 @@ class TransitionAdversary(TensorDictModuleBase):
         in_keys (pair of NestedKey): observation and action keys.
             Defaults to ``("observation", "action")``.
         noise_key (NestedKey): the realised noise. Defaults to ``("next", "transition_noise")``.
+        out_keys (sequence of 6 NestedKey, optional): the written keys, in the order logits,
+            log_prob, nominal_log_prob, log_ratio, log_ratio_per_dim, kl (the fields of
+            :class:`TransitionAdversary._AcceptedKeys`). Defaults to the names above.
         normalizer (ObservationNormalizer, optional): applied to the observation before ``network``
             (its statistics are not updated here).
         num_actions (int, optional): number of discrete actions, needed for index actions.
@@ -285,6 +301,40 @@ class TransitionAdversary(TensorDictModuleBase):
         (True, True)
     """
 
+    @dataclass
+    class _AcceptedKeys:
+        """Tensordict keys of the adversary (set with :meth:`TransitionAdversary.set_keys`).
+
+        Attributes:
+            observation (NestedKey): raw observation of ``s_t`` (read). Defaults to ``"observation"``.
+            action (NestedKey): action ``a_t`` (read). Defaults to ``"action"``.
+            noise (NestedKey): realised noise ``xi_t`` (read if present).
+                Defaults to ``("next", "transition_noise")``.
+            logits (NestedKey): cell logits ``[*B, D, K]``. Defaults to ``"transition_logits"``.
+            log_prob (NestedKey): ``log p~_theta(xi_t | s_t, a_t)``. Defaults to ``"transition_log_prob"``.
+            nominal_log_prob (NestedKey): ``log p(xi_t | s_t, a_t)``.
+                Defaults to ``"nominal_transition_log_prob"``.
+            log_ratio (NestedKey): ``log rho_t``. Defaults to ``"log_transition_ratio"``.
+            log_ratio_per_dim (NestedKey): per-dimension log ratios ``[*B, D]``.
+                Defaults to ``"log_transition_ratio_per_dim"``.
+            kl (NestedKey): closed-form ``KL(p~_theta || p)`` per ``(s_t, a_t)``.
+                Defaults to ``"transition_kl"``.
+        """
+
+        observation: NestedKey = "observation"
+        action: NestedKey = "action"
+        noise: NestedKey = ("next", "transition_noise")
+        logits: NestedKey = "transition_logits"
+        log_prob: NestedKey = "transition_log_prob"
+        nominal_log_prob: NestedKey = "nominal_transition_log_prob"
+        log_ratio: NestedKey = "log_transition_ratio"
+        log_ratio_per_dim: NestedKey = "log_transition_ratio_per_dim"
+        kl: NestedKey = "transition_kl"
+
+    default_keys = _AcceptedKeys
+    _OUT_FIELDS = ("logits", "log_prob", "nominal_log_prob", "log_ratio", "log_ratio_per_dim", "kl")
+
+    # default key names (the defaults of _AcceptedKeys; an instance's keys are in tensor_keys)
     LOGITS_KEY: NestedKey = "transition_logits"
     LOG_PROB_KEY: NestedKey = "transition_log_prob"
     NOMINAL_LOG_PROB_KEY: NestedKey = "nominal_transition_log_prob"
@@ -292,6 +342,7 @@ class TransitionAdversary(TensorDictModuleBase):
     LOG_RATIO_PER_DIM_KEY: NestedKey = "log_transition_ratio_per_dim"
     KL_KEY: NestedKey = "transition_kl"
 
+    @strict_kwargs()
     def __init__(
         self,
         network: nn.Module,
@@ -302,6 +353,7 @@ class TransitionAdversary(TensorDictModuleBase):
         ratio_mode: RatioMode = "exact",
         in_keys: Sequence[NestedKey] = ("observation", "action"),
         noise_key: NestedKey = ("next", "transition_noise"),
+        out_keys: Sequence[NestedKey] | None = None,
         normalizer: ObservationNormalizer | None = None,
         num_actions: int | None = None,
     ) -> None:
@@ -313,6 +365,13 @@ class TransitionAdversary(TensorDictModuleBase):
         in_keys = list(in_keys)
         if len(in_keys) != 2:
             raise ValueError(f"in_keys must be (observation_key, action_key), got {in_keys!r}.")
+        if out_keys is not None:
+            out_keys = list(out_keys)
+            if len(out_keys) != len(self._OUT_FIELDS):
+                raise ValueError(
+                    f"out_keys must name {len(self._OUT_FIELDS)} keys, in the order "
+                    f"{', '.join(self._OUT_FIELDS)}; got {out_keys!r}."
+                )
         if normalizer is not None and not hasattr(normalizer, "normalize"):
             raise TypeError(
                 "normalizer must provide normalize(tensor), e.g. an ObservationNormalizer."
@@ -329,25 +388,66 @@ class TransitionAdversary(TensorDictModuleBase):
         self.velocity_dim = velocity_dim
         self.ratio_mode = ratio_mode
         self.num_actions = num_actions
-        self.noise_key = noise_key
-        self.in_keys = [*in_keys, noise_key]
-        self.out_keys = [
-            self.LOGITS_KEY,
-            self.LOG_PROB_KEY,
-            self.NOMINAL_LOG_PROB_KEY,
-            self.LOG_RATIO_KEY,
-            self.LOG_RATIO_PER_DIM_KEY,
-            self.KL_KEY,
-        ]
+        self._tensor_keys = self._AcceptedKeys()
+        keys = dict(observation=in_keys[0], action=in_keys[1], noise=noise_key)
+        if out_keys is not None:
+            keys.update(zip(self._OUT_FIELDS, out_keys))
+        self.set_keys(**keys)
         self.register_buffer(
             "nominal_logits",
             log_nominal_cell_probs(num_sigma_points, std, dtype=torch.get_default_dtype()),
         )
 
+    # --- keys -----------------------------------------------------------------------------------
+    @property
+    def tensor_keys(self) -> _AcceptedKeys:
+        """The adversary's tensordict keys (a :class:`TransitionAdversary._AcceptedKeys`)."""
+        return self._tensor_keys
+
+    def set_keys(self, **kwargs: NestedKey) -> TransitionAdversary:
+        """Renames tensordict keys by field name (see :class:`TransitionAdversary._AcceptedKeys`).
+
+        ``in_keys`` and ``out_keys`` follow. Unknown names raise ``ValueError``.
+
+        Examples:
+            >>> import torch
+            >>> from tensordict import TensorDict
+            >>> from torchrl_tg.modules import make_transition_adversary
+            >>> adv = make_transition_adversary(3, 1, velocity_dim=1, std=0.1)
+            >>> _ = adv.set_keys(kl=("adversary", "kl"), noise="xi")
+            >>> adv.in_keys
+            ['observation', 'action', 'xi']
+            >>> td = TensorDict(observation=torch.randn(2, 3), action=torch.randn(2, 1),
+            ...                 xi=torch.zeros(2, 1), batch_size=[2])
+            >>> adv(td)["adversary", "kl"].shape
+            torch.Size([2, 1])
+        """
+        accepted = [f.name for f in fields(self._AcceptedKeys)]
+        for name, value in kwargs.items():
+            if name not in accepted:
+                raise ValueError(
+                    f"{name!r} is not an accepted tensordict key of {type(self).__name__}; "
+                    f"accepted: {', '.join(accepted)}."
+                )
+            if not isinstance(value, (str, tuple)) or isinstance(value, tuple) and not value:
+                raise ValueError(f"key {name}={value!r} must be a NestedKey (str or tuple of str).")
+        conf = asdict(self._tensor_keys)
+        conf.update({name: unravel_key(value) for name, value in kwargs.items()})
+        self._tensor_keys = self._AcceptedKeys(**conf)
+        keys = self._tensor_keys
+        self.in_keys = [keys.observation, keys.action, keys.noise]
+        self.out_keys = [getattr(keys, f) for f in self._OUT_FIELDS]
+        return self
+
+    @property
+    def noise_key(self) -> NestedKey:
+        """Key of the realised noise (``tensor_keys.noise``)."""
+        return self._tensor_keys.noise
+
     @property
     def log_prob_key(self) -> NestedKey:
         """Key of ``log p~_theta(xi | s, a)`` (ProbabilisticTensorDictModule convention)."""
-        return self.LOG_PROB_KEY
+        return self._tensor_keys.log_prob
 
     # --- inputs ---------------------------------------------------------------------------------
     def _action_features(self, action: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
@@ -369,12 +469,12 @@ class TransitionAdversary(TensorDictModuleBase):
 
     def network_input(self, tensordict: TensorDictBase) -> torch.Tensor:
         """``concat(normalised observation, action features)`` for the network, ``[*B, F]``."""
-        obs = tensordict.get(self.in_keys[0])
+        obs = tensordict.get(self._tensor_keys.observation)
         if not obs.is_floating_point():
             obs = obs.to(torch.get_default_dtype())
         if self.normalizer is not None:
             obs = self.normalizer.normalize(obs)
-        action = self._action_features(tensordict.get(self.in_keys[1]), obs)
+        action = self._action_features(tensordict.get(self._tensor_keys.action), obs)
         batch = torch.broadcast_shapes(obs.shape[:-1], action.shape[:-1])
         obs = obs.expand(*batch, obs.shape[-1])
         action = action.expand(*batch, action.shape[-1])
@@ -382,13 +482,83 @@ class TransitionAdversary(TensorDictModuleBase):
 
     def logits(self, tensordict: TensorDictBase) -> torch.Tensor:
         """Runs the network: logits ``[*B, D, K]``."""
-        out = self.network(self.network_input(tensordict))
+        return self.logits_from_input(self.network_input(tensordict))
+
+    def logits_from_input(self, network_input: torch.Tensor) -> torch.Tensor:
+        """Logits ``[*B, D, K]`` from a precomputed :meth:`network_input` ``[*B, F]``."""
+        out = self.network(network_input)
         dk = self.velocity_dim * self.num_sigma_points
         if out.shape[-1] != dk:
             raise ValueError(
                 f"network output has last dim {out.shape[-1]}, expected velocity_dim * num_sigma_points = {dk}."
             )
         return out.unflatten(-1, (self.velocity_dim, self.num_sigma_points))
+
+    # --- cell helpers (tensor level) ------------------------------------------------------------
+    @staticmethod
+    def cell_log_probs(logits: torch.Tensor) -> torch.Tensor:
+        """``log w_theta(k | s, a)`` for every cell, ``[*B, D, K]``, in the logits' dtype."""
+        return torch.log_softmax(logits, -1)
+
+    def nominal_cell_log_probs(self, dtype: torch.dtype | None = None) -> torch.Tensor:
+        """``log P_nom(k)``, ``[K]`` (``dtype`` defaults to that of the stored nominal logits)."""
+        nominal = self.nominal_logits if dtype is None else self.nominal_logits.to(dtype)
+        return torch.log_softmax(nominal, -1)
+
+    @torch.no_grad()
+    def cell_decomposition(
+        self, logits: torch.Tensor, noise: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Splits the log-ratio of ``noise`` into its cell and a ``theta``-free offset.
+
+        ``log rho_d = log w_theta(cells_d) + offset_d`` per dimension, where ``offset`` depends on
+        the noise only (``-log P_nom(cell)`` in exact mode, ``-log Phi-mass[xi +- eps]`` in thesis
+        mode): with it, the log-ratio under *new* logits needs only :meth:`cell_log_probs` and
+        :meth:`log_ratio_from_cell_log_probs`. No gradient.
+
+        Args:
+            logits (Tensor): ``[*B, D, K]``, any parameters (the offset does not depend on them).
+            noise (Tensor): ``[*B, D]`` realised noise.
+
+        Returns:
+            ``(cells, offset)``: ``int64`` and the noise's dtype, each ``[*B, D]``.
+        """
+        dist = self.dist_from_logits(logits)
+        cells = dist.cells(noise)
+        log_w = dist.log_weights.gather(-1, cells.unsqueeze(-1)).squeeze(-1)
+        offset = (dist.log_ratio(noise).to(torch.float64) - log_w).to(noise.dtype)
+        return cells, offset
+
+    @staticmethod
+    def log_ratio_from_cell_log_probs(
+        cell_log_probs: torch.Tensor, cells: torch.Tensor, offset: torch.Tensor
+    ) -> torch.Tensor:
+        """``log rho = sum_d (log w_theta(cells_d) + offset_d)``, ``[*B, 1]`` (see :meth:`cell_decomposition`)."""
+        picked = cell_log_probs.gather(-1, cells.unsqueeze(-1)).squeeze(-1)
+        return (picked + offset).sum(-1, keepdim=True)
+
+    def kl_from_cell_log_probs(
+        self, cell_log_probs: torch.Tensor, nominal_cell_log_probs: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Closed-form ``KL(w_theta || P_nom)`` summed over dimensions, ``[*B, 1]``.
+
+        The same quantity as ``"transition_kl"``, computed in the dtype of ``cell_log_probs``
+        (``forward`` computes it in float64). ``nominal_cell_log_probs`` defaults to
+        :meth:`nominal_cell_log_probs` in that dtype.
+
+        Examples:
+            >>> import torch
+            >>> from torchrl_tg.modules import make_transition_adversary
+            >>> adv = make_transition_adversary(3, 1, velocity_dim=2, std=0.1)
+            >>> x = torch.randn(4, 4)
+            >>> kl = adv.kl_from_cell_log_probs(adv.cell_log_probs(adv.logits_from_input(x)))
+            >>> kl.shape, bool(kl.abs().max() < 1e-6)  # nominal at initialisation
+            (torch.Size([4, 1]), True)
+        """
+        if nominal_cell_log_probs is None:
+            nominal_cell_log_probs = self.nominal_cell_log_probs(cell_log_probs.dtype)
+        kl = cell_log_probs.exp() * (cell_log_probs - nominal_cell_log_probs)
+        return kl.sum((-1, -2)).unsqueeze(-1)
 
     def get_dist(self, tensordict: TensorDictBase) -> SigmaPointKernel:
         """The kernel ``p~_theta(. | s, a)`` for the tensordict's observation and action."""
@@ -402,24 +572,25 @@ class TransitionAdversary(TensorDictModuleBase):
 
     # --- forward --------------------------------------------------------------------------------
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        keys = self._tensor_keys
         logits = self.logits(tensordict)
         dist = self.dist_from_logits(logits)
-        tensordict.set(self.LOGITS_KEY, logits)
-        tensordict.set(self.KL_KEY, dist.kl_to_nominal().sum(-1, keepdim=True))
-        noise = tensordict.get(self.noise_key, None)
+        tensordict.set(keys.logits, logits)
+        tensordict.set(keys.kl, dist.kl_to_nominal().sum(-1, keepdim=True))
+        noise = tensordict.get(keys.noise, None)
         if noise is not None:
             if noise.shape[-1:] != (self.velocity_dim,):
                 raise ValueError(
-                    f"{self.noise_key!r} has shape {tuple(noise.shape)}, expected [*B, {self.velocity_dim}] "
+                    f"{keys.noise!r} has shape {tuple(noise.shape)}, expected [*B, {self.velocity_dim}] "
                     f"(velocity_dim={self.velocity_dim})."
                 )
             per_dim = dist.log_ratio(noise)
             nominal = dist.nominal_log_prob(noise).sum(-1, keepdim=True)
             log_ratio = per_dim.sum(-1, keepdim=True)
-            tensordict.set(self.LOG_RATIO_PER_DIM_KEY, per_dim)
-            tensordict.set(self.LOG_RATIO_KEY, log_ratio)
-            tensordict.set(self.NOMINAL_LOG_PROB_KEY, nominal)
-            tensordict.set(self.LOG_PROB_KEY, nominal + log_ratio)
+            tensordict.set(keys.log_ratio_per_dim, per_dim)
+            tensordict.set(keys.log_ratio, log_ratio)
+            tensordict.set(keys.nominal_log_prob, nominal)
+            tensordict.set(keys.log_prob, nominal + log_ratio)
         return tensordict
 
     # --- sampling -------------------------------------------------------------------------------
@@ -456,6 +627,7 @@ class TransitionAdversary(TensorDictModuleBase):
         return fn
 
 
+@strict_kwargs()
 def make_transition_adversary(
     observation_dim: int,
     action_dim: int,
