@@ -42,14 +42,13 @@ env), so losses, value estimators and ``train.py`` are unchanged.
 
 Checkpoints: :meth:`VectorCollector.state_dict` holds the carried step state, every simulator's
 state (MuJoCo ``mj_getState(mjSTATE_INTEGRATION)``, CartPole ``state``), its ``np_random`` and
-``TimeLimit`` counters (:func:`torchrl_tg.training.checkpoint.gym_env_state`), the noise generators
+``TimeLimit`` counters (:func:`torchrl_tg.envs.snapshot.gym_env_state`), the noise generators
 and the trajectory counter; everything is a tensor, number, list or dict, so it loads with
 ``torch.load(weights_only=True)``.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, Literal
 
@@ -60,11 +59,21 @@ from tensordict.nn import InteractionType
 from torch import nn
 
 from torchrl_tg.collectors.policy import LeanPolicy
+from torchrl_tg.envs.noise import (
+    NoiseSource,
+    check_noise_config,
+    draw_velocity_noise,
+    noise_from_source,
+    noise_scales,
+    perturb_velocity,
+    velocity_index,
+)
 from torchrl_tg.envs.simulators import find_simulator
+from torchrl_tg.envs.snapshot import gym_env_state, set_gym_env_state
+from torchrl_tg.errors import CheckpointError
 
 __all__ = ["VectorCollector", "torchrl_seed_chain"]
 
-_DISTRIBUTIONS = ("gaussian", "uniform", "none")
 _INTERACTIONS = {
     "random": InteractionType.RANDOM,
     "deterministic": InteractionType.DETERMINISTIC,
@@ -168,27 +177,24 @@ class VectorCollector:
                 f"VectorCollector: frames_per_batch={frames_per_batch} must be a positive multiple "
                 f"of num_envs={n}."
             )
-        if noise_distribution not in _DISTRIBUTIONS:
-            raise ValueError(f"VectorCollector: noise_distribution must be one of {_DISTRIBUTIONS}.")
-        noise_std = float(noise_std)
-        if not math.isfinite(noise_std) or noise_std < 0:
-            raise ValueError(f"VectorCollector: noise_std must be finite and >= 0, got {noise_std}.")
+        noise_std = check_noise_config(
+            noise_std, noise_distribution, owner="VectorCollector", std_name="noise_std",
+            distribution_name="noise_distribution",
+        )
         if exploration_type not in _INTERACTIONS:
             raise ValueError(f"VectorCollector: exploration_type must be one of {tuple(_INTERACTIONS)}.")
-        if noise_source is not None and not callable(noise_source):
-            raise ValueError("VectorCollector: noise_source must be callable or None.")
         self.num_envs = n
         self.frames_per_batch = int(frames_per_batch)
         self.total_frames = int(total_frames)
         self.policy = policy
         self.weights_from = weights_from
         self.noise_distribution = noise_distribution
-        self.noise_source = noise_source
+        self._noise_source = None
+        self.set_noise_source(noise_source)
         self.track_traj_ids = track_traj_ids
         self._interaction = _INTERACTIONS[exploration_type]
         # NoisyVelocity's constants, as float32 tensors (same rounding as the transform)
-        self._std = torch.tensor(noise_std, dtype=torch.float32)
-        self._half_width = torch.tensor(math.sqrt(3.0) * noise_std, dtype=torch.float32)
+        self._std, self._half_width = noise_scales(noise_std)
         self._lean = LeanPolicy.from_actor(policy)
 
         self.envs = [fn() for fn in env_fns]
@@ -199,8 +205,7 @@ class VectorCollector:
             indices = idx
         self._adapters = adapters
         self.velocity_indices = tuple(indices)
-        index_np = np.asarray(indices, dtype=np.int64)
-        self._index_np = slice(None) if np.array_equal(index_np, np.arange(adapters[0].velocity_size)) else index_np
+        self._index_np = velocity_index(adapters[0], indices)
         self.noise_dim = len(indices)
 
         space = self.envs[0].action_space
@@ -264,26 +269,18 @@ class VectorCollector:
         return {k: td.get(k) for k in td.keys(True, True) if k != "observation"}
 
     def _draw_noise(self, td_fn: Callable[[], TensorDictBase]) -> np.ndarray | None:
+        """``[N, D]`` noise for this step: one draw per env from its generator, or the source's."""
         n, d = self.num_envs, self.noise_dim
-        if self.noise_source is not None:
-            noise = self.noise_source(td_fn())
-            if not isinstance(noise, torch.Tensor) or tuple(noise.shape) != (n, d):
-                got = tuple(noise.shape) if isinstance(noise, torch.Tensor) else type(noise)
-                raise ValueError(
-                    f"VectorCollector: noise_source must return a tensor of shape {(n, d)} "
-                    f"([num_envs, D] with D={d} velocity dims), got {got}."
-                )
-            return noise.detach().to(device="cpu", dtype=torch.float32).numpy()
-        if self.noise_distribution == "gaussian":
-            return torch.stack(
-                [torch.randn((d,), generator=g).mul_(self._std) for g in self._generators]
+        if self._noise_source is not None:
+            return noise_from_source(
+                self._noise_source, td_fn(), (n, d), owner="VectorCollector", batch="num_envs"
             ).numpy()
-        if self.noise_distribution == "uniform":
-            a = self._half_width
-            return torch.stack(
-                [torch.rand((d,), generator=g).mul_(2 * a).sub_(a) for g in self._generators]
-            ).numpy()
-        return None
+        if self.noise_distribution == "none":
+            return None
+        return torch.stack(
+            [draw_velocity_noise(self.noise_distribution, self._std, self._half_width, (d,), g)
+             for g in self._generators]
+        ).numpy()
 
     # ------------------------------------------------------------------ collection
     @torch.no_grad()
@@ -344,11 +341,7 @@ class VectorCollector:
                 o, r, term, trunc, _ = env.step(act_np[i])
                 done = term or trunc
                 if noise is not None and not done:
-                    adapter = adapters[i]
-                    velocity = np.array(adapter.get_velocity(), dtype=np.float64)
-                    velocity[idx] += noise[i]
-                    adapter.set_velocity(velocity)
-                    nobs_b[t, i] = adapter.observe()
+                    nobs_b[t, i] = perturb_velocity(adapters[i], idx, noise[i])
                     nnom_b[t, i] = o
                     nnoise_b[t, i] = noise[i]
                 else:
@@ -443,17 +436,27 @@ class VectorCollector:
         for env in self.envs:
             env.close()
 
-    def set_noise_source(self, fn: Callable[[TensorDictBase], torch.Tensor] | None) -> None:
+    @property
+    def noise_source(self) -> NoiseSource | None:
+        """The callable replacing the nominal draw, or ``None``; change it with :meth:`set_noise_source`."""
+        return self._noise_source
+
+    @noise_source.setter
+    def noise_source(self, fn: NoiseSource | None) -> None:
+        raise AttributeError(
+            "VectorCollector.noise_source cannot be assigned; call "
+            "collector.set_noise_source(fn) (fn(td) -> Tensor[num_envs, D], or None)."
+        )
+
+    def set_noise_source(self, fn: NoiseSource | None) -> None:
         """Sets (or removes, with ``None``) the callable replacing the nominal noise draw."""
         if fn is not None and not callable(fn):
-            raise ValueError("VectorCollector.set_noise_source expects a callable or None.")
-        self.noise_source = fn
+            raise ValueError("VectorCollector: noise_source must be callable or None.")
+        self._noise_source = fn
 
     # ------------------------------------------------------------------ checkpointing
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue collection exactly (``weights_only``-loadable)."""
-        from torchrl_tg.training.checkpoint import gym_env_state
-
         if not self._started:
             self._reset_all()
         return {
@@ -474,8 +477,6 @@ class VectorCollector:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restores :meth:`state_dict`'s output (same ``num_envs``)."""
-        from torchrl_tg.training.checkpoint import CheckpointError, set_gym_env_state
-
         if int(state["num_envs"]) != self.num_envs:
             raise CheckpointError(
                 f"checkpoint has {state['num_envs']} envs, this collector has {self.num_envs}"
@@ -497,7 +498,7 @@ class VectorCollector:
             g.set_state(rng)
         self._started = True
 
-    #: names :mod:`torchrl_tg.training.checkpoint` looks for (``Collector.state_dict`` means
+    #: names :mod:`torchrl_tg.collectors.state` looks for (``Collector.state_dict`` means
     #: something else in TorchRL, so the checkpoint code dispatches on these)
     collector_state = state_dict
     load_collector_state = load_state_dict

@@ -26,24 +26,60 @@ Adding a simulator: see :mod:`torchrl_tg.envs.simulators` (:func:`register_simul
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Sequence
+import weakref
+from collections.abc import Sequence
 from typing import Any, Literal
 
-import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
-from torchrl.envs import Compose, Transform
+from torchrl.envs import Compose, EnvBase, Transform, TransformedEnv
+from torchrl.envs.batched_envs import BatchedEnvBase
 
+from torchrl_tg.envs.noise import (
+    NOISE_DTYPE,
+    NoiseSource,
+    check_noise_config,
+    draw_velocity_noise,
+    noise_from_source,
+    noise_scales,
+    perturb_velocity,
+    velocity_index,
+)
 from torchrl_tg.envs.simulators import SimulatorProtocol, find_simulator
 
 __all__ = ["NoisyVelocity", "NoiseSource"]
 
-NoiseSource = Callable[[TensorDictBase], torch.Tensor]
-_DISTRIBUTIONS = ("gaussian", "uniform", "none")
-_F32 = torch.float32  # transition_noise dtype, whatever torch's default dtype is
+_F32 = NOISE_DTYPE  # transition_noise dtype, whatever torch's default dtype is
+
+
+def _batched_env_error(env: EnvBase) -> ValueError:
+    return ValueError(
+        f"NoisyVelocity cannot sit above a batched env ({type(env).__name__}): it perturbs one "
+        "simulator, so put it inside each worker: "
+        f"{type(env).__name__}(n, lambda: TransformedEnv(GymEnv(...), NoisyVelocity(...))) and "
+        "seed the batched env with set_seed (each worker then gets its own noise stream)."
+    )
+
+
+class _SeedRelay:
+    """Stands in for a base env's ``_set_seed`` (on the instance): seeds the env, then its noise.
+
+    TorchRL's ``TransformedEnv.set_seed`` seeds the base env only, and transforms have no seeding
+    hook; batched envs call ``set_seed`` on each worker's env with the seed chain's next value. The
+    relay passes each seed on to the :class:`NoisyVelocity` transforms attached to the env.
+    """
+
+    def __init__(self, env_set_seed: Any) -> None:
+        self.env_set_seed = env_set_seed
+        self.listeners: weakref.WeakSet = weakref.WeakSet()
+
+    def __call__(self, seed: int | None) -> Any:
+        out = self.env_set_seed(seed)
+        for transform in list(self.listeners):
+            transform._env_seeded(seed)
+        return out
 
 
 class NoisyVelocity(Transform):
@@ -118,39 +154,55 @@ class NoisyVelocity(Transform):
         noise_key: NestedKey = "transition_noise",
         done_key: NestedKey = "done",
     ) -> None:
-        std = float(std)
-        if not math.isfinite(std) or std < 0:
-            raise ValueError(f"NoisyVelocity: std must be a finite number >= 0, got {std}.")
-        if distribution not in _DISTRIBUTIONS:
-            raise ValueError(
-                f"NoisyVelocity: distribution must be one of {_DISTRIBUTIONS}, got {distribution!r}."
-            )
+        std = check_noise_config(std, distribution, owner="NoisyVelocity")
         if velocity_indices is not None:
             velocity_indices = tuple(int(i) for i in velocity_indices)
             if not velocity_indices:
                 raise ValueError("NoisyVelocity: velocity_indices must not be empty.")
         if noise_source is not None and not callable(noise_source):
             raise ValueError("NoisyVelocity: noise_source must be callable or None.")
-        super().__init__(in_keys=[], out_keys=[])
-        self.distribution = distribution
-        self.register_buffer("std", torch.tensor(std, dtype=torch.float32))
-        # uniform on [-a, a] with a = sqrt(3) std has standard deviation std
-        self.register_buffer(
-            "uniform_half_width", torch.tensor(math.sqrt(3.0) * std, dtype=torch.float32)
+        super().__init__(
+            in_keys=[], out_keys=[observation_key, nominal_observation_key, noise_key]
         )
+        self.distribution = distribution
+        std_t, half_width = noise_scales(std)
+        self.register_buffer("std", std_t)
+        # uniform on [-a, a] with a = sqrt(3) std has standard deviation std
+        self.register_buffer("uniform_half_width", half_width)
         self._requested_indices = velocity_indices
         self.observation_key = observation_key
         self.nominal_observation_key = nominal_observation_key
         self.noise_key = noise_key
         self.done_key = done_key
         self.__dict__["_noise_source"] = noise_source
+        self.__dict__["_seed_relay"] = None
         self._generator = torch.Generator()
         self.set_seed(seed)
         self._clear_cache()
 
     # ------------------------------------------------------------------ configuration
     def set_seed(self, seed: int | None) -> None:
-        """Reseeds the noise generator (``None``: from OS entropy)."""
+        """Reseeds the noise generator and decides whether ``env.set_seed`` reaches it.
+
+        An ``int`` fixes the stream (:attr:`follows_env_seed` becomes ``False``: the env's
+        ``set_seed`` then leaves the generator alone). ``None`` reseeds it from OS entropy and
+        lets the env's ``set_seed`` reseed it from then on (:attr:`follows_env_seed` is ``True``).
+        """
+        if seed is None:
+            self._generator.seed()
+        else:
+            self._generator.manual_seed(int(seed))
+        self.__dict__["_follows_env_seed"] = seed is None
+
+    @property
+    def follows_env_seed(self) -> bool:
+        """Whether ``set_seed`` on the env (or on a batched env of it) reseeds the noise."""
+        return self.__dict__["_follows_env_seed"]
+
+    def _env_seeded(self, seed: int | None) -> None:
+        """Called when the base env is seeded (``env.set_seed``): seeds the noise the same way."""
+        if not self.__dict__["_follows_env_seed"]:
+            return
         if seed is None:
             self._generator.seed()
         else:
@@ -158,8 +210,18 @@ class NoisyVelocity(Transform):
 
     @property
     def noise_source(self) -> NoiseSource | None:
-        """The callable replacing the nominal draw, or ``None`` (read-only; see below)."""
+        """The callable replacing the nominal draw, or ``None``; change it with :meth:`set_noise_source`."""
         return self.__dict__["_noise_source"]
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name == "noise_source":
+            # nn.Module would silently register a module value as a submodule and leave the
+            # noise source unchanged
+            raise AttributeError(
+                "NoisyVelocity.noise_source cannot be assigned; call "
+                "transform.set_noise_source(fn) (fn(tensordict) -> Tensor[*B, D], or None)."
+            )
+        super().__setattr__(name, value)
 
     def set_noise_source(self, fn: NoiseSource | None) -> None:
         """Sets (or, with ``None``, removes) the callable that replaces the nominal draw.
@@ -187,23 +249,60 @@ class NoisyVelocity(Transform):
     def set_container(self, container: Any) -> None:
         super().set_container(container)
         self._clear_cache()
+        self._attach_seed_relay()
 
     def reset_parent(self) -> None:
         super().reset_parent()
         self._clear_cache()
+        self._detach_seed_relay()
 
     def clone(self) -> NoisyVelocity:
         out = super().clone()
         gen = torch.Generator()
         gen.set_state(self._generator.get_state())
         out.__dict__["_generator"] = gen
+        out.__dict__["_seed_relay"] = None
         out._clear_cache()
         return out
+
+    def _container_env(self) -> EnvBase | None:
+        """The env this transform is in (through Compose containers), or ``None`` while unattached."""
+        ref = self.__dict__.get("_container")
+        node = ref() if ref is not None else None
+        while node is not None and not isinstance(node, EnvBase):
+            ref = node.__dict__.get("_container")
+            node = ref() if ref is not None else None
+        return node
+
+    def _attach_seed_relay(self) -> None:
+        """Listens to the base env's seeding; refuses a batched base env."""
+        self._detach_seed_relay()
+        base = self._container_env()
+        if base is None:
+            return
+        while isinstance(base, TransformedEnv):
+            base = base.base_env
+        if isinstance(base, BatchedEnvBase):
+            raise _batched_env_error(base)
+        relay = base.__dict__.get("_set_seed")
+        if not isinstance(relay, _SeedRelay):
+            relay = _SeedRelay(base._set_seed)
+            base.__dict__["_set_seed"] = relay
+        relay.listeners.add(self)
+        self.__dict__["_seed_relay"] = relay
+
+    def _detach_seed_relay(self) -> None:
+        relay = self.__dict__.get("_seed_relay")
+        if relay is not None:
+            relay.listeners.discard(self)
+        self.__dict__["_seed_relay"] = None
 
     def _base_env(self) -> Any:
         parent = self.parent
         if parent is None:
             raise RuntimeError("NoisyVelocity must be attached to a TransformedEnv before use.")
+        if isinstance(parent.base_env, BatchedEnvBase):
+            raise _batched_env_error(parent.base_env)
         transforms = parent.transform
         transforms = list(transforms) if isinstance(transforms, Compose) else [transforms]
         for t in transforms:
@@ -241,12 +340,9 @@ class NoisyVelocity(Transform):
                     "of TransformedEnv(GymEnv(...), NoisyVelocity(...)) instead of a vector env."
                 )
         adapter, indices = find_simulator(target, self._requested_indices)
-        index_np = np.asarray(indices, dtype=np.int64)
-        if np.array_equal(index_np, np.arange(adapter.velocity_size)):
-            index_np = None  # whole vector: plain in-place add
         self.__dict__["_adapter"] = adapter
         self.__dict__["_indices"] = indices
-        self.__dict__["_index_np"] = index_np
+        self.__dict__["_index_np"] = velocity_index(adapter, indices)
 
     # ------------------------------------------------------------------ specs
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
@@ -277,20 +373,10 @@ class NoisyVelocity(Transform):
         """The noise for this step, or ``None`` when there is none."""
         source = self.__dict__["_noise_source"]
         if source is not None:
-            noise = source(tensordict)
-            if not isinstance(noise, torch.Tensor) or tuple(noise.shape) != shape:
-                got = tuple(noise.shape) if isinstance(noise, torch.Tensor) else type(noise)
-                raise ValueError(
-                    f"NoisyVelocity: noise_source must return a tensor of shape {shape} "
-                    f"([*batch, D] with D={shape[-1]} velocity dims), got {got}."
-                )
-            return noise.detach().to(device="cpu", dtype=_F32)
-        if self.distribution == "gaussian":
-            return torch.randn(shape, generator=self._generator, dtype=_F32).mul_(self.std)
-        if self.distribution == "uniform":
-            a = self.uniform_half_width
-            return torch.rand(shape, generator=self._generator, dtype=_F32).mul_(2 * a).sub_(a)
-        return None
+            return noise_from_source(source, tensordict, shape, owner="NoisyVelocity")
+        return draw_velocity_noise(
+            self.distribution, self.std, self.uniform_half_width, shape, self._generator
+        )
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         if self._adapter is None:
@@ -313,15 +399,8 @@ class NoisyVelocity(Transform):
                 else noise.to(nominal.device),
             )
             return next_tensordict
-        adapter = self._adapter
-        velocity = np.array(adapter.get_velocity(), dtype=np.float64)
-        index = self._index_np
-        if index is None:  # the whole velocity vector
-            velocity += noise.numpy()
-        else:
-            velocity[..., index] += noise.numpy()
-        adapter.set_velocity(velocity)
-        perturbed = torch.as_tensor(adapter.observe(), dtype=nominal.dtype, device=nominal.device)
+        observed = perturb_velocity(self._adapter, self._index_np, noise.numpy())
+        perturbed = torch.as_tensor(observed, dtype=nominal.dtype, device=nominal.device)
         if perturbed.shape != nominal.shape:
             perturbed = perturbed.reshape(nominal.shape)
         next_tensordict.set(self.nominal_observation_key, nominal)

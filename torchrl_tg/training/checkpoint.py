@@ -9,8 +9,9 @@ step tensordict. Resuming therefore continues mid-episode exactly where the run 
 split in two ends with the same parameters as one uninterrupted run (tested).
 
 TorchRL's own collector ``state_dict`` covers transforms' buffers but not the simulator, which is
-why the snapshot is written here. It reads ``Collector._carrier``, a private attribute of torchrl
-0.14 (pinned in ``pyproject.toml``; ``tests/test_train.py`` exercises it).
+why the snapshot is written: the env snapshot lives in :mod:`torchrl_tg.envs.snapshot`, the
+collector state (which reads ``Collector._carrier``, a private attribute of torchrl 0.14) in
+:mod:`torchrl_tg.collectors.state`; this module only assembles, saves and loads the payload.
 """
 
 from __future__ import annotations
@@ -19,10 +20,20 @@ import os
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
-from tensordict import TensorDict
-from torchrl.envs import EnvBase, SerialEnv, TransformedEnv
+
+# the env snapshot and collector state live below training/ (re-exported here for callers)
+from torchrl_tg.collectors.state import (  # noqa: F401
+    collector_checkpoint_state,
+    restore_collector_state,
+)
+from torchrl_tg.envs.snapshot import (  # noqa: F401
+    env_snapshot,
+    gym_env_state,
+    restore_env_snapshot,
+    set_gym_env_state,
+)
+from torchrl_tg.errors import CheckpointError  # noqa: F401
 
 #: Config fields that must match between a checkpoint and the run that resumes it.
 STRUCTURAL_FIELDS = (
@@ -46,10 +57,6 @@ STRUCTURAL_FIELDS = (
 FORMAT_VERSION = 1
 
 
-class CheckpointError(RuntimeError):
-    """A checkpoint cannot be used for this run; the message says why."""
-
-
 def _get(cfg: dict, dotted: str) -> Any:
     node: Any = cfg
     for part in dotted.split("."):
@@ -67,104 +74,6 @@ def structural_signature(cfg: dict) -> dict[str, Any]:
             continue
         sig[f] = _get(cfg, f)
     return sig
-
-
-# ------------------------------------------------------------------------ environment snapshot
-def _leaf_envs(env: EnvBase) -> list[TransformedEnv]:
-    """The per-simulator ``TransformedEnv`` instances inside ``env`` (SerialEnv unrolled)."""
-    if isinstance(env, SerialEnv):
-        if env.is_closed:
-            env.start()
-        return [leaf for sub in env._envs for leaf in _leaf_envs(sub)]
-    if isinstance(env, TransformedEnv):
-        if isinstance(env.base_env, SerialEnv):
-            return _leaf_envs(env.base_env)
-        return [env]
-    raise CheckpointError(f"cannot snapshot an env of type {type(env).__name__}")
-
-
-def _noise_transforms(env: TransformedEnv) -> list:
-    from torchrl_tg.envs import NoisyVelocity
-
-    return [t for t in env.transform if isinstance(t, NoisyVelocity)]
-
-
-def _gym_state(gym_env) -> dict[str, Any]:
-    u = gym_env.unwrapped
-    state: dict[str, Any] = {"np_random": u.np_random.bit_generator.state}
-    if hasattr(u, "model") and hasattr(u, "data"):
-        import mujoco
-
-        spec = mujoco.mjtState.mjSTATE_INTEGRATION
-        buf = np.empty(mujoco.mj_stateSize(u.model, spec))
-        mujoco.mj_getState(u.model, u.data, buf, spec)
-        state["mujoco"] = torch.from_numpy(buf)
-    elif hasattr(u, "state"):
-        state["state"] = None if u.state is None else torch.as_tensor(np.asarray(u.state, np.float64))
-        state["steps_beyond_terminated"] = getattr(u, "steps_beyond_terminated", None)
-    else:
-        raise CheckpointError(f"no snapshot rule for simulator {type(u).__name__}")
-    steps, wrapper = [], gym_env
-    while hasattr(wrapper, "env"):
-        if hasattr(wrapper, "_elapsed_steps"):
-            steps.append(wrapper._elapsed_steps)
-        wrapper = wrapper.env
-    state["elapsed_steps"] = steps
-    return state
-
-
-def _set_gym_state(gym_env, state: dict[str, Any]) -> None:
-    u = gym_env.unwrapped
-    u.np_random.bit_generator.state = state["np_random"]
-    if "mujoco" in state:
-        import mujoco
-
-        mujoco.mj_setState(u.model, u.data, state["mujoco"].numpy(), mujoco.mjtState.mjSTATE_INTEGRATION)
-    else:
-        u.state = None if state["state"] is None else state["state"].numpy().copy()
-        u.steps_beyond_terminated = state["steps_beyond_terminated"]
-    wrapper, steps = gym_env, list(state["elapsed_steps"])
-    while hasattr(wrapper, "env"):
-        if hasattr(wrapper, "_elapsed_steps"):
-            wrapper._elapsed_steps = steps.pop(0)
-        wrapper = wrapper.env
-
-
-def gym_env_state(gym_env) -> dict[str, Any]:
-    """Snapshot of one gymnasium env: simulator state, ``np_random``, ``TimeLimit`` counters.
-
-    Public name of the helper :func:`env_snapshot` uses per leaf env (also used by
-    :class:`~torchrl_tg.collectors.VectorCollector`).
-    """
-    return _gym_state(gym_env)
-
-
-def set_gym_env_state(gym_env, state: dict[str, Any]) -> None:
-    """Restores :func:`gym_env_state`'s output into ``gym_env``."""
-    _set_gym_state(gym_env, state)
-
-
-def env_snapshot(env: EnvBase) -> list[dict[str, Any]]:
-    """Simulator, simulator-RNG and noise-generator state of every leaf env."""
-    out = []
-    for leaf in _leaf_envs(env):
-        out.append(
-            {
-                "gym": _gym_state(leaf.base_env._env),
-                "noise_rng": [t.get_extra_state() for t in _noise_transforms(leaf)],
-            }
-        )
-    return out
-
-
-def restore_env_snapshot(env: EnvBase, snapshot: list[dict[str, Any]]) -> None:
-    leaves = _leaf_envs(env)
-    if len(leaves) != len(snapshot):
-        raise CheckpointError(f"checkpoint has {len(snapshot)} envs, this run has {len(leaves)}")
-    for leaf, snap in zip(leaves, snapshot):
-        _set_gym_state(leaf.base_env._env, snap["gym"])
-        for t, rng in zip(_noise_transforms(leaf), snap["noise_rng"]):
-            t.set_extra_state(rng)
 
 
 # ----------------------------------------------------------------------------------- save/load
@@ -193,16 +102,7 @@ def save_checkpoint(
         "torch_rng": torch.get_rng_state(),
         "extra": extra or {},
     }
-    if collector is not None and callable(getattr(collector, "collector_state", None)):
-        # torchrl_tg's own collectors (VectorCollector) snapshot themselves
-        payload["collector_state"] = collector.collector_state()
-    elif collector is not None and getattr(collector, "_carrier", None) is not None:
-        carrier = collector._carrier.cpu()
-        payload["carrier"] = {
-            "batch_size": list(carrier.batch_size),
-            "data": carrier.flatten_keys("/").to_dict(),
-        }
-        payload["env"] = env_snapshot(collector.env)
+    payload.update(collector_checkpoint_state(collector))
     tmp = path.with_suffix(path.suffix + ".tmp")
     torch.save(payload, tmp)
     os.replace(tmp, path)
@@ -241,25 +141,3 @@ def load_checkpoint(path: str | os.PathLike, *, config: dict) -> dict[str, Any]:
             f"resume: checkpoint {str(p)!r} comes from an incompatible config:\n  " + "\n  ".join(diffs)
         )
     return payload
-
-
-def restore_collector_state(collector, payload: dict[str, Any]) -> None:
-    """Puts the carried step tensordict and the simulators back where the checkpoint left them."""
-    if "collector_state" in payload:
-        if not callable(getattr(collector, "load_collector_state", None)):
-            raise CheckpointError(
-                "resume: the checkpoint was written by collector.backend=vector; resume it with the "
-                "same backend"
-            )
-        collector.load_collector_state(payload["collector_state"])
-        return
-    if "carrier" not in payload:
-        return
-    if getattr(collector, "_carrier", None) is None:
-        raise CheckpointError(
-            "resume: the checkpoint was written by a TorchRL collector (collector.backend=single or "
-            "multisync); resume it with the same backend"
-        )
-    carrier = TensorDict(payload["carrier"]["data"], batch_size=payload["carrier"]["batch_size"])
-    collector._carrier.update_(carrier.unflatten_keys("/"))
-    restore_env_snapshot(collector.env, payload["env"])

@@ -1,0 +1,224 @@
+"""The velocity noise: one draw and one write into the simulator, shared by every noisy env.
+
+:class:`~torchrl_tg.envs.NoisyVelocity` (a TorchRL transform) and
+:class:`~torchrl_tg.collectors.VectorCollector` (the lean collector) apply the same transition
+noise (thesis section 4.2). Both go through this module, so the distribution, its float32
+constants, the order of the random draws, the ``noise_source`` contract and the write into the
+simulator exist once:
+
+- :func:`check_noise_config` validates ``std`` and ``distribution``;
+- :func:`noise_scales` turns ``std`` into the float32 constants the draw multiplies by;
+- :func:`draw_velocity_noise` draws ``[*B, D]`` values from one ``torch.Generator``: DR-G
+  (``randn * std``), DR-U (``rand * 2a - a`` with ``a = sqrt(3) std``, so the standard deviation is
+  ``std``), or nothing (``"none"``);
+- :func:`noise_from_source` calls a ``noise_source(tensordict) -> Tensor`` in place of the draw
+  and checks what it returns;
+- :func:`velocity_index` and :func:`perturb_velocity` add the noise to the simulator's velocity
+  vector through a :class:`~torchrl_tg.envs.simulators.SimulatorProtocol` adapter and re-read the
+  observation of the perturbed state.
+
+Examples:
+    >>> import gymnasium as gym
+    >>> import torch
+    >>> from torchrl_tg.envs.noise import (
+    ...     draw_velocity_noise, noise_scales, perturb_velocity, velocity_index)
+    >>> from torchrl_tg.envs.simulators import find_simulator
+    >>> env = gym.make("CartPole-v1")
+    >>> _ = env.reset(seed=0)
+    >>> adapter, indices = find_simulator(env)
+    >>> std, half_width = noise_scales(0.01)
+    >>> noise = draw_velocity_noise("gaussian", std, half_width, (len(indices),),
+    ...                             torch.Generator().manual_seed(0))
+    >>> noise.shape, noise.dtype
+    (torch.Size([2]), torch.float32)
+    >>> before = env.unwrapped.state.copy()
+    >>> obs = perturb_velocity(adapter, velocity_index(adapter, indices), noise.numpy())
+    >>> bool(abs(obs[1] - before[1] - noise[0].item()) < 1e-6)  # x_dot moved by the noise
+    True
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_tg.envs.simulators import SimulatorProtocol
+
+__all__ = [
+    "NOISE_DISTRIBUTIONS",
+    "NoiseSource",
+    "check_noise_config",
+    "draw_velocity_noise",
+    "noise_from_source",
+    "noise_scales",
+    "perturb_velocity",
+    "velocity_index",
+]
+
+#: ``fn(tensordict) -> Tensor[*B, D]`` replacing the nominal draw (e.g. an adversary's sample).
+NoiseSource = Callable[[TensorDictBase], torch.Tensor]
+#: The noise distributions: DR-G, DR-U and no noise.
+NOISE_DISTRIBUTIONS = ("gaussian", "uniform", "none")
+#: dtype of every noise tensor, whatever torch's default dtype is.
+NOISE_DTYPE = torch.float32
+
+
+def check_noise_config(
+    std: float,
+    distribution: str,
+    *,
+    owner: str,
+    std_name: str = "std",
+    distribution_name: str = "distribution",
+) -> float:
+    """Validates a noise standard deviation and distribution; returns ``std`` as a float.
+
+    Args:
+        std: standard deviation, finite and ``>= 0``.
+        distribution: one of :data:`NOISE_DISTRIBUTIONS`.
+
+    Keyword Args:
+        owner: the class named in error messages.
+        std_name, distribution_name: the argument names named in error messages.
+
+    Raises:
+        ValueError: ``std`` is negative, non-finite or not a number, or ``distribution`` is unknown.
+
+    Examples:
+        >>> from torchrl_tg.envs.noise import check_noise_config
+        >>> check_noise_config(0.01, "uniform", owner="Demo")
+        0.01
+        >>> check_noise_config(-1, "gaussian", owner="Demo")
+        Traceback (most recent call last):
+            ...
+        ValueError: Demo: std must be a finite number >= 0, got -1.0.
+    """
+    try:
+        std = float(std)
+    except (TypeError, ValueError):
+        raise ValueError(f"{owner}: {std_name} must be a finite number >= 0, got {std!r}.") from None
+    if not math.isfinite(std) or std < 0:
+        raise ValueError(f"{owner}: {std_name} must be a finite number >= 0, got {std}.")
+    if distribution not in NOISE_DISTRIBUTIONS:
+        raise ValueError(
+            f"{owner}: {distribution_name} must be one of {NOISE_DISTRIBUTIONS}, got {distribution!r}."
+        )
+    return std
+
+
+def noise_scales(std: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(std, sqrt(3) std)`` as 0-d float32 tensors: the scale of DR-G and DR-U's half-width.
+
+    Uniform on ``[-a, a]`` with ``a = sqrt(3) std`` has standard deviation ``std``.
+    """
+    return (
+        torch.tensor(std, dtype=NOISE_DTYPE),
+        torch.tensor(math.sqrt(3.0) * std, dtype=NOISE_DTYPE),
+    )
+
+
+def draw_velocity_noise(
+    distribution: str,
+    std: torch.Tensor,
+    half_width: torch.Tensor,
+    shape: Sequence[int],
+    generator: torch.Generator,
+) -> torch.Tensor | None:
+    """One nominal noise draw of ``shape`` from ``generator``; ``None`` for ``"none"``.
+
+    The draw is ``randn(shape) * std`` (gaussian) or ``rand(shape) * 2a - a`` (uniform), in
+    float32 on the CPU; callers that need one stream per env call this once per generator.
+
+    Args:
+        distribution: ``"gaussian"``, ``"uniform"`` or ``"none"``.
+        std, half_width: the float32 constants of :func:`noise_scales`.
+        shape: ``[*B, D]``.
+        generator: the ``torch.Generator`` drawn from.
+    """
+    if distribution == "gaussian":
+        return torch.randn(tuple(shape), generator=generator, dtype=NOISE_DTYPE).mul_(std)
+    if distribution == "uniform":
+        a = half_width
+        return torch.rand(tuple(shape), generator=generator, dtype=NOISE_DTYPE).mul_(2 * a).sub_(a)
+    return None
+
+
+def noise_from_source(
+    source: NoiseSource,
+    tensordict: TensorDictBase,
+    shape: Sequence[int],
+    *,
+    owner: str,
+    batch: str = "*batch",
+) -> torch.Tensor:
+    """Calls ``source(tensordict)`` and returns its noise as a detached float32 CPU tensor.
+
+    Args:
+        source: the ``noise_source`` callable.
+        tensordict: what it is called on (the step input).
+        shape: the shape it must return, ``[*B, D]``.
+
+    Keyword Args:
+        owner: the class named in error messages.
+        batch: how the batch dimensions are described in error messages.
+
+    Raises:
+        ValueError: the output is not a tensor of ``shape``, or ``source`` fails on a float64
+            observation with float32 weights (the message says to cast the observation with
+            ``DoubleToFloat``).
+    """
+    shape = tuple(shape)
+    try:
+        noise = source(tensordict)
+    except RuntimeError as err:
+        obs = tensordict.get("observation", None)
+        if isinstance(obs, torch.Tensor) and obs.dtype == torch.float64 and "dtype" in str(err):
+            raise ValueError(
+                f"{owner}: noise_source failed on a float64 observation ({err}). Gym/MuJoCo envs "
+                "observe float64; cast the observation with DoubleToFloat() placed right after "
+                "NoisyVelocity: TransformedEnv(base, Compose(NoisyVelocity(...), DoubleToFloat(), "
+                "...))."
+            ) from err
+        raise
+    if not isinstance(noise, torch.Tensor) or tuple(noise.shape) != shape:
+        got = tuple(noise.shape) if isinstance(noise, torch.Tensor) else type(noise)
+        raise ValueError(
+            f"{owner}: noise_source must return a tensor of shape {shape} "
+            f"([{batch}, D] with D={shape[-1]} velocity dims), got {got}."
+        )
+    return noise.detach().to(device="cpu", dtype=NOISE_DTYPE)
+
+
+def velocity_index(adapter: SimulatorProtocol, indices: Sequence[int]) -> np.ndarray | None:
+    """The perturbed velocity entries as an index array, or ``None`` for the whole vector."""
+    index = np.asarray(tuple(indices), dtype=np.int64)
+    if np.array_equal(index, np.arange(int(adapter.velocity_size))):
+        return None  # whole vector: plain in-place add
+    return index
+
+
+def perturb_velocity(
+    adapter: SimulatorProtocol, index: np.ndarray | None, noise: np.ndarray
+) -> np.ndarray:
+    """Adds ``noise`` to the simulator's velocities and returns the observation it then shows.
+
+    The velocity vector is read as float64, ``noise`` (float32) is added to the entries ``index``
+    (:func:`velocity_index`; ``None``: all of them), the result is written back with
+    ``adapter.set_velocity`` and ``adapter.observe()`` is returned.
+
+    Args:
+        adapter: the simulator adapter.
+        index: perturbed entries, or ``None`` for the whole vector.
+        noise: ``[*B, D]`` float32 noise.
+    """
+    velocity = np.array(adapter.get_velocity(), dtype=np.float64)
+    if index is None:
+        velocity += noise
+    else:
+        velocity[..., index] += noise
+    adapter.set_velocity(velocity)
+    return adapter.observe()
