@@ -8,7 +8,7 @@ One command, one run, one machine, so the ratios are comparable even when absolu
   torchrl_tg's ``VectorCollector`` (``backend=vector``) alone, plus the transition adversary computing
   the log ratios on each batch (what TG-PPO adds per batch), and with the adversary as the noise
   source (adversarial collection); all with ``NoisyVelocity`` noise (DR-G, std 0.01);
-- ``train``: ``train.run(cfg, outdir)`` end to end for PPO and TG-PPO with each collector backend,
+- ``train``: ``torchrl_tg.training.trainer.run(cfg, outdir)`` (what ``train.py`` calls) end to end for PPO and TG-PPO with each collector backend,
   ``logger=none``, one final 1-episode evaluation; frames/s is measured differentially
   (``(t(1 + K batches) - t(1 batch)) / (K batches)``), so setup and the final evaluation cancel;
   ``tg_ppo@every4`` is TG-PPO with ``adversary.update_every=4`` (the adversary steps on every 4th
@@ -65,13 +65,9 @@ PARTS = ("raw", "collect", "train", "sb3", "scale")
 
 # ------------------------------------------------------------------------------------- helpers
 def compose_cfg(overrides: list[str]):
-    from hydra import compose, initialize_config_dir
+    from torchrl_tg.training.config import compose_config
 
-    from torchrl_tg.training.config import register_configs
-
-    register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return compose(config_name="config", overrides=list(overrides))
+    return compose_config(overrides)
 
 
 def layout_overrides(n: int, frames: int = 2048) -> list[str]:
@@ -177,7 +173,7 @@ def _algo_label(algo: str) -> str:
 
 
 def _train_seconds(env_key: str, n: int, algo: str, backend: str, n_batches: int) -> float:
-    import train
+    from torchrl_tg.training.trainer import run
 
     cfg = compose_cfg([
         f"env={env_key}", *_algo_overrides(algo), *layout_overrides(n), f"collector.backend={backend}",
@@ -187,7 +183,7 @@ def _train_seconds(env_key: str, n: int, algo: str, backend: str, n_batches: int
     ])
     with tempfile.TemporaryDirectory() as tmp, quiet():
         start = time.perf_counter()
-        train.run(cfg, tmp)
+        run(cfg, tmp)
         return time.perf_counter() - start
 
 

@@ -5,19 +5,20 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from torchrl_tg.training.config import ConfigError, register_configs, validate_config
+from torchrl_tg.training.config import (
+    CONF_DIR,
+    ConfigError,
+    compose_config,
+    has_adversary,
+    method_label,
+    validate_config,
+)
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = CONF_DIR
 GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir())
-
-
-def _compose(overrides=()):
-    register_configs()
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(config_name="config", overrides=list(overrides))
+_compose = compose_config
 
 
 def test_groups_present():
@@ -29,10 +30,7 @@ def test_groups_present():
     [(g, p.stem) for g in GROUPS for p in sorted((CONF / g).glob("*.yaml"))],
 )
 def test_every_option_composes_and_validates(group, option):
-    overrides = [f"{group}={option}"]
-    if group == "algo" and option.startswith("tg_"):
-        overrides.append("env.noise.distribution=gaussian")
-    cfg = _compose(overrides)
+    cfg = _compose([f"{group}={option}"])
     validate_config(cfg)
     assert OmegaConf.select(cfg, group) is not None
 
@@ -70,6 +68,31 @@ def test_wrong_type_fails_at_composition():
 def test_bad_values_name_the_field(overrides, field):
     cfg = _compose(overrides)
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        validate_config(cfg)
+
+
+@pytest.mark.parametrize("agent", ["ppo", "ac", "pg"])
+def test_algorithm_and_adversary_are_separate_choices(agent):
+    """``algo=tg_<agent>`` is a preset: exactly ``algo=<agent> adversary=tg`` (Algorithms 1-3)."""
+    preset = _compose([f"algo=tg_{agent}"])
+    explicit = _compose([f"algo={agent}", "adversary=tg"])
+    assert OmegaConf.to_container(preset) == OmegaConf.to_container(explicit)
+    assert preset.algo.name == agent and has_adversary(preset) and method_label(preset) == f"tg_{agent}"
+    plain = _compose([f"algo={agent}"])
+    assert not has_adversary(plain) and method_label(plain) == agent
+    assert OmegaConf.to_container(plain.algo) == OmegaConf.to_container(preset.algo)
+    # the command line still wins over the preset
+    assert not has_adversary(_compose([f"algo=tg_{agent}", "adversary=none"]))
+
+
+def test_run_directory_is_named_after_the_method():
+    cfg = compose_config(["algo=tg_ppo", "env=cartpole"], return_hydra_config=True)
+    assert cfg.hydra.run.dir.endswith("_tg_ppo_cartpole_s0")
+
+
+def test_unknown_algorithm_points_to_the_adversary_choice():
+    cfg = _compose(["algo.name=tg_ppo"])
+    with pytest.raises(ConfigError, match="adversary=tg"):
         validate_config(cfg)
 
 

@@ -1,4 +1,4 @@
-"""train.py end to end with tiny budgets: smoke runs, exact resume, refusals, wandb offline."""
+"""The training run end to end with tiny budgets: smoke runs, exact resume, refusals, wandb offline."""
 
 from __future__ import annotations
 
@@ -9,13 +9,12 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+
+from torchrl_tg.training import trainer as train
+from torchrl_tg.training.checkpoint import CheckpointError
+from torchrl_tg.training.config import ConfigError, compose_config, has_adversary
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-import train  # noqa: E402
-from torchrl_tg.training.checkpoint import CheckpointError  # noqa: E402
-from torchrl_tg.training.config import ConfigError, register_configs  # noqa: E402
 
 TINY = [
     "collector.frames_per_batch=128",
@@ -30,9 +29,7 @@ TINY = [
 
 
 def compose_cfg(overrides):
-    register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return compose(config_name="config", overrides=list(overrides))
+    return compose_config(overrides)
 
 
 def _params(path):
@@ -48,13 +45,15 @@ def test_smoke(tmp_path, env, algo, collector):
     summary = train.run(cfg, tmp_path)
     assert summary["frames"] == 256
     data = json.loads((tmp_path / "summary.json").read_text())
-    assert data["config"]["algo"]["name"] == algo
+    assert data["config"]["algo"]["name"] == "ppo"
+    assert has_adversary(data["config"]) == (algo == "tg_ppo")
+    assert data["status"] == "complete"
     assert "return_mean" in data["final_eval"]
     scalars = tmp_path / "logs"
     names = {p.relative_to(scalars).as_posix() for p in scalars.rglob("*.csv")}
     assert any("/train/" in n for n in names) and any("/eval/" in n for n in names)
     assert any("/time/" in n for n in names)
-    if algo.startswith("tg_"):
+    if algo == "tg_ppo":
         assert any("/adversary/kl" in n for n in names)
         assert any("/adversary/ratio_mean" in n for n in names)
 
@@ -145,7 +144,9 @@ def test_multirun_sweep_with_joblib(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     summaries = sorted(tmp_path.rglob("summary.json"))
     assert len(summaries) == 2
-    assert {json.loads(p.read_text())["config"]["algo"]["name"] for p in summaries} == {"ppo", "tg_ppo"}
+    from torchrl_tg.training.config import method_label
+
+    assert {method_label(json.loads(p.read_text())["config"]) for p in summaries} == {"ppo", "tg_ppo"}
 
 
 @pytest.mark.parametrize("every,steps,expected", [(1, 1, 8), (2, 1, 4), (4, 3, 6)])
@@ -170,3 +171,92 @@ def test_adversarial_collection_trains(tmp_path, collector):
     assert float(kl[-1].split(",")[1]) > 0  # the adversary moved away from the nominal kernel
     ratio = (next(tmp_path.rglob("adversary/ratio_mean.csv"))).read_text().splitlines()
     assert float(ratio[-1].split(",")[1]) > 0
+
+
+def test_resume_alone_continues_with_the_stored_config(tmp_path):
+    """``train.py resume=<dir>`` with no other override: the checkpoint's config, exact continuation."""
+    from torchrl_tg.training.checkpoint import config_for_resume
+
+    base = ["env=cartpole", "algo=tg_ppo", *TINY, "collector.total_frames=512", "checkpoint_interval=128"]
+    full = train.run(compose_cfg(base), tmp_path / "full")
+    train.run(compose_cfg([*base, "stop_after_frames=256"]), tmp_path / "part1")
+    cli = [f"resume={tmp_path / 'part1'}"]
+    cfg = config_for_resume(compose_cfg(cli), cli)  # composed from defaults (Hopper PPO) + resume only
+    assert cfg.env.id == "CartPole-v1" and has_adversary(cfg) and cfg.stop_after_frames == 256
+    cli = [*cli, "stop_after_frames=null"]
+    part2 = train.run(config_for_resume(compose_cfg(cli), cli), tmp_path / "part2")
+    assert full["frames"] == part2["frames"] == 512
+    a, b = _params(tmp_path / "full"), _params(tmp_path / "part2")
+    for group in a["models"]:
+        for k, v in a["models"][group].items():
+            assert torch.equal(v, b["models"][group][k]), (group, k)
+    # an override that changes the maths is refused, naming the field and both values
+    cli = [f"resume={tmp_path / 'part1'}", "algo.gamma=0.9"]
+    with pytest.raises(CheckpointError, match=r"algo.gamma: checkpoint=0.99, this run=0.9"):
+        train.run(config_for_resume(compose_cfg(cli), cli), tmp_path / "part3")
+
+
+def test_corrupt_checkpoint_gives_one_line(tmp_path):
+    train.run(compose_cfg(["env=cartpole", *TINY]), tmp_path / "a")
+    path = tmp_path / "a" / "checkpoints" / "last.pt"
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])  # truncated, as by a full disk or a killed copy
+    with pytest.raises(CheckpointError) as err:
+        train.run(compose_cfg(["env=cartpole", *TINY, f"resume={tmp_path / 'a'}"]), tmp_path / "b")
+    message = str(err.value)
+    assert "\n" not in message and str(path) in message and "truncated or corrupt" in message
+
+
+def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
+    """A NaN reward in the 3rd batch: the run stops naming the loss and the frame; the checkpoint
+    of batch 2 is not overwritten."""
+    cfg = compose_cfg(["env=cartpole", "algo=tg_ppo", *TINY, "collector.total_frames=512",
+                       "checkpoint_interval=128"])
+    trainer, _ = train.from_config(cfg, tmp_path)
+
+    def poison(batch):
+        if trainer.iteration == 3:
+            batch["next", "reward"][..., 0, :] = float("nan")
+
+    trainer.register_op("batch_process", poison)
+    ckpt = tmp_path / "checkpoints" / "last.pt"
+    with pytest.raises(train.NonFiniteError, match=r"non-finite loss_\w+ .* at frame 384"):
+        try:
+            trainer.train()
+        finally:
+            trainer.close()
+    assert torch.load(ckpt, weights_only=True)["frames"] == 256
+
+
+def test_preemption_signal_checkpoints_and_a_rerun_resumes_exactly(tmp_path):
+    """SIGTERM to a running ``train.py``: checkpoint, clean exit, PREEMPTED marker; the same command
+    again (a requeued job) continues to the same parameters as an uninterrupted run."""
+    import signal
+    import subprocess
+    import time
+
+    overrides = ["env=cartpole", "algo=tg_ppo", *TINY, "collector.total_frames=6400",
+                 "checkpoint_interval=128", "eval.interval=100000"]
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, str(ROOT / "train.py"), *overrides, f"hydra.run.dir={run_dir}"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    ckpt = run_dir / "checkpoints" / "last.pt"
+    deadline = time.time() + 300
+    while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err[-3000:]
+    assert out.startswith("preempted"), out
+    assert (run_dir / "PREEMPTED").is_file() and not (run_dir / "summary.json").exists()
+    stopped_at = torch.load(ckpt, weights_only=True)["frames"]
+    assert 0 < stopped_at < 6400
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert again.stdout.startswith("complete: 6400 frames"), again.stdout
+    assert not (run_dir / "PREEMPTED").exists()
+    train.run(compose_cfg(overrides), tmp_path / "full")
+    a, b = _params(tmp_path / "full"), _params(run_dir)
+    for group in a["models"]:
+        for k, v in a["models"][group].items():
+            assert torch.equal(v, b["models"][group][k]), (group, k)

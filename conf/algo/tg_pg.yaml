@@ -1,21 +1,6 @@
+# Preset: TG-PG (thesis Algorithm 1): REINFORCE with cumulative-ratio-weighted returns (lambda=1).
+# The same agent as algo=pg plus adversary=tg (equivalent to `algo=pg adversary=tg`).
 defaults:
-  - algo_schema
+  - pg
+  - override /adversary@_global_.adversary: tg
   - _self_
-
-# TG-PG (thesis Algorithm 1): REINFORCE with cumulative-ratio-weighted returns (lambda=1).
-name: tg_pg
-gamma: 0.99
-lmbda: 1.0
-clip_epsilon: null
-clip_value: null
-num_epochs: 1
-num_minibatches: 1
-entropy_coeff: 0.0
-critic_coeff: 0.25       # CleanRL: vf_coef 0.5 x the 0.5 inside its v_loss; TorchRL's l2 has no 1/2
-normalize_advantage: false   # Algorithms 1-2 use the raw (ratio-weighted) advantage
-loss_critic_type: l2
-hidden_sizes: [64, 64]
-activation: tanh
-normalize_observations: true
-normalize_rewards: true
-fused_update: true             # tensor-level minibatch loss, equal to TorchRL's (tests/test_fused.py), ~4x faster

@@ -35,45 +35,37 @@ from torchrl_tg.envs.snapshot import (  # noqa: F401
 )
 from torchrl_tg.errors import CheckpointError  # noqa: F401
 
-#: Config fields that must match between a checkpoint and the run that resumes it.
-STRUCTURAL_FIELDS = (
-    "env.id",
-    "env.noise.distribution",
-    "env.noise.std",
-    "env.noise.velocity_indices",
-    "algo.name",
-    "algo.hidden_sizes",
-    "algo.activation",
-    "algo.normalize_observations",
-    "algo.normalize_rewards",
-    "adversary.num_sigma_points",
-    "adversary.hidden_sizes",
-    "adversary.ratio_mode",
-    "collector.num_envs",
-    "collector.num_workers",
-    "collector.frames_per_batch",
-)
+#: Config fields (or whole nodes) a resumed run may set differently from the checkpoint's: they do
+#: not touch the maths of training. Every other field must be equal.
+RESUME_FREE_FIELDS = ("resume", "stop_after_frames", "run_name", "checkpoint_interval", "logger")
 
 FORMAT_VERSION = 1
 
 
-def _get(cfg: dict, dotted: str) -> Any:
-    node: Any = cfg
-    for part in dotted.split("."):
-        if not isinstance(node, dict) or part not in node:
-            return None
-        node = node[part]
-    return node
+def _leaves(node: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(node, dict):
+        out: dict[str, Any] = {}
+        for k, v in node.items():
+            out.update(_leaves(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: node}
 
 
-def structural_signature(cfg: dict) -> dict[str, Any]:
-    """The values of :data:`STRUCTURAL_FIELDS` in a plain-dict config (adversary fields only for tg_*)."""
-    sig = {}
-    for f in STRUCTURAL_FIELDS:
-        if f.startswith("adversary.") and not str(_get(cfg, "algo.name")).startswith("tg_"):
-            continue
-        sig[f] = _get(cfg, f)
-    return sig
+def config_differences(stored: dict, config: dict) -> list[str]:
+    """``"field: checkpoint=..., this run=..."`` for every field outside :data:`RESUME_FREE_FIELDS`
+    whose value differs between two plain-dict configs.
+
+    Examples:
+        >>> config_differences({"seed": 0, "logger": {"backend": "csv"}}, {"seed": 1, "logger": {}})
+        ['seed: checkpoint=0, this run=1']
+    """
+    a, b = _leaves(stored), _leaves(config)
+    free = tuple(RESUME_FREE_FIELDS)
+    return [
+        f"{k}: checkpoint={a.get(k)!r}, this run={b.get(k)!r}"
+        for k in sorted(set(a) | set(b))
+        if not (k in free or k.startswith(tuple(f + "." for f in free))) and a.get(k) != b.get(k)
+    ]
 
 
 # ----------------------------------------------------------------------------------- save/load
@@ -94,7 +86,6 @@ def save_checkpoint(
     payload: dict[str, Any] = {
         "format_version": FORMAT_VERSION,
         "config": config,
-        "signature": structural_signature(config),
         "models": models_state,
         "optimizers": {k: o.state_dict() for k, o in optimizers.items()},
         "frames": int(frames),
@@ -119,25 +110,56 @@ def resolve_checkpoint_path(path: str | os.PathLike) -> Path:
     return p
 
 
-def load_checkpoint(path: str | os.PathLike, *, config: dict) -> dict[str, Any]:
-    """Loads with ``weights_only=True`` and refuses a checkpoint from an incompatible config.
-
-    Raises:
-        CheckpointError: unreadable file, unknown format, or structural config fields that differ
-            (each listed with the checkpoint's and this run's value).
-    """
-    p = resolve_checkpoint_path(path)
+def _read_checkpoint(p: Path) -> dict[str, Any]:
     try:
         payload = torch.load(p, weights_only=True, map_location="cpu")
-    except Exception as err:  # noqa: BLE001  (any unpickling error means "not our checkpoint")
-        raise CheckpointError(f"resume: {str(p)!r} is not a readable torchrl_tg checkpoint ({err})") from err
+    except Exception as err:  # noqa: BLE001  (any unpickling error means "not a usable checkpoint")
+        what = (str(err).strip().splitlines() or [""])[0]
+        raise CheckpointError(
+            f"resume: {str(p)!r} is truncated or corrupt ({type(err).__name__}: {what})"
+        ) from None
     if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"resume: {str(p)!r} is not a torchrl_tg checkpoint (format {FORMAT_VERSION})")
-    mine = structural_signature(config)
-    theirs = payload["signature"]
-    diffs = [f"{k}: checkpoint={theirs.get(k)!r}, this run={v!r}" for k, v in mine.items() if theirs.get(k) != v]
+    return payload
+
+
+def load_checkpoint(path: str | os.PathLike, *, config: dict) -> dict[str, Any]:
+    """Loads with ``weights_only=True`` and refuses a checkpoint from a different config.
+
+    Raises:
+        CheckpointError: missing, truncated or unreadable file (one line naming it), unknown
+            format, or config fields outside :data:`RESUME_FREE_FIELDS` that differ (each listed with
+            the checkpoint's and this run's value).
+    """
+    p = resolve_checkpoint_path(path)
+    payload = _read_checkpoint(p)
+    diffs = config_differences(payload["config"], config)
     if diffs:
         raise CheckpointError(
-            f"resume: checkpoint {str(p)!r} comes from an incompatible config:\n  " + "\n  ".join(diffs)
+            f"resume: checkpoint {str(p)!r} comes from a different config (these fields change the "
+            "maths of the run; only " + ", ".join(RESUME_FREE_FIELDS) + " may change):\n  " + "\n  ".join(diffs)
         )
     return payload
+
+
+def config_for_resume(cfg: Any, overrides: list[str]) -> Any:
+    """The config a ``train.py resume=<run> [overrides]`` command runs: the checkpoint's stored
+    config with only the fields this command line names taken from ``cfg``.
+
+    So ``resume=<run dir>`` alone continues the run as it was configured; an override that changes
+    the maths is then refused by :func:`load_checkpoint`, with the differing fields listed.
+
+    Args:
+        cfg: the composed config of this command (its ``resume`` field names the checkpoint).
+        overrides: this command line's overrides (Hydra's ``overrides.task``).
+    """
+    from omegaconf import OmegaConf
+
+    payload = _read_checkpoint(resolve_checkpoint_path(cfg.resume))
+    stored = OmegaConf.create(payload["config"])
+    for item in overrides:
+        key = item.lstrip("+~").split("=", 1)[0].split("@", 1)[0].replace("/", ".")
+        if key.startswith("hydra"):
+            continue
+        OmegaConf.update(stored, key, OmegaConf.select(cfg, key), merge=False, force_add=True)
+    return stored

@@ -22,7 +22,9 @@ from typing import Any
 
 from omegaconf import MISSING
 
-ALGORITHMS = ("ppo", "ac", "pg", "tg_ppo", "tg_ac", "tg_pg")
+#: agent algorithms (``algo.name``); the adversary is a separate choice (``adversary.name``).
+ALGORITHMS = ("ppo", "ac", "pg")
+ADVERSARIES = ("tg", "none")
 NOISE_DISTRIBUTIONS = ("gaussian", "uniform", "none")
 RATIO_MODES = ("exact", "thesis")
 COLLECTION_MODES = ("nominal", "adversarial")
@@ -57,7 +59,7 @@ class EnvConfig:
 class AlgoConfig:
     """Agent hyperparameters (defaults: CleanRL ``ppo_continuous_action``)."""
 
-    name: str = "ppo"
+    name: str = "ppo"  # the agent's algorithm: ppo | ac | pg (TG variants: adversary=tg)
     gamma: float = 0.99
     lmbda: float = 0.95
     clip_epsilon: float | None = 0.2
@@ -77,8 +79,9 @@ class AlgoConfig:
 
 @dataclass
 class AdversaryConfig:
-    """The transition adversary p~_theta (used by the ``tg_*`` algorithms only)."""
+    """The transition adversary p~_theta: ``name=tg`` trains it, ``name=none`` has no adversary."""
 
+    name: str = "none"
     num_sigma_points: int = 9
     std: float | None = None  # None: the env's noise std; another value must equal it
     beta: float = 1.0
@@ -166,9 +169,50 @@ _GROUPS: dict[str, type] = {
 }
 
 
+def _get(cfg: Any, dotted: str) -> Any:
+    node = cfg
+    for part in dotted.split("."):
+        try:
+            node = node[part]
+        except (KeyError, TypeError, AttributeError):
+            return None
+    return node
+
+
+def has_adversary(cfg: Any) -> bool:
+    """Whether a run trains a transition adversary (``adversary.name == "tg"``).
+
+    ``cfg`` is a DictConfig or a plain dict (a checkpoint's or ``summary.json``'s ``config``).
+    """
+    return _get(cfg, "adversary.name") == "tg"
+
+
+def method_label(cfg: Any) -> str:
+    """The thesis's name of a run's method: ``tg_ppo``, ``ppo``, ``tg_ac``, ``ac``, ``tg_pg``, ``pg``.
+
+    Examples:
+        >>> method_label({"algo": {"name": "ppo"}, "adversary": {"name": "tg"}})
+        'tg_ppo'
+        >>> method_label({"algo": {"name": "ac"}, "adversary": {"name": "none"}})
+        'ac'
+    """
+    algo = str(_get(cfg, "algo.name"))
+    return f"tg_{algo}" if has_adversary(cfg) else algo
+
+
 def register_configs() -> None:
-    """Registers every schema in Hydra's ConfigStore (safe to call more than once)."""
+    """Registers every schema in Hydra's ConfigStore and the ``tg_method`` resolver (idempotent).
+
+    ``${tg_method:${algo.name},${adversary.name}}`` gives :func:`method_label` in config strings
+    (run directory names).
+    """
     from hydra.core.config_store import ConfigStore
+    from omegaconf import OmegaConf
+
+    if not OmegaConf.has_resolver("tg_method"):
+        OmegaConf.register_new_resolver(
+            "tg_method", lambda algo, adv: method_label({"algo": {"name": algo}, "adversary": {"name": adv}})
+        )
 
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConfig)
@@ -181,7 +225,7 @@ CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 
 
 def compose_config(overrides: Sequence[str] = (), *, config_dir: str | os.PathLike | None = None,
-                   config_name: str = "config") -> Any:
+                   config_name: str = "config", return_hydra_config: bool = False) -> Any:
     """Composes the training config as ``train.py`` would, outside a Hydra app.
 
     Args:
@@ -190,6 +234,7 @@ def compose_config(overrides: Sequence[str] = (), *, config_dir: str | os.PathLi
     Keyword Args:
         config_dir: the config folder (default: the repository's ``conf/``).
         config_name: the primary config's name.
+        return_hydra_config: include the ``hydra`` node (run directory names, launcher).
 
     Examples:
         >>> cfg = compose_config(["algo=tg_ppo", "env=cartpole"])
@@ -203,7 +248,8 @@ def compose_config(overrides: Sequence[str] = (), *, config_dir: str | os.PathLi
     if GlobalHydra.instance().is_initialized():  # inside a running Hydra app or another compose
         GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(config_dir or CONF_DIR), version_base="1.3"):
-        return compose(config_name=config_name, overrides=list(overrides))
+        return compose(config_name=config_name, overrides=list(overrides),
+                       return_hydra_config=return_hydra_config)
 
 
 def _check(cond: bool, field_name: str, message: str) -> None:
@@ -246,7 +292,13 @@ def validate_config(cfg: Any) -> None:
             f"no velocity table entry for {env.id!r} (known: {sorted(known_ids)}); "
             "set env.noise.velocity_indices or register a simulator adapter",
         )
-    _check(algo.name in ALGORITHMS, "algo.name", f"unknown {algo.name!r}; expected {ALGORITHMS}")
+    _check(
+        algo.name in ALGORITHMS,
+        "algo.name",
+        f"unknown {algo.name!r}; expected one of {ALGORITHMS} (the TG variants are "
+        "adversary=tg, or the presets algo=tg_ppo|tg_ac|tg_pg)",
+    )
+    _check(adv.name in ADVERSARIES, "adversary.name", f"unknown {adv.name!r}; expected {ADVERSARIES}")
     _check(0 < algo.gamma <= 1, "algo.gamma", f"must be in (0, 1], got {algo.gamma}")
     _check(0 <= algo.lmbda <= 1, "algo.lmbda", f"must be in [0, 1], got {algo.lmbda}")
     _check(algo.num_epochs >= 1, "algo.num_epochs", "must be >= 1")
@@ -278,13 +330,13 @@ def validate_config(cfg: Any) -> None:
     )
     _check(cfg.logger.mode in ("offline", "online", "disabled"), "logger.mode", "offline|online|disabled")
     _check(cfg.device.split(":")[0] in ("cpu", "cuda", "mps"), "device", f"unknown {cfg.device!r}")
-    if algo.name.startswith("tg_"):
+    if has_adversary(cfg):
         _check(
             noise.distribution == "gaussian",
             "env.noise.distribution",
-            f"the tg_* algorithms reweight Gaussian nominal noise; got {noise.distribution!r}",
+            f"adversary=tg reweights Gaussian nominal noise; got {noise.distribution!r}",
         )
-        _check(noise.std > 0, "env.noise.std", "the tg_* algorithms need env.noise.std > 0")
+        _check(noise.std > 0, "env.noise.std", "adversary=tg needs env.noise.std > 0")
         k = adv.num_sigma_points
         _check(k >= 3 and k % 2 == 1, "adversary.num_sigma_points", f"must be odd and >= 3, got {k}")
         if adv.std is not None:

@@ -186,7 +186,7 @@ def make_models(
     env_batch_shape: tuple[int, ...] = (),
     device: torch.device | str = "cpu",
 ) -> Models:
-    """Actor, critic, observation normaliser, reward scaler and (``tg_*``) the adversary.
+    """Actor, critic, observation normaliser, reward scaler and (``adversary=tg``) the adversary.
 
     Shapes come from ``proof_env``'s specs. Observation normalisation lives in the networks, not
     in the env: one running mean/std (updated once per batch) shared by actor, critic and adversary,
@@ -241,7 +241,7 @@ def make_models(
         else None
     )
     adversary = None
-    if algo_cfg.name.startswith("tg_"):
+    if adversary_cfg.name == "tg":
         velocity_dim = int(proof_env.observation_spec[("transition_noise")].shape[-1])
         adversary = make_transition_adversary(
             obs_dim,
@@ -324,12 +324,12 @@ def make_collector(
 def make_loss(algo_cfg: Any, adversary_cfg: Any, models: Models) -> nn.Module:
     """The loss module with its value estimator.
 
-    ``ppo`` is TorchRL's ``ClipPPOLoss`` with TorchRL's ``GAE``. Every other algorithm is a
-    configuration of :class:`~torchrl_tg.objectives.TGPPOLoss` with
-    :class:`~torchrl_tg.objectives.RatioWeightedGAE`: ``tg_ppo`` (clipped, lambda 0.95),
-    ``tg_ac`` (:class:`~torchrl_tg.objectives.TGACLoss`, lambda 0), ``tg_pg``
-    (:class:`~torchrl_tg.objectives.TGPGLoss`, Monte-Carlo returns), and ``ac``/``pg`` the same two
-    without an adversary (all ratios 1), so each baseline shares its TG variant's code path.
+    ``algo=ppo`` without an adversary is TorchRL's ``ClipPPOLoss`` with TorchRL's ``GAE``. Every
+    other combination is a configuration of :class:`~torchrl_tg.objectives.TGPPOLoss` with
+    :class:`~torchrl_tg.objectives.RatioWeightedGAE`: ``ppo`` + ``adversary=tg`` (TG-PPO: clipped,
+    lambda 0.95), ``ac`` (:class:`~torchrl_tg.objectives.TGACLoss`, lambda 0) and ``pg``
+    (:class:`~torchrl_tg.objectives.TGPGLoss`, Monte-Carlo returns), with or without the adversary
+    (without it all ratios are 1), so the AC and PG baselines share their TG variants' code path.
     """
     from torchrl_tg.objectives import TGACLoss, TGPGLoss, TGPPOLoss
 
@@ -340,17 +340,15 @@ def make_loss(algo_cfg: Any, adversary_cfg: Any, models: Models) -> nn.Module:
         loss_critic_type=algo_cfg.loss_critic_type,
         normalize_advantage=algo_cfg.normalize_advantage,
     )
-    if algo_cfg.name == "ppo":
+    tg = models.adversary is not None
+    if algo_cfg.name == "ppo" and not tg:
         loss = ClipPPOLoss(
             models.actor, models.critic, clip_epsilon=algo_cfg.clip_epsilon,
             clip_value=algo_cfg.clip_value, **common,
         )
         loss.make_value_estimator(ValueEstimators.GAE, gamma=algo_cfg.gamma, lmbda=algo_cfg.lmbda)
         return loss
-    cls = {"tg_ppo": TGPPOLoss, "tg_ac": TGACLoss, "ac": TGACLoss, "tg_pg": TGPGLoss, "pg": TGPGLoss}[
-        algo_cfg.name
-    ]
-    tg = models.adversary is not None
+    cls = {"ppo": TGPPOLoss, "ac": TGACLoss, "pg": TGPGLoss}[algo_cfg.name]
     loss = cls(
         models.actor, models.critic, models.adversary,
         clip_epsilon=algo_cfg.clip_epsilon,
@@ -386,7 +384,7 @@ def make_fused_objective(algo_cfg: Any, adversary_cfg: Any, models: Models) -> F
 
 # ---------------------------------------------------------------------------------- optimisers
 def make_optimizers(optim_cfg: Any, adversary_cfg: Any, models: Models) -> dict[str, torch.optim.Optimizer]:
-    """One Adam per player: ``agent`` (actor + critic) and, for ``tg_*``, ``adversary``."""
+    """One Adam per player: ``agent`` (actor + critic) and, with an adversary, ``adversary``."""
     agent_params = list({id(p): p for p in [*models.actor.parameters(), *models.critic.parameters()]}.values())
     # fused=True: one C++ kernel for the whole step, ~0.5 ms faster per minibatch on CPU
     opts = {"agent": torch.optim.Adam(agent_params, lr=optim_cfg.lr, eps=optim_cfg.eps, fused=True)}

@@ -4,7 +4,8 @@ defaults:
 
 # The transition adversary p~_theta: a categorical over K sigma-point cells per velocity dimension
 # (thesis 4.3), trained by the transition gradient (Theorem 3) with transition adjustment sampling
-# (Theorem 4). Only the tg_* algorithms use it.
+# (Theorem 4). Selected by adversary=tg, or by the presets algo=tg_ppo|tg_ac|tg_pg.
+name: tg
 num_sigma_points: 9      # K, odd, >= 3; offsets n * std * sqrt(2 ln 2), n = -(K-1)/2..(K-1)/2
 std: null                # null: env.noise.std (a different value is refused)
 beta: 1.0                # weight of KL(p~ || p) in the adversary's objective (Objective 2)
