@@ -224,7 +224,8 @@ class Trainer:
 
         - ``batch_process(batch)``: right after collection, before :meth:`prepare`;
         - ``pre_optim_steps()``: before the minibatch steps of a batch;
-        - ``post_optim()``: after each minibatch's optimiser steps;
+        - ``post_optim(trainer, losses, adversary_turn)``: after each minibatch's optimiser steps,
+          with that minibatch's loss outputs and whether the adversary stepped (a KL controller);
         - ``pre_steps_log(trainer) -> dict | None``: metrics to add (evaluation);
         - ``post_steps_log(trainer, metrics)``: sees the batch's metrics (logging);
         - ``post_steps(trainer)``: last, once per batch (checkpoints, progress bar).
@@ -318,7 +319,7 @@ class Trainer:
                         acc[0] += float(v.detach())
                         acc[1] += 1
                 for op in self._hooks["post_optim"]:
-                    op()
+                    op(self, out, adversary_turn)
         if self.observation_normalizer is not None:
             obs = batch["observation"]
             self.observation_normalizer.update(obs.reshape(-1, obs.shape[-1]))
