@@ -1,4 +1,4 @@
-"""The hand-written TorchRL example runs and trains both players."""
+"""The examples run and train both players."""
 
 from __future__ import annotations
 
@@ -24,3 +24,14 @@ def test_example_cli():
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert "ratio_mean" in out.stdout
+
+
+def test_trainer_example_trains_both_players_without_hydra(tmp_path):
+    """examples/tg_ppo_trainer.py: the Trainer built by hand from TorchRL objects, on Hopper."""
+    main = runpy.run_path(str(ROOT / "examples" / "tg_ppo_trainer.py"))["main"]
+    trainer = main(env_id="Hopper-v5", frames=512, batch=256, log_dir=str(tmp_path))
+    assert trainer.frames == 512 and trainer.iteration == 2
+    assert trainer.metrics["adversary/kl"] > 0  # the adversary moved away from the nominal kernel
+    assert trainer.metrics["train/lr"] < 3e-4  # annealed
+    logged = {p.name for p in tmp_path.rglob("*.csv")}
+    assert {"kl.csv", "episode_return.csv", "return_mean.csv"} <= logged
