@@ -1,4 +1,4 @@
-"""Throughput side by side (issue 4): raw env, collectors, end-to-end PPO / TG-PPO, and SB3 PPO.
+"""Throughput side by side: raw env, collectors, end-to-end PPO / TG-PPO, and SB3 PPO.
 
 One command, one run, one machine, so the ratios are comparable even when absolute numbers drift:
 

@@ -1,4 +1,4 @@
-"""The thesis's FrozenLake: nominal numbers, step limits, and the issue's claimed switch points."""
+"""The thesis's FrozenLake: nominal numbers, step limits, and the expected switch points."""
 
 from __future__ import annotations
 
@@ -60,7 +60,7 @@ def _action_at_start(lake, gamma, radius):
 
 
 @pytest.mark.parametrize(("gamma", "below", "above"), [(0.8, 0.01, 0.05), (0.7, 0.05, 0.2)])
-def test_issue_switch_brackets(gamma, below, above):
+def test_expected_switch_brackets(gamma, below, above):
     lake = make_frozenlake("2x2")
     assert _action_at_start(lake, gamma, 0.0)[0] == DOWN
     assert _action_at_start(lake, gamma, below)[0] == DOWN
@@ -72,6 +72,6 @@ def test_four_step_limit():
     a, Q = _action_at_start(lake, 1.0, 0.0)
     assert a == DOWN
     assert Q[DOWN] == pytest.approx(0.5088, abs=1e-4) and Q[LEFT] == pytest.approx(0.5064, abs=1e-4)
-    # the issue says the robust optimum "stays down": true for small radii only
+    # the robust optimum "stays down" for small radii only
     assert _action_at_start(lake, 1.0, 0.1)[0] == DOWN
     assert _action_at_start(lake, 1.0, 0.2)[0] == LEFT

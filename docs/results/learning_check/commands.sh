@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The learning check of issue 3: TG-PPO vs vanilla PPO vs DR-G PPO on InvertedPendulum-v5
+# The first learning check: TG-PPO vs vanilla PPO vs DR-G PPO on InvertedPendulum-v5
 # (100k frames, 3 seeds) and Hopper-v5 (300k frames, 3 seeds), trained under Gaussian velocity
 # noise std 0.01 (TG-PPO, DR-G) or none (vanilla), then evaluated under std 0.01 and 0.1.
 # Two runs at a time on a 2-core machine. Run from the repository root.

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Baseline parity (issue 2): vanilla PPO (no transition noise) on Hopper-v5, 1M frames, 3 seeds,
+# Baseline parity: vanilla PPO (no transition noise) on Hopper-v5, 1M frames, 3 seeds,
 # CleanRL ppo_continuous_action hyperparameters (the defaults), evaluated every 100k frames with
 # 10 deterministic episodes; the final evaluation (10 episodes) is the reported return.
 set -euo pipefail
