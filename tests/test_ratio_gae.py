@@ -160,21 +160,49 @@ def test_three_step_by_hand():
     torch.testing.assert_close(
         out.state_weight.squeeze(-1), torch.tensor([1.0, 2.0, 1.0], dtype=torch.float64)
     )
-    # the same with s_2 terminal: delta_1 = -2, A_1 = 0.5 * -2 = -1 (no trace past the end),
-    # A_0 = 2 (1 + 0.5 * -1) = 1, and the next episode's first step has state weight 1
+    # the same with s_2 terminal: the done step's ratio is 1 (masked by the estimator: no noise
+    # on a done step), delta_1 = -2, A_1 = 1 * -2 = -2 (no trace past the end),
+    # A_0 = 2 (1 + 0.5 * -2) = 0, and the next episode's first step has state weight 1
     out = ratio_weighted_gae_terms(
         0.5, 1.0, *_three_step(True), state_correction=True, state_ratio_clip=None
     )
     torch.testing.assert_close(
-        out.advantage.squeeze(-1), torch.tensor([1.0, -1.0, 1.0], dtype=torch.float64)
+        out.advantage.squeeze(-1), torch.tensor([0.0, -2.0, 1.0], dtype=torch.float64)
     )
     torch.testing.assert_close(
         out.state_weight.squeeze(-1), torch.tensor([1.0, 2.0, 1.0], dtype=torch.float64)
     )
     torch.testing.assert_close(
         out.log_cumulative_ratio.squeeze(-1).exp(),
-        torch.tensor([2.0, 1.0, 1.0], dtype=torch.float64),
+        torch.tensor([2.0, 2.0, 1.0], dtype=torch.float64),
     )
+
+
+@pytest.mark.parametrize("fn", [ratio_weighted_gae_terms, ratio_weighted_gae_loop])
+def test_done_steps_are_masked_by_the_estimator(fn):
+    """The caller need not mask: a log-ratio on a done step is ignored (rho = 1 there)."""
+    v, nv, r, done, term, lr = _random_inputs((3, 9, 1), log_ratio_scale=1.0)
+    assert done.any() and (lr[done] != 0).all()
+    out = fn(0.9, 0.8, v, nv, r, done, term, lr, state_correction=True)
+    ref = fn(0.9, 0.8, v, nv, r, done, term, lr.masked_fill(done, 0.0), state_correction=True)
+    for a, b in zip(out, ref, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    # any value on the done steps gives the same numbers
+    shifted = fn(0.9, 0.8, v, nv, r, done, term, lr + 5 * done, state_correction=True)
+    torch.testing.assert_close(shifted.advantage, out.advantage, rtol=0, atol=0)
+
+
+def test_terminated_and_log_ratio_are_optional():
+    v, nv, r, done, _, lr = _random_inputs((2, 6, 1), log_ratio_scale=1.0)
+    full = ratio_weighted_gae_terms(0.9, 0.8, v, nv, r, done, done, lr)
+    for a, b in zip(ratio_weighted_gae_terms(0.9, 0.8, v, nv, r, done, log_ratio=lr), full, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    adv, target = ratio_weighted_gae(0.9, 0.8, v, nv, r, done)  # no ratios: plain GAE
+    ref, ref_target = generalized_advantage_estimate(0.9, 0.8, v, nv, r, done, done)
+    torch.testing.assert_close(adv, ref)
+    torch.testing.assert_close(target, ref_target)
+    loop = ratio_weighted_gae_loop(0.9, 0.8, v, nv, r, done)
+    torch.testing.assert_close(loop.advantage, ref)
 
 
 def test_truncation():
@@ -228,7 +256,7 @@ def test_ratio_weighted_return_is_eq_3_11():
     done = torch.zeros(2, T, 1, dtype=torch.bool)
     done[0, 2] = True
     G, psi = ratio_weighted_return(gamma, r, done, lr)
-    rho = lr.exp()
+    rho = lr.masked_fill(done, 0.0).exp()  # no noise on the done step: its ratio is 1
     for b, t in itertools.product(range(2), range(T)):
         end = 3 if (b == 0 and t <= 2) else T
         g, W = 0.0, 1.0

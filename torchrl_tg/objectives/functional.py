@@ -25,6 +25,11 @@ the ratio-weighted GAE is
 
 with the trace cut at episode boundaries (``d_t = done_t``) and no bootstrapping through
 ``terminated`` (exactly like TorchRL's GAE, which it reproduces when every ``rho_t = 1``).
+
+**Done steps are masked here.** On a step with ``done_t`` set, ``rho_t = 1``: the estimators
+replace ``log_ratio`` by 0 there themselves, whatever the caller passes. This is the package's
+contract (``docs/CONTRACTS.md``): :class:`~torchrl_tg.envs.NoisyVelocity` applies no noise on a
+done step (nothing is simulated from it), so no ratio belongs to it.
 ``rho_t`` itself multiplies ``delta_t`` because ``delta_t`` depends on ``s_{t+1} ~ p(.|s_t, a_t)``:
 ``E_p[rho_t f(s_{t+1}) | s_t, a_t] = E_{p~}[f(s_{t+1}) | s_t, a_t]``. By the tower rule, for
 untruncated ratios,
@@ -155,8 +160,8 @@ def ratio_weighted_gae_terms(
     next_state_value: torch.Tensor,
     reward: torch.Tensor,
     done: torch.Tensor,
-    terminated: torch.Tensor | None,
-    log_ratio: torch.Tensor,
+    terminated: torch.Tensor | None = None,
+    log_ratio: torch.Tensor | None = None,
     *,
     ratio_clip: float | None = None,
     state_correction: bool = False,
@@ -185,6 +190,8 @@ def ratio_weighted_gae_terms(
     """
     if terminated is None:
         terminated = done
+    if log_ratio is None:
+        log_ratio = torch.zeros_like(reward)
     if time_dim != -2:
         move = lambda t: t.movedim(time_dim, -2)  # noqa: E731
         out = ratio_weighted_gae_terms(
@@ -203,7 +210,8 @@ def ratio_weighted_gae_terms(
     done = done.bool()
     terminated = terminated.bool()
     dtype = state_value.dtype
-    log_ratio = log_ratio.to(dtype)
+    # done steps carry no noise (docs/CONTRACTS.md): their ratio is 1, whatever was passed
+    log_ratio = log_ratio.to(dtype).masked_fill(done, 0.0)
     not_done = (~done).to(dtype)
     not_terminated = (~terminated).to(dtype)
 
@@ -234,8 +242,8 @@ def ratio_weighted_gae(
     next_state_value: torch.Tensor,
     reward: torch.Tensor,
     done: torch.Tensor,
-    terminated: torch.Tensor | None,
-    log_ratio: torch.Tensor,
+    terminated: torch.Tensor | None = None,
+    log_ratio: torch.Tensor | None = None,
     *,
     ratio_clip: float | None = None,
     state_correction: bool = False,
@@ -256,10 +264,12 @@ def ratio_weighted_gae(
         next_state_value (Tensor): ``V(s_{t+1})``.
         reward (Tensor): ``r_t``.
         done (Tensor): end of a trajectory (terminated or truncated): the trace and the state
-            correction restart after it.
+            correction restart after it, and the step's ratio is taken as 1 (``log_ratio`` is
+            masked to 0 there *by this function*: no noise is applied on a done step).
         terminated (Tensor, optional): true end of the episode: no bootstrapping from
             ``V(s_{t+1})``. Defaults to ``done``.
-        log_ratio (Tensor): ``log rho_t = log p~(s_{t+1}|s_t,a_t) - log p(s_{t+1}|s_t,a_t)``.
+        log_ratio (Tensor, optional): ``log rho_t = log p~(s_{t+1}|s_t,a_t) - log p(s_{t+1}|s_t,a_t)``;
+            entries on done steps are ignored. Defaults to zeros (every ``rho_t = 1``: plain GAE).
 
     Keyword Args:
         ratio_clip (float, optional): per-step truncation ``rho -> min(rho, ratio_clip)``
@@ -290,6 +300,11 @@ def ratio_weighted_gae(
         ... )
         >>> w[:, 0].squeeze(-1)  # the first step of the batch has weight 1
         tensor([1., 1., 1.])
+        >>> adv_d, _ = ratio_weighted_gae(0.9, 0.8, v, nv, r, done, log_ratio=torch.ones(B, T, 1))
+        >>> adv_0, _ = ratio_weighted_gae(0.9, 0.8, v, nv, r, done,
+        ...                               log_ratio=torch.ones(B, T, 1).masked_fill(done, 0.0))
+        >>> torch.equal(adv_d, adv_0)  # done steps are masked here: the caller need not
+        True
     """
     out = ratio_weighted_gae_terms(
         gamma,
@@ -317,8 +332,8 @@ def ratio_weighted_gae_loop(
     next_state_value: torch.Tensor,
     reward: torch.Tensor,
     done: torch.Tensor,
-    terminated: torch.Tensor | None,
-    log_ratio: torch.Tensor,
+    terminated: torch.Tensor | None = None,
+    log_ratio: torch.Tensor | None = None,
     *,
     ratio_clip: float | None = None,
     state_correction: bool = False,
@@ -341,6 +356,9 @@ def ratio_weighted_gae_loop(
     """
     if terminated is None:
         terminated = done
+    if log_ratio is None:
+        log_ratio = torch.zeros_like(reward)
+    log_ratio = log_ratio.masked_fill(done.bool(), 0.0)  # rho = 1 on done steps
     T = state_value.shape[-2]
     rho = log_ratio.exp()
     if ratio_clip is not None:
@@ -391,7 +409,8 @@ def ratio_weighted_return(
     """Monte-Carlo return under p~ by transition adjustment sampling (Eq. 3.11, Algorithm 1).
 
     ``G_t = sum_{t' >= t} gamma^{t'-t} W_{t,t'} r_{t'}`` (the sum stops at ``done``; nothing is
-    bootstrapped), computed as ratio-weighted GAE with ``lambda = 1`` and a zero critic. Also returns
+    bootstrapped; ``rho = 1`` on done steps, masked here), computed as ratio-weighted GAE with
+    ``lambda = 1`` and a zero critic. Also returns
     ``psi_t = r_t + gamma (1 - done_t) G_{t+1}`` (so ``G_t = rho_t psi_t``), the adversary's target.
 
     Returns:

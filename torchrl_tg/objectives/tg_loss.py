@@ -73,6 +73,7 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import ClipPPOLoss, PPOLoss
 from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator
 
+from torchrl_tg._kwargs import strict_kwargs
 from torchrl_tg.objectives.functional import effective_sample_size, transition_gradient_surrogate
 from torchrl_tg.objectives.value import RATIO_WEIGHTED_GAE, RatioWeightedGAE
 
@@ -80,13 +81,71 @@ __all__ = ["TGACLoss", "TGPGLoss", "TGPPOLoss"]
 
 Collection = Literal["nominal", "adversarial"]
 
+_ESTIMATOR_HINTS = {
+    name: (
+        f"{name} belongs to the value estimator: "
+        f"loss.make_value_estimator({name}=...) (see RatioWeightedGAE)."
+    )
+    for name in (
+        "gamma", "lmbda", "ratio_clip", "state_correction", "state_ratio_clip", "monte_carlo",
+        "average_gae",
+    )
+}
+
+_NO_TIME_DIM = (
+    "{cls}: {key!r} is missing and the data have no time dimension (batch_size {shape}, dim names "
+    "{names}), so the ratio-weighted value estimator cannot run here: on a flat or shuffled "
+    "minibatch it would chain transition ratios across unrelated steps. Compute the advantage once "
+    "per collected batch, before flattening it:\n"
+    "  - hand-written loop: call loss.value_estimator(batch) on the [env, time] batch, then "
+    "flatten and minibatch;\n"
+    "  - TorchRL trainer (torchrl.trainers.algorithms.PPOTrainer): pass gae=loss.value_estimator "
+    "(or register a hook that runs it on each collected batch);\n"
+    "  - TorchRL config system: bind the RatioWeightedGAE node to the loss's own modules "
+    "(RatioWeightedGAE.for_loss(loss) / loss.value_estimator), not to copies of the critic and "
+    "adversary.\n"
+    "A 1-D batch that is one trajectory can be marked with batch.refine_names('time')."
+)
+
+
+def _dim_names(tensordict: TensorDictBase):
+    try:
+        return list(tensordict.names)
+    except Exception:  # noqa: BLE001 - some lazy tensordicts have no names
+        return None
+
+
+def _has_time_dim(tensordict: TensorDictBase) -> bool:
+    """At least two batch dims, or one named ``"time"`` (TorchRL collectors name it so)."""
+    if tensordict.batch_dims >= 2:
+        return True
+    names = _dim_names(tensordict)
+    return tensordict.batch_dims == 1 and names is not None and names[-1] == "time"
+
+
+def _check_beta(beta) -> torch.dtype:
+    """Validates ``beta`` (a finite scalar >= 0) and returns the dtype of its buffer."""
+    if isinstance(beta, torch.Tensor):
+        if beta.numel() != 1:
+            raise ValueError(f"beta must be a scalar, got a tensor of shape {tuple(beta.shape)}.")
+        dtype = beta.dtype if beta.is_floating_point() else torch.get_default_dtype()
+        value = float(beta)
+    elif isinstance(beta, (int, float)) and not isinstance(beta, bool):
+        dtype, value = torch.get_default_dtype(), float(beta)
+    else:
+        raise ValueError(f"beta must be a float or a scalar tensor, got {beta!r}.")
+    if not value >= 0 or value == float("inf"):
+        raise ValueError(f"beta must be finite and >= 0, got {value}.")
+    return dtype
+
 
 class TGPPOLoss(ClipPPOLoss):
     """PPO with the transition gradient and transition adjustment sampling (thesis Algorithm 3).
 
     See the module docstring for the objectives. Keyword arguments not listed are forwarded to
     :class:`~torchrl.objectives.ClipPPOLoss` (``clip_value``, ``separate_losses``, ``reduction``,
-    ``samples_mc_entropy``, ...).
+    ``samples_mc_entropy``, ...); any other name raises ``TypeError`` listing the accepted ones
+    (``gamma``/``lmbda`` belong to :meth:`make_value_estimator`).
 
     Args:
         actor_network (ProbabilisticTensorDictSequential): the policy, writing
@@ -109,14 +168,31 @@ class TGPPOLoss(ClipPPOLoss):
         loss_critic_type (str): ``"l2"``, ``"l1"`` or ``"smooth_l1"``. Defaults to ``"l2"``.
         normalize_advantage (bool): standardise the (state-weighted) advantage per minibatch.
             Defaults to ``True``.
-        beta (float): KL weight of the adversary, a buffer (schedulable). Defaults to ``1.0``, the
-            weight of Objective 2 (Eq. 3.5).
+        beta (float or Tensor): KL weight of the adversary. Defaults to ``1.0``, the weight of
+            Objective 2 (Eq. 3.5). Stored as the floating-point scalar buffer ``loss.beta``
+            (``float32``, or the given tensor's float dtype) and read at every call, by this loss
+            and by the fused update built from it
+            (:meth:`~torchrl_tg.objectives.fused.FusedPPOObjective.from_loss`), so a schedule
+            reaches both: ``loss.beta = 0.5`` (TorchRL's schedulable-buffer assignment, in place),
+            ``loss.beta.copy_(t)`` / ``loss.beta.mul_(k)`` (e.g. a dual-ascent controller on
+            ``log beta``), or a TorchRL parameter scheduler on ``"beta"``.
         collection (str): ``"nominal"`` or ``"adversarial"``, see the module docstring. Defaults to
             ``"nominal"``.
 
     The value estimator (default :class:`~torchrl_tg.objectives.RatioWeightedGAE`, ``gamma=0.99``,
-    ``lmbda=0.95``) is configured with :meth:`make_value_estimator`; it is run on the whole batch
-    ``[*B, T]`` before minibatching (if ``"advantage"`` is missing at ``forward`` it is run there).
+    ``lmbda=0.95``) is configured with :meth:`make_value_estimator`; run it on the whole batch
+    ``[*B, T]`` before minibatching: ``loss.value_estimator(batch)`` in a hand-written loop,
+    ``gae=loss.value_estimator`` in TorchRL's ``PPOTrainer``. If ``"advantage"`` is missing at
+    ``forward`` it is run there, but only on data that still has its time dimension (at least two
+    batch dims, or a 1-D batch whose dim is named ``"time"``, as collectors name it): on a flat or
+    shuffled minibatch the ratios would chain across unrelated steps, so that raises
+    ``ValueError`` naming the fix.
+
+    Keys: the tensordict keys (``loss.tensor_keys``, see :class:`TGPPOLoss._AcceptedKeys`) are
+    shared with the value estimator and with a :class:`~torchrl_tg.modules.TransitionAdversary`:
+    the loss adopts the adversary's keys at construction and ``loss.set_keys(...)`` renames them in
+    the adversary too (for another adversary module, the keys are checked against its
+    ``out_keys``).
 
     Outputs: ``loss_objective``, ``loss_critic``, ``loss_entropy`` (if enabled), ``loss_adversary``
     (if an adversary is given), and detached diagnostics: ``entropy``, ``kl_approx``,
@@ -188,6 +264,8 @@ class TGPPOLoss(ClipPPOLoss):
                 Defaults to ``"transition_advantage"``.
             log_cumulative_ratio (NestedKey): ``sum_{i=start}^{t} log rho_i`` (estimator output).
                 Defaults to ``"log_cumulative_transition_ratio"``.
+            transition_noise (NestedKey): the realised noise ``xi_t`` (adversary input, written by
+                ``NoisyVelocity``). Defaults to ``("next", "transition_noise")``.
         """
 
         log_transition_ratio: NestedKey = "log_transition_ratio"
@@ -196,6 +274,7 @@ class TGPPOLoss(ClipPPOLoss):
         state_weight: NestedKey = "state_weight"
         transition_advantage: NestedKey = "transition_advantage"
         log_cumulative_ratio: NestedKey = "log_cumulative_transition_ratio"
+        transition_noise: NestedKey = ("next", "transition_noise")
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -209,11 +288,19 @@ class TGPPOLoss(ClipPPOLoss):
         "transition_advantage",
         "log_cumulative_ratio",
     )
+    # loss key -> TransitionAdversary key (the adversary writes / reads these)
+    _ADVERSARY_KEYS = (
+        ("transition_log_prob", "log_prob"),
+        ("log_transition_ratio", "log_ratio"),
+        ("transition_kl", "kl"),
+        ("transition_noise", "noise"),
+    )
     # per-class defaults of the value estimator (TG-AC: lambda = 0, TG-PG: Monte-Carlo)
     _default_estimator_kwargs: dict = {}
 
     adversary_network: TensorDictModule | None
 
+    @strict_kwargs(ClipPPOLoss.__init__, PPOLoss.__init__, hints=_ESTIMATOR_HINTS)
     def __init__(
         self,
         actor_network: TensorDictModule,
@@ -226,14 +313,13 @@ class TGPPOLoss(ClipPPOLoss):
         critic_coeff: float | None = 0.5,
         loss_critic_type: str = "l2",
         normalize_advantage: bool = True,
-        beta: float = 1.0,
+        beta: float | torch.Tensor = 1.0,
         collection: Collection = "nominal",
         **kwargs,
     ):
         if collection not in ("nominal", "adversarial"):
             raise ValueError(f"collection must be 'nominal' or 'adversarial', got {collection!r}.")
-        if beta < 0:
-            raise ValueError(f"beta must be >= 0, got {beta}.")
+        beta_dtype = _check_beta(beta)
         if (
             clip_epsilon is not None
             and not isinstance(clip_epsilon, (tuple, list))
@@ -256,7 +342,16 @@ class TGPPOLoss(ClipPPOLoss):
         )
         self.adversary_network = adversary_network
         self.collection = collection
-        self.register_coeff_buffer("beta", beta, device=self._buffer_device())
+        self.register_coeff_buffer("beta", beta, device=self._buffer_device(), dtype=beta_dtype)
+        if adversary_network is not None:
+            adversary_keys = getattr(adversary_network, "tensor_keys", None)
+            if adversary_keys is not None and hasattr(adversary_network, "set_keys"):
+                # a TransitionAdversary: its keys are the loss's (renaming either renames both)
+                self.set_keys(
+                    **{mine: getattr(adversary_keys, theirs) for mine, theirs in self._ADVERSARY_KEYS}
+                )
+            else:
+                self._check_adversary_keys()
 
     def _buffer_device(self):
         return self.entropy_coeff.device
@@ -298,6 +393,61 @@ class TGPPOLoss(ClipPPOLoss):
 
     def _tg_tensor_keys(self) -> dict:
         return {name: getattr(self.tensor_keys, name) for name in self._TG_ESTIMATOR_KEYS}
+
+    def set_keys(self, **kwargs) -> None:
+        """Sets tensordict key names (fields of :class:`TGPPOLoss._AcceptedKeys`).
+
+        The new names reach the value estimator and the adversary: a
+        :class:`~torchrl_tg.modules.TransitionAdversary` is renamed too
+        (``transition_log_prob``, ``log_transition_ratio``, ``transition_kl``, ``transition_noise``);
+        for any other adversary module the loss's keys must be among its ``out_keys``
+        (``KeyError`` otherwise). Unknown names raise ``ValueError``.
+
+        Examples:
+            >>> import torch
+            >>> from tensordict.nn import ProbabilisticTensorDictModule as Prob
+            >>> from tensordict.nn import ProbabilisticTensorDictSequential as Seq, TensorDictModule as Mod
+            >>> from torchrl_tg.modules import make_transition_adversary
+            >>> actor = Seq(Mod(torch.nn.Linear(3, 2), ["observation"], ["logits"]),
+            ...             Prob(["logits"], ["action"], distribution_class=torch.distributions.Categorical,
+            ...                  return_log_prob=True))
+            >>> adversary = make_transition_adversary(3, 2, velocity_dim=1, std=0.1)
+            >>> loss = TGPPOLoss(actor, Mod(torch.nn.Linear(3, 1), ["observation"], ["state_value"]),
+            ...                  adversary)
+            >>> loss.set_keys(log_transition_ratio="log_rho", transition_noise="xi")
+            >>> adversary.tensor_keys.log_ratio, adversary.in_keys[-1]
+            ('log_rho', 'xi')
+            >>> loss.value_estimator.tensor_keys.log_transition_ratio
+            'log_rho'
+        """
+        super().set_keys(**kwargs)
+        adversary = getattr(self, "adversary_network", None)
+        if adversary is None:
+            return
+        if hasattr(adversary, "set_keys") and hasattr(adversary, "tensor_keys"):
+            renamed = {
+                theirs: getattr(self.tensor_keys, mine)
+                for mine, theirs in self._ADVERSARY_KEYS
+                if mine in kwargs
+            }
+            if renamed:
+                adversary.set_keys(**renamed)
+        else:
+            self._check_adversary_keys()
+        self._set_in_keys()  # the adversary's inputs may have changed
+
+    def _check_adversary_keys(self) -> None:
+        out_keys = list(getattr(self.adversary_network, "out_keys", None) or [])
+        if not out_keys:
+            return
+        for mine, _ in self._ADVERSARY_KEYS[:3]:
+            key = getattr(self.tensor_keys, mine)
+            if key not in out_keys:
+                raise KeyError(
+                    f"{type(self).__name__} reads {mine}={key!r} from the adversary, but its out_keys "
+                    f"are {out_keys}: rename the adversary's out_keys or call "
+                    f"loss.set_keys({mine}=<the adversary's key>)."
+                )
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         super()._forward_value_estimator_keys(**kwargs)
@@ -351,6 +501,15 @@ class TGPPOLoss(ClipPPOLoss):
     def _ensure_advantage(self, tensordict: TensorDictBase) -> None:
         if tensordict.get(self.tensor_keys.advantage, None) is not None:
             return
+        if not _has_time_dim(tensordict):
+            raise ValueError(
+                _NO_TIME_DIM.format(
+                    cls=type(self).__name__,
+                    key=self.tensor_keys.advantage,
+                    shape=list(tensordict.batch_size),
+                    names=_dim_names(tensordict),
+                )
+            )
         if self.critic_network is not None:
             params = self._cached_critic_network_params_detached
             target_params = self.target_critic_network_params
@@ -409,8 +568,13 @@ class TGPPOLoss(ClipPPOLoss):
             psi = tensordict.get(keys.transition_advantage, None)
             if psi is None:
                 raise KeyError(
-                    f"{keys.transition_advantage!r} is missing: the adversary's loss needs the "
-                    "RatioWeightedGAE value estimator (loss.make_value_estimator('ratio_weighted_gae'))."
+                    f"{keys.transition_advantage!r} is missing: the adversary's loss needs the outputs "
+                    "of the loss's own RatioWeightedGAE estimator, run once per collected batch "
+                    "(with its time dimension) before minibatching. Hand-written loop: call "
+                    "loss.value_estimator(batch) on the [env, time] batch. TorchRL trainer "
+                    "(e.g. torchrl.trainers.algorithms.PPOTrainer): pass gae=loss.value_estimator "
+                    "(a plain GAE writes 'advantage' but not this key). If the estimator is not "
+                    "ratio-weighted, call loss.make_value_estimator('ratio_weighted_gae') first."
                 )
         adversary = self.adversary_network
         out = adversary(tensordict.select(*adversary.in_keys, strict=False))
@@ -420,8 +584,7 @@ class TGPPOLoss(ClipPPOLoss):
         weight = tensordict.get(keys.state_weight, None)
         done = tensordict.get(("next", keys.done), None)
         if done is not None:  # done steps carry no noise (docs/CONTRACTS.md): no score, no KL
-            valid = (~done).to(log_prob.dtype).view_as(log_prob)
-            weight = valid if weight is None else weight.view_as(log_prob) * valid
+            weight = self.adversary_weight(weight, done, log_prob)
         if self.collection == "nominal":
             behavior_log_prob = (log_prob - log_ratio).detach()  # log p
         else:
@@ -434,9 +597,7 @@ class TGPPOLoss(ClipPPOLoss):
         psi = psi.view_as(log_prob)
         if weight is not None:
             weight = weight.view_as(log_prob)
-        per_sample = transition_gradient_surrogate(
-            log_prob, behavior_log_prob, psi, weight, transition_kl=kl, beta=self.beta
-        )
+        per_sample = self.adversary_surrogate(log_prob, behavior_log_prob, psi, weight, kl)
         td_out = TensorDict(
             {"loss_adversary": self._reduce_loss(per_sample, tensordict).squeeze(-1)}
         )
@@ -452,6 +613,43 @@ class TGPPOLoss(ClipPPOLoss):
             td_out.set("ess", effective_sample_size(log_w))
             td_out.set("kl", kl.detach().mean())
         return td_out
+
+    # -- the adversary's objective on tensors (shared with the fused update) --------------------
+
+    @staticmethod
+    def adversary_weight(
+        state_weight: torch.Tensor | None, done: torch.Tensor, like: torch.Tensor
+    ) -> torch.Tensor:
+        """Per-sample weight of the adversary's terms: ``state_weight * (1 - done)``, shaped ``like``.
+
+        Done steps carry no noise (``docs/CONTRACTS.md``), so they get no score term and no KL.
+        """
+        valid = (~done).to(like.dtype).view_as(like)
+        return valid if state_weight is None else state_weight.view_as(like) * valid
+
+    def adversary_surrogate(
+        self,
+        log_prob: torch.Tensor,
+        behavior_log_prob: torch.Tensor,
+        transition_advantage: torch.Tensor,
+        weight: torch.Tensor | None,
+        transition_kl: torch.Tensor,
+    ) -> torch.Tensor:
+        """Per-sample transition-gradient surrogate with this loss's ``beta`` (read at the call).
+
+        :func:`~torchrl_tg.objectives.functional.transition_gradient_surrogate` weighted by the
+        buffer ``self.beta``; :meth:`loss_adversary` and the fused update both call it, so the
+        adversary's objective is wired in one place. ``log_prob - behavior_log_prob`` is the
+        log-ratio of the current adversary to the collecting kernel (only the difference matters).
+        """
+        return transition_gradient_surrogate(
+            log_prob,
+            behavior_log_prob,
+            transition_advantage,
+            weight,
+            transition_kl=transition_kl,
+            beta=self.beta,
+        )
 
 
 class _UnclippedTGLoss(TGPPOLoss):

@@ -23,6 +23,7 @@ from tensordict.utils import NestedKey, unravel_key
 from torchrl.objectives.utils import register_value_estimator
 from torchrl.objectives.value import GAE
 
+from torchrl_tg._kwargs import strict_kwargs
 from torchrl_tg.objectives.functional import ratio_weighted_gae_terms
 
 __all__ = ["RATIO_WEIGHTED_GAE", "RatioWeightedGAE"]
@@ -75,7 +76,7 @@ class RatioWeightedGAE(GAE):
         average_gae (bool): standardise the advantage. Defaults to ``False``.
         differentiable (bool): let gradients flow into the critic's ``V(s_t)``. Defaults to ``False``.
         **kwargs: forwarded to :class:`~torchrl.objectives.value.GAE` (``device``, ``time_dim``,
-            ``skip_existing``, ...).
+            ``skip_existing``, ...); any other name raises ``TypeError`` listing the accepted ones.
 
     Keys read: ``"state_value"`` (via the critic), ``("next", "reward")``, ``("next", "done")``,
     ``("next", "terminated")``, ``"log_transition_ratio"``. Keys written: ``"advantage"``,
@@ -127,6 +128,7 @@ class RatioWeightedGAE(GAE):
 
     default_keys = _AcceptedKeys
 
+    @strict_kwargs(GAE.__init__)
     def __init__(
         self,
         *,
@@ -298,7 +300,8 @@ class RatioWeightedGAE(GAE):
         log_ratio = tensordict.get(keys.log_transition_ratio, None)
         if log_ratio is None or self.collection == "adversarial":
             log_ratio = torch.zeros_like(reward)
-        # NoisyVelocity applies no noise on done steps (docs/CONTRACTS.md): their ratio is 1.
+        # NoisyVelocity applies no noise on done steps (docs/CONTRACTS.md): their ratio is 1
+        # (ratio_weighted_gae_terms masks them too).
         log_ratio = log_ratio.detach().masked_fill(done, 0.0)
         gamma = self.gamma.to(reward.device)
         lmbda = self.lmbda.to(reward.device)
