@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
+
+from torchrl_tg.stats import sample_stats
 
 
 @torch.no_grad()
@@ -32,12 +32,11 @@ def evaluate_policy(
             td = env.rollout(max_steps, policy, break_when_any_done=True, auto_cast_to_device=True)
             returns.append(float(td["next", "reward"].sum()))
             lengths.append(int(td.shape[-1]))
-    r = torch.tensor(returns, dtype=torch.float64)
-    std = float(r.std(unbiased=True)) if len(returns) > 1 else 0.0
+    r = sample_stats(returns, undefined=0.0)  # one episode: spread reported as 0
     return {
-        "return_mean": float(r.mean()),
-        "return_std": std,
-        "return_sem": std / math.sqrt(len(returns)),
+        "return_mean": r.mean,
+        "return_std": r.std,
+        "return_sem": r.sem,
         "length_mean": sum(lengths) / len(lengths),
         "episodes": len(returns),
     }
