@@ -356,3 +356,134 @@ def test_must_precede_observation_transforms():
     env.append_transform(NoisyVelocity(0.1))
     with pytest.raises(ValueError, match="before ObservationNorm"):
         env.reset()
+
+
+# ------------------------------------------------------------------ keys, seeding, misuse
+def test_out_keys_are_declared():
+    t = NoisyVelocity(0.1)
+    assert t.out_keys == ["observation", "nominal_observation", "transition_noise"]
+    assert t.in_keys == []
+    custom = NoisyVelocity(
+        0.1,
+        observation_key=("agent", "obs"),
+        nominal_observation_key=("agent", "nominal"),
+        noise_key=("agent", "xi"),
+    )
+    assert custom.out_keys == [("agent", "obs"), ("agent", "nominal"), ("agent", "xi")]
+    # every declared key is written, on reset and on step
+    env = make_env((2,))
+    td = env.rollout(2)
+    for key in env.transform.out_keys:
+        assert key in td.keys() and ("next", key) in td.keys(True)
+
+
+def test_noise_source_cannot_be_assigned():
+    env = make_env((2,))
+    module = torch.nn.Linear(2 * N, N)
+    for value in (lambda td: torch.zeros(2, N), module, None):
+        with pytest.raises(AttributeError, match=r"set_noise_source\(fn\)"):
+            env.transform.noise_source = value
+    # nothing was registered or changed by the refused assignment
+    assert env.transform.noise_source is None
+    assert not list(env.transform.children())
+    env.transform.set_noise_source(module)
+    assert env.transform.noise_source is module
+
+
+def _seedless_env(batch_size=(2,), **kw):
+    return TransformedEnv(LinearEnv(batch_size), NoisyVelocity(0.1, **kw))
+
+
+def _noise(env, steps=6):
+    return env.rollout(steps, break_when_any_done=False)["next", "transition_noise"]
+
+
+def test_env_set_seed_seeds_an_unseeded_transform():
+    env = _seedless_env()
+    assert env.transform.follows_env_seed
+    env.set_seed(5)
+    a = _noise(env)
+    torch.manual_seed(123)  # the global RNG plays no part
+    env.set_seed(5)
+    b = _noise(env)
+    env.set_seed(6)
+    c = _noise(env)
+    assert torch.equal(a, b)
+    assert not torch.equal(a, c)
+    # env.set_seed(s) on an unseeded transform == NoisyVelocity(seed=s)
+    assert torch.equal(a, _noise(make_env((2,), seed=5)))
+    # the same through a Compose, and on a fresh env
+    from torchrl.envs import Compose, StepCounter
+
+    other = TransformedEnv(LinearEnv((2,)), Compose(NoisyVelocity(0.1), StepCounter()))
+    other.set_seed(5)
+    assert torch.equal(a, _noise(other))
+
+
+def test_an_explicit_seed_is_not_overridden_by_env_set_seed():
+    """The trainer's path (NoisyVelocity(seed=s) then env.set_seed(chain seed)) is unchanged."""
+    env = _seedless_env(seed=1)
+    assert not env.transform.follows_env_seed
+    env.set_seed(7)
+    got = _noise(env, steps=4)
+    reference = torch.Generator().manual_seed(1)
+    expected = torch.stack(
+        [torch.randn((2, N), generator=reference, dtype=torch.float32) * torch.tensor(0.1)
+         for _ in range(4)], dim=1,
+    )
+    assert torch.equal(got, expected)
+    # set_seed(None) on the transform hands the stream back to the env's seeding
+    env.transform.set_seed(None)
+    env.set_seed(1)
+    assert torch.equal(_noise(env, steps=4), expected)
+
+
+def _worker():
+    return TransformedEnv(LinearEnv(), NoisyVelocity(0.1))
+
+
+def test_serial_env_set_seed_gives_reproducible_distinct_worker_streams():
+    from torchrl.envs import SerialEnv
+
+    env = SerialEnv(3, [_worker] * 3)
+    env.set_seed(0)
+    a = _noise(env, steps=200)
+    env.set_seed(0)
+    b = _noise(env, steps=200)
+    env.close()
+    assert a.shape == (3, 200, N)
+    assert torch.equal(a, b)
+    flat = a.reshape(3, -1).double()
+    corr = torch.corrcoef(flat)
+    off_diagonal = corr[~torch.eye(3, dtype=torch.bool)]
+    # 600 draws per worker: independent streams give |corr| ~ 0.04; identical ones give 1
+    assert off_diagonal.abs().max() < 0.2
+    # a second batched env seeded the same way reproduces the streams
+    again = SerialEnv(3, [_worker] * 3)
+    again.set_seed(0)
+    assert torch.equal(a, _noise(again, steps=200))
+    again.close()
+
+
+def test_noisy_velocity_above_a_batched_env_is_refused():
+    from torchrl.envs import Compose, SerialEnv, StepCounter
+
+    with pytest.raises(ValueError, match="inside each worker"):
+        TransformedEnv(SerialEnv(2, [LinearEnv] * 2), NoisyVelocity(0.1))
+    with pytest.raises(ValueError, match="inside each worker"):
+        TransformedEnv(SerialEnv(2, [LinearEnv] * 2), Compose(StepCounter(), NoisyVelocity(0.1)))
+    env = TransformedEnv(SerialEnv(2, [LinearEnv] * 2), StepCounter())
+    with pytest.raises(ValueError, match="SerialEnv.*inside each worker"):
+        env.append_transform(NoisyVelocity(0.1))
+
+
+def test_float64_observation_with_a_float32_noise_source_names_double_to_float():
+    net = torch.nn.Linear(2 * N, N)  # float32 weights; LinearEnv observes float64
+    env = make_env((2,), distribution="none")
+    env.transform.set_noise_source(lambda td: net(td["observation"]))
+    with pytest.raises(ValueError, match="DoubleToFloat"):
+        env.rollout(2)
+    # a float64 source on the float64 env works (the noise is stored as float32)
+    net64 = torch.nn.Linear(2 * N, N).double()
+    env.transform.set_noise_source(lambda td: net64(td["observation"]).detach())
+    assert env.rollout(2)["next", "transition_noise"].dtype == torch.float32

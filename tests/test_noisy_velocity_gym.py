@@ -218,3 +218,50 @@ def test_parallel_env():
     diff = td["next", "observation"] - td["next", "nominal_observation"]
     torch.testing.assert_close(diff[..., [1, 3]], noise, atol=1e-6, rtol=0)
     assert time.perf_counter() - start < 60
+
+
+def _unseeded_cartpole():
+    return TransformedEnv(GymEnv("CartPole-v1"), NoisyVelocity(0.05))
+
+
+def test_set_seed_reaches_noise_in_gym_and_serial_envs():
+    env = _unseeded_cartpole()
+    env.set_seed(3)
+    torch.manual_seed(0)  # the random actions
+    a = env.rollout(20, break_when_any_done=False)
+    env.set_seed(3)
+    torch.manual_seed(0)
+    b = env.rollout(20, break_when_any_done=False)
+    assert torch.equal(a["next", "transition_noise"], b["next", "transition_noise"])
+    assert torch.equal(a["next", "observation"], b["next", "observation"])
+    serial = SerialEnv(2, [_unseeded_cartpole] * 2)
+    serial.set_seed(3)
+    torch.manual_seed(0)
+    noise = serial.rollout(50, break_when_any_done=False)["next", "transition_noise"]
+    serial.set_seed(3)
+    torch.manual_seed(0)
+    again = serial.rollout(50, break_when_any_done=False)["next", "transition_noise"]
+    serial.close()
+    assert torch.equal(noise, again)
+    live = (noise != 0).all(-1).all(0)  # steps where neither worker was done
+    corr = torch.corrcoef(noise[:, live].reshape(2, -1).double())[0, 1]
+    assert corr.abs() < 0.3
+
+
+def test_noisy_velocity_above_parallel_env_is_refused():
+    env = ParallelEnv(2, [_unseeded_cartpole] * 2)  # workers start lazily: nothing is spawned
+    with pytest.raises(ValueError, match="ParallelEnv.*inside each worker"):
+        TransformedEnv(env, NoisyVelocity(0.05))
+
+
+@pytest.mark.slow  # spawns two processes
+def test_parallel_env_set_seed_seeds_each_worker():
+    runs = []
+    for _ in range(2):
+        env = ParallelEnv(2, [_unseeded_cartpole] * 2)
+        env.set_seed(0)
+        torch.manual_seed(0)
+        runs.append(env.rollout(30, break_when_any_done=False)["next", "transition_noise"])
+        env.close()
+    assert torch.equal(runs[0], runs[1])
+    assert not torch.equal(runs[0][0], runs[0][1])

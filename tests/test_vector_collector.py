@@ -11,8 +11,6 @@ from __future__ import annotations
 import functools
 import importlib.util
 import io
-import sys
-from pathlib import Path
 
 import pytest
 import torch
@@ -22,27 +20,21 @@ pytestmark = pytest.mark.skipif(
     reason="needs gymnasium and mujoco",
 )
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
 import gymnasium as gym  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
 from tensordict import TensorDictBase  # noqa: E402
 from tensordict.nn import TensorDictModule  # noqa: E402
 from torchrl.collectors import Collector  # noqa: E402
 from torchrl.envs import ExplorationType  # noqa: E402
 
 from torchrl_tg.collectors import LeanPolicy, VectorCollector, torchrl_seed_chain  # noqa: E402
-from torchrl_tg.training.config import register_configs, validate_config  # noqa: E402
+from torchrl_tg.training.config import compose_config, validate_config  # noqa: E402
 from torchrl_tg.training.factories import make_collector, make_env, make_models  # noqa: E402
 
 SEED = 3
 
 
 def compose_cfg(overrides):
-    register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return compose(config_name="config", overrides=list(overrides))
+    return compose_config(list(overrides))
 
 
 def _setup(env, num_envs=1, frames=128, extra=()):
@@ -209,6 +201,14 @@ def test_noise_source_is_called_once_per_step_on_the_batch():
     bad = _vector(cfg, models, noise_source=lambda td: torch.zeros(6))
     with pytest.raises(ValueError, match="noise_source must return"):
         next(iter(bad))
+    # the source is changed with set_noise_source, never by assignment
+    with pytest.raises(AttributeError, match=r"set_noise_source\(fn\)"):
+        col.noise_source = None
+    assert col.noise_source is source
+    with pytest.raises(ValueError, match="noise_source must be callable"):
+        col.set_noise_source(3)
+    col.set_noise_source(None)
+    assert col.noise_source is None
 
 
 def test_adversary_noise_source():
@@ -277,8 +277,8 @@ def test_lean_policy_falls_back_for_unknown_modules():
 
 
 def test_train_resume_with_vector_backend(tmp_path):
-    """train.py with collector=vector: a run split in two equals one uninterrupted run."""
-    import train
+    """Training with collector=vector: a run split in two equals one uninterrupted run."""
+    from torchrl_tg.training import trainer as train
 
     base = ["env=hopper", "algo=ppo", "collector=vector8", "algo.num_epochs=1", "algo.num_minibatches=2",
             "eval.episodes=1", "eval.max_steps=10", "eval.interval=1000", "logger=none",

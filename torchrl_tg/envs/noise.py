@@ -45,6 +45,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import torch
 from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
 
 from torchrl_tg.envs.simulators import SimulatorProtocol
 
@@ -154,6 +155,7 @@ def noise_from_source(
     *,
     owner: str,
     batch: str = "*batch",
+    observation_key: NestedKey = "observation",
 ) -> torch.Tensor:
     """Calls ``source(tensordict)`` and returns its noise as a detached float32 CPU tensor.
 
@@ -165,6 +167,7 @@ def noise_from_source(
     Keyword Args:
         owner: the class named in error messages.
         batch: how the batch dimensions are described in error messages.
+        observation_key: the observation entry checked when ``source`` fails on a dtype.
 
     Raises:
         ValueError: the output is not a tensor of ``shape``, or ``source`` fails on a float64
@@ -175,8 +178,10 @@ def noise_from_source(
     try:
         noise = source(tensordict)
     except RuntimeError as err:
-        obs = tensordict.get("observation", None)
-        if isinstance(obs, torch.Tensor) and obs.dtype == torch.float64 and "dtype" in str(err):
+        obs = tensordict.get(observation_key, None)
+        msg = str(err)
+        dtype_error = "dtype" in msg or "scalar type" in msg or "Double" in msg
+        if isinstance(obs, torch.Tensor) and obs.dtype == torch.float64 and dtype_error:
             raise ValueError(
                 f"{owner}: noise_source failed on a float64 observation ({err}). Gym/MuJoCo envs "
                 "observe float64; cast the observation with DoubleToFloat() placed right after "

@@ -5,13 +5,24 @@ small Gaussian noise to the velocity part of the state after each step (DR-G), o
 ``[-sqrt(3) std, sqrt(3) std]`` (DR-U, 0.0173 for std 0.01). The environment returns the next state
 both with and without noise, so that the noise actually applied can be recovered.
 
-Keys written (see ``docs/CONTRACTS.md``):
+Keys written (``transform.out_keys``, in this order; see ``docs/CONTRACTS.md``):
 
 - ``("next", "observation")``: observation of the perturbed state, re-read from the simulator.
 - ``("next", "nominal_observation")``: observation the unperturbed step produced.
 - ``("next", "transition_noise")``: the noise xi_t applied, ``[*B, D]`` float32.
 
-On reset, ``nominal_observation`` equals ``observation`` and ``transition_noise`` is zero.
+On reset, ``nominal_observation`` equals ``observation`` and ``transition_noise`` is zero. The draw
+and the write into the simulator are those of :mod:`torchrl_tg.envs.noise`, shared with
+:class:`~torchrl_tg.collectors.VectorCollector`.
+
+Seeding: TorchRL's ``set_seed`` seeds the base env only and transforms have no seeding hook, so
+``NoisyVelocity`` listens to its base env's seeding. Built with ``seed=None``, its generator is
+reseeded with ``s`` whenever the env is seeded with ``s``: ``env.set_seed(s)`` on the
+``TransformedEnv`` (equivalent to ``NoisyVelocity(seed=s)``), or on a ``SerialEnv`` /
+``ParallelEnv`` of such envs, whose workers receive distinct seeds from TorchRL's seed chain, hence
+distinct, reproducible noise streams. Built with an explicit ``seed``, the stream is fixed by that
+seed and ``env.set_seed`` leaves it alone (give each worker its own seed then: one seed in a
+shared factory makes every worker draw the same noise).
 
 Terminal steps: on a step whose ``done`` is set (terminated or truncated) no noise is applied and
 ``transition_noise`` is zero, so ``observation == nominal_observation``. The terminal flag and
@@ -101,10 +112,10 @@ class NoisyVelocity(Transform):
             (MuJoCo: ``qvel``; CartPole: ``state``). Defaults to the registry entry of the env.
 
     Keyword Args:
-        seed (int, optional): seed of the transform's own ``torch.Generator``. ``None`` seeds it
-            from OS entropy (so ``ParallelEnv`` workers get independent streams). Note that
-            ``TransformedEnv.set_seed`` seeds the base env only: use :meth:`set_seed` here, and
-            give each batched-env worker its own seed.
+        seed (int, optional): seed of the transform's own ``torch.Generator``, which
+            ``env.set_seed`` then does not change. ``None`` (default): seeded from OS entropy
+            until the env is seeded, then by every ``env.set_seed(s)`` with ``s`` (see the module
+            docstring; batched-env workers get distinct streams).
         noise_source (callable, optional): ``fn(tensordict) -> Tensor[*B, D]`` that replaces the
             nominal draw (``tensordict`` is the step input: root ``"observation"``, ``"action"``).
             Used even with ``distribution="none"``.
@@ -116,10 +127,15 @@ class NoisyVelocity(Transform):
     Raises:
         ValueError: at construction, a negative or non-finite ``std``, an unknown
             ``distribution``, empty ``velocity_indices`` or a non-callable ``noise_source``; when
+            attached above a batched env (``TransformedEnv(SerialEnv(...), NoisyVelocity(...))``:
+            put it inside each worker instead); when
             TorchRL first builds the env's specs (lazily: first ``reset``, ``step`` or spec access,
             e.g. in ``check_env_specs`` or a collector's constructor), an env without a simulator
             entry and no ``velocity_indices``, out-of-range indices, or a preceding transform that
-            rewrites the observation; at a step, a ``noise_source`` output of the wrong shape.
+            rewrites the observation; at a step, a ``noise_source`` output of the wrong shape,
+            or a ``noise_source`` that fails on a float64 observation (the message says to add
+            ``DoubleToFloat()`` after this transform).
+        AttributeError: assigning ``transform.noise_source = fn``; call :meth:`set_noise_source`.
 
     The generator state is part of ``state_dict()`` (``get_extra_state``), so a checkpointed env
     resumes the same noise stream; ``std`` is a buffer.
@@ -130,6 +146,8 @@ class NoisyVelocity(Transform):
         >>> from torchrl.envs.utils import check_env_specs
         >>> from torchrl_tg.envs import NoisyVelocity
         >>> env = TransformedEnv(GymEnv("Hopper-v5"), NoisyVelocity(std=0.01, seed=0))
+        >>> env.transform.out_keys
+        ['observation', 'nominal_observation', 'transition_noise']
         >>> check_env_specs(env)
         >>> td = env.rollout(3)
         >>> td["next", "transition_noise"].shape
@@ -373,7 +391,10 @@ class NoisyVelocity(Transform):
         """The noise for this step, or ``None`` when there is none."""
         source = self.__dict__["_noise_source"]
         if source is not None:
-            return noise_from_source(source, tensordict, shape, owner="NoisyVelocity")
+            return noise_from_source(
+                source, tensordict, shape, owner="NoisyVelocity",
+                observation_key=self.observation_key,
+            )
         return draw_velocity_noise(
             self.distribution, self.std, self.uniform_half_width, shape, self._generator
         )

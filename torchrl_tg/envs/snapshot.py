@@ -24,8 +24,10 @@ Examples:
     >>> _ = env.set_seed(0)
     >>> td = env.reset()
     >>> snap = env_snapshot(env)
+    >>> _ = torch.manual_seed(0)  # the random actions
     >>> a = env.rollout(5, auto_reset=False, tensordict=td)
     >>> restore_env_snapshot(env, snap)
+    >>> _ = torch.manual_seed(0)
     >>> b = env.rollout(5, auto_reset=False, tensordict=td)
     >>> torch.equal(a["next", "observation"], b["next", "observation"])
     True
@@ -37,7 +39,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from torchrl.envs import EnvBase, SerialEnv, TransformedEnv
+from torchrl.envs import Compose, EnvBase, SerialEnv, TransformedEnv
 
 from torchrl_tg.envs.noisy_velocity import NoisyVelocity
 from torchrl_tg.errors import CheckpointError
@@ -59,7 +61,9 @@ def _leaf_envs(env: EnvBase) -> list[TransformedEnv]:
 
 
 def _noise_transforms(env: TransformedEnv) -> list[NoisyVelocity]:
-    return [t for t in env.transform if isinstance(t, NoisyVelocity)]
+    transform = env.transform
+    transforms = list(transform) if isinstance(transform, Compose) else [transform]
+    return [t for t in transforms if isinstance(t, NoisyVelocity)]
 
 
 def gym_env_state(gym_env: Any) -> dict[str, Any]:
