@@ -487,3 +487,18 @@ def test_float64_observation_with_a_float32_noise_source_names_double_to_float()
     net64 = torch.nn.Linear(2 * N, N).double()
     env.transform.set_noise_source(lambda td: net64(td["observation"]).detach())
     assert env.rollout(2)["next", "transition_noise"].dtype == torch.float32
+
+
+def test_copies_of_an_env_seed_their_own_noise():
+    import copy
+    import pickle
+
+    env = _seedless_env()
+    env.set_seed(4)
+    ref = _noise(env)
+    for clone in (copy.deepcopy(env), pickle.loads(pickle.dumps(env))):
+        clone.set_seed(4)
+        env.set_seed(9)  # seeding the original does not reach the copy, nor the reverse
+        assert torch.equal(_noise(clone), ref)
+        clone.set_seed(4)
+        assert not torch.equal(_noise(env), ref)

@@ -82,15 +82,29 @@ class _SeedRelay:
     relay passes each seed on to the :class:`NoisyVelocity` transforms attached to the env.
     """
 
-    def __init__(self, env_set_seed: Any) -> None:
-        self.env_set_seed = env_set_seed
+    def __init__(self, env: EnvBase, inner: Any = None) -> None:
+        self.env = env
+        self.inner = inner  # an instance-level _set_seed that was there before, if any
         self.listeners: weakref.WeakSet = weakref.WeakSet()
 
     def __call__(self, seed: int | None) -> Any:
-        out = self.env_set_seed(seed)
+        if self.inner is not None:
+            out = self.inner(seed)
+        else:
+            out = type(self.env)._set_seed(self.env, seed)
         for transform in list(self.listeners):
             transform._env_seeded(seed)
         return out
+
+    # copies (deepcopy, pickle) start without listeners: each copied NoisyVelocity re-registers
+    # itself in its __setstate__
+    def __getstate__(self) -> dict[str, Any]:
+        return {"env": self.env, "inner": self.inner}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.env = state["env"]
+        self.inner = state["inner"]
+        self.listeners = weakref.WeakSet()
 
 
 class NoisyVelocity(Transform):
@@ -304,10 +318,16 @@ class NoisyVelocity(Transform):
             raise _batched_env_error(base)
         relay = base.__dict__.get("_set_seed")
         if not isinstance(relay, _SeedRelay):
-            relay = _SeedRelay(base._set_seed)
+            relay = _SeedRelay(base, relay)
             base.__dict__["_set_seed"] = relay
         relay.listeners.add(self)
         self.__dict__["_seed_relay"] = relay
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        super().__setstate__(state)
+        relay = self.__dict__.get("_seed_relay")
+        if relay is not None:  # a copy (deepcopy, unpickling) listens to its copied env
+            relay.listeners.add(self)
 
     def _detach_seed_relay(self) -> None:
         relay = self.__dict__.get("_seed_relay")
