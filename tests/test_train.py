@@ -235,7 +235,7 @@ def test_preemption_signal_checkpoints_and_a_rerun_resumes_exactly(tmp_path):
     import subprocess
     import time
 
-    overrides = ["env=cartpole", "algo=tg_ppo", *TINY, "collector.total_frames=6400",
+    overrides = ["env=cartpole", "algo=tg_ppo", *TINY, "collector.total_frames=2560",
                  "checkpoint_interval=128", "eval.interval=100000"]
     run_dir = tmp_path / "run"
     cmd = [sys.executable, str(ROOT / "train.py"), *overrides, f"hydra.run.dir={run_dir}"]
@@ -250,13 +250,47 @@ def test_preemption_signal_checkpoints_and_a_rerun_resumes_exactly(tmp_path):
     assert out.startswith("preempted"), out
     assert (run_dir / "PREEMPTED").is_file() and not (run_dir / "summary.json").exists()
     stopped_at = torch.load(ckpt, weights_only=True)["frames"]
-    assert 0 < stopped_at < 6400
+    assert 0 < stopped_at < 2560
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert again.returncode == 0, again.stderr[-3000:]
-    assert again.stdout.startswith("complete: 6400 frames"), again.stdout
+    assert again.stdout.startswith("complete: 2560 frames"), again.stdout
     assert not (run_dir / "PREEMPTED").exists()
     train.run(compose_cfg(overrides), tmp_path / "full")
     a, b = _params(tmp_path / "full"), _params(run_dir)
     for group in a["models"]:
         for k, v in a["models"][group].items():
             assert torch.equal(v, b["models"][group][k]), (group, k)
+
+
+def test_submitit_style_requeue_handler_runs_after_the_checkpoint(tmp_path):
+    """submitit installs its own SIGUSR2 handler (requeue); the trainer saves first, then calls it."""
+    import os
+    import signal
+    import threading
+    import time
+
+    overrides = ["env=cartpole", "algo=ppo", *TINY, "collector.total_frames=12800", "checkpoint_interval=128",
+                 "eval.interval=100000"]
+    ckpt = tmp_path / "run" / "checkpoints" / "last.pt"
+    seen = {}
+
+    def requeue(signum, frame):  # what submitit's handler would do: requeue the same job
+        seen["signal"] = signum
+        seen["checkpoint_frames"] = torch.load(ckpt, weights_only=True)["frames"]
+        seen["marker"] = (tmp_path / "run" / "PREEMPTED").is_file()
+
+    def send_when_checkpointed():
+        deadline = time.time() + 120
+        while not ckpt.exists() and time.time() < deadline:
+            time.sleep(0.02)
+        os.kill(os.getpid(), signal.SIGUSR2)
+
+    previous = signal.signal(signal.SIGUSR2, requeue)
+    try:
+        threading.Thread(target=send_when_checkpointed, daemon=True).start()
+        summary = train.run(compose_cfg(overrides), tmp_path / "run")
+    finally:
+        signal.signal(signal.SIGUSR2, previous)
+    assert summary["status"] == "preempted" and seen["signal"] == signal.SIGUSR2
+    assert seen["marker"] and seen["checkpoint_frames"] == summary["frames"] < 12800
+    assert signal.getsignal(signal.SIGUSR2) is previous  # handlers restored

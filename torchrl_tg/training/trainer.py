@@ -42,9 +42,10 @@ STAGES = ("batch_process", "pre_optim_steps", "post_optim", "pre_steps_log", "po
 #: loss-module outputs logged under ``adversary/`` rather than ``train/``.
 ADVERSARY_METRICS = frozenset({"loss_adversary", "kl", "ratio_mean", "ratio_max", "ess"})
 
-#: the signals that make the trainer checkpoint and stop (SLURM and submitit send them before
-#: pre-emption; submit with ``--signal=USR1@120`` to get two minutes' notice).
-PREEMPTION_SIGNALS = (signal.SIGTERM, signal.SIGUSR1)
+#: the signals that make the trainer checkpoint and stop: SLURM sends SIGTERM (and, with
+#: ``--signal=USR1@120``, SIGUSR1 two minutes early) before pre-emption; submitit's launcher asks
+#: for SIGUSR2 and requeues the job from its own handler, which the trainer calls after saving.
+PREEMPTION_SIGNALS = (signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2)
 
 #: marker file written beside the checkpoint of a run stopped by a signal; a rerun of the same
 #: command into the same directory (a requeued job) resumes from that checkpoint.
@@ -115,6 +116,10 @@ class LossModuleUpdater:
     def adversary_loss(self, data: TensorDictBase, idx: torch.Tensor) -> torch.Tensor:
         return self.loss.loss_adversary(data[idx])["loss_adversary"]
 
+    def adversary_losses(self, data: TensorDictBase, idx: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``loss_adversary`` and its diagnostics alone (the agent's losses are not computed)."""
+        return dict(self.loss.loss_adversary(data[idx]).items())
+
 
 class FusedUpdater:
     """Minibatch losses from :class:`~torchrl_tg.objectives.fused.FusedPPOObjective` (same numbers, faster).
@@ -134,6 +139,10 @@ class FusedUpdater:
 
     def adversary_loss(self, data: dict, idx: torch.Tensor) -> torch.Tensor:
         return self.objective.adversary_loss(data, idx)["loss_adversary"]
+
+    def adversary_losses(self, data: dict, idx: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``loss_adversary`` and its diagnostics alone (the agent's losses are not computed)."""
+        return dict(self.objective.adversary_loss(data, idx))
 
 
 # ------------------------------------------------------------------------------------- trainer
@@ -160,6 +169,15 @@ class Trainer:
         frames, iteration (int): counters to start from (a resumed run).
         stop_after_frames (int, optional): stop early at this many frames (the run stays resumable).
         device: where batches are moved before the update.
+        refresh_estimates (str): ``"batch"`` (default): the value estimator runs once per batch, in
+            :meth:`prepare`; ``"epoch"``: it is rerun (with the current critic and adversary, see
+            :meth:`refresh_estimates`) before every epoch after the first, so the ratio-weighted
+            advantages and the adversary's ``psi`` do not go stale over the batch's steps.
+        alternation (str): ``"simultaneous"`` (default): both players step on every minibatch, from
+            the same estimates; ``"strict"`` (thesis 3.4: "first fix the policy ... followed by gradient
+            ascent on pi with p~ fixed"): the adversary's epochs run first with the agent frozen, the
+            estimates are recomputed with the updated adversary, then the agent's epochs run with the
+            adversary frozen (see :meth:`update`).
 
     Examples:
         >>> s = PlayerSchedule(adversary=False)
@@ -186,7 +204,13 @@ class Trainer:
         iteration: int = 0,
         stop_after_frames: int | None = None,
         device: torch.device | str = "cpu",
+        refresh_estimates: str = "batch",
+        alternation: str = "simultaneous",
     ) -> None:
+        if refresh_estimates not in ("batch", "epoch"):
+            raise ValueError(f"refresh_estimates must be 'batch' or 'epoch', got {refresh_estimates!r}")
+        if alternation not in ("simultaneous", "strict"):
+            raise ValueError(f"alternation must be 'simultaneous' or 'strict', got {alternation!r}")
         if "agent" not in optimizers:
             raise ValueError(f"optimizers must hold an 'agent' optimiser, got keys {sorted(optimizers)}")
         if num_epochs < 1 or minibatch_size < 1:
@@ -209,9 +233,12 @@ class Trainer:
         self.iteration = int(iteration)
         self.stop_after_frames = stop_after_frames
         self.device = torch.device(device)
+        self.refresh_estimates_every = refresh_estimates
+        self.alternation = alternation
         self.metrics: dict[str, float] = {}
         self.recent_returns: list[float] = []
         self.save_fn: Callable[[Trainer], Any] | None = None
+        self.preempt_fn: Callable[[Trainer], Any] | None = None  # after the pre-emption checkpoint
         self.stop_signal: int | None = None
         self._hooks: dict[str, list[Callable]] = {stage: [] for stage in STAGES}
         self._data_iter = None
@@ -285,6 +312,8 @@ class Trainer:
         """
         for op in self._hooks["pre_optim_steps"]:
             op()
+        if self.alternation == "strict" and self.schedule.adversary:
+            return self._update_strict(batch)
         flat = batch.reshape(-1)
         data = self.updater.gather(flat)
         schedule, optimizers = self.schedule, self.optimizers
@@ -292,7 +321,11 @@ class Trainer:
         sums: dict[str, list[float]] = {}  # metric -> [total, count]
         grad_norm_sum = None
         n_updates = 0
-        for _ in range(self.num_epochs):
+        for epoch in range(self.num_epochs):
+            if epoch > 0 and self.refresh_estimates_every == "epoch":
+                self.refresh_estimates(batch)
+                flat = batch.reshape(-1)
+                data = self.updater.gather(flat)
             perm = torch.randperm(flat.numel(), device=flat.device)
             for start in range(0, flat.numel(), self.minibatch_size):
                 idx = perm[start : start + self.minibatch_size]
@@ -320,6 +353,99 @@ class Trainer:
                         acc[1] += 1
                 for op in self._hooks["post_optim"]:
                     op(self, out, adversary_turn)
+        if self.observation_normalizer is not None:
+            obs = batch["observation"]
+            self.observation_normalizer.update(obs.reshape(-1, obs.shape[-1]))
+        means = {k: total / count for k, (total, count) in sums.items()}
+        if grad_norm_sum is not None:
+            means["grad_norm"] = float(grad_norm_sum) / n_updates
+        self._check_finite(means)
+        return means
+
+    def refresh_estimates(self, batch: TensorDictBase) -> TensorDictBase:
+        """Reruns the loss's value estimator on ``batch`` with the current critic and adversary.
+
+        With nominal collection the adversary is rerun first (its log-ratios, KL and logits are
+        replaced by the current ones); with adversarial collection the stored outputs are kept,
+        because they describe the kernel that collected the data (the behaviour kernel). The
+        rewards are not rescaled again, and the collected ``state_value`` (PPO's value-clipping
+        anchor) is kept.
+        """
+        adversary = getattr(self.loss, "adversary_network", None)
+        value_key = self.loss.tensor_keys.value
+        anchor = batch.get(value_key, None)
+        with torch.no_grad():
+            if adversary is not None and getattr(self.loss, "collection", "nominal") == "nominal":
+                out = adversary(batch.select(*adversary.in_keys, strict=False))
+                for k in adversary.out_keys:
+                    batch.set(k, out.get(k))
+            self.loss.value_estimator(batch)
+        if anchor is not None:
+            batch.set(value_key, anchor)
+        return batch
+
+    def _update_strict(self, batch: TensorDictBase) -> dict[str, float]:
+        """Strict alternation: the adversary's epochs (agent frozen), new estimates, the agent's epochs."""
+        schedule, optimizers = self.schedule, self.optimizers
+        sums: dict[str, list[float]] = {}
+        grad_norm_sum = None
+        n_updates = 0
+
+        def record(out: dict[str, torch.Tensor], adversary_turn: bool) -> None:
+            for k, v in out.items():
+                if v.numel() == 1:
+                    acc = sums.setdefault(k, [0.0, 0])
+                    acc[0] += float(v.detach())
+                    acc[1] += 1
+            for op in self._hooks["post_optim"]:
+                op(self, out, adversary_turn)
+
+        # the adversary's turn: the agent is frozen (its optimiser does not step)
+        flat = batch.reshape(-1)
+        data = self.updater.gather(flat)
+        n_adv = 0
+        for epoch in range(self.num_epochs):
+            if epoch > 0 and self.refresh_estimates_every == "epoch":
+                self.refresh_estimates(batch)
+                flat = batch.reshape(-1)
+                data = self.updater.gather(flat)
+            perm = torch.randperm(flat.numel(), device=flat.device)
+            for start in range(0, flat.numel(), self.minibatch_size):
+                idx = perm[start : start + self.minibatch_size]
+                turn = schedule.adversary_turn(n_adv)
+                n_adv += 1
+                if not turn:
+                    continue
+                for step in range(schedule.steps_per_round):
+                    optimizers["adversary"].zero_grad(set_to_none=True)
+                    out = self.updater.adversary_losses(data, idx)
+                    out["loss_adversary"].backward()
+                    optimizers["adversary"].step()
+                    if step == 0:
+                        record(out, True)
+        # the agent's turn, on estimates under the updated adversary; the adversary is frozen
+        self.refresh_estimates(batch)
+        flat = batch.reshape(-1)
+        data = self.updater.gather(flat)
+        for epoch in range(self.num_epochs):
+            if epoch > 0 and self.refresh_estimates_every == "epoch":
+                self.refresh_estimates(batch)
+                flat = batch.reshape(-1)
+                data = self.updater.gather(flat)
+            perm = torch.randperm(flat.numel(), device=flat.device)
+            for start in range(0, flat.numel(), self.minibatch_size):
+                idx = perm[start : start + self.minibatch_size]
+                out = self.updater.losses(data, idx, with_adversary=False)
+                for k in ADVERSARY_METRICS:  # the loss module computes them anyway; not this turn's
+                    out.pop(k, None)
+                optimizers["agent"].zero_grad(set_to_none=True)
+                sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+                if self.max_grad_norm is not None:
+                    norm = torch.nn.utils.clip_grad_norm_(self._agent_params, self.max_grad_norm, foreach=True)
+                    grad_norm_sum = norm if grad_norm_sum is None else grad_norm_sum + norm
+                optimizers["agent"].step()
+                n_updates += 1
+                record(out, False)
         if self.observation_normalizer is not None:
             obs = batch["observation"]
             self.observation_normalizer.update(obs.reshape(-1, obs.shape[-1]))
@@ -380,8 +506,9 @@ class Trainer:
     def train(self) -> None:
         """Steps until ``total_frames`` (or ``stop_after_frames``, or a pre-emption signal), then saves.
 
-        SIGTERM and SIGUSR1 (sent by SLURM/submitit before pre-emption) end the current batch, write
-        a checkpoint and return with :attr:`stop_signal` set.
+        A :data:`PREEMPTION_SIGNALS` signal ends the current batch, writes a checkpoint, calls
+        :attr:`preempt_fn` and returns with :attr:`stop_signal` set; if another handler was installed
+        for that signal before (submitit's requeue handler), it is called last.
         """
         from torchrl import timeit
 
@@ -391,9 +518,14 @@ class Trainer:
             while self.frames < self.limit and self.stop_signal is None:
                 self.step()
             self.save()
+            if self.stop_signal is not None and self.preempt_fn is not None:
+                self.preempt_fn(self)
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
+        chained = previous.get(self.stop_signal)
+        if callable(chained):
+            chained(self.stop_signal, None)
 
     def _install_signal_handlers(self) -> dict[int, Any]:
         import threading
@@ -555,8 +687,14 @@ def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None
     loss = make_loss(algo, adv_cfg, models)
     updater = FusedUpdater(make_fused_objective(algo, adv_cfg, models)) if algo.fused_update else None
     optimizers = make_optimizers(cfg.optim, adv_cfg, models)
+    tg = models.adversary is not None
+    if tg and adv_cfg.kl_target is not None and updater is not None \
+            and isinstance(getattr(updater.objective, "beta", None), float):
+        updater.objective.beta = loss.beta  # a fused objective holding a copy: share the loss's buffer
     frames, iteration = 0, 0
     if payload is not None:
+        if tg and adv_cfg.kl_target is not None and "beta" in payload.get("extra", {}):
+            loss.beta.copy_(torch.as_tensor(payload["extra"]["beta"], dtype=loss.beta.dtype))
         models.load_state_dict(payload["models"])
         for k, opt in optimizers.items():
             opt.load_state_dict(payload["optimizers"][k])
@@ -589,13 +727,17 @@ def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None
         frames=frames, iteration=iteration,
         stop_after_frames=cfg.stop_after_frames,
         device=device,
+        refresh_estimates=adv_cfg.estimate_refresh if tg else "batch",
+        alternation=adv_cfg.alternation if tg else "simultaneous",
     )
     ckpt_path = output_dir / "checkpoints" / "last.pt"
+    kl_budget = tg and adv_cfg.kl_target is not None
 
     def save(t: Trainer) -> None:
         ckpt.save_checkpoint(
             ckpt_path, config=plain_cfg, models_state=models.state_dict(), optimizers=t.optimizers,
             frames=t.frames, iteration=t.iteration, collector=t.collector,
+            **({"extra": {"beta": float(loss.beta)}} if kl_budget else {}),
         )
 
     trainer.save_fn = save
@@ -605,10 +747,32 @@ def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None
         max_steps=cfg.eval.max_steps, frames=frames))
     if logger is not None:
         trainer.register_op("post_steps_log", LoggerHook(logger, interval=cfg.logger.log_interval))
+    if tg:
+        _register_adversary_hooks(trainer, cfg, models, loss)
     trainer.register_op("post_steps", CheckpointHook(cfg.checkpoint_interval, frames=frames))
     trainer.register_op("post_steps", ProgressBarHook(col.total_frames, initial=frames,
                                                       disable=not cfg.logger.progress_bar))
     return trainer, models
+
+
+def _register_adversary_hooks(trainer: Trainer, cfg: Any, models: Any, loss: torch.nn.Module) -> None:
+    """The KL budget (``adversary.kl_target``: a ``post_optim`` dual-ascent controller on
+    ``loss.beta``) and the ``adversary/`` size diagnostics with the low-ESS warning."""
+    from torchrl_tg.objectives.kl_budget import KLBudgetController, kl_budget_target
+    from torchrl_tg.training.adversary_hooks import AdversaryDiagnosticsHook
+
+    adv_cfg = cfg.adversary
+    if adv_cfg.kl_target is not None:
+        target = kl_budget_target(adv_cfg.kl_target, per_dim=adv_cfg.kl_per_dim,
+                                  velocity_dim=models.adversary.velocity_dim)
+        trainer.register_op("post_optim", KLBudgetController(
+            loss.beta, kl_target=target, lr=adv_cfg.kl_lr, beta_min=adv_cfg.beta_min, beta_max=adv_cfg.beta_max))
+    estimator = loss.value_estimator
+    AdversaryDiagnosticsHook(
+        models.adversary, beta=loss.beta, gamma=float(estimator.gamma),
+        lmbda=1.0 if getattr(estimator, "monte_carlo", False) else float(estimator.lmbda),
+        ratio_clip=adv_cfg.ratio_clip, collection=adv_cfg.collection, ess_warning=adv_cfg.ess_warning,
+    ).register(trainer)
 
 
 def run(cfg: Any, output_dir: str | os.PathLike) -> dict[str, Any]:
@@ -640,6 +804,7 @@ def run(cfg: Any, output_dir: str | os.PathLike) -> dict[str, Any]:
     payload = ckpt.load_checkpoint(resume, config=plain_cfg) if resume is not None else None
 
     trainer, models = from_config(cfg, output_dir, payload=payload)
+    trainer.preempt_fn = lambda t: marker.write_text(json.dumps({"signal": int(t.stop_signal), "frames": t.frames}))
     try:
         trainer.train()
     finally:
@@ -647,7 +812,6 @@ def run(cfg: Any, output_dir: str | os.PathLike) -> dict[str, Any]:
     evaluation = next((op for op in trainer._hooks["pre_steps_log"] if isinstance(op, EvaluationHook)), None)
     if trainer.stop_signal is not None:
         status = "preempted"
-        marker.write_text(json.dumps({"signal": int(trainer.stop_signal), "frames": trainer.frames}))
     else:
         status = "complete" if trainer.frames >= trainer.total_frames else "stopped"
         marker.unlink(missing_ok=True)
