@@ -24,8 +24,8 @@ against TorchRL's ``Collector`` for a fixed seed, with noise and a stochastic po
 - it steps the gymnasium envs directly (numpy) and writes into preallocated time-major numpy and
   torch buffers, building one TensorDict per batch instead of ~10 per step;
 - it applies the velocity noise through the same simulator adapters
-  (:func:`torchrl_tg.envs.simulators.find_simulator`) with :class:`~torchrl_tg.envs.NoisyVelocity`'s
-  semantics: one draw of ``D`` values per env and step from the env's own ``torch.Generator``
+  (:func:`torchrl_tg.envs.simulators.find_simulator`) and the same draw and write
+  (:mod:`torchrl_tg.envs.noise`) as :class:`~torchrl_tg.envs.NoisyVelocity`: one draw of ``D`` values per env and step from the env's own ``torch.Generator``
   (seeded ``seed + i`` like the transform), zero noise and ``observation == nominal_observation`` on
   done steps, an optional ``noise_source(td) -> Tensor[N, D]`` called once per step on the batched
   ``[N]`` step TensorDict (root ``observation``, ``action`` and the policy's outputs);
