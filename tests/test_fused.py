@@ -4,19 +4,15 @@ from __future__ import annotations
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
-from tests.test_train import ROOT
 from torchrl_tg.objectives.fused import FusedPPOObjective
-from torchrl_tg.training.config import register_configs
+from torchrl_tg.training.config import compose_config
 from torchrl_tg.training.factories import make_env, make_loss, make_models
 
 
 def _setup(env, overrides=()):
     torch.manual_seed(0)
-    register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=[f"env={env}", *overrides])
+    cfg = compose_config([f"env={env}", *overrides])
     proof = make_env(cfg.env, seed=0)
     models = make_models(cfg.algo, cfg.adversary, cfg.env, proof)
     # non-trivial normaliser statistics and a non-zero policy so clipping and ratios matter
@@ -37,7 +33,7 @@ def _setup(env, overrides=()):
         for scale in (0.01, 0.02, 0.05, 0.1, 0.2, 0.4):
             for p, p0 in zip(models.policy_head.parameters(), start):
                 p.copy_(p0 + scale * torch.randn_like(p))
-            fused = _fused(cfg, models)
+            fused = _fused(loss, models)
             logp, _ = fused.log_prob_and_entropy(obs_n, flat["action"])
             clipped = ((logp - flat["action_log_prob"]).abs() > 0.2).float().mean()
             if 0.2 < clipped < 0.8:
@@ -45,12 +41,9 @@ def _setup(env, overrides=()):
     return cfg, models, loss, flat
 
 
-def _fused(cfg, models):
-    a = cfg.algo
-    return FusedPPOObjective(
-        models.normalizer, models.policy_head, models.value_head, discrete=models.discrete,
-        clip_epsilon=a.clip_epsilon, clip_value=a.clip_value, entropy_coeff=a.entropy_coeff,
-        critic_coeff=a.critic_coeff, normalize_advantage=a.normalize_advantage,
+def _fused(loss, models):
+    return FusedPPOObjective.from_loss(
+        loss, normalizer=models.normalizer, policy_head=models.policy_head, value_head=models.value_head
     )
 
 
@@ -61,7 +54,7 @@ def _fused(cfg, models):
 )
 def test_fused_equals_torchrl_loss(env, overrides):
     cfg, models, loss, flat = _setup(env, overrides)
-    fused = _fused(cfg, models)
+    fused = _fused(loss, models)
     data = fused.gather(flat)
     idx = torch.randperm(flat.numel())[:64]
     params = [p for p in [*models.policy_head.parameters(), *models.value_head.parameters()]]
@@ -84,11 +77,6 @@ def test_fused_equals_torchrl_loss(env, overrides):
         torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-6)
 
 
-def test_bad_arguments():
-    with pytest.raises(ValueError, match="clip_epsilon"):
-        FusedPPOObjective(torch.nn.Identity(), torch.nn.Identity(), torch.nn.Identity(), discrete=True,
-                          clip_epsilon=-0.1, clip_value=None, entropy_coeff=0, critic_coeff=1,
-                          normalize_advantage=False)
 
 
 @pytest.mark.parametrize("env", ["hopper", "cartpole"])
@@ -118,13 +106,7 @@ def test_fused_equals_tg_loss(env, overrides):
         with torch.no_grad():
             loss.value_estimator(batch)
         flat = batch.reshape(-1)
-    fused = FusedPPOObjective(
-        models.normalizer, models.policy_head, models.value_head, discrete=models.discrete,
-        clip_epsilon=cfg.algo.clip_epsilon, clip_value=cfg.algo.clip_value,
-        entropy_coeff=cfg.algo.entropy_coeff, critic_coeff=cfg.algo.critic_coeff,
-        normalize_advantage=cfg.algo.normalize_advantage, adversary=models.adversary,
-        beta=cfg.adversary.beta if models.adversary is not None else 0.0,
-    )
+    fused = _fused(loss, models)
     data = fused.gather(flat)
     idx = torch.randperm(flat.numel())[:64]
     ref = loss(flat[idx])

@@ -24,8 +24,7 @@ from torchrl.envs import ExplorationType
 from torchrl.modules import MLP, ValueOperator
 
 from torchrl_tg.modules import ObservationNormalizer, make_transition_adversary
-from torchrl_tg.objectives import RatioWeightedGAE
-from torchrl_tg.objectives.functional import transition_gradient_surrogate
+from torchrl_tg.objectives import TGPPOLoss
 from torchrl_tg.training.evaluation import evaluate_policy
 
 
@@ -61,7 +60,11 @@ def train_adversary(
     with Gaussian noise of ``cfg.std``) and are corrected by transition ratios (Theorem 4). Each
     batch: ratio-weighted GAE with the current adversary and critic, then ``cfg.epochs`` passes
     of minibatch steps on the adversary's transition-gradient surrogate plus ``beta`` KL and on the
-    critic's regression to the ratio-weighted value target.
+    critic's regression to the ratio-weighted value target. Both are a
+    :class:`~torchrl_tg.objectives.TGPPOLoss` (with ``policy`` as its frozen actor):
+    :meth:`~torchrl_tg.objectives.TGPPOLoss.loss_adversary` and its ``l2`` critic loss, with its
+    own :class:`~torchrl_tg.objectives.RatioWeightedGAE`, so the adversary's objective is the one
+    the TG losses train with.
 
     Args:
         policy: any TorchRL policy module (kept fixed; run deterministically by default).
@@ -86,13 +89,17 @@ def train_adversary(
     value_net = MLP(in_features=obs_dim, out_features=1, num_cells=list(cfg.hidden_sizes),
                     activation_class=nn.Tanh)
     critic = ValueOperator(_Normalized(normalizer, value_net), in_keys=["observation"])
-    estimator = RatioWeightedGAE(
-        gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=critic, adversary_network=adversary
-    )
-    adv_opt = torch.optim.Adam(adversary.parameters(), lr=cfg.lr)
-    critic_opt = torch.optim.Adam(value_net.parameters(), lr=cfg.critic_lr)
     for p in policy.parameters():
         p.requires_grad_(False)
+    # only the adversary's and the critic's parts of the loss are used: the policy is fixed
+    loss = TGPPOLoss(
+        policy, critic, adversary, beta=cfg.beta, critic_coeff=1.0, loss_critic_type="l2",
+        entropy_bonus=False, normalize_advantage=False,
+    )
+    loss.make_value_estimator(gamma=cfg.gamma, lmbda=cfg.lmbda)
+    estimator = loss.value_estimator
+    adv_opt = torch.optim.Adam(adversary.parameters(), lr=cfg.lr)
+    critic_opt = torch.optim.Adam(value_net.parameters(), lr=cfg.critic_lr)
     collector = Collector(
         env, policy, frames_per_batch=cfg.frames_per_batch, total_frames=cfg.frames,
         exploration_type=ExplorationType.DETERMINISTIC if deterministic_policy else ExplorationType.RANDOM,
@@ -106,19 +113,11 @@ def train_adversary(
         with torch.no_grad():
             estimator(batch)
         flat = batch.reshape(-1)
-        valid = (~flat["next", "done"]).float()
         for _ in range(cfg.epochs):
             for idx in torch.randperm(flat.numel()).split(cfg.minibatch):
                 mb = flat[idx]
-                out = adversary(mb.select("observation", "action", ("next", "transition_noise")).clone())
-                log_p = out["transition_log_prob"]
-                loss_adv = transition_gradient_surrogate(
-                    log_p, (log_p - out["log_transition_ratio"]).detach(),
-                    mb["transition_advantage"], mb["state_weight"] * valid[idx],
-                    transition_kl=out["transition_kl"], beta=cfg.beta,
-                ).mean()
-                loss_critic = ((critic(mb.select("observation").clone())["state_value"]
-                                - mb["value_target"]) ** 2).mean()
+                loss_adv = loss.loss_adversary(mb)["loss_adversary"]
+                loss_critic = loss.loss_critic(mb)[0].mean()
                 adv_opt.zero_grad()
                 critic_opt.zero_grad()
                 (loss_adv + loss_critic).backward()

@@ -368,17 +368,24 @@ def make_loss(algo_cfg: Any, adversary_cfg: Any, models: Models) -> nn.Module:
     return loss
 
 
-def make_fused_objective(algo_cfg: Any, adversary_cfg: Any, models: Models) -> FusedPPOObjective:
-    """The tensor-level minibatch objective equal to :func:`make_loss`'s (``tests/test_fused.py``)."""
-    tg = models.adversary is not None
-    return FusedPPOObjective(
-        models.normalizer, models.policy_head, models.value_head, discrete=models.discrete,
-        clip_epsilon=algo_cfg.clip_epsilon, clip_value=algo_cfg.clip_value,
-        entropy_coeff=algo_cfg.entropy_coeff, critic_coeff=algo_cfg.critic_coeff,
-        normalize_advantage=algo_cfg.normalize_advantage,
-        adversary=models.adversary,
-        beta=adversary_cfg.beta if tg else 0.0,
-        collection=adversary_cfg.collection if tg else "nominal",
+def make_fused_objective(
+    algo_cfg: Any, adversary_cfg: Any, models: Models, loss: nn.Module | None = None
+) -> FusedPPOObjective:
+    """The tensor-level minibatch objective equal to ``loss`` (``tests/test_fused.py``).
+
+    Built *from* the loss module it stands in for
+    (:meth:`~torchrl_tg.objectives.fused.FusedPPOObjective.from_loss`): keys, critic loss type,
+    clip values, coefficients and the ``beta`` buffer are the loss's, read at every call. Pass the
+    trainer's own ``loss`` so that a schedule applied to it (e.g. on ``loss.beta``) reaches the
+    fused path; without it, one is built by :func:`make_loss` (the same numbers, but nothing
+    written to another loss object would reach it). An option the fused path does not implement
+    raises :class:`~torchrl_tg.objectives.fused.UnsupportedByFusedUpdate` naming it.
+    """
+    if loss is None:
+        loss = make_loss(algo_cfg, adversary_cfg, models)
+    return FusedPPOObjective.from_loss(
+        loss, normalizer=models.normalizer, policy_head=models.policy_head,
+        value_head=models.value_head,
     )
 
 
