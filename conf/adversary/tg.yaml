@@ -20,3 +20,14 @@ update_every: 1          # the adversary takes its turn on every n-th agent mini
                          # alternation; larger values trade adversary updates for throughput)
 collection: nominal      # nominal: data from p, ratios correct it (thesis); adversarial: noise from p~
 hidden_sizes: [64, 64]
+# KL budget (docs/method.md, "The adversary's size"): beta adapted by dual ascent on log beta after
+# each adversary turn, so the mean KL(p~ || p) per visited step tracks kl_target.
+kl_target: null          # nats per step, summed over velocity dims; null keeps the fixed beta above
+kl_per_dim: false        # true: kl_target is per velocity dimension (x D for the summed KL)
+kl_lr: 1.0e-3            # dual step on log beta per unit of relative error (KL - target) / target
+beta_min: 1.0e-3         # bounds of the adapted beta (the initial value is `beta`)
+beta_max: 1.0e3
+ess_warning: 0.05        # warn when the ESS of the estimator's ratio products falls below this
+estimate_refresh: batch  # batch: ratio-weighted estimates once per batch; epoch: recomputed per epoch
+alternation: simultaneous  # simultaneous: both players step on each minibatch; strict: the adversary
+                         # trains with the agent frozen, estimates are recomputed, then the agent trains

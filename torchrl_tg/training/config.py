@@ -28,6 +28,8 @@ ADVERSARIES = ("tg", "none")
 NOISE_DISTRIBUTIONS = ("gaussian", "uniform", "none")
 RATIO_MODES = ("exact", "thesis")
 COLLECTION_MODES = ("nominal", "adversarial")
+ESTIMATE_REFRESH = ("batch", "epoch")
+ALTERNATIONS = ("simultaneous", "strict")
 LOGGER_BACKENDS = ("csv", "wandb", "none")
 COLLECTOR_BACKENDS = ("single", "multisync", "vector")
 
@@ -94,6 +96,15 @@ class AdversaryConfig:
     update_every: int = 1  # adversary steps on every n-th agent minibatch step (1: Algorithm 3)
     collection: str = "nominal"
     hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
+    # KL budget (torchrl_tg.objectives.kl_budget): null keeps the fixed beta above
+    kl_target: float | None = None  # nats per visited step, summed over velocity dims
+    kl_per_dim: bool = False  # kl_target is per velocity dimension
+    kl_lr: float = 1.0e-3  # dual step on log beta per unit of relative KL error, per adversary turn
+    beta_min: float = 1.0e-3
+    beta_max: float = 1.0e3
+    ess_warning: float | None = 0.05  # warn when the horizon ESS falls below this; null: never
+    estimate_refresh: str = "batch"  # batch | epoch: when the ratio-weighted estimates are recomputed
+    alternation: str = "simultaneous"  # simultaneous | strict (adversary phase, then agent phase)
 
 
 @dataclass
@@ -352,6 +363,7 @@ def validate_config(cfg: Any) -> None:
         _check(adv.lr > 0, "adversary.lr", "must be > 0")
         _check(adv.steps_per_round >= 1, "adversary.steps_per_round", "must be >= 1")
         _check(adv.update_every >= 1, "adversary.update_every", "must be >= 1")
+        _validate_kl_budget(adv)
         if adv.collection == "adversarial" and cfg.device.split(":")[0] != "cpu":
             raise ConfigError(
                 "adversary.collection: adversarial collection samples the noise from the adversary "
@@ -364,3 +376,25 @@ def validate_config(cfg: Any) -> None:
                 "adversarial collection samples noise from the live adversary in-process; "
                 "use collector.backend=single or vector",
             )
+
+
+def _validate_kl_budget(adv: Any) -> None:
+    """The KL-budget and estimator options of ``adversary`` (see ``torchrl_tg.objectives.kl_budget``)."""
+    import math
+
+    if adv.kl_target is not None:
+        _check(math.isfinite(adv.kl_target) and adv.kl_target > 0, "adversary.kl_target",
+               f"must be > 0 (nats per step) or null for a fixed beta, got {adv.kl_target}")
+        _check(math.isfinite(adv.kl_lr) and adv.kl_lr > 0, "adversary.kl_lr", f"must be > 0, got {adv.kl_lr}")
+        _check(adv.beta_min > 0, "adversary.beta_min", f"must be > 0, got {adv.beta_min}")
+        _check(adv.beta_max >= adv.beta_min, "adversary.beta_max",
+               f"{adv.beta_max} is smaller than adversary.beta_min={adv.beta_min}")
+        _check(adv.beta_min <= adv.beta <= adv.beta_max, "adversary.beta",
+               f"the initial beta {adv.beta} must lie in [beta_min, beta_max] = [{adv.beta_min}, {adv.beta_max}]")
+    if adv.ess_warning is not None:
+        _check(0 < adv.ess_warning < 1, "adversary.ess_warning",
+               f"must be in (0, 1) (a normalised ESS) or null, got {adv.ess_warning}")
+    _check(adv.estimate_refresh in ESTIMATE_REFRESH, "adversary.estimate_refresh",
+           f"unknown {adv.estimate_refresh!r}; expected one of {ESTIMATE_REFRESH}")
+    _check(adv.alternation in ALTERNATIONS, "adversary.alternation",
+           f"unknown {adv.alternation!r}; expected one of {ALTERNATIONS}")

@@ -685,12 +685,10 @@ def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None
                          env_batch_shape=(n_envs,) if n_envs > 1 else ())
     proof_env.close()
     loss = make_loss(algo, adv_cfg, models)
-    updater = FusedUpdater(make_fused_objective(algo, adv_cfg, models)) if algo.fused_update else None
+    # built on the trainer's own loss, so its beta buffer (the KL budget) reaches the fused path
+    updater = FusedUpdater(make_fused_objective(algo, adv_cfg, models, loss=loss)) if algo.fused_update else None
     optimizers = make_optimizers(cfg.optim, adv_cfg, models)
     tg = models.adversary is not None
-    if tg and adv_cfg.kl_target is not None and updater is not None \
-            and isinstance(getattr(updater.objective, "beta", None), float):
-        updater.objective.beta = loss.beta  # a fused objective holding a copy: share the loss's buffer
     frames, iteration = 0, 0
     if payload is not None:
         if tg and adv_cfg.kl_target is not None and "beta" in payload.get("extra", {}):

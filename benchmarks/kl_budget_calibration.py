@@ -1,0 +1,225 @@
+"""KL-budget calibration: does ``adversary.kl_target`` hold the adversary's per-step KL on target?
+
+TG-PPO on Hopper-v5 (training noise std 0.01), 300k frames, ``adversary.kl_target`` in
+{0.003, 0.01, 0.03, 0.1} nats per step (summed over the 6 velocity dimensions), 2 seeds each, all
+other settings the defaults (nominal collection, no ratio clip, ``kl_lr=1e-3``, initial beta 1).
+For each run it reads the per-batch ``adversary/`` diagnostics from the CSV logs and reports the
+achieved mean KL over the second half of training (``adversary/kl_mean``: mean over the batch's
+visited, non-done steps, at the adversary that collected-and-estimated the batch), its ratio to the
+target, the median beta over the second half, the horizon ESS, and the agent's own estimate of its
+return under p vs p~ (``adversary/return_*``), plus the final deterministic evaluation.
+
+Resumable: each run lives in ``outputs/kl_budget/<name>/``; a run with a complete ``summary.json``
+is skipped, a run with a checkpoint resumes from it. At most ``--jobs`` (default 2) trainings run
+at once (subprocesses). After every finished run the table (``results.csv``, ``results.json``) and
+the figure (``calibration.png``: KL and beta trajectories per target) under
+``docs/results/kl_budget/`` are rewritten, so partial results are always on disk.
+
+Usage::
+
+    nohup nice -n 10 .venv/bin/python benchmarks/kl_budget_calibration.py > /tmp/kl_calib.log 2>&1 &
+    .venv/bin/python benchmarks/kl_budget_calibration.py --report      # table + figure only
+    .venv/bin/python benchmarks/kl_budget_calibration.py --targets 0.01 --seeds 0 --frames 20000
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RUNS = ROOT / "outputs" / "kl_budget"
+RESULTS = ROOT / "docs" / "results" / "kl_budget"
+TARGETS = (0.003, 0.01, 0.03, 0.1)
+SEEDS = (0, 1)
+FRAMES = 300_000
+
+
+def run_name(target: float, seed: int, tag: str = "") -> str:
+    return f"tg_ppo_hopper_kl{target:g}{tag}_s{seed}"
+
+
+def overrides(target: float, seed: int, frames: int, extra: list[str], tag: str = "") -> list[str]:
+    return [
+        "env=hopper", "algo=tg_ppo", "env.noise.std=0.01", f"adversary.kl_target={target}",
+        f"seed={seed}", f"collector.total_frames={frames}", "logger=csv", "logger.progress_bar=false",
+        f"run_name={run_name(target, seed, tag)}", *extra,
+    ]
+
+
+def train_one(out_dir: str, overrides_json: str) -> None:
+    """The child process: one training run (resumed from its checkpoint if there is one)."""
+    from torchrl_tg.training.config import compose_config
+    from torchrl_tg.training.trainer import run
+
+    ovr = json.loads(overrides_json)
+    ckpt = Path(out_dir) / "checkpoints" / "last.pt"
+    if ckpt.is_file():
+        ovr.append(f"resume={ckpt}")
+    run(compose_config(ovr), out_dir)
+
+
+def _complete(out_dir: Path) -> bool:
+    p = out_dir / "summary.json"
+    return p.is_file() and json.loads(p.read_text()).get("status") == "complete"
+
+
+def _series(out_dir: Path, name: str) -> list[tuple[int, float]]:
+    files = list(out_dir.glob(f"logs/*/scalars/{name}.csv"))
+    if not files:
+        return []
+    rows = []
+    with open(files[0]) as f:
+        for line in csv.reader(f):
+            if len(line) == 2:
+                rows.append((int(float(line[0])), float(line[1])))
+    return rows
+
+
+def _second_half(series: list[tuple[int, float]], frames: int) -> list[float]:
+    return [v for s, v in series if s > frames // 2]
+
+
+def summarise(targets, seeds, frames, tag: str = "") -> list[dict]:
+    rows = []
+    for target in targets:
+        for seed in seeds:
+            d = RUNS / run_name(target, seed, tag)
+            kl = _series(d, "adversary/kl_mean")
+            if not kl:
+                continue
+            done = _complete(d)
+            last = kl[-1][0]
+            half = _second_half(kl, frames)
+
+            def med(name, d=d):
+                vals = _second_half(_series(d, name), frames)
+                return statistics.median(vals) if vals else None
+
+            def mean(name, d=d):
+                vals = _second_half(_series(d, name), frames)
+                return statistics.fmean(vals) if vals else None
+
+            ev = _series(d, "eval/return_mean")
+            kl_achieved = statistics.fmean(half) if half else None
+            rows.append({
+                "kl_target": target, "seed": seed, "status": "complete" if done else f"partial ({last} frames)",
+                "kl_mean_2nd_half": kl_achieved,
+                "kl_ratio_to_target": kl_achieved / target if kl_achieved is not None else None,
+                "kl_p90_2nd_half": mean("adversary/kl_p90"),
+                "beta_median_2nd_half": med("adversary/beta"),
+                "ess_horizon_median_2nd_half": med("adversary/ess_horizon"),
+                "shift_sigma_abs_2nd_half": mean("adversary/shift_sigma_abs"),
+                "return_nominal_2nd_half": mean("adversary/return_nominal"),
+                "return_adversarial_2nd_half": mean("adversary/return_adversarial"),
+                "eval_return_final": ev[-1][1] if ev else None,
+            })
+    return rows
+
+
+def report(targets, seeds, frames, command: str, tag: str = "") -> list[dict]:
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    rows = summarise(targets, seeds, frames, tag)
+    if rows:
+        with open(RESULTS / f"results{tag}.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            for r in rows:
+                w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    (RESULTS / f"results{tag}.json").write_text(json.dumps(
+        {"command": command, "frames": frames, "targets": list(targets), "seeds": list(seeds), "runs": rows},
+        indent=2))
+    _figure(targets, seeds, frames, tag)
+    return rows
+
+
+def _figure(targets, seeds, frames, tag: str = "") -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:  # pragma: no cover
+        return
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, target in enumerate(targets):
+        c = colors[i % len(colors)]
+        for seed in seeds:
+            d = RUNS / run_name(target, seed, tag)
+            label = f"target {target:g}" if seed == seeds[0] else None
+            for ax, name in zip(axes, ("adversary/kl_mean", "adversary/beta", "adversary/ess_horizon")):
+                s = _series(d, name)
+                if s:
+                    ax.plot([x for x, _ in s], [y for _, y in s], color=c, alpha=0.8, lw=1,
+                            ls="-" if seed == seeds[0] else "--", label=label if ax is axes[0] else None)
+        axes[0].axhline(target, color=c, ls=":", lw=1)
+    axes[0].set(yscale="log", ylabel="mean KL per step (nats)", title="achieved KL (dotted: targets)")
+    axes[1].set(yscale="log", ylabel="beta", title="beta (dual ascent)")
+    axes[2].set(yscale="log", ylabel="normalised ESS", title="ESS of 17-step ratio products")
+    for ax in axes:
+        ax.set_xlabel("frames")
+        ax.axvline(frames // 2, color="grey", lw=0.5)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("TG-PPO, Hopper-v5, std 0.01: adversary.kl_target calibration (solid seed 0, dashed seed 1)")
+    fig.tight_layout()
+    fig.savefig(RESULTS / f"calibration{tag}.png", dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--targets", type=float, nargs="+", default=list(TARGETS))
+    ap.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
+    ap.add_argument("--frames", type=int, default=FRAMES)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--report", action="store_true", help="only rewrite the table and the figure")
+    ap.add_argument("--extra", nargs="*", default=[], help="more Hydra overrides for every run")
+    ap.add_argument("--tag", default="", help="suffix of run and result names (for variants)")
+    ap.add_argument("--_child", nargs=2, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args._child:
+        train_one(*args._child)
+        return 0
+    command = "python benchmarks/kl_budget_calibration.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    if args.report:
+        report(args.targets, args.seeds, args.frames, command, args.tag)
+        return 0
+    pending = []
+    for seed in args.seeds:  # seed-major: both seeds of every target come early
+        for target in args.targets:
+            d = RUNS / run_name(target, seed, args.tag)
+            if _complete(d):
+                print(f"skip {d.name} (complete)", flush=True)
+                continue
+            ovr = overrides(target, seed, args.frames, args.extra, args.tag)
+            pending.append((d, ovr))
+    running: list[tuple[subprocess.Popen, Path, float]] = []
+    while pending or running:
+        while pending and len(running) < args.jobs:
+            d, ovr = pending.pop(0)
+            d.mkdir(parents=True, exist_ok=True)
+            log = open(d / "train.log", "a")
+            p = subprocess.Popen([sys.executable, __file__, "--_child", str(d), json.dumps(ovr)],
+                                 stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+            running.append((p, d, time.time()))
+            print(f"start {d.name} (pid {p.pid})", flush=True)
+        time.sleep(10)
+        for item in list(running):
+            p, d, t0 = item
+            if p.poll() is not None:
+                running.remove(item)
+                print(f"done {d.name} rc={p.returncode} in {time.time() - t0:.0f}s", flush=True)
+                report(args.targets, args.seeds, args.frames, command, args.tag)
+    report(args.targets, args.seeds, args.frames, command, args.tag)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
