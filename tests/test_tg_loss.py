@@ -558,3 +558,179 @@ def test_with_transition_adversary():
     assert not torch.allclose(
         data2["log_transition_ratio"], torch.zeros_like(data2["log_transition_ratio"])
     )
+
+
+# ------------------------------------------------------------------------------------------------
+# misuse is loud: unknown keywords, flat minibatches, missing estimator outputs
+
+
+@pytest.mark.parametrize("cls", [TGPPOLoss, TGACLoss, TGPGLoss])
+@pytest.mark.parametrize(
+    "kwargs, name, hint",
+    [
+        (dict(betta=0.1), "betta", "did you mean 'beta'"),
+        (dict(entropy_cooef=0.01), "entropy_cooef", "did you mean 'entropy_coeff'"),
+        (dict(lmbda=0.9), "lmbda", "make_value_estimator"),
+        (dict(state_correction=True), "state_correction", "make_value_estimator"),
+    ],
+)
+def test_unknown_keyword_arguments_raise(cls, kwargs, name, hint):
+    with pytest.raises(TypeError, match=f"unexpected keyword argument '{name}'") as info:
+        cls(make_actor(), make_critic(), make_adversary(), **kwargs)
+    msg = str(info.value)
+    assert cls.__name__ in msg and hint in msg
+    assert "Accepted keyword arguments:" in msg and "beta" in msg and "clip_value" in msg
+
+
+def test_forwarded_keywords_still_reach_clip_ppo_loss():
+    loss = TGPPOLoss(make_actor(), make_critic(), make_adversary(), clip_value=0.3,
+                     separate_losses=True, reduction="sum")
+    assert float(loss.clip_value) == pytest.approx(0.3) and loss.reduction == "sum"
+    assert loss.separate_losses
+
+
+def test_estimator_unknown_keyword_raises():
+    with pytest.raises(TypeError, match="'lambda_'.*Accepted keyword arguments: .*lmbda"):
+        RatioWeightedGAE(gamma=0.9, lmbda=0.9, value_network=None, lambda_=0.5)
+    RatioWeightedGAE(gamma=0.9, lmbda=0.9, value_network=None, time_dim=-1)  # forwarded to GAE
+
+
+@pytest.mark.parametrize("cls", [TGPPOLoss, TGACLoss, TGPGLoss])
+def test_refuses_to_estimate_on_flat_minibatches(cls):
+    actor = make_actor()
+    loss = cls(actor, make_critic(), make_adversary())
+    loss.make_value_estimator(gamma=GAMMA, lmbda=LMBDA)
+    data = make_batch(actor)
+    flat = data.reshape(-1)[torch.randperm(data.numel())[:16]]
+    with pytest.raises(ValueError, match="no time dimension") as info:
+        loss(flat)
+    msg = str(info.value)
+    assert "loss.value_estimator(batch)" in msg  # hand-written loop
+    assert "gae=loss.value_estimator" in msg  # TorchRL trainer
+    assert "RatioWeightedGAE.for_loss(loss)" in msg  # config system
+    with pytest.raises(ValueError, match="no time dimension"):
+        loss.loss_adversary(flat)
+    # with the time dimension (2 batch dims, or one dim named "time") it runs the estimator
+    assert "loss_adversary" in loss(data.clone()).keys()
+    one = data[0].clone()
+    with pytest.raises(ValueError, match="no time dimension"):
+        loss(one)
+    one.refine_names("time")
+    assert "loss_adversary" in loss(one).keys()
+    # and on a flat minibatch of an estimated batch it is fine
+    loss.value_estimator(data)
+    assert "loss_adversary" in loss(data.reshape(-1)[:16]).keys()
+
+
+def test_missing_transition_advantage_names_the_trainer_fix():
+    actor = make_actor()
+    loss = TGPPOLoss(actor, make_critic(), make_adversary())
+    data = make_batch(actor)
+    ClipPPOLoss(actor, make_critic()).value_estimator(data)  # a plain GAE: no transition_advantage
+    with pytest.raises(KeyError, match="gae=loss.value_estimator") as info:
+        loss(data.reshape(-1))
+    assert "loss.value_estimator(batch)" in str(info.value)
+
+
+# ------------------------------------------------------------------------------------------------
+# beta: a float buffer, read at every call
+
+
+@pytest.mark.parametrize(
+    "beta, dtype", [(1, torch.float32), (0.25, torch.float32), (torch.tensor(0.5, dtype=torch.float64), torch.float64)]
+)
+def test_beta_is_a_float_buffer(beta, dtype):
+    loss = TGPPOLoss(make_actor(), make_critic(), make_adversary(), beta=beta)
+    assert "beta" in dict(loss.named_buffers()) and loss.beta.dtype == dtype and loss.beta.ndim == 0
+    initial = float(beta)
+    loss.beta.mul_(0.5)  # in place, as a dual-ascent controller on log beta would
+    assert float(loss.beta) == pytest.approx(initial * 0.5)
+    assert float(beta) == initial  # a tensor given is copied, not shared
+    for bad in (-1.0, float("nan"), float("inf"), "1", torch.ones(2)):
+        with pytest.raises(ValueError, match="beta"):
+            TGPPOLoss(make_actor(), make_critic(), make_adversary(), beta=bad)
+
+
+def test_beta_written_in_place_reaches_the_adversary_loss():
+    actor, adversary = make_actor(), make_adversary()
+    loss = TGPPOLoss(actor, make_critic(), adversary, beta=0.1)
+    loss.make_value_estimator(gamma=GAMMA, lmbda=LMBDA)
+    data = make_batch(actor)
+    loss.value_estimator(data)
+    flat = data.reshape(-1)
+    before = loss.loss_adversary(flat)["loss_adversary"]
+    loss.beta.copy_(torch.tensor(2.1))
+    after = loss.loss_adversary(flat)["loss_adversary"]
+    td = adversary(flat.select(*adversary.in_keys).clone())
+    valid = (~flat["next", "done"]).float()
+    # d loss / d beta = mean(w (1 - done) KL), with w = 1 (no state correction)
+    torch.testing.assert_close(after - before, 2.0 * (valid * td["transition_kl"]).mean(),
+                               rtol=1e-4, atol=1e-6)
+
+
+# ------------------------------------------------------------------------------------------------
+# keys: the loss, its estimator and the adversary share them
+
+
+def test_set_keys_reaches_the_transition_adversary_end_to_end():
+    from torchrl_tg.modules import make_transition_adversary
+
+    D, std = 2, 0.05
+    actor, critic = make_actor(), make_critic()
+    adversary = make_transition_adversary(OBS, ACT, velocity_dim=D, std=std, hidden_sizes=(8,))
+    perturb_(adversary)
+    loss = TGPPOLoss(actor, critic, adversary, beta=0.1)
+    loss.make_value_estimator(gamma=GAMMA, lmbda=LMBDA, state_correction=True)
+    data = make_batch(actor)
+    data["next", "transition_noise"] = std * torch.randn(*data.shape, D)
+    ref_loss = TGPPOLoss(actor, critic, adversary, beta=0.1)
+    ref_loss.make_value_estimator(gamma=GAMMA, lmbda=LMBDA, state_correction=True)
+    ref_data = data.clone()
+    ref_loss.value_estimator(ref_data)
+    ref = ref_loss(ref_data.reshape(-1))
+
+    renamed = dict(
+        log_transition_ratio="log_rho", transition_log_prob=("adv", "logp"), transition_kl="kl_xi",
+        transition_noise=("next", "xi"), state_weight="w", transition_advantage="psi",
+        log_cumulative_ratio="log_W", advantage="A",
+    )
+    loss.set_keys(**renamed)
+    keys = adversary.tensor_keys
+    assert (keys.log_ratio, keys.log_prob, keys.kl, keys.noise) == (
+        "log_rho", ("adv", "logp"), "kl_xi", ("next", "xi"))
+    assert ("next", "xi") in loss.in_keys and ("next", "transition_noise") not in loss.in_keys
+    est = loss.value_estimator.tensor_keys
+    assert (est.log_transition_ratio, est.state_weight, est.advantage) == ("log_rho", "w", "A")
+    data.rename_key_(("next", "transition_noise"), ("next", "xi"))
+    loss.value_estimator(data)  # runs the adversary: it writes under the new names
+    for key in ("log_rho", ("adv", "logp"), "kl_xi", "w", "psi", "log_W", "A"):
+        assert data.get(key, None) is not None, key
+    for old in ("log_transition_ratio", "transition_log_prob", "state_weight", "advantage"):
+        assert old not in data.keys(), old
+    out = loss(data.reshape(-1))
+    for k in ("loss_objective", "loss_critic", "loss_adversary", "kl", "ratio_mean", "ess"):
+        torch.testing.assert_close(out[k], ref[k], msg=k)
+
+
+def test_loss_adopts_the_adversary_keys():
+    from torchrl_tg.modules import make_transition_adversary
+
+    adversary = make_transition_adversary(OBS, ACT, velocity_dim=1, std=0.1)
+    adversary.set_keys(log_ratio="lr", kl="k", log_prob="lp", noise="xi")
+    loss = TGPPOLoss(make_actor(), make_critic(), adversary)
+    tk = loss.tensor_keys
+    assert (tk.log_transition_ratio, tk.transition_kl, tk.transition_log_prob, tk.transition_noise) == (
+        "lr", "k", "lp", "xi")
+    assert loss.value_estimator.tensor_keys.log_transition_ratio == "lr"
+
+
+def test_generic_adversary_keys_are_checked():
+    with pytest.raises(KeyError, match="transition_kl='kl_other'"):
+        loss = TGPPOLoss(make_actor(), make_critic(), make_adversary())
+        loss.set_keys(transition_kl="kl_other")
+    adversary = TensorDictModule(
+        LinearAdversary(), ["observation", "action", ("next", "transition_noise")],
+        ["transition_log_prob", "log_transition_ratio", "kl"],
+    )
+    with pytest.raises(KeyError, match="out_keys"):
+        TGPPOLoss(make_actor(), make_critic(), adversary)

@@ -320,6 +320,8 @@ class TGPPOLoss(ClipPPOLoss):
         if collection not in ("nominal", "adversarial"):
             raise ValueError(f"collection must be 'nominal' or 'adversarial', got {collection!r}.")
         beta_dtype = _check_beta(beta)
+        if isinstance(beta, torch.Tensor):  # the buffer is the loss's own, not the caller's tensor
+            beta = beta.detach().clone()
         if (
             clip_epsilon is not None
             and not isinstance(clip_epsilon, (tuple, list))
