@@ -10,7 +10,7 @@
 - ``shift_sigma_d{i}``: the mean noise shift ``E_{p~}[xi_i | s, a] / std`` per velocity dimension,
   averaged over the same steps (signed); ``shift_sigma_abs`` (mean over steps and dimensions of its
   absolute value) and ``shift_sigma_max`` (largest absolute value); the cell grid caps it at
-  :func:`max_shift_sigma` (4.33 for ``K = 9``);
+  :func:`max_shift_sigma` (4.34 for ``K = 9``);
 - ``ess_horizon``: the normalised effective sample size ``(sum W)^2 / (N sum W^2)`` of the products
   ``W_t = prod_{i=t}^{t+H-1} rho_i`` over the estimator's horizon ``H = ceil(1 / (1 - gamma lambda))``
   (17 for 0.99 / 0.95; cut at episode ends, per-step truncated at ``ratio_clip`` as the estimator
@@ -26,7 +26,7 @@
 
 Examples:
     >>> round(max_shift_sigma(9), 2)
-    4.33
+    4.34
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ def cell_mean_offsets(num_sigma_points: int, ratio_mode: str = "exact", *, dtype
 
     Examples:
         >>> cell_mean_offsets(3).round(decimals=4)
-        tensor([-1.2286,  0.0000,  1.2286], dtype=torch.float64)
+        tensor([-1.2066,  0.0000,  1.2066], dtype=torch.float64)
     """
     if ratio_mode not in ("exact", "thesis"):
         raise ValueError(f"ratio_mode must be 'exact' or 'thesis', got {ratio_mode!r}")
@@ -86,7 +86,7 @@ def cell_mean_offsets(num_sigma_points: int, ratio_mode: str = "exact", *, dtype
 
 def max_shift_sigma(num_sigma_points: int = 9, ratio_mode: str = "exact") -> float:
     """The largest mean shift (in ``std``) an adversary on the cell grid can reach: all mass on an
-    outer cell. ``K = 9``, exact mode: 4.33 (the outer cell starts at ``3.5 sqrt(2 ln 2) = 4.12``)."""
+    outer cell. ``K = 9``, exact mode: 4.34 (the outer cell starts at ``3.5 sqrt(2 ln 2) = 4.12``)."""
     return float(cell_mean_offsets(num_sigma_points, ratio_mode)[-1])
 
 
@@ -112,7 +112,8 @@ def horizon_log_products(
     """``log W_t = sum_{i=t}^{t+H-1} log min(rho_i, ratio_clip)``, stopped after a done step.
 
     The window of step ``t`` ends at the first done at or after ``t`` (the GAE trace does not cross
-    episode boundaries) or at the batch end.
+    episode boundaries) or at the batch end; a done step's own ratio is 1 (no noise is applied on
+    it, ``docs/CONTRACTS.md``), as in the estimator.
 
     Args:
         log_ratio (Tensor): ``log rho_t``, ``[*B, T, 1]`` (time at ``-2``).
@@ -126,8 +127,8 @@ def horizon_log_products(
         >>> import torch
         >>> lr = torch.log(torch.tensor([2.0, 2.0, 2.0, 2.0])).view(4, 1)
         >>> done = torch.tensor([False, True, False, False]).view(4, 1)
-        >>> horizon_log_products(lr, done, 3).exp().view(-1)
-        tensor([4., 2., 4., 2.])
+        >>> [round(w, 6) for w in horizon_log_products(lr, done, 3).exp().view(-1).tolist()]
+        [2.0, 1.0, 4.0, 2.0]
     """
     if horizon < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon}")
@@ -212,7 +213,7 @@ def adversary_diagnostics(
         >>> td["next", "reward"] = torch.ones(1, 5, 1)
         >>> td["next", "done"] = torch.tensor([[False] * 4 + [True]]).unsqueeze(-1)
         >>> m = adversary_diagnostics(adv(td), adv, gamma=0.5, lmbda=1.0)
-        >>> m["adversary/kl_max"], m["adversary/ess_horizon"], m["adversary/return_gap"]
+        >>> m["adversary/kl_max"], round(m["adversary/ess_horizon"], 6), m["adversary/return_gap"]
         (0.0, 1.0, 0.0)
     """
     if collection not in ("nominal", "adversarial"):

@@ -195,7 +195,7 @@ def recommended_ratio_clip(gamma: float, lmbda: float, *, max_product: float = D
 
     Examples:
         >>> round(recommended_ratio_clip(0.99, 0.95), 4)  # 10 ** (1 / 17)
-        1.1451
+        1.145
     """
     from torchrl_tg.objectives.diagnostics import estimator_horizon
 
