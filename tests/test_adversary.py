@@ -543,3 +543,69 @@ class TestTransitionAdversary:
         with pytest.raises(ValueError, match="observation_dim"):
             make_transition_adversary(0, ACT, VEL, std=STD)
         assert not built
+
+
+class TestKeysAndCellHelpers:
+    def test_out_keys_and_set_keys(self):
+        adv = make_transition_adversary(OBS, ACT, VEL, std=STD)
+        assert adv.tensor_keys.log_ratio == "log_transition_ratio" and adv.noise_key == (
+            "next", "transition_noise")
+        custom = TransitionAdversary(
+            adv.network, std=STD, velocity_dim=VEL,
+            out_keys=["lg", ("a", "lp"), "nlp", "lr", "lrd", "kl"],
+        )
+        out = custom(_td((4,)))
+        for key in ("lg", ("a", "lp"), "nlp", "lr", "lrd", "kl"):
+            assert out.get(key, None) is not None, key
+        assert not set(ALL_KEYS) & set(out.keys(include_nested=True))
+        ref = adv(_td((4,)))
+        torch.testing.assert_close(out["lr"], ref["log_transition_ratio"])
+        adv.set_keys(kl=("stats", "kl"), noise="xi", observation="obs")
+        assert adv.in_keys == ["obs", "action", "xi"] and ("stats", "kl") in adv.out_keys
+        td = _td((3,))
+        td = TensorDict(obs=td["observation"], action=td["action"], xi=td["next", "transition_noise"],
+                        batch_size=[3])
+        out = adv(td)
+        assert "log_transition_ratio" in out.keys() and ("stats", "kl") in out.keys(include_nested=True)
+        with pytest.raises(ValueError, match="not an accepted.*log_ratio"):
+            adv.set_keys(log_ration="x")
+        with pytest.raises(ValueError, match="NestedKey"):
+            adv.set_keys(kl=3)
+        with pytest.raises(ValueError, match="out_keys must name 6"):
+            TransitionAdversary(adv.network, std=STD, velocity_dim=VEL, out_keys=["a", "b"])
+
+    def test_unknown_keyword_arguments(self):
+        with pytest.raises(TypeError, match="'stdd' \\(did you mean 'std'\\?\\).*Accepted.*velocity_dim"):
+            TransitionAdversary(nn.Identity(), stdd=STD, velocity_dim=VEL)
+        with pytest.raises(TypeError, match="make_transition_adversary\\(\\).*'hidden_size'"):
+            make_transition_adversary(OBS, ACT, VEL, std=STD, hidden_size=(8,))
+
+    @pytest.mark.parametrize("ratio_mode", ["exact", "thesis"])
+    def test_cell_helpers_equal_forward(self, ratio_mode):
+        adv = _perturb(make_transition_adversary(OBS, ACT, VEL, std=STD, ratio_mode=ratio_mode))
+        td = _td((6,))
+        ref = adv(td.clone())
+        x = adv.network_input(td)
+        logits = adv.logits_from_input(x)
+        torch.testing.assert_close(logits, ref["transition_logits"])
+        cells, offset = adv.cell_decomposition(logits, td["next", "transition_noise"])
+        assert cells.dtype == torch.int64 and cells.shape == offset.shape == (6, VEL)
+        torch.testing.assert_close(
+            cells, sp.cell_index(td["next", "transition_noise"], K, STD)
+        )
+        log_w = adv.cell_log_probs(logits)
+        log_ratio = adv.log_ratio_from_cell_log_probs(log_w, cells, offset)
+        torch.testing.assert_close(log_ratio, ref["log_transition_ratio"], rtol=1e-5, atol=1e-5)
+        kl = adv.kl_from_cell_log_probs(log_w)
+        torch.testing.assert_close(kl, ref["transition_kl"], rtol=1e-5, atol=1e-6)
+        assert float(kl.detach().min()) > 0
+        # the offset does not depend on theta: under new logits the same decomposition holds
+        _perturb(adv, seed=1)
+        new = adv(td.clone())
+        log_w = adv.cell_log_probs(adv.logits_from_input(x))
+        torch.testing.assert_close(
+            adv.log_ratio_from_cell_log_probs(log_w, cells, offset), new["log_transition_ratio"],
+            rtol=1e-5, atol=1e-5,
+        )
+        # gradients flow through the cell log-probs, not through the offset
+        assert not offset.requires_grad and log_w.requires_grad
