@@ -96,14 +96,15 @@ def summarise(targets, seeds, frames, tag: str = "") -> list[dict]:
                 continue
             done = _complete(d)
             last = kl[-1][0]
-            half = _second_half(kl, frames)
+            reached = frames if done else last  # a partial run: the second half of what it did
+            half = _second_half(kl, reached)
 
-            def med(name, d=d):
-                vals = _second_half(_series(d, name), frames)
+            def med(name, d=d, reached=reached):
+                vals = _second_half(_series(d, name), reached)
                 return statistics.median(vals) if vals else None
 
-            def mean(name, d=d):
-                vals = _second_half(_series(d, name), frames)
+            def mean(name, d=d, reached=reached):
+                vals = _second_half(_series(d, name), reached)
                 return statistics.fmean(vals) if vals else None
 
             ev = _series(d, "eval/return_mean")
