@@ -52,3 +52,21 @@ def test_large_beta_stays_nominal(policy):
     _, history = train_adversary(policy, mk, AttackConfig(std=STD, beta=50.0, frames=3000))
     assert history[-1]["kl"] < 0.01, history[-1]
     assert abs(history[-1]["ratio_mean"] - 1) < 0.05
+
+
+def test_attack_trains_through_the_losses_loss_adversary(policy, monkeypatch):
+    """The attack's adversary objective is TGPPOLoss.loss_adversary (one wiring), with cfg.beta."""
+    from torchrl_tg.objectives import TGPPOLoss
+
+    calls = []
+    original = TGPPOLoss.loss_adversary
+
+    def spy(self, tensordict):
+        calls.append(float(self.beta))
+        return original(self, tensordict)
+
+    monkeypatch.setattr(TGPPOLoss, "loss_adversary", spy)
+    cfg = AttackConfig(std=STD, beta=0.7, frames=200, frames_per_batch=100, epochs=1, minibatch=50)
+    _, history = train_adversary(policy, _make_env_fn(STD), cfg)
+    assert len(history) == 2
+    assert len(calls) == 4 and all(b == pytest.approx(0.7) for b in calls)
