@@ -257,6 +257,12 @@ class VectorCollector:
         """Resets every env (episode counters and carried state restart)."""
         self._reset_all()
 
+    def _new_traj_id(self, i: int) -> int:  # noqa: ARG002  (env index: used by seed groups)
+        """The trajectory id of env ``i``'s next episode (one counter for all envs)."""
+        tid = self._next_traj
+        self._next_traj += 1
+        return tid
+
     # ------------------------------------------------------------------ policy
     def _policy_outputs(self, obs: torch.Tensor) -> dict[Any, torch.Tensor]:
         if self._lean is not None:
@@ -358,8 +364,7 @@ class VectorCollector:
                     cur_noise[i] = 0.0
                     cur_steps[i] = 0
                     cur_ret[i] = 0.0
-                    cur_traj[i] = self._next_traj
-                    self._next_traj += 1
+                    cur_traj[i] = self._new_traj_id(i)
                 else:
                     cur_obs[i] = nobs_b[t, i]
                     cur_nom[i] = nnom_b[t, i]

@@ -1,0 +1,257 @@
+"""Collection for S independent runs (seeds) in one process: one step loop over all their envs.
+
+:class:`SeedGroupCollector` is built from S :class:`~torchrl_tg.collectors.VectorCollector`\\ s, one
+per seed, each configured exactly as a single run with that seed builds it (simulator seeds, noise
+generators, noise source, policy). It steps all ``S x num_envs`` simulators in one loop and writes
+one ``[S x num_envs, T]`` batch, which :meth:`SeedGroupCollector.split` cuts into the S batches the
+single runs would have collected, bit for bit:
+
+- the envs, their adapters and noise generators are the members' own objects;
+- each seed's policy draws (actions) and noise-source draws (``collection=adversarial``) come from
+  that seed's own torch generator state (:class:`SeedRNG`): the state is swapped into torch's global
+  generator around the seed's calls, so the single-run code path, which draws from the global
+  generator, is unchanged;
+- trajectory ids are counted per seed;
+- the members' carried step state is a view of the group's, so each member's ``state_dict()`` is
+  the checkpoint a single run would write (a seed's checkpoint resumes as a single run, and S
+  single-run checkpoints resume as a group).
+
+The policy runs once per seed and step on that seed's rows (bitwise equal to the single run;
+a batched matmul over the seeds rounds differently for small output layers, see
+``docs/results/seed_batching/README.md``). Everything else of the step (env stepping, buffers,
+noise bookkeeping) is shared.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_tg.collectors.vector import VectorCollector
+
+__all__ = ["SeedGroupCollector", "SeedRNG"]
+
+
+class SeedRNG:
+    """One torch global-generator state per seed, swapped in around that seed's work.
+
+    A single run draws its initial weights, actions, adversary noise and minibatch permutations from
+    torch's global generator after ``torch.manual_seed(seed)``. Giving each seed of a group its own
+    saved state, and restoring it around every call made for that seed, makes seed ``s``'s draws the
+    ones a single run with seed ``s`` makes, whatever the other seeds draw in between.
+
+    Args:
+        states (sequence of ByteTensor): initial states (``torch.get_rng_state()`` of each seed).
+
+    Examples:
+        >>> import torch
+        >>> rng = SeedRNG.from_seeds([3, 4])
+        >>> with rng.use(1):
+        ...     a = torch.rand(2)
+        >>> with rng.use(0):
+        ...     b = torch.rand(2)
+        >>> _ = torch.manual_seed(4)
+        >>> bool((a == torch.rand(2)).all())
+        True
+        >>> _ = torch.manual_seed(3)
+        >>> bool((b == torch.rand(2)).all())
+        True
+    """
+
+    def __init__(self, states: Sequence[torch.Tensor]) -> None:
+        self.states = [s.clone() for s in states]
+
+    @classmethod
+    def from_seeds(cls, seeds: Sequence[int]) -> SeedRNG:
+        """States equal to ``torch.manual_seed(s)`` for each seed (the global state is kept)."""
+        keep = torch.get_rng_state()
+        states = []
+        for s in seeds:
+            torch.manual_seed(int(s))
+            states.append(torch.get_rng_state())
+        torch.set_rng_state(keep)
+        return cls(states)
+
+    def __len__(self) -> int:
+        return len(self.states)
+
+    @contextmanager
+    def use(self, s: int):
+        """Runs the block with seed ``s``'s state as torch's global generator state (then saves it)."""
+        torch.set_rng_state(self.states[s])
+        try:
+            yield
+        finally:
+            self.states[s] = torch.get_rng_state()
+
+
+class SeedGroupCollector(VectorCollector):
+    """Steps the envs of S single-seed :class:`VectorCollector`\\ s together (see the module docstring).
+
+    Args:
+        members (sequence of VectorCollector): one per seed, all with the same ``num_envs``,
+            ``frames_per_batch``, simulator and noise configuration. Their envs, generators, noise
+            sources and policies are used (not copied); their carried state becomes a view of the
+            group's.
+        rng (SeedRNG): the seeds' generator states (one per member).
+
+    Examples:
+        >>> import gymnasium as gym
+        >>> import torch
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.modules import ProbabilisticActor
+        >>> from torchrl_tg.collectors import VectorCollector
+        >>> def member(seed):  # what a single run with this seed builds, and its generator state
+        ...     torch.manual_seed(seed)
+        ...     net = TensorDictModule(torch.nn.Linear(4, 2), ["observation"], ["logits"])
+        ...     actor = ProbabilisticActor(net, in_keys=["logits"], return_log_prob=True,
+        ...                                distribution_class=torch.distributions.Categorical)
+        ...     col = VectorCollector([lambda: gym.make("CartPole-v1")], actor, frames_per_batch=16,
+        ...                           noise_std=0.01, seed=seed)
+        ...     return col, torch.get_rng_state()
+        >>> single, _ = member(1)
+        >>> ref = single.rollout()  # the single run's first batch
+        >>> (m0, r0), (m1, r1) = member(0), member(1)
+        >>> group = SeedGroupCollector([m0, m1], SeedRNG([r0, r1]))
+        >>> batches = group.split(group.rollout())
+        >>> [b.batch_size for b in batches]
+        [torch.Size([16]), torch.Size([16])]
+        >>> bool((batches[1] == ref).all())
+        True
+        >>> single.shutdown()
+        >>> group.shutdown()
+    """
+
+    def __init__(self, members: Sequence[VectorCollector], rng: SeedRNG) -> None:
+        members = list(members)
+        if len(members) < 1:
+            raise ValueError("SeedGroupCollector: members must not be empty.")
+        if len(rng) != len(members):
+            raise ValueError(f"SeedGroupCollector: {len(members)} members but {len(rng)} generator states.")
+        first = members[0]
+        for m in members[1:]:
+            for attr in ("num_envs", "frames_per_batch", "obs_dim", "noise_dim", "discrete", "track_traj_ids"):
+                if getattr(m, attr) != getattr(first, attr):
+                    raise ValueError(f"SeedGroupCollector: members differ in {attr}.")
+        self.members, self.rng = members, rng
+        self.per_seed_envs = n = first.num_envs
+        self.num_seeds = len(members)
+        self.num_envs = n * len(members)
+        self.frames_per_batch = first.frames_per_batch * len(members)
+        self.total_frames = -1
+        self.policy = first.policy
+        self.weights_from = None
+        self.noise_distribution = first.noise_distribution
+        self._noise_source = None
+        self.track_traj_ids = first.track_traj_ids
+        self._interaction = first._interaction
+        self._std, self._half_width = first._std, first._half_width
+        self._lean = None
+        self.envs = [e for m in members for e in m.envs]
+        self._adapters = [a for m in members for a in m._adapters]
+        self.velocity_indices = first.velocity_indices
+        self._index_np = first._index_np
+        self.noise_dim = first.noise_dim
+        self.discrete, self._low, self._high = first.discrete, first._low, first._high
+        self.obs_dim = first.obs_dim
+        self._generators = [g for m in members for g in m._generators]
+        self._seed = None
+        self._frames = sum(m._frames for m in members)
+        self._join_state()
+
+    # ------------------------------------------------------------------ state
+    def _join_state(self) -> None:
+        """Concatenates the members' carried state and makes each member's a view of it."""
+        for m in self.members:
+            if not m._started:
+                m._reset_all()  # seeded as the single run's first rollout would
+        n = self.per_seed_envs
+        for name in ("_obs", "_nominal", "_noise", "_steps", "_returns", "_traj"):
+            joined = np.concatenate([getattr(m, name) for m in self.members])
+            setattr(self, name, joined)
+            for s, m in enumerate(self.members):
+                setattr(m, name, joined[s * n : (s + 1) * n])
+        self._started = True
+
+    def _reset_all(self) -> None:
+        for m in self.members:
+            m._reset_all()
+        self._join_state()
+
+    def set_seed(self, seed: int | None) -> None:  # noqa: ARG002
+        raise NotImplementedError("SeedGroupCollector: seed the member collectors, then build the group.")
+
+    def _new_traj_id(self, i: int) -> int:
+        return self.members[i // self.per_seed_envs]._new_traj_id(i % self.per_seed_envs)
+
+    # ------------------------------------------------------------------ per-seed calls
+    def _policy_outputs(self, obs: torch.Tensor) -> dict[Any, torch.Tensor]:
+        n = self.per_seed_envs
+        outs = []
+        for s, m in enumerate(self.members):
+            with self.rng.use(s):
+                # one env per seed: unbatched, as the single run calls it
+                outs.append(m._policy_outputs(obs[s] if n == 1 else obs[s * n : (s + 1) * n]))
+        join = torch.stack if n == 1 else torch.cat
+        return {k: join([o[k] for o in outs]) for k in outs[0] if k != "observation"}
+
+    def _draw_noise(self, td_fn: Callable[[], TensorDictBase]) -> np.ndarray | None:
+        n = self.per_seed_envs
+        cache: list[TensorDictBase] = []
+
+        def seed_td(s: int) -> TensorDictBase:
+            if not cache:
+                cache.append(td_fn())
+            return cache[0][s * n : (s + 1) * n]
+
+        outs = []
+        for s, m in enumerate(self.members):
+            if m._noise_source is not None:
+                with self.rng.use(s):
+                    outs.append(m._draw_noise(lambda s=s: seed_td(s)))
+            else:
+                outs.append(m._draw_noise(lambda s=s: seed_td(s)))
+        if all(o is None for o in outs):
+            return None
+        return np.concatenate(outs)
+
+    # ------------------------------------------------------------------ collection
+    def rollout(self) -> TensorDictBase:
+        """Collects one ``[S x num_envs, T]`` batch (``T = member.frames_per_batch / num_envs``)."""
+        batch = super().rollout()
+        per = self.members[0].frames_per_batch
+        for m in self.members:
+            m._frames += per
+        return batch
+
+    def split(self, batch: TensorDictBase) -> list[TensorDictBase]:
+        """The S per-seed batches of a :meth:`rollout` (``[num_envs, T]``, or ``[T]`` for one env)."""
+        n = self.per_seed_envs
+        if n == 1:
+            return [batch[s] for s in range(self.num_seeds)]
+        return [batch[s * n : (s + 1) * n] for s in range(self.num_seeds)]
+
+    def state_dict(self) -> dict[str, Any]:
+        """The members' states (each the checkpoint state of a single-seed collector)."""
+        return {"members": [m.state_dict() for m in self.members]}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores :meth:`state_dict`'s output."""
+        for m, st in zip(self.members, state["members"]):
+            m.load_state_dict(st)
+        self._join_state()
+
+    collector_state = state_dict
+    load_collector_state = load_state_dict
+
+    def update_policy_weights_(self, *args: Any, **kwargs: Any) -> None:
+        for m in self.members:
+            m.update_policy_weights_(*args, **kwargs)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(num_seeds={self.num_seeds}, envs_per_seed={self.per_seed_envs})"
