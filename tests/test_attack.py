@@ -70,3 +70,8 @@ def test_attack_trains_through_the_losses_loss_adversary(policy, monkeypatch):
     _, history = train_adversary(policy, _make_env_fn(STD), cfg)
     assert len(history) == 2
     assert len(calls) == 4 and all(b == pytest.approx(0.7) for b in calls)
+
+
+def test_attack_config_rejects_unknown_fields():
+    with pytest.raises(TypeError, match="'betta' \\(did you mean 'beta'\\?\\).*Accepted keyword arguments"):
+        AttackConfig(betta=0.1)

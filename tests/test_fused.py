@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import pytest
 import torch
+from torchrl.objectives import ClipPPOLoss, KLPENPPOLoss
 
-from torchrl_tg.objectives.fused import FusedPPOObjective
+from torchrl_tg.objectives import TGPGLoss
+from torchrl_tg.objectives.fused import FusedPPOObjective, UnsupportedByFusedUpdate
 from torchrl_tg.training.config import compose_config
 from torchrl_tg.training.factories import make_env, make_loss, make_models
 
@@ -50,7 +52,8 @@ def _fused(loss, models):
 @pytest.mark.parametrize("env", ["hopper", "cartpole"])
 @pytest.mark.parametrize(
     "overrides",
-    [(), ("algo.entropy_coeff=0.01",), ("algo.clip_value=null",), ("algo=ac",)],
+    [(), ("algo.entropy_coeff=0.01",), ("algo.clip_value=null",), ("algo=ac",),
+     ("algo.loss_critic_type=smooth_l1",), ("algo.loss_critic_type=l1", "algo.clip_value=0.01")],
 )
 def test_fused_equals_torchrl_loss(env, overrides):
     cfg, models, loss, flat = _setup(env, overrides)
@@ -90,6 +93,7 @@ def test_fused_equals_torchrl_loss(env, overrides):
         ("algo=ac",),
         ("algo=pg",),
         ("algo=tg_ppo", "adversary.ratio_mode=thesis"),
+        ("algo=tg_ppo", "algo.loss_critic_type=smooth_l1", "adversary.collection=adversarial"),
     ],
 )
 def test_fused_equals_tg_loss(env, overrides):
@@ -129,3 +133,144 @@ def test_fused_equals_tg_loss(env, overrides):
             assert g is None or (g == 0).all()
         else:  # thesis-mode ratios reach ~1e2, so float32 rounding scales with the gradient
             torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-6 + 1e-5 * float(r.abs().max()))
+
+
+def _perturbed_tg_setup(env="cartpole", overrides=()):
+    cfg, models, loss, flat = _setup(env, ("algo=tg_ppo", *overrides))
+    with torch.no_grad():
+        for p in models.adversary.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    flat = flat.exclude("log_transition_ratio", "advantage")
+    batch = flat.reshape(1, -1)
+    with torch.no_grad():
+        loss.value_estimator(batch)
+    return cfg, models, loss, batch.reshape(-1)
+
+
+def _assert_same(fused, loss, data, flat, idx, params):
+    out, ref = fused(data, idx), loss(flat[idx])
+    keys = {k for k in ref.keys() if k.startswith("loss_")}
+    assert {k for k in out if k.startswith("loss_")} == keys
+    for k in keys:
+        torch.testing.assert_close(out[k], ref[k], rtol=1e-5, atol=1e-6, msg=k)
+    total, ref_total = sum(out[k] for k in keys), sum(ref[k] for k in keys)
+    for g, r in zip(torch.autograd.grad(total, params), torch.autograd.grad(ref_total, params)):
+        torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-6)
+    return out
+
+
+def test_beta_written_to_the_loss_reaches_the_fused_path():
+    """A beta schedule on the loss (in place, by assignment, or a new tensor) reaches the fused path."""
+    cfg, models, loss, flat = _perturbed_tg_setup()
+    fused = _fused(loss, models)
+    data = fused.gather(flat)
+    params = [*models.policy_head.parameters(), *models.value_head.parameters(),
+              *models.adversary.parameters()]
+    opt = torch.optim.SGD(params, lr=1e-3)
+    for idx in torch.randperm(flat.numel()).split(64)[:3]:  # mid-training: a few fused steps first
+        opt.zero_grad()
+        out = fused(data, idx)
+        sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+        opt.step()
+    idx = torch.randperm(flat.numel())[:64]
+    before = _assert_same(fused, loss, data, flat, idx, params)["loss_adversary"].detach()
+    # what a dual-ascent controller on log beta does: an in-place write to the buffer
+    beta0 = float(loss.beta)
+    loss.beta.mul_(7.0)
+    after = _assert_same(fused, loss, data, flat, idx, params)["loss_adversary"].detach()
+    adv = models.adversary
+    with torch.no_grad():  # d loss_adversary / d beta = mean(w (1 - done) KL)
+        kl = adv.kl_from_cell_log_probs(
+            adv.cell_log_probs(adv.logits_from_input(data["adversary_input"][idx])),
+            data["log_nominal_cell"],
+        )
+        kl_term = (data["adversary_weight"][idx] * kl).mean()
+    assert float(after - before) == pytest.approx(6 * beta0 * float(kl_term), rel=1e-3)
+    assert float(after - before) > 0
+    loss.beta = 0.01  # TorchRL's schedulable-buffer assignment (in place)
+    _assert_same(fused, loss, data, flat, idx, params)
+    loss.beta = torch.tensor(3.0)  # a new tensor replaces the buffer
+    out = _assert_same(fused, loss, data, flat, idx, params)
+    assert not torch.allclose(out["loss_adversary"], before)
+
+
+def test_set_keys_reaches_the_fused_path():
+    cfg, models, loss, flat = _perturbed_tg_setup()
+    idx = torch.randperm(flat.numel())[:64]
+    ref = _fused(loss, models)(_fused(loss, models).gather(flat), idx)
+    renamed = {
+        "advantage": "A", "value_target": "G", "sample_log_prob": "old_logp",
+        "state_weight": "w", "transition_advantage": "psi", "log_transition_ratio": "log_rho",
+        "log_cumulative_ratio": "log_W", "transition_noise": ("next", "xi"),
+    }
+    fused = _fused(loss, models)  # built before the renaming: keys are read from the loss per call
+    loss.set_keys(**renamed)
+    defaults = type(loss).default_keys()
+    for name, new in renamed.items():
+        flat.rename_key_(getattr(defaults, name), new)
+    data = fused.gather(flat)
+    out = fused(data, idx)
+    for k in ("loss_objective", "loss_critic", "loss_adversary", "ratio_mean", "kl"):
+        torch.testing.assert_close(out[k], ref[k], rtol=0, atol=0, msg=k)
+    params = [*models.policy_head.parameters(), *models.value_head.parameters(),
+              *models.adversary.parameters()]
+    _assert_same(fused, loss, data, flat, idx, params)
+
+
+def _models(env):
+    cfg = compose_config([f"env={env}", "algo=tg_ppo"])
+    models = make_models(cfg.algo, cfg.adversary, cfg.env, make_env(cfg.env, seed=0))
+    return cfg, models
+
+
+@pytest.mark.parametrize(
+    "build, match",
+    [
+        (lambda m: ClipPPOLoss(m.actor, m.critic, clip_epsilon=(0.2, 0.28)), "asymmetric clip_epsilon"),
+        (lambda m: ClipPPOLoss(m.actor, m.critic, reduction="sum"), "reduction='sum'"),
+        (lambda m: ClipPPOLoss(m.actor, m.critic, delay_actor=True), "delay_actor"),
+        (lambda m: ClipPPOLoss(m.actor, m.critic, max_importance_ratio=10.0), "max_importance_ratio"),
+        (lambda m: ClipPPOLoss(m.actor, m.critic, normalize_advantage_exclude_dims=(-1,)),
+         "normalize_advantage_exclude_dims"),
+        (lambda m: KLPENPPOLoss(m.actor, m.critic), "loss class KLPENPPOLoss"),
+        (lambda m: TGPGLoss(m.actor, None, m.adversary), "without a critic"),
+        (lambda m: _with(ClipPPOLoss(m.actor, m.critic), loss_critic_type="huber"),
+         "algo.loss_critic_type=huber"),
+        (lambda m: ClipPPOLoss(_tanh_actor(m), m.critic), "distribution_class=TanhNormal"),
+    ],
+)
+def test_unsupported_options_are_refused_by_name(build, match):
+    _, models = _models("hopper")
+    loss = build(models)
+    with pytest.raises(UnsupportedByFusedUpdate, match=match) as info:
+        _fused(loss, models)
+    assert "algo.fused_update=false" in str(info.value)
+
+
+def _with(loss, **attrs):
+    for k, v in attrs.items():
+        setattr(loss, k, v)
+    return loss
+
+
+def _tanh_actor(models):
+    from tensordict.nn import TensorDictModule, TensorDictSequential
+    from torchrl.modules import ProbabilisticActor, TanhNormal
+
+    head = TensorDictModule(models.policy_head, ["observation_normalized"], ["loc", "scale"])
+    return ProbabilisticActor(TensorDictSequential(models.normalizer, head), in_keys=["loc", "scale"],
+                              distribution_class=TanhNormal, return_log_prob=True)
+
+
+def test_heads_must_be_the_losses_modules():
+    cfg, models = _models("cartpole")
+    loss = make_loss(cfg.algo, cfg.adversary, models)
+    with pytest.raises(ValueError, match="not the loss's critic"):
+        FusedPPOObjective.from_loss(loss, normalizer=models.normalizer, policy_head=models.policy_head,
+                                    value_head=torch.nn.Linear(4, 1))
+    with pytest.raises(ValueError, match="not the loss's actor"):
+        FusedPPOObjective.from_loss(loss, normalizer=models.normalizer, policy_head=models.value_head,
+                                    value_head=models.value_head)
+    with pytest.raises(TypeError, match="'policy'.*Accepted keyword arguments"):
+        FusedPPOObjective(loss, normalizer=models.normalizer, policy=models.policy_head,
+                          value_head=models.value_head)

@@ -23,6 +23,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import ExplorationType
 from torchrl.modules import MLP, ValueOperator
 
+from torchrl_tg._kwargs import strict_kwargs
 from torchrl_tg.modules import ObservationNormalizer, make_transition_adversary
 from torchrl_tg.objectives import TGPPOLoss
 from torchrl_tg.training.evaluation import evaluate_policy
@@ -45,6 +46,9 @@ class AttackConfig:
     lmbda: float = 0.95
     hidden_sizes: tuple[int, ...] = (64, 64)
     seed: int = 0
+
+
+AttackConfig.__init__ = strict_kwargs()(AttackConfig.__init__)  # a misspelt field names itself
 
 
 def train_adversary(
