@@ -22,6 +22,8 @@ checkpoint_interval: 100000   # frames between checkpoints (a final one is alway
 resume: null           # path to a checkpoint.pt (or its run directory) to continue from
 stop_after_frames: null
 run_name: null         # default: <method>_<env>_s<seed>, e.g. tg_ppo_hopper_s0
+num_seeds: 1           # S > 1: train seeds seed..seed+S-1 in one process (one folder per seed,
+                       # <out>/s<seed>/; budgets stay per seed; torchrl_tg.training.seeds)
 
 hydra:
   job:

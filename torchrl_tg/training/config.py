@@ -167,6 +167,7 @@ class TrainConfig:
     resume: str | None = None
     stop_after_frames: int | None = None  # end early (for tests / pre-emption), checkpointing first
     run_name: str | None = None
+    num_seeds: int = 1  # S > 1: seeds seed..seed+S-1 trained in one process (torchrl_tg.training.seeds)
 
 
 _GROUPS: dict[str, type] = {
@@ -341,6 +342,7 @@ def validate_config(cfg: Any) -> None:
     )
     _check(cfg.logger.mode in ("offline", "online", "disabled"), "logger.mode", "offline|online|disabled")
     _check(cfg.device.split(":")[0] in ("cpu", "cuda", "mps"), "device", f"unknown {cfg.device!r}")
+    _check(int(cfg.get("num_seeds", 1)) >= 1, "num_seeds", f"must be >= 1, got {cfg.get('num_seeds')}")
     if has_adversary(cfg):
         _check(
             noise.distribution == "gaussian",

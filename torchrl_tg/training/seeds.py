@@ -1,0 +1,621 @@
+"""Seed-vectorised training: one process trains S independent seeds at once (``num_seeds=S``).
+
+``python train.py seed=0 num_seeds=8`` trains the runs of seeds ``0..7`` (``seed + i``) together and
+writes what 8 single runs would have written, one folder per seed: ``<out>/s<seed>/`` with its
+``logs/``, ``checkpoints/last.pt`` and ``summary.json`` (each seed's stored config is the single
+run's: ``seed=<seed>``, ``num_seeds=1``). Budgets (``collector.total_frames``, evaluation and
+checkpoint intervals, ...) stay per seed, so a config means the same thing whatever S is.
+Evaluation, summaries and resume read the seed folders unchanged; a seed folder resumes as a single
+run, and ``resume=<out>`` resumes the whole group exactly.
+
+How: each seed's :class:`~torchrl_tg.training.trainer.Trainer` is built by
+:func:`~torchrl_tg.training.trainer.from_config` exactly as a single run builds it (same weights,
+losses, value estimators, hooks, loggers), and only the two hot loops are shared:
+
+- collection: :class:`~torchrl_tg.collectors.seeds.SeedGroupCollector` steps all ``S x num_envs``
+  simulators in one loop; each seed's batch is bitwise the one its single run collects (per-seed
+  generator states, :class:`~torchrl_tg.collectors.seeds.SeedRNG`);
+- the minibatch update: :class:`StackedUpdate` stacks the S agents' (and adversaries') parameters
+  along a leading seed dimension and runs **the run's own**
+  :class:`~torchrl_tg.objectives.fused.FusedPPOObjective` on them with ``torch.func.vmap`` +
+  ``functional_call`` (the maths exists once). One Adam over the stacked tensors is S independent
+  Adams (Adam is elementwise); gradient-norm clipping is per seed; advantage standardisation is per
+  seed (the objective's reductions run per vmapped seed); each seed's adversary has its own ``beta``
+  (its loss's buffer, read at every call, so a KL-budget controller per seed keeps working).
+
+Everything per batch that is not a minibatch step (reward scaling, the value estimator, the gather,
+observation-normaliser updates, hooks, evaluation, logging, checkpoints) is the seed's own Trainer
+code, run under that seed's generator state. ``num_seeds=1`` is the plain single run (this module is
+not used), so today's numbers are unchanged (``tests/test_golden.py``).
+
+Equivalence (``tests/test_seeds.py``): each seed's first batch is bitwise its single run's; after
+updates its parameters agree with the single run's to float32 rounding (the vmapped matmuls round
+differently from the unbatched ones, so they are compared to a tolerance, not bitwise).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+from torch.func import functional_call, vmap
+
+from torchrl_tg.collectors.seeds import SeedGroupCollector, SeedRNG
+
+__all__ = ["SeedGroupTrainer", "StackedUpdate", "run_seeds", "seed_config", "seed_dirname", "seed_list"]
+
+
+# ------------------------------------------------------------------------------------- config
+def seed_list(cfg: Any) -> list[int]:
+    """The seeds of a group: ``seed, seed + 1, ..., seed + num_seeds - 1``.
+
+    Examples:
+        >>> seed_list({"seed": 3, "num_seeds": 2})
+        [3, 4]
+    """
+    get = cfg.get if hasattr(cfg, "get") else lambda k, d=None: getattr(cfg, k, d)
+    return [int(get("seed", 0)) + i for i in range(int(get("num_seeds", 1) or 1))]
+
+
+def seed_dirname(seed: int) -> str:
+    """The folder of one seed inside a group's output directory.
+
+    Examples:
+        >>> seed_dirname(7)
+        's7'
+    """
+    return f"s{int(seed)}"
+
+
+def seed_config(cfg: Any, seed: int) -> Any:
+    """The single-run config of one seed of a group (``seed=seed``, ``num_seeds=1``).
+
+    ``run_name`` gets a ``_s<seed>`` suffix when set; the progress bar is kept for the first seed only.
+    """
+    from omegaconf import OmegaConf, open_dict
+
+    out = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
+    first = int(cfg.seed)
+    with open_dict(out):
+        out.seed = int(seed)
+        out.num_seeds = 1
+        if cfg.run_name:
+            out.run_name = f"{cfg.run_name}_s{seed}"
+        if seed != first:
+            out.logger.progress_bar = False
+        out.resume = None
+    return out
+
+
+def check_seed_group_config(cfg: Any) -> None:
+    """Refuses, naming the field, what the seed-vectorised path does not implement (``num_seeds > 1``)."""
+    from torchrl_tg.training.config import ConfigError
+
+    def need(cond: bool, field: str, msg: str) -> None:
+        if not cond:
+            raise ConfigError(f"{field}: {msg} with num_seeds > 1 (seed-vectorised training)")
+
+    need(cfg.collector.backend == "vector", "collector.backend",
+         f"must be 'vector', got {cfg.collector.backend!r}")
+    need(bool(cfg.algo.fused_update), "algo.fused_update", "must be true (the stacked update vmaps the fused objective)")
+    need(str(cfg.device) == "cpu", "device", f"must be 'cpu', got {cfg.device!r}")
+    if cfg.adversary.name == "tg":
+        need(cfg.adversary.alternation == "simultaneous", "adversary.alternation",
+             f"must be 'simultaneous', got {cfg.adversary.alternation!r}")
+        need(cfg.adversary.estimate_refresh == "batch", "adversary.estimate_refresh",
+             f"must be 'batch', got {cfg.adversary.estimate_refresh!r}")
+
+
+# ------------------------------------------------------------------------------ stacked update
+class _ObjectiveCall(nn.Module):
+    """The parameters a fused objective trains, as one module, and a forward that calls the objective."""
+
+    def __init__(self, objective: nn.Module) -> None:
+        super().__init__()
+        self.policy_head = objective.policy_head
+        self.value_head = objective.value_head
+        if objective.adversary is not None:
+            self.adversary = objective.adversary
+        self.__dict__["objective"] = objective
+
+    def forward(self, data: dict, idx: torch.Tensor, mode: str) -> dict[str, torch.Tensor]:
+        if mode == "adversary":
+            return self.objective.adversary_loss(data, idx)
+        return self.objective(data, idx, with_adversary=mode == "joint")
+
+
+class StackedUpdate:
+    """S seeds' fused objectives as one, on parameters stacked along a leading seed dimension.
+
+    Args:
+        objectives (sequence of FusedPPOObjective): one per seed, built the same way (same
+            structure); the first is the template the vmapped calls run.
+        optimizers (sequence of dict): each seed's ``{"agent": Adam, "adversary": Adam}``; their
+            hyper-parameters and (on resume) state are taken over, and :meth:`export_optimizer_state`
+            writes the stacked state back into them (for checkpoints).
+
+    The per-seed modules keep their own parameters; :meth:`write_back` copies the stacked values
+    into them (after each batch's steps), so collection, value estimation, evaluation and
+    checkpoints use the per-seed modules as a single run does.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tg.training.config import compose_config
+        >>> from torchrl_tg.training.factories import make_env, make_models, make_loss, make_fused_objective
+        >>> from torchrl_tg.training.factories import make_optimizers
+        >>> cfg = compose_config(["env=cartpole"])
+        >>> objs, opts = [], []
+        >>> for s in range(2):
+        ...     _ = torch.manual_seed(s)
+        ...     env = make_env(cfg.env, seed=s)
+        ...     models = make_models(cfg.algo, cfg.adversary, cfg.env, env)
+        ...     loss = make_loss(cfg.algo, cfg.adversary, models)
+        ...     objs.append(make_fused_objective(cfg.algo, cfg.adversary, models, loss=loss))
+        ...     opts.append(make_optimizers(cfg.optim, cfg.adversary, models))
+        >>> stacked = StackedUpdate(objs, opts)
+        >>> stacked.num_seeds, sorted(stacked.players)
+        (2, ['agent'])
+        >>> w = next(iter(stacked.params.values()))
+        >>> w.shape[0]
+        2
+    """
+
+    def __init__(self, objectives: list[nn.Module], optimizers: list[dict[str, torch.optim.Optimizer]]) -> None:
+        if len(objectives) != len(optimizers) or not objectives:
+            raise ValueError("StackedUpdate: need one optimiser dict per objective (at least one).")
+        self.num_seeds = len(objectives)
+        self.objectives = objectives
+        self.calls = [_ObjectiveCall(o) for o in objectives]
+        self.template = self.calls[0]
+        self.has_adversary = objectives[0].adversary is not None
+        self.players = ["agent"] + (["adversary"] if self.has_adversary else [])
+        names = [n for n, _ in self.template.named_parameters()]
+        per_seed = [dict(c.named_parameters()) for c in self.calls]
+        for s, d in enumerate(per_seed):
+            if list(d) != names:
+                raise ValueError(f"StackedUpdate: seed index {s}'s objective has a different structure.")
+        self.per_seed_params = per_seed
+        # which player (optimiser) each parameter belongs to, checked against every seed's optimisers
+        owner: dict[str, str] = {}
+        for s, opts in enumerate(optimizers):
+            ids = {k: {id(p) for g in o.param_groups for p in g["params"]} for k, o in opts.items()}
+            for n in names:
+                p = per_seed[s][n]
+                where = [k for k, v in ids.items() if id(p) in v]
+                if not where:
+                    if p.requires_grad:
+                        raise ValueError(f"StackedUpdate: parameter {n} is in no optimiser of seed index {s}.")
+                    continue
+                if owner.setdefault(n, where[0]) != where[0]:
+                    raise ValueError(f"StackedUpdate: parameter {n} belongs to different optimisers across seeds.")
+            for k, v in ids.items():
+                trained = {id(per_seed[s][n]) for n in names}
+                if not v <= trained:
+                    raise ValueError(
+                        f"StackedUpdate: the {k!r} optimiser of seed index {s} holds parameters the fused "
+                        "objective does not use (the stacked update would not train them)."
+                    )
+        self.owner = owner
+        self.params = {
+            n: torch.stack([d[n].detach() for d in per_seed]).requires_grad_(per_seed[0][n].requires_grad)
+            for n in names
+        }
+        self.optimizers: dict[str, torch.optim.Optimizer] = {}
+        for k in self.players:
+            ref = optimizers[0][k]
+            g = ref.param_groups[0]
+            kwargs = {a: g[a] for a in ("lr", "betas", "eps", "weight_decay", "amsgrad") if a in g}
+            for flag in ("fused", "foreach"):
+                if g.get(flag) is not None:
+                    kwargs[flag] = g[flag]
+            self.optimizers[k] = type(ref)([self.params[n] for n in names if owner.get(n) == k], **kwargs)
+        self.seed_optimizers = optimizers
+        self._import_optimizer_state()
+        self._fns = {mode: vmap(self._per_seed(mode)) for mode in ("agent", "joint", "adversary")}
+
+    # ---------------------------------------------------------------------------- vmapped call
+    def _per_seed(self, mode: str):
+        template, loss = self.template, self.objectives[0].loss
+
+        def fn(params: dict, beta: torch.Tensor | None, data: dict, idx: torch.Tensor) -> dict:
+            saved = loss._buffers.get("beta") if beta is not None else None
+            if beta is not None:
+                loss._buffers["beta"] = beta  # this seed's beta, for loss.adversary_surrogate
+            try:
+                out = functional_call(template, params, (data, idx, mode))
+            finally:
+                if beta is not None:
+                    loss._buffers["beta"] = saved
+            return {k: v if torch.is_tensor(v) else torch.as_tensor(v) for k, v in out.items()}
+
+        return fn
+
+    def betas(self) -> torch.Tensor | None:
+        """Each seed's current ``loss.beta`` (read at every call), ``[S]``; ``None`` without one."""
+        if "beta" not in self.objectives[0].loss._buffers:
+            return None
+        return torch.stack([o.loss.beta.reshape(()) for o in self.objectives])
+
+    def losses(self, data: dict[str, torch.Tensor], idx: torch.Tensor, mode: str) -> dict[str, torch.Tensor]:
+        """The objective's outputs per seed (each ``[S]``) on minibatch rows ``idx`` ``[S, B]``.
+
+        ``mode``: ``"agent"`` (no adversary term), ``"joint"`` (both players) or ``"adversary"``
+        (``loss_adversary`` and its diagnostics only).
+        """
+        return self._fns[mode](self.params, self.betas(), data, idx)
+
+    # ----------------------------------------------------------------------------- gradients
+    def clip_grad_norm_(self, player: str, max_norm: float) -> torch.Tensor:
+        """Per-seed ``clip_grad_norm_`` over that seed's slices of the player's gradients; norms ``[S]``."""
+        grads = [p.grad for g in self.optimizers[player].param_groups for p in g["params"] if p.grad is not None]
+        S = self.num_seeds
+        norms = torch.stack([torch.linalg.vector_norm(g.reshape(S, -1), dim=1) for g in grads])
+        total = torch.linalg.vector_norm(norms, dim=0)
+        coef = (max_norm / (total + 1e-6)).clamp(max=1.0)
+        for g in grads:
+            g.mul_(coef.reshape(S, *([1] * (g.ndim - 1))))
+        return total
+
+    # ---------------------------------------------------------------------------- state sync
+    @torch.no_grad()
+    def write_back(self) -> None:
+        """Copies the stacked parameters into each seed's own modules."""
+        for n, stacked in self.params.items():
+            for s, d in enumerate(self.per_seed_params):
+                d[n].copy_(stacked[s])
+
+    def set_lr(self, player: str, lr: float) -> None:
+        for g in self.optimizers[player].param_groups:
+            g["lr"] = lr
+
+    def _pairs(self, player: str, s: int):
+        for n, stacked in self.params.items():
+            if self.owner.get(n) == player:
+                yield stacked, self.per_seed_params[s][n]
+
+    def export_optimizer_state(self, s: int) -> None:
+        """Writes seed ``s``'s slice of the stacked optimiser state into its own optimisers."""
+        for player in self.players:
+            opt, own = self.optimizers[player], self.seed_optimizers[s][player]
+            for g_own, g in zip(own.param_groups, opt.param_groups):
+                g_own["lr"] = g["lr"]
+            for stacked, p in self._pairs(player, s):
+                st = opt.state.get(stacked)
+                if not st:
+                    continue
+                own.state[p] = {
+                    k: (v[s].clone() if torch.is_tensor(v) and v.shape == stacked.shape else
+                        (v.clone() if torch.is_tensor(v) else v))
+                    for k, v in st.items()
+                }
+
+    def _import_optimizer_state(self) -> None:
+        """Stacks the seeds' optimiser states (a resumed group), refusing seeds at different steps."""
+        for player in self.players:
+            opt = self.optimizers[player]
+            for n, stacked in self.params.items():
+                if self.owner.get(n) != player:
+                    continue
+                states = [self.seed_optimizers[s][player].state.get(self.per_seed_params[s][n])
+                          for s in range(self.num_seeds)]
+                if not any(states):
+                    continue
+                if not all(states):
+                    raise ValueError("StackedUpdate: some seeds have optimiser state and others none.")
+                st = {}
+                for k, v in states[0].items():
+                    if torch.is_tensor(v) and v.shape == self.per_seed_params[0][n].shape:
+                        st[k] = torch.stack([x[k] for x in states]).to(stacked.dtype)
+                    else:
+                        if any(not torch.equal(torch.as_tensor(x[k]), torch.as_tensor(v)) for x in states):
+                            raise ValueError(f"StackedUpdate: the seeds' optimisers differ in {k!r} (resume "
+                                             "them from checkpoints of the same group)")
+                        st[k] = v.clone() if torch.is_tensor(v) else v
+                opt.state[stacked] = st
+
+
+# ------------------------------------------------------------------------------ group trainer
+class SeedGroupTrainer:
+    """Trains S single-seed :class:`~torchrl_tg.training.trainer.Trainer`\\ s in lockstep.
+
+    Args:
+        trainers (list of Trainer): one per seed, each built by
+            :func:`~torchrl_tg.training.trainer.from_config` for its seed, with a
+            :class:`~torchrl_tg.collectors.VectorCollector` and a
+            :class:`~torchrl_tg.training.trainer.FusedUpdater`.
+        rng (SeedRNG): each seed's generator state at the start of training.
+
+    Each batch: one :class:`SeedGroupCollector` rollout split into the seeds' batches; per seed, the
+    trainer's own ``collect`` bookkeeping and ``prepare``; one :class:`StackedUpdate` minibatch loop
+    for all seeds; per seed, the metrics and hooks of ``Trainer.step``.
+    """
+
+    def __init__(self, trainers: list[Any], rng: SeedRNG) -> None:
+        from torchrl_tg.training.trainer import FusedUpdater
+
+        if len(trainers) != len(rng):
+            raise ValueError("SeedGroupTrainer: one generator state per trainer.")
+        t0 = trainers[0]
+        for t in trainers:
+            if not isinstance(t.updater, FusedUpdater):
+                raise ValueError("SeedGroupTrainer: every trainer needs a FusedUpdater (algo.fused_update=true).")
+            if t.alternation != "simultaneous" or t.refresh_estimates_every != "batch":
+                raise ValueError("SeedGroupTrainer: only alternation='simultaneous' with refresh_estimates='batch'.")
+            for attr in ("num_epochs", "minibatch_size", "max_grad_norm", "total_frames", "frames", "schedule"):
+                if getattr(t, attr) != getattr(t0, attr):
+                    raise ValueError(f"SeedGroupTrainer: the trainers differ in {attr}.")
+        self.trainers, self.rng = trainers, rng
+        self.num_seeds = len(trainers)
+        self.collector = SeedGroupCollector([t.collector for t in trainers], rng)
+        self.stacked = StackedUpdate([t.updater.objective for t in trainers], [t.optimizers for t in trainers])
+        self.stop_signal: int | None = None
+        for s, t in enumerate(trainers):
+            save = t.save_fn
+            if save is not None:
+                t.save_fn = self._saver(s, save)
+
+    def _saver(self, s: int, save):
+        def fn(trainer: Any) -> None:
+            self.stacked.export_optimizer_state(s)
+            save(trainer)
+
+        return fn
+
+    @property
+    def frames(self) -> int:
+        """Frames per seed so far."""
+        return self.trainers[0].frames
+
+    @property
+    def limit(self) -> int:
+        return self.trainers[0].limit
+
+    # -------------------------------------------------------------------------------- update
+    def update(self, batches: list[Any]) -> list[dict[str, float]]:
+        """Every seed's epochs of minibatch steps, in one loop; the per-seed means of the outputs."""
+        trainers, rng, stacked = self.trainers, self.rng, self.stacked
+        S, t0 = self.num_seeds, trainers[0]
+        for s, t in enumerate(trainers):
+            with rng.use(s):
+                for op in t._hooks["pre_optim_steps"]:
+                    op()
+        datas = [t.updater.gather(b.reshape(-1)) for t, b in zip(trainers, batches)]
+        data = {k: torch.stack([d[k] for d in datas]) for k in datas[0]}
+        n = batches[0].numel()
+        perms = []
+        for s in range(S):
+            with rng.use(s):  # the single run's per-epoch permutations, in its order
+                perms.append(torch.stack([torch.randperm(n) for _ in range(t0.num_epochs)]))
+        perms = torch.stack(perms)  # [S, epochs, n]
+        schedule = t0.schedule
+        extra_steps = schedule.extra_adversary_steps
+        opts = stacked.optimizers
+        stacked.set_lr("agent", t0.optimizers["agent"].param_groups[0]["lr"])
+        with_hooks = [bool(t._hooks["post_optim"]) for t in trainers]
+        sums: dict[str, torch.Tensor] = {}
+        counts: dict[str, int] = {}
+        grad_norm_sum = None
+        n_updates = 0
+        for epoch in range(t0.num_epochs):
+            for start in range(0, n, t0.minibatch_size):
+                idx = perms[:, epoch, start : start + t0.minibatch_size]
+                turn = schedule.adversary_turn(n_updates)
+                out = stacked.losses(data, idx, "joint" if turn else "agent")
+                for opt in opts.values():
+                    opt.zero_grad(set_to_none=True)
+                sum(v for k, v in out.items() if k.startswith("loss_")).sum().backward()
+                if t0.max_grad_norm is not None:
+                    norm = stacked.clip_grad_norm_("agent", t0.max_grad_norm)
+                    grad_norm_sum = norm if grad_norm_sum is None else grad_norm_sum + norm
+                opts["agent"].step()
+                if turn:
+                    opts["adversary"].step()
+                    for _extra in range(extra_steps):
+                        opts["adversary"].zero_grad(set_to_none=True)
+                        stacked.losses(data, idx, "adversary")["loss_adversary"].sum().backward()
+                        opts["adversary"].step()
+                n_updates += 1
+                for k, v in out.items():
+                    if v.dim() == 1:  # a scalar per seed
+                        v = v.detach().double()
+                        sums[k] = v if k not in sums else sums[k] + v
+                        counts[k] = counts.get(k, 0) + 1
+                if any(with_hooks):
+                    for s, t in enumerate(trainers):
+                        if with_hooks[s]:
+                            out_s = {k: v[s] for k, v in out.items()}
+                            for op in t._hooks["post_optim"]:
+                                op(t, out_s, turn)
+        stacked.write_back()
+        results = []
+        for s, (t, b) in enumerate(zip(trainers, batches)):
+            if t.observation_normalizer is not None:
+                obs = b["observation"]
+                t.observation_normalizer.update(obs.reshape(-1, obs.shape[-1]))
+            means = {k: float(sums[k][s]) / counts[k] for k in sums}
+            if grad_norm_sum is not None:
+                means["grad_norm"] = float(grad_norm_sum[s]) / n_updates
+            t._check_finite(means)
+            results.append(means)
+        return results
+
+    # ---------------------------------------------------------------------------------- step
+    def step(self) -> list[dict[str, float]]:
+        """One batch for every seed; returns each seed's metrics."""
+        from torchrl import timeit
+
+        from torchrl_tg.training.trainer import ADVERSARY_METRICS
+
+        trainers, rng = self.trainers, self.rng
+        tic = time.perf_counter()
+        parts = self.collector.split(self.collector.rollout())
+        batches = []
+        for s, (t, part) in enumerate(zip(trainers, parts)):
+            t._data_iter = iter([part])
+            with rng.use(s):
+                batches.append(t.collect())
+        collect_s = time.perf_counter() - tic
+        tic = time.perf_counter()
+        for s, (t, b) in enumerate(zip(trainers, batches)):
+            with rng.use(s):
+                t.prepare(b)
+        losses = self.update(batches)
+        update_s = time.perf_counter() - tic
+        out = []
+        for s, (t, b) in enumerate(zip(trainers, batches)):
+            with rng.use(s):
+                metrics = t.metrics
+                for k, v in losses[s].items():
+                    prefix = "adversary/" if k in ADVERSARY_METRICS else "train/"
+                    metrics[prefix + (k if k != "loss_adversary" else "loss")] = v
+                metrics["train/lr"] = t.optimizers["agent"].param_groups[0]["lr"]
+                metrics["time/collect"] = collect_s
+                metrics["time/update"] = update_s
+                metrics["time/fps"] = b.numel() / max(collect_s + update_s, 1e-9)  # this seed's frames
+                metrics["time/group_fps"] = self.num_seeds * metrics["time/fps"]
+                timeit.erase()
+                for op in t._hooks["pre_steps_log"]:
+                    metrics.update(op(t) or {})
+                for op in t._hooks["post_steps_log"]:
+                    op(t, metrics)
+                for op in t._hooks["post_steps"]:
+                    op(t)
+            out.append(metrics)
+        return out
+
+    def save(self) -> None:
+        for s, t in enumerate(self.trainers):
+            with self.rng.use(s):
+                t.save()
+
+    def train(self) -> None:
+        """Steps until the per-seed budget (or ``stop_after_frames``, or a pre-emption signal), then saves."""
+        from torchrl_tg.training.trainer import PREEMPTION_SIGNALS
+
+        previous = self._install_signal_handlers(PREEMPTION_SIGNALS)
+        try:
+            while self.frames < self.limit and self.stop_signal is None:
+                self.step()
+            self.save()
+            if self.stop_signal is not None:
+                for t in self.trainers:
+                    if t.preempt_fn is not None:
+                        t.preempt_fn(t)
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+        chained = previous.get(self.stop_signal)
+        if callable(chained):
+            chained(self.stop_signal, None)
+
+    def _install_signal_handlers(self, signals) -> dict[int, Any]:
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+
+        def handler(signum, frame):  # noqa: ARG001
+            self.stop_signal = signum
+            for t in self.trainers:
+                t.stop_signal = signum
+
+        return {sig: signal.signal(sig, handler) for sig in signals}
+
+    def close(self) -> None:
+        for t in self.trainers:
+            t.close()
+
+
+# ----------------------------------------------------------------------------------------- run
+def _summary(trainer: Any, plain_cfg: dict, output_dir: Path, marker: Path) -> dict[str, Any]:
+    """The ``summary.json`` of one seed, as :func:`~torchrl_tg.training.trainer.run` writes it."""
+    from torchrl_tg.training.trainer import EvaluationHook
+
+    evaluation = next((op for op in trainer._hooks["pre_steps_log"] if isinstance(op, EvaluationHook)), None)
+    if trainer.stop_signal is not None:
+        status = "preempted"
+    else:
+        status = "complete" if trainer.frames >= trainer.total_frames else "stopped"
+        marker.unlink(missing_ok=True)
+    r = trainer.recent_returns
+    summary = {
+        "config": plain_cfg,
+        "status": status,
+        "frames": trainer.frames,
+        "iterations": trainer.iteration,
+        "final_eval": evaluation.last if evaluation is not None else {},
+        "train_return_last100": (sum(r) / len(r)) if r else None,
+        "checkpoint": str(trainer.checkpoint_path),
+        "output_dir": str(output_dir),
+    }
+    if status != "preempted":
+        (output_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def build_group(cfg: Any, output_dir: str | Path) -> tuple[SeedGroupTrainer, list[dict], list[Path]]:
+    """The group trainer of ``cfg`` (``num_seeds > 1``), each seed resumed where a checkpoint says.
+
+    Returns:
+        ``(group, plain_configs, seed_dirs)``.
+    """
+    from omegaconf import OmegaConf
+
+    from torchrl_tg.training import checkpoint as ckpt
+    from torchrl_tg.training.trainer import PREEMPTED_MARKER, from_config
+
+    output_dir = Path(output_dir)
+    trainers, states, plains, dirs = [], [], [], []
+    for seed in seed_list(cfg):
+        cfg_s = seed_config(cfg, seed)
+        out_s = output_dir / seed_dirname(seed)
+        out_s.mkdir(parents=True, exist_ok=True)
+        plain = OmegaConf.to_container(cfg_s, resolve=True)
+        marker = out_s / PREEMPTED_MARKER
+        resume = None
+        if cfg.resume is not None:
+            resume = Path(cfg.resume) / seed_dirname(seed)
+        elif marker.is_file():
+            resume = out_s
+        payload = ckpt.load_checkpoint(resume, config=plain) if resume is not None else None
+        trainer, _models = from_config(cfg_s, out_s, payload=payload)
+        states.append(torch.get_rng_state())  # where the single run's training starts drawing
+        trainer.preempt_fn = (lambda m: lambda t: m.write_text(
+            json.dumps({"signal": int(t.stop_signal), "frames": t.frames})))(marker)
+        trainers.append(trainer)
+        plains.append(plain)
+        dirs.append(out_s)
+    return SeedGroupTrainer(trainers, SeedRNG(states)), plains, dirs
+
+
+def run_seeds(cfg: Any, output_dir: str | Path) -> dict[str, Any]:
+    """Trains the ``num_seeds`` runs of ``cfg`` in one process; one folder per seed under ``output_dir``.
+
+    Returns:
+        ``{"seeds": [...], "runs": [summary of each seed], "output_dir": ...}``; the group's
+        ``seed_group.json`` holds the same, without the configs.
+    """
+    from torchrl_tg.training.config import validate_config
+
+    validate_config(cfg)
+    check_seed_group_config(cfg)
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    group, plains, dirs = build_group(cfg, output_dir)
+    from torchrl_tg.training.trainer import PREEMPTED_MARKER
+
+    try:
+        group.train()
+    finally:
+        group.close()
+    runs = [_summary(t, p, d, d / PREEMPTED_MARKER) for t, p, d in zip(group.trainers, plains, dirs)]
+    seeds = seed_list(cfg)
+    index = {"seeds": seeds, "dirs": [str(d) for d in dirs],
+             "status": [r["status"] for r in runs], "frames_per_seed": group.frames}
+    (output_dir / "seed_group.json").write_text(json.dumps(index, indent=2))
+    return {"seeds": seeds, "runs": runs, "output_dir": str(output_dir)}
