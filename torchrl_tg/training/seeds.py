@@ -216,7 +216,9 @@ class StackedUpdate:
             self.optimizers[k] = type(ref)([self.params[n] for n in names if owner.get(n) == k], **kwargs)
         self.seed_optimizers = optimizers
         self._import_optimizer_state()
-        self._fns = {mode: vmap(self._per_seed(mode)) for mode in ("agent", "joint", "adversary")}
+        self._has_beta = "beta" in self.objectives[0].loss._buffers
+        in_dims = (0, 0 if self._has_beta else None, 0, 0)
+        self._fns = {mode: vmap(self._per_seed(mode), in_dims=in_dims) for mode in ("agent", "joint", "adversary")}
 
     # ---------------------------------------------------------------------------- vmapped call
     def _per_seed(self, mode: str):
@@ -237,7 +239,7 @@ class StackedUpdate:
 
     def betas(self) -> torch.Tensor | None:
         """Each seed's current ``loss.beta`` (read at every call), ``[S]``; ``None`` without one."""
-        if "beta" not in self.objectives[0].loss._buffers:
+        if not self._has_beta:
             return None
         return torch.stack([o.loss.beta.reshape(()) for o in self.objectives])
 

@@ -1,0 +1,155 @@
+"""Seed-vectorised training (``num_seeds=S``) against S single runs.
+
+- each seed's first collected batch (and its prepared advantages) is bitwise the single run's;
+- after one batch of updates its parameters equal the single run's to float32 rounding
+  (relative 1e-5 of each tensor's scale: the vmapped matmuls round differently);
+- the group writes one single-run folder per seed, resumes exactly, and refuses what it does not
+  implement by field name;
+- (slow) S=4 trained together vs 4 single runs: returns statistically indistinguishable.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from torchrl_tg.training.config import ConfigError, compose_config
+from torchrl_tg.training.seeds import build_group, seed_config, seed_dirname
+from torchrl_tg.training.trainer import from_config, run
+
+TINY = ["collector.frames_per_batch=64", "collector.total_frames=128", "algo.num_epochs=2",
+        "algo.num_minibatches=4", "eval.episodes=1", "eval.max_steps=10", "eval.interval=100000",
+        "logger=none", "logger.progress_bar=false"]
+
+#: parameters after one batch of updates: |group - single| <= PARAM_RTOL * max |single| per tensor
+PARAM_RTOL = 1e-5
+
+
+def _group_first_batch(cfg, out):
+    """The group's first rollout, split, collected and prepared per seed, then one stacked update."""
+    group, _, _ = build_group(cfg, out)
+    parts = group.collector.split(group.collector.rollout())
+    collected = [p.clone() for p in parts]
+    batches = []
+    for s, (t, p) in enumerate(zip(group.trainers, parts)):
+        t._data_iter = iter([p])
+        with group.rng.use(s):
+            batches.append(t.collect())
+            t.prepare(batches[-1])
+    losses = group.update(batches)
+    return group, collected, batches, losses
+
+
+def _assert_td_equal(a, b, what):
+    assert set(a.keys(True, True)) == set(b.keys(True, True)), what
+    for k in a.keys(True, True):
+        assert torch.equal(a.get(k), b.get(k)), f"{what}: {k} differs"
+
+
+CASES = {
+    "tg_ppo-hopper": ["env=hopper", "algo=tg_ppo"],
+    "ppo-cartpole-2envs": ["env=cartpole", "algo=ppo", "collector.num_envs=2"],
+    "tg_ppo-hopper-adversarial": ["env=hopper", "algo=tg_ppo", "adversary.collection=adversarial"],
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_each_seed_equals_its_single_run(tmp_path, case):
+    cfg = compose_config([*CASES[case], *TINY, "seed=3", "num_seeds=2"])
+    group, collected, prepared, losses = _group_first_batch(cfg, tmp_path / "group")
+    try:
+        for s, seed in enumerate((3, 4)):
+            single, _ = from_config(seed_config(cfg, seed), tmp_path / f"single{seed}")
+            try:
+                batch = single.collect()
+                _assert_td_equal(batch, collected[s], f"seed {seed}: collected batch")
+                single.prepare(batch)
+                _assert_td_equal(batch, prepared[s], f"seed {seed}: prepared batch")
+                ref_losses = single.update(batch)
+                mine = group.trainers[s]
+                assert len(single._all_params) == len(mine._all_params)
+                for p_ref, p in zip(single._all_params, mine._all_params):
+                    scale = float(p_ref.detach().abs().max()) or 1.0
+                    err = float((p_ref.detach() - p.detach()).abs().max())
+                    assert err <= PARAM_RTOL * scale, (seed, tuple(p.shape), err, scale)
+                for k in ("loss_objective", "loss_critic"):
+                    assert losses[s][k] == pytest.approx(ref_losses[k], rel=1e-4, abs=1e-6), k
+                if "loss_adversary" in ref_losses:
+                    assert losses[s]["loss_adversary"] == pytest.approx(ref_losses["loss_adversary"],
+                                                                        rel=1e-4, abs=1e-6)
+            finally:
+                single.close()
+        # the seeds really are different runs
+        assert not torch.equal(collected[0]["action"], collected[1]["action"])
+    finally:
+        group.close()
+
+
+def _params(path):
+    return torch.load(path / "checkpoints" / "last.pt", weights_only=True)
+
+
+def test_group_run_writes_single_run_folders_and_resumes_exactly(tmp_path):
+    base = ["env=hopper", "algo=tg_ppo", *TINY, "collector.total_frames=192", "seed=5", "num_seeds=2"]
+    whole = run(compose_config(base), tmp_path / "whole")
+    assert [r["status"] for r in whole["runs"]] == ["complete", "complete"]
+    index = json.loads((tmp_path / "whole" / "seed_group.json").read_text())
+    assert index["seeds"] == [5, 6] and index["frames_per_seed"] == 192
+    for seed in (5, 6):
+        d = tmp_path / "whole" / seed_dirname(seed)
+        summary = json.loads((d / "summary.json").read_text())
+        assert summary["config"]["seed"] == seed and summary["config"]["num_seeds"] == 1
+        assert summary["frames"] == 192
+    # stopped after one batch, then resumed from the group folder: the same parameters, bitwise
+    part = run(compose_config([*base, "stop_after_frames=64"]), tmp_path / "split")
+    assert [r["status"] for r in part["runs"]] == ["stopped", "stopped"]
+    run(compose_config([*base, f"resume={tmp_path / 'split'}"]), tmp_path / "split")
+    for seed in (5, 6):
+        a = _params(tmp_path / "whole" / seed_dirname(seed))
+        b = _params(tmp_path / "split" / seed_dirname(seed))
+        assert a["frames"] == b["frames"] == 192
+        for group in a["models"]:
+            for k, v in a["models"][group].items():
+                assert torch.equal(v, b["models"][group][k]), (seed, group, k)
+        for player in a["optimizers"]:
+            for i, st in a["optimizers"][player]["state"].items():
+                for k, v in st.items():
+                    assert torch.equal(v, b["optimizers"][player]["state"][i][k]), (seed, player, i, k)
+
+
+def test_seed_checkpoint_resumes_as_a_single_run(tmp_path):
+    """A seed folder of a stopped group is an ordinary run directory: a single run continues it."""
+    base = ["env=cartpole", "algo=ppo", *TINY, "seed=1"]
+    run(compose_config([*base, "num_seeds=2", "stop_after_frames=64"]), tmp_path / "g")
+    seed_dir = tmp_path / "g" / seed_dirname(2)
+    out = run(compose_config([*base, "seed=2", f"resume={seed_dir}"]), seed_dir)
+    assert out["status"] == "complete" and out["frames"] == 128
+
+
+@pytest.mark.parametrize(
+    ("override", "field"),
+    [("collector=single", "collector.backend"), ("algo.fused_update=false", "algo.fused_update"),
+     ("adversary.alternation=strict", "adversary.alternation"), ("num_seeds=0", "num_seeds")],
+)
+def test_refusals_name_the_field(tmp_path, override, field):
+    cfg = compose_config(["env=cartpole", "algo=tg_ppo", *TINY, "num_seeds=2", override])
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        run(cfg, tmp_path)
+
+
+@pytest.mark.slow
+def test_four_seeds_together_match_four_single_runs_statistically(tmp_path):
+    """Training returns of S=4 in one process vs 4 single runs (CartPole PPO, 16k frames each)."""
+    from scipy import stats
+
+    base = ["env=cartpole", "algo=ppo", "collector.frames_per_batch=1024", "collector.total_frames=16384",
+            "eval.interval=1000000", "eval.episodes=1", "logger=none", "logger.progress_bar=false"]
+    group = run(compose_config([*base, "seed=100", "num_seeds=4"]), tmp_path / "group")
+    singles = [run(compose_config([*base, f"seed={200 + i}"]), tmp_path / f"s{i}") for i in range(4)]
+    a = [r["train_return_last100"] for r in group["runs"]]
+    b = [r["train_return_last100"] for r in singles]
+    assert all(x is not None for x in a + b)
+    assert min(a) > 30 and min(b) > 30  # both learn (random CartPole: ~22)
+    assert stats.mannwhitneyu(a, b).pvalue > 0.05, (a, b)
