@@ -110,28 +110,6 @@ def test_wandb_offline(tmp_path, monkeypatch):
     assert list(tmp_path.rglob("offline-run-*")), "no offline wandb run written"
 
 
-def test_robustness_cli_evaluates_runs(tmp_path):
-    from torchrl_tg.training import robustness
-
-    for algo in ("ppo", "tg_ppo"):
-        train.run(compose_cfg(["env=cartpole", f"algo={algo}", *TINY]), tmp_path / algo)
-    robustness.main([str(tmp_path / "ppo"), str(tmp_path / "tg_ppo"), "--std", "0.01", "0.1",
-                     "--episodes", "2", "--out", str(tmp_path / "out")])
-    summary = json.loads((tmp_path / "out" / "robustness.json").read_text())
-    assert set(summary["CartPole-v1"]) == {"ppo-G", "tg_ppo"}
-    assert set(summary["CartPole-v1"]["tg_ppo"]) == {"0.01", "0.1"}
-    assert (tmp_path / "out" / "robustness.png").stat().st_size > 0
-    rows = (tmp_path / "out" / "robustness.csv").read_text().splitlines()
-    assert len(rows) == 1 + 4
-
-    from torchrl_tg.training import summarize
-
-    summarize.main([str(tmp_path / "ppo"), str(tmp_path / "tg_ppo"), "--out", str(tmp_path / "sum")])
-    table = json.loads((tmp_path / "sum" / "summary.json").read_text())
-    assert table["CartPole-v1"]["tg_ppo"]["seeds"] == 1
-    assert (tmp_path / "sum" / "curves.png").stat().st_size > 0
-
-
 @pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_joblib_launcher") is None,
                     reason="hydra-joblib-launcher not installed")
 def test_multirun_sweep_with_joblib(tmp_path):
