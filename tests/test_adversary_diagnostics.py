@@ -110,7 +110,7 @@ def test_low_ess_warning_fires_once_with_advice():
     with pytest.warns(LowESSWarning) as record:
         m = hook(None)
     text = str(record[0].message)
-    assert "adversary.ratio_clip=1.15" in text and "collection=adversarial" in text and "kl_target" in text
+    assert "adversary.ratio_clip=1.5" in text and "collection=adversarial" in text and "kl_target" in text
     assert m["adversary/low_ess"] == 1.0 and m["adversary/beta"] == pytest.approx(0.3)
     assert m["adversary/ess_horizon"] < 0.2
     hook.on_batch(batch)

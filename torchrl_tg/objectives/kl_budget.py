@@ -172,8 +172,12 @@ class KLBudgetController:
                 f"bounds=[{self.beta_min}, {self.beta_max}])")
 
 
-#: the cap on the horizon product ``W_H = prod rho_i`` that :func:`recommended_ratio_clip` enforces.
-DEFAULT_MAX_PRODUCT = 10.0
+#: the cap on the horizon product ``W_H = prod rho_i`` that :func:`recommended_ratio_clip` enforces
+#: (``c = 1000^(1/17) = 1.5`` at gamma 0.99, lambda 0.95), chosen from
+#: ``docs/results/kl_budget/ratio_clip.md``: at 0.03-0.1 nats per step (6 velocity dims) it keeps
+#: 84-96% of the adversary's shift visible to the estimator and raises the ESS of the 17-step products
+#: (at 0.1: from 0.034 to 0.11); tighter clips (1.15-1.3) hide a third of the shift for little more ESS.
+DEFAULT_MAX_PRODUCT = 1000.0
 
 
 def recommended_ratio_clip(gamma: float, lmbda: float, *, max_product: float = DEFAULT_MAX_PRODUCT) -> float:
@@ -184,8 +188,10 @@ def recommended_ratio_clip(gamma: float, lmbda: float, *, max_product: float = D
     truncated product ``prod_{i=t}^{t+H-1} min(rho_i, c)`` is at most ``c^H = max_product``, so no
     ``H``-step trace carries more than ``max_product`` times its nominal weight. The price is a bias
     toward the nominal kernel on the transitions the adversary makes more likely (``rho > c``); use
-    it with nominal collection at budgets where the ESS of the products collapses, or switch to
-    ``collection=adversarial``, where no ratios enter the agent's estimate.
+    it with nominal collection at budgets where the ESS of the products collapses (above about 0.03
+    nats per step; none is needed at 0.01 and below), and switch to ``collection=adversarial``
+    (no ratios in the agent's estimate) above about 0.1, where no clip keeps the ESS usable
+    (measurements: ``docs/results/kl_budget/ratio_clip.md``).
 
     Args:
         gamma, lmbda (float): the estimator's discount and trace parameters.
@@ -194,7 +200,9 @@ def recommended_ratio_clip(gamma: float, lmbda: float, *, max_product: float = D
         max_product (float): the bound on the ``H``-step product, ``> 1``.
 
     Examples:
-        >>> round(recommended_ratio_clip(0.99, 0.95), 4)  # 10 ** (1 / 17)
+        >>> round(recommended_ratio_clip(0.99, 0.95), 3)  # 1000 ** (1 / 17)
+        1.501
+        >>> round(recommended_ratio_clip(0.99, 0.95, max_product=10.0), 3)
         1.145
     """
     from torchrl_tg.objectives.diagnostics import estimator_horizon

@@ -24,7 +24,7 @@ import torch
 from tensordict import TensorDictBase
 
 from torchrl_tg.objectives.diagnostics import adversary_diagnostics, estimator_horizon
-from torchrl_tg.objectives.kl_budget import recommended_ratio_clip
+from torchrl_tg.objectives.kl_budget import DEFAULT_MAX_PRODUCT, recommended_ratio_clip
 
 
 class LowESSWarning(UserWarning):
@@ -79,7 +79,7 @@ class AdversaryDiagnosticsHook:
             f"{h}-step transition-ratio products of the agent's estimator are dominated by a few samples, "
             "so its advantages (and the adversary's psi) are mostly noise. Remedies: lower "
             f"adversary.kl_target (or raise adversary.beta); set adversary.ratio_clip={clip:.3g} (bounds "
-            f"every {h}-step product by 10, at a bias toward the nominal kernel); or use "
+            f"every {h}-step product by {DEFAULT_MAX_PRODUCT:g}, at a bias toward the nominal kernel); or use "
             "adversary.collection=adversarial (the noise is drawn from p~, no ratios in the agent's "
             "estimate), the documented choice for large budgets (docs/method.md)."
         )
