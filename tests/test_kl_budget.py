@@ -223,3 +223,20 @@ def test_recommended_ratio_clip_bounds_the_horizon_product():
     assert float(clipped.max()) <= cap * (1 + 1e-9)
     with pytest.raises(ValueError, match="max_product"):
         recommended_ratio_clip(gamma, lmbda, max_product=1.0)
+
+
+def test_per_dim_budget_from_the_config():
+    from torchrl_tg.objectives.kl_budget import KLBudgetController as Ctl
+
+    _, _, trainer = _betas(["adversary.kl_target=0.01", "adversary.kl_per_dim=true"], batches=1)
+    (ctl,) = [op for op in trainer._hooks["post_optim"] if isinstance(op, Ctl)]
+    d = trainer.loss.adversary_network.velocity_dim
+    assert d >= 2 and ctl.kl_target == pytest.approx(0.01 * d)
+
+
+def test_fixed_beta_registers_no_controller():
+    from torchrl_tg.objectives.kl_budget import KLBudgetController as Ctl
+
+    betas, _, trainer = _betas(["adversary.beta=0.7"], batches=1)
+    assert betas == [pytest.approx(0.7)]
+    assert not [op for op in trainer._hooks["post_optim"] if isinstance(op, Ctl)]
