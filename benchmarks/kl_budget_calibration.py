@@ -20,6 +20,7 @@ Usage::
     nohup nice -n 10 .venv/bin/python benchmarks/kl_budget_calibration.py > /tmp/kl_calib.log 2>&1 &
     .venv/bin/python benchmarks/kl_budget_calibration.py --report      # table + figure only
     .venv/bin/python benchmarks/kl_budget_calibration.py --targets 0.01 --seeds 0 --frames 20000
+    .venv/bin/python benchmarks/kl_budget_calibration.py --seeds 0 --stop-after 30000   # a first pass
 """
 
 from __future__ import annotations
@@ -65,9 +66,15 @@ def train_one(out_dir: str, overrides_json: str) -> None:
     run(compose_config(ovr), out_dir)
 
 
-def _complete(out_dir: Path) -> bool:
+def _complete(out_dir: Path, stop_after: int | None = None) -> bool:
+    """The run is complete (or, with ``stop_after``, has reached that many frames)."""
     p = out_dir / "summary.json"
-    return p.is_file() and json.loads(p.read_text()).get("status") == "complete"
+    if not p.is_file():
+        return False
+    summary = json.loads(p.read_text())
+    if summary.get("status") == "complete":
+        return True
+    return stop_after is not None and summary.get("frames", 0) >= stop_after
 
 
 def _series(out_dir: Path, name: str) -> list[tuple[int, float]]:
@@ -180,6 +187,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
     ap.add_argument("--frames", type=int, default=FRAMES)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--stop-after", type=int, default=None,
+                    help="stop every run at this many frames (checkpointed; a later call without it resumes)")
     ap.add_argument("--report", action="store_true", help="only rewrite the table and the figure")
     ap.add_argument("--extra", nargs="*", default=[], help="more Hydra overrides for every run")
     ap.add_argument("--tag", default="", help="suffix of run and result names (for variants)")
@@ -196,10 +205,12 @@ def main(argv: list[str] | None = None) -> int:
     for seed in args.seeds:  # seed-major: both seeds of every target come early
         for target in args.targets:
             d = RUNS / run_name(target, seed, args.tag)
-            if _complete(d):
+            if _complete(d, args.stop_after):
                 print(f"skip {d.name} (complete)", flush=True)
                 continue
             ovr = overrides(target, seed, args.frames, args.extra, args.tag)
+            if args.stop_after is not None:
+                ovr.append(f"stop_after_frames={args.stop_after}")
             pending.append((d, ovr))
     running: list[tuple[subprocess.Popen, Path, float]] = []
     while pending or running:
