@@ -1,0 +1,79 @@
+"""The Trainer component: stages and their order, the player schedule, argument checks."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchrl_tg.training.config import compose_config
+from torchrl_tg.training.trainer import STAGES, PlayerSchedule, Trainer, from_config
+
+TINY = ["env=cartpole", "collector.frames_per_batch=128", "collector.total_frames=256", "algo.num_epochs=2",
+        "algo.num_minibatches=4", "eval.episodes=1", "eval.max_steps=30", "eval.interval=128",
+        "logger=none", "logger.progress_bar=false"]
+
+
+@pytest.mark.parametrize("every,steps", [(1, 1), (3, 2)])
+def test_schedule_matches_a_loop_reference(every, steps):
+    s = PlayerSchedule(update_every=every, steps_per_round=steps)
+    turns = [s.adversary_turn(i) for i in range(12)]
+    assert turns == [i % every == 0 for i in range(12)]
+    assert s.extra_adversary_steps == steps - 1
+    off = PlayerSchedule(adversary=False, update_every=every, steps_per_round=steps)
+    assert not any(off.adversary_turn(i) for i in range(12)) and off.extra_adversary_steps == 0
+
+
+def test_schedule_rejects_bad_values():
+    with pytest.raises(ValueError, match="update_every"):
+        PlayerSchedule(update_every=0)
+    with pytest.raises(ValueError, match="steps_per_round"):
+        PlayerSchedule(steps_per_round=0)
+
+
+def test_hooks_run_in_stage_order_once_per_batch(tmp_path):
+    trainer, _ = from_config(compose_config([*TINY, "algo=tg_ppo"]), tmp_path)
+    calls = []
+    trainer.register_op("batch_process", lambda batch: calls.append(("batch_process", batch.numel())))
+    trainer.register_op("pre_optim_steps", lambda: calls.append(("pre_optim_steps",)))
+    trainer.register_op("post_optim", lambda t, out, adv: calls.append(("post_optim", adv, "loss_adversary" in out)))
+    trainer.register_op("pre_steps_log", lambda t: calls.append(("pre_steps_log",)) or {"custom/x": 1.0})
+    trainer.register_op("post_steps_log", lambda t, m: calls.append(("post_steps_log", m["custom/x"])))
+    frames = []
+    trainer.register_op("post_steps", lambda t: calls.append(("post_steps",)) or frames.append(t.frames))
+    try:
+        trainer.train()
+    finally:
+        trainer.close()
+    # 2 epochs x 4 minibatches, the adversary on every agent step (strict alternation)
+    per_batch = [("batch_process", 128), ("pre_optim_steps",), *[("post_optim", True, True)] * 8,
+                 ("pre_steps_log",), ("post_steps_log", 1.0), ("post_steps",)]
+    assert calls == per_batch * 2
+    assert frames == [128, 256]
+    assert set(STAGES) == {c[0] for c in calls}
+
+
+def test_no_adversary_turns_without_an_adversary(tmp_path):
+    trainer, _ = from_config(compose_config([*TINY, "algo=ppo", "collector.total_frames=128"]), tmp_path)
+    turns = []
+    trainer.register_op("post_optim", lambda t, out, adv: turns.append((adv, "loss_adversary" in out)))
+    try:
+        trainer.train()
+    finally:
+        trainer.close()
+    assert turns == [(False, False)] * 8
+
+
+def test_register_op_names_the_stages():
+    trainer = Trainer([], torch.nn.Module(), {"agent": torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1)},
+                      total_frames=1, num_epochs=1, minibatch_size=1)
+    with pytest.raises(ValueError, match="post_steps_log"):
+        trainer.register_op("after_batch", print)
+
+
+def test_constructor_checks():
+    opt = torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1)
+    with pytest.raises(ValueError, match="'agent'"):
+        Trainer([], torch.nn.Module(), {"policy": opt}, total_frames=1, num_epochs=1, minibatch_size=1)
+    with pytest.raises(ValueError, match="no 'adversary'"):
+        Trainer([], torch.nn.Module(), {"agent": opt}, total_frames=1, num_epochs=1, minibatch_size=1,
+                schedule=PlayerSchedule(adversary=True))
