@@ -20,6 +20,7 @@ from omegaconf import DictConfig
 
 from torchrl_tg.training.checkpoint import CheckpointError, config_for_resume
 from torchrl_tg.training.config import ConfigError, register_configs
+from torchrl_tg.training.seeds import run_seeds
 from torchrl_tg.training.trainer import NonFiniteError, run
 
 register_configs()
@@ -35,7 +36,7 @@ def main(cfg: DictConfig) -> None:
     try:
         if cfg.resume is not None:  # the stored config, plus what this command line overrides
             cfg = config_for_resume(cfg, list(hydra_cfg.overrides.task))
-        summary = run(cfg, output_dir)
+        summary = (run_seeds if cfg.get("num_seeds", 1) > 1 else run)(cfg, output_dir)  # one folder per seed
     except ConfigError as err:
         raise SystemExit(f"config error: {err}") from None
     except (CheckpointError, NonFiniteError) as err:

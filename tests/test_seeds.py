@@ -16,7 +16,8 @@ import pytest
 import torch
 
 from torchrl_tg.training.config import ConfigError, compose_config
-from torchrl_tg.training.seeds import build_group, seed_config, seed_dirname
+from torchrl_tg.training.checkpoint import config_for_resume
+from torchrl_tg.training.seeds import build_group, run_seeds, seed_config, seed_dirname
 from torchrl_tg.training.trainer import from_config, run
 
 TINY = ["collector.frames_per_batch=64", "collector.total_frames=128", "algo.num_epochs=2",
@@ -52,6 +53,7 @@ CASES = {
     "tg_ppo-hopper": ["env=hopper", "algo=tg_ppo"],
     "ppo-cartpole-2envs": ["env=cartpole", "algo=ppo", "collector.num_envs=2"],
     "tg_ppo-hopper-adversarial": ["env=hopper", "algo=tg_ppo", "adversary.collection=adversarial"],
+    "ppo-hopper-2envs": ["env=hopper", "algo=ppo", "collector.num_envs=2"],
 }
 
 
@@ -59,6 +61,8 @@ CASES = {
 def test_each_seed_equals_its_single_run(tmp_path, case):
     cfg = compose_config([*CASES[case], *TINY, "seed=3", "num_seeds=2"])
     group, collected, prepared, losses = _group_first_batch(cfg, tmp_path / "group")
+    # continuous actors: one batched policy call per step; discrete: one call per seed
+    assert (group.collector.stacked_actor is not None) == (cfg.env.name == "hopper")
     try:
         for s, seed in enumerate((3, 4)):
             single, _ = from_config(seed_config(cfg, seed), tmp_path / f"single{seed}")
@@ -93,7 +97,7 @@ def _params(path):
 
 def test_group_run_writes_single_run_folders_and_resumes_exactly(tmp_path):
     base = ["env=hopper", "algo=tg_ppo", *TINY, "collector.total_frames=192", "seed=5", "num_seeds=2"]
-    whole = run(compose_config(base), tmp_path / "whole")
+    whole = run_seeds(compose_config(base), tmp_path / "whole")
     assert [r["status"] for r in whole["runs"]] == ["complete", "complete"]
     index = json.loads((tmp_path / "whole" / "seed_group.json").read_text())
     assert index["seeds"] == [5, 6] and index["frames_per_seed"] == 192
@@ -103,9 +107,12 @@ def test_group_run_writes_single_run_folders_and_resumes_exactly(tmp_path):
         assert summary["config"]["seed"] == seed and summary["config"]["num_seeds"] == 1
         assert summary["frames"] == 192
     # stopped after one batch, then resumed from the group folder: the same parameters, bitwise
-    part = run(compose_config([*base, "stop_after_frames=64"]), tmp_path / "split")
-    assert [r["status"] for r in part["runs"]] == ["stopped", "stopped"]
-    run(compose_config([*base, f"resume={tmp_path / 'split'}"]), tmp_path / "split")
+    part = run_seeds(compose_config([*base, "stop_after_frames=64"]), tmp_path / "split")
+    assert part["status"] == "stopped" and [r["status"] for r in part["runs"]] == ["stopped", "stopped"]
+    # what `train.py resume=<group dir>` runs: the group's stored config (stop_after_frames dropped)
+    resumed = config_for_resume(compose_config([f"resume={tmp_path / 'split'}"]), [f"resume={tmp_path / 'split'}"])
+    assert resumed.num_seeds == 2 and resumed.seed == 5 and resumed.stop_after_frames is None
+    assert run_seeds(resumed, tmp_path / "split")["status"] == "complete"
     for seed in (5, 6):
         a = _params(tmp_path / "whole" / seed_dirname(seed))
         b = _params(tmp_path / "split" / seed_dirname(seed))
@@ -122,7 +129,7 @@ def test_group_run_writes_single_run_folders_and_resumes_exactly(tmp_path):
 def test_seed_checkpoint_resumes_as_a_single_run(tmp_path):
     """A seed folder of a stopped group is an ordinary run directory: a single run continues it."""
     base = ["env=cartpole", "algo=ppo", *TINY, "seed=1"]
-    run(compose_config([*base, "num_seeds=2", "stop_after_frames=64"]), tmp_path / "g")
+    run_seeds(compose_config([*base, "num_seeds=2", "stop_after_frames=64"]), tmp_path / "g")
     seed_dir = tmp_path / "g" / seed_dirname(2)
     out = run(compose_config([*base, "seed=2", f"resume={seed_dir}"]), seed_dir)
     assert out["status"] == "complete" and out["frames"] == 128
@@ -136,7 +143,12 @@ def test_seed_checkpoint_resumes_as_a_single_run(tmp_path):
 def test_refusals_name_the_field(tmp_path, override, field):
     cfg = compose_config(["env=cartpole", "algo=tg_ppo", *TINY, "num_seeds=2", override])
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
-        run(cfg, tmp_path)
+        run_seeds(cfg, tmp_path)
+
+
+def test_single_run_entry_point_refuses_a_group(tmp_path):
+    with pytest.raises(ConfigError, match="num_seeds=2.*run_seeds"):
+        run(compose_config(["env=cartpole", *TINY, "num_seeds=2"]), tmp_path)
 
 
 @pytest.mark.slow
@@ -146,7 +158,7 @@ def test_four_seeds_together_match_four_single_runs_statistically(tmp_path):
 
     base = ["env=cartpole", "algo=ppo", "collector.frames_per_batch=1024", "collector.total_frames=16384",
             "eval.interval=1000000", "eval.episodes=1", "logger=none", "logger.progress_bar=false"]
-    group = run(compose_config([*base, "seed=100", "num_seeds=4"]), tmp_path / "group")
+    group = run_seeds(compose_config([*base, "seed=100", "num_seeds=4"]), tmp_path / "group")
     singles = [run(compose_config([*base, f"seed={200 + i}"]), tmp_path / f"s{i}") for i in range(4)]
     a = [r["train_return_last100"] for r in group["runs"]]
     b = [r["train_return_last100"] for r in singles]

@@ -16,25 +16,28 @@ single runs would have collected, bit for bit:
   the checkpoint a single run would write (a seed's checkpoint resumes as a single run, and S
   single-run checkpoints resume as a group).
 
-The policy runs once per seed and step on that seed's rows (bitwise equal to the single run;
-a batched matmul over the seeds rounds differently for small output layers, see
-``docs/results/seed_batching/README.md``). Everything else of the step (env stepping, buffers,
-noise bookkeeping) is shared.
+The policy runs as one batched call per step (:class:`StackedActor`: elementwise work on
+``[S, ...]`` tensors, per-seed matrix products and draws, bitwise equal to the single runs), or,
+for actors it does not recognise, once per seed on that seed's rows. Everything else of the step
+(env stepping, buffers, noise bookkeeping) is shared.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDictBase
+from torch import nn
 
 from torchrl_tg.collectors.vector import VectorCollector
 
-__all__ = ["SeedGroupCollector", "SeedRNG"]
+__all__ = ["SeedGroupCollector", "SeedRNG", "StackedActor"]
 
 
 class SeedRNG:
@@ -90,6 +93,108 @@ class SeedRNG:
             self.states[s] = torch.get_rng_state()
 
 
+class StackedActor:
+    """One batched policy call for S seeds' Gaussian actors, with each seed's own random draws.
+
+    Recognises the project's continuous actor (``make_models``): an
+    :class:`~torchrl_tg.modules.ObservationNormalizer`, a head ``nn.Sequential(MLP,
+    AddStateIndependentNormalScale)`` of ``nn.Linear`` layers and stateless activations, and an
+    ``IndependentNormal`` ``ProbabilisticActor`` sampled with ``return_log_prob``. Per step:
+
+    - normalisation, activations, the ``exp`` scale mapping, ``loc + eps * scale`` and the
+      distribution's ``log_prob`` run once on ``[S, ...]`` tensors (elementwise: the same bits per
+      seed as on that seed's own tensor);
+    - the matrix products run per seed (``F.linear`` on that seed's rows, the kernel the single run
+      calls: a batched matmul over the seeds rounds differently for small output layers);
+    - ``eps`` is drawn per seed, with the single run's shape, from that seed's generator state.
+
+    :meth:`from_actors` returns ``None`` for any other structure (the collector then calls each
+    seed's policy on its own rows).
+    """
+
+    def __init__(self, normalizers, layers, scales, lean, rng: SeedRNG, interaction) -> None:
+        self.normalizers, self.layers, self.scales, self.rng = normalizers, layers, scales, rng
+        self._lean = lean
+        self._interaction = interaction
+        prob = lean._prob
+        self._dist_cls = prob.distribution_class
+        self._sample_key = prob.dist_sample_keys[0]
+        self._log_prob_key = prob.log_prob_key
+        self._norm_keys = (normalizers[0].in_keys[0], normalizers[0].out_keys[0])
+        self._clip = normalizers[0].clip
+
+    @classmethod
+    def from_actors(cls, members: Sequence[VectorCollector], rng: SeedRNG) -> StackedActor | None:
+        from tensordict.nn import AddStateIndependentNormalScale, InteractionType, TensorDictModule
+        from torchrl.modules.distributions import IndependentNormal
+
+        from torchrl_tg.collectors.policy import _leaves
+        from torchrl_tg.modules import ObservationNormalizer
+
+        if any(m._lean is None for m in members) or members[0]._interaction is not InteractionType.RANDOM:
+            return None
+        normalizers, layers, scales = [], [], []
+        for m in members:
+            leaves = _leaves(m.policy)
+            lean = m._lean
+            if (leaves is None or len(leaves) != 3 or not isinstance(leaves[0], ObservationNormalizer)
+                    or type(leaves[1]) is not TensorDictModule or lean._log_prob_key is None
+                    or lean._prob.distribution_class is not IndependentNormal or lean._dist_kwargs):
+                return None
+            norm, head = leaves[0], leaves[1]
+            if list(head.in_keys) != [norm.out_keys[0]] or list(head.out_keys) != list(lean._dist_in_keys):
+                return None
+            mods = list(head.module) if isinstance(head.module, nn.Sequential) else [head.module]
+            if not mods or not isinstance(mods[-1], AddStateIndependentNormalScale):
+                return None
+            scale = mods[-1]
+            if scale.scale_mapping != "exp":
+                return None
+            flat = [x for mod in mods[:-1] for x in (mod if isinstance(mod, nn.Sequential) else [mod])]
+            if not flat or not all(isinstance(x, (nn.Linear, nn.Tanh, nn.ReLU, nn.ELU)) for x in flat):
+                return None
+            normalizers.append(norm)
+            layers.append(flat)
+            scales.append(scale)
+        if any(len(x) != len(layers[0]) or [type(a) for a in x] != [type(a) for a in layers[0]] for x in layers):
+            return None
+        if len({n.clip for n in normalizers}) != 1 or len({s.scale_lb for s in scales}) != 1:
+            return None
+        return cls(normalizers, layers, scales, members[0]._lean, rng, members[0]._interaction)
+
+    def __call__(self, obs: torch.Tensor) -> dict[Any, torch.Tensor]:
+        """``obs``: ``[S, D]`` (one env per seed: each row is a single run's unbatched input) or
+        ``[S, n, D]``; returns the actor's outputs with the same leading dims."""
+        S = len(self.normalizers)
+        stats = [n._cast_stats(obs.dtype, obs.device) for n in self.normalizers]
+        shape = (S,) + (1,) * (obs.ndim - 2) + (obs.shape[-1],)
+        mean = torch.stack([m for m, _ in stats]).reshape(shape)
+        std = torch.stack([sd for _, sd in stats]).reshape(shape)
+        h = (obs - mean) / std
+        if math.isfinite(self._clip):
+            h = h.clamp(-self._clip, self._clip)
+        out: dict[Any, torch.Tensor] = {self._norm_keys[1]: h}
+        for j, layer in enumerate(self.layers[0]):
+            if isinstance(layer, nn.Linear):
+                h = torch.stack([F.linear(h[s], self.layers[s][j].weight, self.layers[s][j].bias) for s in range(S)])
+            else:
+                h = layer(h)
+        loc = h
+        param = torch.stack([sc.state_independent_scale for sc in self.scales])
+        param = param.reshape((S,) + (1,) * (loc.ndim - param.ndim) + tuple(param.shape[1:]))
+        scale = torch.exp(param.expand_as(loc)).clamp_min(self.scales[0].scale_lb)
+        keys = self._lean._dist_in_keys
+        out[keys[0]], out[keys[1]] = loc, scale
+        eps = []
+        for s in range(S):
+            with self.rng.use(s):  # Normal.rsample's draw, with the single run's shape
+                eps.append(torch.empty(loc.shape[1:], dtype=loc.dtype, device=loc.device).normal_())
+        action = loc + torch.stack(eps) * scale
+        out[self._sample_key] = action
+        out[self._log_prob_key] = self._dist_cls(loc, scale).log_prob(action)
+        return out
+
+
 class SeedGroupCollector(VectorCollector):
     """Steps the envs of S single-seed :class:`VectorCollector`\\ s together (see the module docstring).
 
@@ -99,6 +204,10 @@ class SeedGroupCollector(VectorCollector):
             sources and policies are used (not copied); their carried state becomes a view of the
             group's.
         rng (SeedRNG): the seeds' generator states (one per member).
+
+    Keyword Args:
+        batch_policy (bool): run the seeds' actors as one :class:`StackedActor` call per step when
+            their structure allows (default); ``False``: one call per seed (the reference path).
 
     Examples:
         >>> import gymnasium as gym
@@ -127,7 +236,7 @@ class SeedGroupCollector(VectorCollector):
         >>> group.shutdown()
     """
 
-    def __init__(self, members: Sequence[VectorCollector], rng: SeedRNG) -> None:
+    def __init__(self, members: Sequence[VectorCollector], rng: SeedRNG, *, batch_policy: bool = True) -> None:
         members = list(members)
         if len(members) < 1:
             raise ValueError("SeedGroupCollector: members must not be empty.")
@@ -162,6 +271,8 @@ class SeedGroupCollector(VectorCollector):
         self._generators = [g for m in members for g in m._generators]
         self._seed = None
         self._frames = sum(m._frames for m in members)
+        #: one batched policy call per step when the actors allow it (else one call per seed)
+        self.stacked_actor = StackedActor.from_actors(members, rng) if batch_policy else None
         self._join_state()
 
     # ------------------------------------------------------------------ state
@@ -192,6 +303,9 @@ class SeedGroupCollector(VectorCollector):
     # ------------------------------------------------------------------ per-seed calls
     def _policy_outputs(self, obs: torch.Tensor) -> dict[Any, torch.Tensor]:
         n = self.per_seed_envs
+        if self.stacked_actor is not None:
+            out = self.stacked_actor(obs if n == 1 else obs.reshape(self.num_seeds, n, -1))
+            return out if n == 1 else {k: v.reshape(self.num_envs, *v.shape[2:]) for k, v in out.items()}
         outs = []
         for s, m in enumerate(self.members):
             with self.rng.use(s):

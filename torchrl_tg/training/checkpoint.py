@@ -155,8 +155,13 @@ def config_for_resume(cfg: Any, overrides: list[str]) -> Any:
     """
     from omegaconf import OmegaConf
 
-    payload = _read_checkpoint(resolve_checkpoint_path(cfg.resume))
-    stored = OmegaConf.create(payload["config"])
+    group_index = Path(cfg.resume) / "seed_group.json"  # a num_seeds > 1 group (training/seeds.py)
+    if group_index.is_file():
+        import json
+
+        stored = OmegaConf.create(json.loads(group_index.read_text())["config"])
+    else:
+        stored = OmegaConf.create(_read_checkpoint(resolve_checkpoint_path(cfg.resume))["config"])
     for item in overrides:
         key = item.lstrip("+~").split("=", 1)[0].split("@", 1)[0].replace("/", ".")
         if key.startswith("hydra"):

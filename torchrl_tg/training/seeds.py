@@ -49,6 +49,10 @@ from torchrl_tg.collectors.seeds import SeedGroupCollector, SeedRNG
 
 __all__ = ["SeedGroupTrainer", "StackedUpdate", "run_seeds", "seed_config", "seed_dirname", "seed_list"]
 
+#: the group's index in its output directory: seeds, seed folders, statuses and the group config
+#: (``training.checkpoint.config_for_resume`` reads the config from it for ``train.py resume=<dir>``)
+GROUP_INDEX = "seed_group.json"
+
 
 # ------------------------------------------------------------------------------------- config
 def seed_list(cfg: Any) -> list[int]:
@@ -599,8 +603,10 @@ def run_seeds(cfg: Any, output_dir: str | Path) -> dict[str, Any]:
     """Trains the ``num_seeds`` runs of ``cfg`` in one process; one folder per seed under ``output_dir``.
 
     Returns:
-        ``{"seeds": [...], "runs": [summary of each seed], "output_dir": ...}``; the group's
-        ``seed_group.json`` holds the same, without the configs.
+        ``{"status", "frames" (per seed), "seeds", "runs" (each seed's summary), "output_dir"}``;
+        ``status`` is ``"preempted"`` or ``"stopped"`` if any seed is, else ``"complete"``. The
+        group's ``seed_group.json`` holds the seeds, their folders, statuses and the group config
+        (``train.py resume=<dir>`` reads it).
     """
     from torchrl_tg.training.config import validate_config
 
@@ -608,16 +614,30 @@ def run_seeds(cfg: Any, output_dir: str | Path) -> dict[str, Any]:
     check_seed_group_config(cfg)
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
-    group, plains, dirs = build_group(cfg, output_dir)
+    from omegaconf import OmegaConf
+
     from torchrl_tg.training.trainer import PREEMPTED_MARKER
 
+    seeds = seed_list(cfg)
+    plain_group = OmegaConf.to_container(cfg, resolve=True)
+    plain_group["resume"] = None
+    index_path = output_dir / GROUP_INDEX
+
+    def write_index(status: Any, frames: int) -> None:
+        index = {"seeds": seeds, "dirs": [seed_dirname(s) for s in seeds], "status": status,
+                 "frames_per_seed": frames, "config": plain_group}
+        index_path.write_text(json.dumps(index, indent=2))
+
+    group, plains, dirs = build_group(cfg, output_dir)
+    write_index("running", group.frames)
     try:
         group.train()
     finally:
         group.close()
     runs = [_summary(t, p, d, d / PREEMPTED_MARKER) for t, p, d in zip(group.trainers, plains, dirs)]
-    seeds = seed_list(cfg)
-    index = {"seeds": seeds, "dirs": [str(d) for d in dirs],
-             "status": [r["status"] for r in runs], "frames_per_seed": group.frames}
-    (output_dir / "seed_group.json").write_text(json.dumps(index, indent=2))
-    return {"seeds": seeds, "runs": runs, "output_dir": str(output_dir)}
+    statuses = [r["status"] for r in runs]
+    status = next((s for s in ("preempted", "stopped") if s in statuses), "complete")
+    write_index(statuses, group.frames)
+    return {"status": status, "frames": group.frames, "seeds": seeds, "runs": runs,
+            "output_dir": str(output_dir)}
+

@@ -789,13 +789,14 @@ def run(cfg: Any, output_dir: str | os.PathLike) -> dict[str, Any]:
     from omegaconf import OmegaConf
 
     from torchrl_tg.training import checkpoint as ckpt
-    from torchrl_tg.training.config import validate_config
+    from torchrl_tg.training.config import ConfigError, validate_config
 
     validate_config(cfg)  # clear errors naming the field, before any env is built
-    if int(cfg.get("num_seeds", 1)) > 1:  # S seeds in one process, one folder per seed
-        from torchrl_tg.training.seeds import run_seeds
-
-        return run_seeds(cfg, output_dir)
+    if int(cfg.get("num_seeds", 1)) > 1:
+        raise ConfigError(
+            f"num_seeds={cfg.num_seeds}: a seed group is trained by torchrl_tg.training.seeds.run_seeds "
+            "(train.py calls it); run() trains one seed"
+        )
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     plain_cfg = OmegaConf.to_container(cfg, resolve=True)
