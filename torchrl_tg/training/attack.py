@@ -46,6 +46,14 @@ class AttackConfig:
     lmbda: float = 0.95
     hidden_sizes: tuple[int, ...] = (64, 64)
     seed: int = 0
+    #: KL radius: ``beta`` adapted by dual ascent on ``log beta``
+    #: (:class:`~torchrl_tg.objectives.kl_budget.KLBudgetController`) after every adversary step so
+    #: that the mean per-step ``KL(p~ || p)`` (summed over velocity dims) tracks it; ``None`` keeps
+    #: ``beta`` fixed. ``beta`` is then the initial value.
+    kl_target: float | None = None
+    kl_lr: float = 0.02
+    beta_min: float = 1e-3
+    beta_max: float = 1e3
 
 
 AttackConfig.__init__ = strict_kwargs()(AttackConfig.__init__)  # a misspelt field names itself
@@ -102,6 +110,12 @@ def train_adversary(
     )
     loss.make_value_estimator(gamma=cfg.gamma, lmbda=cfg.lmbda)
     estimator = loss.value_estimator
+    controller = None
+    if cfg.kl_target is not None:
+        from torchrl_tg.objectives.kl_budget import KLBudgetController
+
+        controller = KLBudgetController(loss.beta, kl_target=cfg.kl_target, lr=cfg.kl_lr,
+                                        beta_min=cfg.beta_min, beta_max=cfg.beta_max)
     adv_opt = torch.optim.Adam(adversary.parameters(), lr=cfg.lr)
     critic_opt = torch.optim.Adam(value_net.parameters(), lr=cfg.critic_lr)
     collector = Collector(
@@ -120,13 +134,16 @@ def train_adversary(
         for _ in range(cfg.epochs):
             for idx in torch.randperm(flat.numel()).split(cfg.minibatch):
                 mb = flat[idx]
-                loss_adv = loss.loss_adversary(mb)["loss_adversary"]
+                adv_out = loss.loss_adversary(mb)
+                loss_adv = adv_out["loss_adversary"]
                 loss_critic = loss.loss_critic(mb)[0].mean()
                 adv_opt.zero_grad()
                 critic_opt.zero_grad()
                 (loss_adv + loss_critic).backward()
                 adv_opt.step()
                 critic_opt.step()
+                if controller is not None:  # the KL at the parameters before this step
+                    controller(None, adv_out, True)
         with torch.no_grad():
             out = adversary(flat.select("observation", "action", ("next", "transition_noise")).clone())
         done = flat["next", "done"]
@@ -134,6 +151,7 @@ def train_adversary(
             "frames": (i + 1) * cfg.frames_per_batch,
             "kl": float(out["transition_kl"][~done].mean()),
             "ratio_mean": float(out["log_transition_ratio"][~done].exp().mean()),
+            "beta": float(loss.beta),
             "episode_return": float(flat["next", "episode_reward"][done].mean()) if done.any() else float("nan"),
         })
     collector.shutdown()

@@ -1,0 +1,204 @@
+"""Statistics of an ``episodes.csv``: the thesis's, the pooled one, and rliable's IQM and P(X > Y).
+
+For each (env, condition, algorithm) with agents (runs) ``i = 1..n`` of ``m_i`` episodes:
+
+- ``mean`` +- ``se_agents``: the mean over agents of each agent's mean return, and the standard
+  error *across agents* (sample std of the n agent means / sqrt(n)). The thesis states this
+  ("15 agents x 50 episodes", mean +- SE across agents).
+- ``pooled_mean`` +- ``se_pooled``: the mean and standard error of all ``sum m_i`` episodes pooled
+  (sample std / sqrt(total episodes)). This is much smaller when episodes of one agent agree; the
+  thesis's tables' errors (e.g. Hopper 1698 +- 24) are of this size (docs/evaluation.md).
+- ``iqm`` [``iqm_low``, ``iqm_high``]: the interquartile mean of the agents' mean returns with a
+  stratified-bootstrap 95% confidence interval (rliable, Agarwal et al. 2021).
+- :func:`probability_of_improvement`: P(X > Y) of a random agent of algorithm X over one of Y in
+  the same env and condition (rliable's Mann-Whitney statistic), with its bootstrap 95% CI.
+
+Examples:
+    >>> from torchrl_tg.evaluation.aggregate import agent_stats
+    >>> s = agent_stats({"a": [1.0, 3.0], "b": [5.0, 7.0]})
+    >>> s["mean"], s["se_agents"], s["pooled_mean"], round(s["se_pooled"], 6)
+    (4.0, 2.0, 4.0, 1.290994)
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import warnings
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from torchrl_tg.stats import sample_stats
+
+SUMMARY_COLUMNS = ("env", "condition", "kind", "noise", "std", "mass_scale", "friction_scale", "kl_radius",
+                   "kl_reached", "algorithm", "selection", "agents", "episodes", "mean", "se_agents",
+                   "pooled_mean", "se_pooled", "iqm", "iqm_low", "iqm_high")
+POI_COLUMNS = ("env", "condition", "algorithm_x", "algorithm_y", "poi", "poi_low", "poi_high")
+SHIFT_COLUMNS = ("env", "algorithm", "grid_points", "shift_mean", "shift_worst", "worst_condition")
+
+
+def agent_stats(per_agent: Mapping[str, Sequence[float]]) -> dict[str, float]:
+    """``mean``/``se_agents`` over the agents' means and ``pooled_mean``/``se_pooled`` over episodes."""
+    means = [sum(v) / len(v) for v in per_agent.values()]
+    pooled = [x for v in per_agent.values() for x in v]
+    a, p = sample_stats(means), sample_stats(pooled)
+    return {"agents": a.n, "episodes": p.n, "mean": a.mean, "se_agents": a.sem,
+            "pooled_mean": p.mean, "se_pooled": p.sem}
+
+
+def _rliable():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from rliable import library as rly
+        from rliable import metrics
+    return rly, metrics
+
+
+def iqm_interval(scores: Sequence[float], *, reps: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """``(iqm, low, high)`` of per-agent scores: rliable's IQM and stratified-bootstrap 95% CI."""
+    rly, metrics = _rliable()
+    x = np.asarray(scores, dtype=float).reshape(-1, 1)
+    with warnings.catch_warnings():  # arch's FutureWarning about RandomState
+        warnings.simplefilter("ignore")
+        point, interval = rly.get_interval_estimates(
+            {"x": x}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=reps,
+            random_state=np.random.RandomState(seed))
+    lo, hi = np.ravel(interval["x"])
+    return float(np.ravel(point["x"])[0]), float(lo), float(hi)
+
+
+def probability_of_improvement(x: Sequence[float], y: Sequence[float], *, reps: int = 2000,
+                               seed: int = 0) -> tuple[float, float, float]:
+    """``(P(X > Y), low, high)`` between two sets of agent scores (ties count 1/2), rliable's."""
+    rly, metrics = _rliable()
+    xs = np.asarray(x, dtype=float).reshape(-1, 1)
+    ys = np.asarray(y, dtype=float).reshape(-1, 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        point, interval = rly.get_interval_estimates(
+            {"xy": [xs, ys]}, metrics.probability_of_improvement, reps=reps,
+            random_state=np.random.RandomState(seed))
+    lo, hi = np.ravel(interval["xy"])
+    return float(np.ravel(point["xy"])[0]), float(lo), float(hi)
+
+
+def _f(v: Any) -> float:
+    return float(v) if v not in ("", None) else math.nan
+
+
+def aggregate(rows: Sequence[Mapping[str, Any]], *, reps: int = 2000, seed: int = 0) -> dict[str, list[dict]]:
+    """Summary, probability-of-improvement and parameter-shift tables of per-episode rows.
+
+    Returns:
+        ``{"summary": [...], "poi": [...], "shift": [...]}``, rows with :data:`SUMMARY_COLUMNS`,
+        :data:`POI_COLUMNS` and :data:`SHIFT_COLUMNS` (``shift_worst`` is the lowest grid point's
+        ``mean``).
+    """
+    groups: dict[tuple, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    first: dict[tuple, Mapping[str, Any]] = {}
+    kl: dict[tuple, dict[str, float]] = defaultdict(dict)
+    order: list[tuple] = []
+    for r in rows:
+        key = (r["env"], r["condition"], r["algorithm"])
+        if key not in first:
+            first[key] = r
+            order.append(key)
+        groups[key][r["run"]].append(float(r["return"]))
+        if r.get("kl_reached") not in ("", None):
+            kl[key][r["run"]] = float(r["kl_reached"])
+    summary = []
+    for key in order:
+        r = first[key]
+        per_agent = groups[key]
+        s = agent_stats(per_agent)
+        iqm, lo, hi = iqm_interval([sum(v) / len(v) for v in per_agent.values()], reps=reps, seed=seed)
+        kls = list(kl[key].values())
+        summary.append({
+            "env": key[0], "condition": key[1], "kind": r.get("kind", ""), "noise": r.get("noise", ""),
+            "std": r.get("std", ""), "mass_scale": r.get("mass_scale", ""),
+            "friction_scale": r.get("friction_scale", ""), "kl_radius": r.get("kl_radius", ""),
+            "kl_reached": sum(kls) / len(kls) if kls else "", "algorithm": key[2],
+            "selection": r.get("selection", ""), **s, "iqm": iqm, "iqm_low": lo, "iqm_high": hi,
+        })
+    poi = []
+    cells: dict[tuple, list[str]] = defaultdict(list)
+    for env, cond, alg in order:
+        cells[(env, cond)].append(alg)
+    for (env, cond), algs in cells.items():
+        for ax in algs:
+            for ay in algs:
+                if ax == ay:
+                    continue
+                sx = [sum(v) / len(v) for v in groups[(env, cond, ax)].values()]
+                sy = [sum(v) / len(v) for v in groups[(env, cond, ay)].values()]
+                p, lo, hi = probability_of_improvement(sx, sy, reps=reps, seed=seed)
+                poi.append({"env": env, "condition": cond, "algorithm_x": ax, "algorithm_y": ay,
+                            "poi": p, "poi_low": lo, "poi_high": hi})
+    shift = []
+    by_alg: dict[tuple, list[dict]] = defaultdict(list)
+    for s in summary:
+        if s["kind"] == "shift":
+            by_alg[(s["env"], s["algorithm"])].append(s)
+    for (env, alg), cells_ in by_alg.items():
+        worst = min(cells_, key=lambda c: c["mean"])
+        shift.append({"env": env, "algorithm": alg, "grid_points": len(cells_),
+                      "shift_mean": sum(c["mean"] for c in cells_) / len(cells_),
+                      "shift_worst": worst["mean"], "worst_condition": worst["condition"]})
+    return {"summary": summary, "poi": poi, "shift": shift}
+
+
+def _fmt(x: Any, digits: int = 1) -> str:
+    x = _f(x)
+    return "n/a" if math.isnan(x) else f"{x:.{digits}f}"
+
+
+def markdown(tables: Mapping[str, list[dict]]) -> str:
+    """The tables as Markdown: one summary table per env, then P(X > Y) and parameter shifts."""
+    lines: list[str] = []
+    envs = list(dict.fromkeys(s["env"] for s in tables["summary"]))
+    for env in envs:
+        lines += [f"## {env}", "",
+                  "| condition | algorithm | agents x episodes | mean +- SE (agents) | mean +- SE (pooled episodes) "
+                  "| IQM [95% CI] | attacker KL reached |",
+                  "|---|---|---|---|---|---|---|"]
+        for s in tables["summary"]:
+            if s["env"] != env:
+                continue
+            kl = _fmt(s["kl_reached"], 4) if s["kl_reached"] != "" else ""
+            lines.append(
+                f"| {s['condition']} | {s['algorithm']} | {s['agents']} x {s['episodes'] // max(s['agents'], 1)} "
+                f"| {_fmt(s['mean'])} +- {_fmt(s['se_agents'])} | {_fmt(s['pooled_mean'])} +- {_fmt(s['se_pooled'])} "
+                f"| {_fmt(s['iqm'])} [{_fmt(s['iqm_low'])}, {_fmt(s['iqm_high'])}] | {kl} |")
+        lines.append("")
+    if tables["poi"]:
+        lines += ["## Probability of improvement P(X > Y) [95% CI]", "",
+                  "| env | condition | X | Y | P(X > Y) |", "|---|---|---|---|---|"]
+        for p in tables["poi"]:
+            lines.append(f"| {p['env']} | {p['condition']} | {p['algorithm_x']} | {p['algorithm_y']} "
+                         f"| {_fmt(p['poi'], 2)} [{_fmt(p['poi_low'], 2)}, {_fmt(p['poi_high'], 2)}] |")
+        lines.append("")
+    if tables["shift"]:
+        lines += ["## Parameter shifts (mass x friction grid): mean and worst grid point", "",
+                  "| env | algorithm | grid points | mean over grid | worst | worst point |",
+                  "|---|---|---|---|---|---|"]
+        for s in tables["shift"]:
+            lines.append(f"| {s['env']} | {s['algorithm']} | {s['grid_points']} | {_fmt(s['shift_mean'])} "
+                         f"| {_fmt(s['shift_worst'])} | {s['worst_condition']} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write_tables(tables: Mapping[str, list[dict]], out: str | Path) -> None:
+    """``summary.csv``, ``poi.csv``, ``shift.csv`` and ``summary.md`` into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, cols in (("summary", SUMMARY_COLUMNS), ("poi", POI_COLUMNS), ("shift", SHIFT_COLUMNS)):
+        with (out / f"{name}.csv").open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(cols))
+            w.writeheader()
+            w.writerows(tables[name])
+    (out / "summary.md").write_text(markdown(tables))

@@ -1,0 +1,195 @@
+"""Evaluation conditions: velocity noise, parameter shifts and a learned worst-case adversary.
+
+A condition is one cell of the robustness grid. Each has a stable :attr:`name` (the CSV's
+``condition`` column and the key a resumed evaluation matches on) and the columns it fills
+(:meth:`columns`). :func:`make_conditions` builds the grid from an
+:class:`EvaluationConfig`'s options.
+
+- :class:`NoiseCondition`: Gaussian or uniform velocity noise of a given std (the thesis's "1x" and
+  "10x" tables use Gaussian 0.01 and 0.1 on MuJoCo; its CartPole grid runs 0.001-0.02). std 0 is
+  the noiseless simulator.
+- :class:`ShiftCondition`: body masses x ``mass_scale`` and sliding friction x ``friction_scale``
+  (:mod:`torchrl_tg.evaluation.parameter_shift`), under the run's own training noise.
+- :class:`AdversaryCondition`: a fresh transition adversary trained against the frozen policy for
+  ``frames`` frames with its KL per step held at ``kl_radius`` by dual ascent on ``beta``
+  (:func:`torchrl_tg.training.attack.train_adversary`), then the policy evaluated under it.
+
+Examples:
+    >>> from torchrl_tg.evaluation.conditions import EvaluationConfig, make_conditions
+    >>> cfg = EvaluationConfig(noise=["gaussian"], stds=[0.0, 0.1], mass_scales=[0.5, 1.0],
+    ...                        friction_scales=[1.0], attack_kl=[0.01])
+    >>> [c.name for c in make_conditions(cfg)]
+    ['gaussian_std0', 'gaussian_std0.1', 'shift_m0.5_f1', 'shift_m1_f1', 'adversary_kl0.01']
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from torchrl_tg._kwargs import strict_kwargs
+
+#: Columns every condition fills (empty where a column does not apply to it).
+CONDITION_COLUMNS = ("condition", "kind", "noise", "std", "mass_scale", "friction_scale",
+                     "kl_radius", "kl_reached", "attack_beta")
+SELECTIONS = ("final", "cartpole_rule")
+
+
+def _num(x: float) -> str:
+    """``0.1``, ``0``, ``1.5``: the shortest decimal that reads back as ``x``."""
+    return f"{float(x):g}" if float(x) == float(f"{float(x):g}") else repr(float(x))
+
+
+@dataclass(frozen=True)
+class NoiseCondition:
+    """Velocity noise of ``distribution`` (``gaussian`` or ``uniform``) with standard deviation ``std``."""
+
+    distribution: str
+    std: float
+    kind = "noise"
+
+    @property
+    def name(self) -> str:
+        return f"{self.distribution}_std{_num(self.std)}"
+
+    def columns(self) -> dict[str, Any]:
+        return {"noise": self.distribution, "std": self.std}
+
+
+@dataclass(frozen=True)
+class ShiftCondition:
+    """Body masses x ``mass_scale``, sliding friction x ``friction_scale``, training noise kept."""
+
+    mass_scale: float
+    friction_scale: float
+    kind = "shift"
+
+    @property
+    def name(self) -> str:
+        return f"shift_m{_num(self.mass_scale)}_f{_num(self.friction_scale)}"
+
+    def columns(self) -> dict[str, Any]:
+        return {"mass_scale": self.mass_scale, "friction_scale": self.friction_scale}
+
+
+@dataclass(frozen=True)
+class AdversaryCondition:
+    """A transition adversary trained for ``frames`` frames against the policy at KL ``kl_radius``."""
+
+    kl_radius: float
+    frames: int
+    kind = "adversary"
+
+    @property
+    def name(self) -> str:
+        return f"adversary_kl{_num(self.kl_radius)}"
+
+    def columns(self) -> dict[str, Any]:
+        return {"kl_radius": self.kl_radius}
+
+
+Condition = NoiseCondition | ShiftCondition | AdversaryCondition
+
+
+@dataclass
+class EvaluationConfig:
+    """What :func:`~torchrl_tg.evaluation.evaluate.evaluate` runs (every field a CLI option).
+
+    Attributes:
+        episodes: deterministic episodes per policy and condition (the thesis: 50).
+        noise: velocity-noise distributions of the noise grid (``gaussian``, ``uniform``).
+        stds: the noise grid's standard deviations (``>= 0``).
+        mass_scales, friction_scales: the parameter-shift grid (their product; MuJoCo envs only,
+            skipped with a note for others). Empty: no shift conditions.
+        attack_kl: KL radii (nats per step, summed over velocity dims) of the worst-case adversary.
+            Empty: no adversary conditions.
+        attack_frames: frames of nominal data each attacker trains on.
+        attack_beta: the attacker's initial ``beta`` (adapted towards the radius).
+        selection: ``final`` (``checkpoints/last.pt``) or ``cartpole_rule`` (the thesis's: the first
+            kept checkpoint whose 100-episode training average reaches ``selection_threshold``,
+            else the one with the best such average).
+        selection_threshold: the rule's threshold (CartPole-v1: 500).
+        seed: base of the evaluation seeds (each episode's seed depends on it, on the condition's
+            name and on the episode index only, so every policy meets the same start states).
+    """
+
+    episodes: int = 50
+    noise: list[str] = field(default_factory=lambda: ["gaussian", "uniform"])
+    stds: list[float] = field(default_factory=lambda: [0.0, 0.01, 0.02, 0.05, 0.1])
+    mass_scales: list[float] = field(default_factory=list)
+    friction_scales: list[float] = field(default_factory=list)
+    attack_kl: list[float] = field(default_factory=list)
+    attack_frames: int = 20_000
+    attack_beta: float = 0.05
+    selection: str = "final"
+    selection_threshold: float = 500.0
+    seed: int = 12345
+
+    def __post_init__(self) -> None:
+        if int(self.episodes) != self.episodes or self.episodes < 1:
+            raise ValueError(f"episodes: must be an integer >= 1, got {self.episodes!r}")
+        for d in self.noise:
+            if d not in ("gaussian", "uniform"):
+                raise ValueError(f"noise: unknown distribution {d!r}; expected 'gaussian' or 'uniform'")
+        for name in ("stds", "mass_scales", "friction_scales", "attack_kl"):
+            values = [float(v) for v in getattr(self, name)]
+            low_ok = (lambda v: v >= 0) if name == "stds" else (lambda v: v > 0)
+            bad = [v for v in values if not (math.isfinite(v) and low_ok(v))]
+            if bad:
+                bound = ">= 0" if name == "stds" else "> 0"
+                raise ValueError(f"{name}: every value must be finite and {bound}, got {bad}")
+            setattr(self, name, values)
+        if bool(self.mass_scales) != bool(self.friction_scales):
+            raise ValueError("mass_scales and friction_scales: give both (their product is the grid) or neither")
+        if self.attack_kl and self.attack_frames < 1:
+            raise ValueError(f"attack_frames: must be >= 1, got {self.attack_frames}")
+        if self.selection not in SELECTIONS:
+            raise ValueError(f"selection: expected one of {SELECTIONS}, got {self.selection!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> EvaluationConfig:
+        """From a plain mapping (e.g. a YAML file); an unknown key is named in the error."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"evaluation config: unknown field(s) {unknown}; known: {sorted(known)}")
+        return cls(**d)
+
+
+EvaluationConfig.__init__ = strict_kwargs()(EvaluationConfig.__init__)
+
+
+def make_conditions(cfg: EvaluationConfig) -> list[Condition]:
+    """The grid: noise (distribution x std), then shifts (mass x friction), then attackers."""
+    out: list[Condition] = []
+    for d in cfg.noise:
+        for s in cfg.stds:
+            out.append(NoiseCondition(d, float(s)))
+    for m in cfg.mass_scales:
+        for f in cfg.friction_scales:
+            out.append(ShiftCondition(float(m), float(f)))
+    for kl in cfg.attack_kl:
+        out.append(AdversaryCondition(float(kl), int(cfg.attack_frames)))
+    # std 0 is the same noiseless condition for both distributions: keep one
+    seen, unique = set(), []
+    for c in out:
+        key = "noise_std0" if isinstance(c, NoiseCondition) and c.std == 0 else c.name
+        if key not in seen:
+            seen.add(key)
+            unique.append(c)
+    return unique
+
+
+def episode_seed(base: int, condition: str, episode: int) -> int:
+    """The seed of one evaluation episode: fixed by ``(base, condition name, episode)`` only.
+
+    Examples:
+        >>> from torchrl_tg.evaluation.conditions import episode_seed
+        >>> episode_seed(0, "gaussian_std0.1", 3) == episode_seed(0, "gaussian_std0.1", 3)
+        True
+        >>> episode_seed(0, "gaussian_std0.1", 3) != episode_seed(0, "uniform_std0.1", 3)
+        True
+    """
+    return int(base) + 1_000 * (zlib.crc32(condition.encode()) % 1_000_000) + int(episode)

@@ -1,0 +1,226 @@
+"""Per-episode evaluation of trained runs over a grid of conditions, into one resumable tidy CSV.
+
+:func:`evaluate` writes ``episodes.csv``: one row per (run, condition, episode) with the run's
+identity (``run, algorithm, env, seed, frames, commit, selection, checkpoint_frames``), the
+condition's columns (:data:`~torchrl_tg.evaluation.conditions.CONDITION_COLUMNS`) and the episode's
+``episode, episode_seed, return, length``. Each episode is deterministic (mean action) and starts
+from ``env.set_seed(episode_seed(...))``: its seed depends on the evaluation seed, the condition
+and the episode index only, so every policy meets the same start states and noise streams, and an
+episode computed again gives the same row. Rows are appended after each (run, condition) block;
+rerunning the same command skips the (run, condition, episode) keys already in the file, and the
+file is finally rewritten in canonical order, so an interrupted and resumed evaluation ends with
+the same CSV as an uninterrupted one.
+
+A run that cannot be evaluated (missing or corrupt checkpoint, a crashed job) is reported in
+``problems.txt`` and in the returned ``problems`` (one line each) and the other runs still
+evaluate.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import OmegaConf
+from torchrl.envs import ExplorationType, set_exploration_type
+
+from torchrl_tg.evaluation.conditions import (
+    CONDITION_COLUMNS,
+    AdversaryCondition,
+    Condition,
+    EvaluationConfig,
+    NoiseCondition,
+    ShiftCondition,
+    episode_seed,
+    make_conditions,
+)
+from torchrl_tg.evaluation.parameter_shift import ParameterShift, mujoco_model
+from torchrl_tg.evaluation.runs import LoadedRun, RunError, discover_runs, load_run
+from torchrl_tg.training.factories import make_env
+
+IDENTITY_COLUMNS = ("run", "algorithm", "env", "seed", "frames", "commit", "selection", "checkpoint_frames")
+EPISODE_COLUMNS = ("episode", "episode_seed", "return", "length")
+COLUMNS = IDENTITY_COLUMNS + CONDITION_COLUMNS + EPISODE_COLUMNS
+CSV_NAME = "episodes.csv"
+
+
+@torch.no_grad()
+def run_episode(env: Any, policy: torch.nn.Module, *, seed: int, max_steps: int) -> tuple[float, int]:
+    """``(return, length)`` of one deterministic episode from ``env.set_seed(seed)``."""
+    env.set_seed(int(seed))
+    torch.manual_seed(int(seed))  # an adversary's noise source draws from torch's generator
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.rollout(max_steps, policy, break_when_any_done=True, auto_cast_to_device=True)
+    return float(td["next", "reward"].sum()), int(td.shape[-1])
+
+
+def _noise_env_cfg(run: LoadedRun, distribution: str, std: float) -> Any:
+    return OmegaConf.merge(run.cfg.env, {"noise": {"distribution": distribution if std > 0 else "none",
+                                                   "std": float(std)}})
+
+
+def _attack(run: LoadedRun, cond: AdversaryCondition, cfg: EvaluationConfig) -> tuple[Callable, dict[str, Any]]:
+    """Trains a fresh adversary against ``run``'s frozen policy; ``(make_env_fn, report columns)``."""
+    from torchrl_tg.training.attack import AttackConfig, train_adversary
+
+    noise = run.cfg.env.noise
+    std = float(noise.std) if noise.distribution != "none" and float(noise.std) > 0 else 0.01
+    env_cfg = OmegaConf.merge(run.cfg.env, {"noise": {"distribution": "gaussian", "std": std}})
+    seed = int(cfg.seed) + 7 * int(run.seed) + 1
+
+    def make_env_fn(noise_source=None):
+        return make_env(env_cfg, seed=seed, noise_source=noise_source)
+
+    attack_cfg = AttackConfig(std=std, beta=cfg.attack_beta, kl_target=cond.kl_radius,
+                              frames=cond.frames, frames_per_batch=min(1_000, cond.frames),
+                              minibatch=min(100, cond.frames), seed=seed)
+    adversary, history = train_adversary(run.models.actor, make_env_fn, attack_cfg)
+    last = history[-max(1, len(history) // 4):]  # the KL over the last quarter of the attack
+    kls = [h["kl"] for h in last if math.isfinite(h["kl"])]
+    report = {"kl_reached": sum(kls) / len(kls) if kls else float("nan"), "attack_beta": history[-1]["beta"],
+              "std": std, "noise": "adversary"}
+
+    def attacked_env(seed_: int | None = None):
+        return make_env(env_cfg, seed=None, noise_source=adversary.noise_source())
+
+    return attacked_env, report
+
+
+def evaluate_block(run: LoadedRun, cond: Condition, cfg: EvaluationConfig, episodes: Sequence[int]) -> list[dict]:
+    """The rows of ``episodes`` (indices) of ``run`` under ``cond``."""
+    max_steps = int(run.cfg.eval.max_steps)
+    extra: dict[str, Any] = cond.columns()
+    shift = None
+    if isinstance(cond, NoiseCondition):
+        env = make_env(_noise_env_cfg(run, cond.distribution, cond.std))
+        if cond.std == 0:
+            extra["noise"] = "none"  # std 0: the noiseless simulator, whatever the distribution
+    elif isinstance(cond, ShiftCondition):
+        env = make_env(run.cfg.env)
+        noise = run.cfg.env.noise
+        extra.update({"noise": noise.distribution, "std": float(noise.std)})
+        shift = ParameterShift(env, mass_scale=cond.mass_scale, friction_scale=cond.friction_scale)
+    else:
+        make_attacked, report = _attack(run, cond, cfg)
+        extra.update(report)
+        env = make_attacked()
+    rows = []
+    try:
+        if shift is not None:
+            shift.__enter__()
+        for i in episodes:
+            s = episode_seed(cfg.seed, cond.name, i)
+            ret, length = run_episode(env, run.models.actor, seed=s, max_steps=max_steps)
+            rows.append({**run.identity(), "condition": cond.name, "kind": cond.kind, **extra,
+                         "episode": i, "episode_seed": s, "return": ret, "length": length})
+    finally:
+        if shift is not None:
+            shift.__exit__(None, None, None)
+        env.close()
+    return [{c: r.get(c, "") for c in COLUMNS} for r in rows]
+
+
+def read_rows(path: Path) -> list[dict[str, str]]:
+    """The rows of an ``episodes.csv`` (strings), or ``[]`` when it does not exist."""
+    if not path.is_file():
+        return []
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        if reader.fieldnames is not None and tuple(reader.fieldnames) != COLUMNS:
+            raise ValueError(f"{str(path)!r}: columns {reader.fieldnames} are not this version's "
+                             f"{list(COLUMNS)}; write to a new --out folder")
+        return list(reader)
+
+
+def _append(path: Path, rows: list[dict]) -> None:
+    new = not path.is_file()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(COLUMNS))
+        if new:
+            w.writeheader()
+        w.writerows(rows)
+
+
+def _canonical(rows: list[dict[str, str]], run_order: list[str], cond_order: list[str]) -> list[dict[str, str]]:
+    ri = {r: i for i, r in enumerate(run_order)}
+    ci = {c: i for i, c in enumerate(cond_order)}
+    return sorted(rows, key=lambda r: (ri.get(r["run"], len(ri)), r["run"], ci.get(r["condition"], len(ci)),
+                                       r["condition"], int(r["episode"])))
+
+
+def evaluate(
+    paths: Sequence[str | Path],
+    cfg: EvaluationConfig | None = None,
+    *,
+    out: str | Path,
+    log: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Evaluates every run under ``paths`` over ``cfg``'s conditions into ``out/episodes.csv``.
+
+    Args:
+        paths: checkpoints, run folders or multirun folders (:func:`~torchrl_tg.evaluation.runs.discover_runs`).
+        cfg: the grid, episodes, selection and seed (defaults: :class:`EvaluationConfig`).
+
+    Keyword Args:
+        out: the output folder (created); an existing ``episodes.csv`` there is resumed.
+        log: receives one line per finished block and per problem (default: stderr).
+
+    Returns:
+        ``{"rows": [...] (all rows of the CSV, strings), "problems": [one line per run or
+        condition that could not be evaluated], "runs": [run folders found], "csv": path}``.
+
+    Raises:
+        ValueError: no run folder found under ``paths``, or a path that does not exist.
+    """
+    cfg = cfg or EvaluationConfig()
+    log = log or (lambda line: print(line, file=sys.stderr, flush=True))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / CSV_NAME
+    runs = discover_runs(list(paths))
+    if not runs:
+        raise ValueError(f"no run folder (checkpoints/, summary.json or .hydra/) under {list(map(str, paths))}")
+    conditions = make_conditions(cfg)
+    existing = read_rows(csv_path)
+    done = {(r["run"], r["condition"], int(r["episode"])) for r in existing}
+    problems: list[str] = []
+    for run_dir in runs:
+        todo = {c.name: [i for i in range(cfg.episodes) if (str(run_dir), c.name, i) not in done]
+                for c in conditions}
+        if not any(todo.values()):
+            continue
+        try:
+            run = load_run(run_dir, selection=cfg.selection, threshold=cfg.selection_threshold)
+        except RunError as err:
+            problems.append(f"run {str(run_dir)!r} not evaluated: {err}")
+            log(problems[-1])
+            continue
+        for cond in conditions:
+            if not todo[cond.name]:
+                continue
+            if isinstance(cond, ShiftCondition):
+                try:
+                    probe = make_env(run.cfg.env)
+                    mujoco_model(probe)
+                    probe.close()
+                except ValueError as err:
+                    problems.append(f"run {str(run_dir)!r}, condition {cond.name}: skipped ({err})")
+                    log(problems[-1])
+                    continue
+            rows = evaluate_block(run, cond, cfg, todo[cond.name])
+            _append(csv_path, rows)
+            mean = sum(r["return"] for r in rows) / len(rows)
+            log(f"{run.algorithm} {run.env} s{run.seed} {cond.name}: {len(rows)} episodes, mean return {mean:.1f}")
+    rows = _canonical(read_rows(csv_path), [str(r) for r in runs], [c.name for c in conditions])
+    if rows:
+        with csv_path.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(COLUMNS))
+            w.writeheader()
+            w.writerows(rows)
+    (out / "problems.txt").write_text("".join(p + "\n" for p in problems))
+    return {"rows": rows, "problems": problems, "runs": [str(r) for r in runs], "csv": str(csv_path)}

@@ -1,0 +1,186 @@
+"""Finding trained runs (a checkpoint, a run folder, a multirun folder) and choosing their policy.
+
+:func:`discover_runs` turns the command line's paths into run folders: a ``.pt`` file is its
+run's checkpoint; a folder with ``checkpoints/``, ``summary.json`` or ``.hydra/`` is one run (a
+Hydra job that crashed before its first checkpoint still counts, so it is reported, not
+dropped); any other folder is searched recursively (a ``multirun/<date>/<time>`` sweep, a seed
+group's ``s<seed>/`` folders). :func:`load_run` loads one run's policy and identity, or raises
+:class:`RunError` with a one-line reason.
+
+Policy selection (:data:`~torchrl_tg.evaluation.conditions.SELECTIONS`):
+
+- ``final``: ``checkpoints/last.pt``;
+- a ``.pt`` path on the command line is evaluated as given (``selection`` column ``checkpoint``);
+- ``cartpole_rule`` (thesis 5.2): among the checkpoints kept along training
+  (``checkpoints/history/*.pt``, written with ``keep_checkpoints=true``), the first whose
+  100-episode training average reaches the threshold (500 on CartPole-v1), else the one with the
+  best such average. A run trained without kept checkpoints is reported, not silently evaluated
+  at its final policy.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import OmegaConf
+
+from torchrl_tg.training.factories import make_env, make_models
+from torchrl_tg.training.robustness import run_label, upgrade_config
+
+
+class RunError(ValueError):
+    """A run that cannot be evaluated (missing or corrupt checkpoint, no kept checkpoints, ...)."""
+
+
+@dataclass
+class LoadedRun:
+    """One run's policy and the identity columns of its CSV rows."""
+
+    run: str
+    cfg: Any
+    models: Any
+    algorithm: str
+    env: str
+    seed: int
+    frames: int
+    commit: str | None
+    selection: str
+    checkpoint: str
+    checkpoint_frames: int
+
+    def identity(self) -> dict[str, Any]:
+        return {"run": self.run, "algorithm": self.algorithm, "env": self.env, "seed": self.seed,
+                "frames": self.frames, "commit": self.commit or "", "selection": self.selection,
+                "checkpoint_frames": self.checkpoint_frames}
+
+
+def _is_run_dir(p: Path) -> bool:
+    return (p / "checkpoints").is_dir() or (p / "summary.json").is_file() or (p / ".hydra").is_dir()
+
+
+def discover_runs(paths: list[str | Path]) -> list[Path]:
+    """Run folders under ``paths`` (sorted within each path, duplicates dropped, order kept).
+
+    Raises:
+        RunError: a path that does not exist (a typo should not evaluate nothing silently).
+    """
+    out: list[Path] = []
+    for raw in paths:
+        p = Path(raw)
+        if not p.exists():
+            raise RunError(f"{str(raw)!r}: no such file or folder")
+        if p.is_file():
+            found = [p]  # that checkpoint, whatever the selection
+        elif _is_run_dir(p) and not (p / "multirun.yaml").is_file():
+            found = [p]
+        else:
+            found = sorted({q.parent
+                            for pattern in ("**/checkpoints", "**/summary.json", "**/.hydra")
+                            for q in p.glob(pattern)
+                            if "history" not in q.parts[len(p.parts):]})
+            found = [f for f in found if _is_run_dir(f) and f != p]
+        for f in found:
+            if f not in out:
+                out.append(f)
+    return out
+
+
+def _read(path: Path) -> dict[str, Any]:
+    try:
+        payload = torch.load(path, weights_only=True, map_location="cpu")
+    except Exception as err:  # noqa: BLE001  (any unpickling error: not a usable checkpoint)
+        raise RunError(f"{str(path)!r} is truncated or corrupt (torch.load: {type(err).__name__})") from None
+    if not isinstance(payload, dict) or "models" not in payload or "config" not in payload:
+        raise RunError(f"{str(path)!r} is not a torchrl_tg checkpoint (no models/config)")
+    return payload
+
+
+def select_checkpoint(run: Path, selection: str, threshold: float = 500.0) -> tuple[Path, dict[str, Any]]:
+    """The checkpoint file that ``selection`` picks in ``run``, and its loaded payload."""
+    if selection == "final":
+        path = run / "checkpoints" / "last.pt"
+        if not path.is_file():
+            raise RunError(f"no checkpoint (looked for {str(path)!r})")
+        return path, _read(path)
+    history = sorted((run / "checkpoints" / "history").glob("*.pt"))
+    if not history:
+        raise RunError("selection=cartpole_rule needs the checkpoints kept along training "
+                       f"({str(run / 'checkpoints' / 'history')!r} is empty: train with keep_checkpoints=true)")
+    scored = []
+    for path in history:
+        payload = _read(path)
+        avg = (payload.get("extra") or {}).get("train_return_last100")
+        scored.append((int(payload["frames"]), -float("inf") if avg is None else float(avg), path, payload))
+    scored.sort(key=lambda t: t[0])
+    for _frames, avg, path, payload in scored:
+        if avg >= threshold:
+            return path, payload
+    best = max(scored, key=lambda t: (t[1], -t[0]))
+    return best[2], best[3]
+
+
+def git_commit(run: Path, payload: dict[str, Any] | None = None) -> str | None:
+    """The training commit: ``summary.json``'s ``commit``, else the checkpoint's, else ``None``."""
+    summary = run / "summary.json"
+    if summary.is_file():
+        try:
+            commit = json.loads(summary.read_text()).get("commit")
+        except ValueError:
+            commit = None
+        if commit:
+            return str(commit)
+    extra = (payload or {}).get("extra") or {}
+    return extra.get("commit") or None
+
+
+def current_commit() -> str | None:
+    """``git rev-parse HEAD`` of the working directory, or ``None`` outside a git checkout."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def load_run(run: str | Path, *, selection: str = "final", threshold: float = 500.0) -> LoadedRun:
+    """Loads the selected policy of ``run`` (weights only) and its identity.
+
+    Raises:
+        RunError: missing or corrupt checkpoint, or no kept checkpoints for ``cartpole_rule``.
+    """
+    run = Path(run)
+    if run.is_file():  # an explicit checkpoint file
+        path, payload, selection = run, _read(run), "checkpoint"
+        run = run.parent.parent if run.parent.name == "checkpoints" else run.parent
+    else:
+        path, payload = select_checkpoint(run, selection, threshold)
+    try:
+        cfg = OmegaConf.create(upgrade_config(payload["config"]))
+        proof = make_env(cfg.env, seed=0)
+        n_envs = cfg.collector.num_envs * cfg.collector.num_workers
+        models = make_models(cfg.algo, cfg.adversary, cfg.env, proof,
+                             env_batch_shape=(n_envs,) if n_envs > 1 else ())
+        proof.close()
+        models.load_state_dict(payload["models"])
+    except RunError:
+        raise
+    except Exception as err:  # noqa: BLE001  (a checkpoint from another version of the code)
+        raise RunError(f"{str(path)!r}: cannot rebuild the policy ({type(err).__name__}: "
+                       f"{(str(err).splitlines() or [''])[0][:160]})") from None
+    final_frames = payload["frames"]
+    summary = run / "summary.json"
+    if selection != "final" and summary.is_file():
+        try:
+            final_frames = int(json.loads(summary.read_text()).get("frames", final_frames))
+        except ValueError:
+            pass
+    return LoadedRun(
+        run=str(path) if selection == "checkpoint" else str(run), cfg=cfg, models=models, algorithm=run_label(cfg), env=str(cfg.env.id),
+        seed=int(cfg.seed), frames=int(final_frames), commit=git_commit(run, payload),
+        selection=selection, checkpoint=str(path), checkpoint_frames=int(payload["frames"]),
+    )
