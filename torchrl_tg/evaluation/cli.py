@@ -1,0 +1,93 @@
+"""``torchrl-tg-evaluate``: trained runs -> per-episode CSV -> tables -> figures, in one command.
+
+::
+
+    torchrl-tg-evaluate multirun/2026-12-16/10-00-00 --out docs/results/eval \\
+        --std 0 0.01 0.02 0.05 0.1 --noise gaussian uniform \\
+        --mass 0.5 1 1.5 --friction 0.5 1 1.5 --attack-kl 0.003 0.01 0.03 --episodes 50
+    python -m torchrl_tg.evaluation.cli RUN_DIR [RUN_DIR|CHECKPOINT ...] --out DIR
+
+or ``--config FILE.yaml`` with the fields of
+:class:`~torchrl_tg.evaluation.conditions.EvaluationConfig` (flags given on the command line win).
+Writes into ``--out``: ``episodes.csv`` (resumed when present), ``problems.txt``, ``summary.csv``,
+``poi.csv``, ``shift.csv``, ``summary.md`` and the figures (``figures/*.png|pdf``). The library
+functions behind it: :func:`~torchrl_tg.evaluation.evaluate.evaluate`,
+:func:`~torchrl_tg.evaluation.aggregate.aggregate` and
+:func:`~torchrl_tg.evaluation.figures.write_figures`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from torchrl_tg.evaluation.aggregate import aggregate, write_tables
+from torchrl_tg.evaluation.conditions import SELECTIONS, EvaluationConfig
+from torchrl_tg.evaluation.evaluate import evaluate
+from torchrl_tg.evaluation.figures import write_figures
+
+_FLAGS = {"episodes": "episodes", "noise": "noise", "std": "stds", "mass": "mass_scales",
+          "friction": "friction_scales", "attack_kl": "attack_kl", "attack_frames": "attack_frames",
+          "attack_beta": "attack_beta", "selection": "selection", "threshold": "selection_threshold",
+          "seed": "seed"}
+
+
+def evaluate_and_report(paths: Sequence[str | Path], cfg: EvaluationConfig, *, out: str | Path,
+                        reps: int = 2000, figures: bool = True) -> dict[str, Any]:
+    """:func:`evaluate`, then the tables and the figures from the whole CSV (resumed rows included)."""
+    result = evaluate(paths, cfg, out=out)
+    tables = aggregate(result["rows"], reps=reps) if result["rows"] else {"summary": [], "poi": [], "shift": []}
+    write_tables(tables, out)
+    written = write_figures(result["rows"], Path(out) / "figures") if figures and result["rows"] else []
+    return {**result, "tables": tables, "figures": [str(p) for p in written]}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="torchrl-tg-evaluate", description=__doc__.split("\n")[0])
+    p.add_argument("paths", nargs="+", help="checkpoints (.pt), run folders or multirun folders")
+    p.add_argument("--out", required=True, help="output folder (created; an episodes.csv there is resumed)")
+    p.add_argument("--config", help="YAML file with EvaluationConfig fields")
+    p.add_argument("--episodes", type=int, help="episodes per policy and condition (default 50)")
+    p.add_argument("--noise", nargs="+", choices=["gaussian", "uniform"], help="noise distributions")
+    p.add_argument("--std", type=float, nargs="*", help="noise stds (default 0 0.01 0.02 0.05 0.1)")
+    p.add_argument("--mass", type=float, nargs="*", help="mass scales of the shift grid")
+    p.add_argument("--friction", type=float, nargs="*", help="friction scales of the shift grid")
+    p.add_argument("--attack-kl", type=float, nargs="*", help="KL radii of the worst-case adversary")
+    p.add_argument("--attack-frames", type=int, help="frames each attacker trains on (default 20000)")
+    p.add_argument("--attack-beta", type=float, help="attacker's initial beta (default 0.05)")
+    p.add_argument("--selection", choices=SELECTIONS, help="which checkpoint: final (default) or cartpole_rule")
+    p.add_argument("--threshold", type=float, help="cartpole_rule threshold (default 500)")
+    p.add_argument("--seed", type=int, help="base evaluation seed (default 12345)")
+    p.add_argument("--reps", type=int, default=2000, help="bootstrap replications (default 2000)")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    a = p.parse_args(argv)
+    fields: dict[str, Any] = {}
+    try:
+        if a.config:
+            from omegaconf import OmegaConf
+
+            fields.update(OmegaConf.to_container(OmegaConf.load(a.config), resolve=True))
+        for flag, name in _FLAGS.items():
+            if getattr(a, flag) is not None:
+                fields[name] = getattr(a, flag)
+        cfg = EvaluationConfig.from_dict(fields)
+    except (ValueError, TypeError, OSError) as err:
+        p.exit(2, f"{p.prog}: error: {err}\n")
+    import torch
+
+    torch.set_num_threads(1)
+    try:
+        report = evaluate_and_report(a.paths, cfg, out=a.out, reps=a.reps, figures=not a.no_figures)
+    except ValueError as err:
+        p.exit(2, f"{p.prog}: error: {err}\n")
+    print(f"{len(report['rows'])} episode rows in {report['csv']}; {len(report['problems'])} problem(s)"
+          + "".join(f"\n  {line}" for line in report["problems"]), file=sys.stderr)
+    print((Path(a.out) / "summary.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,240 @@
+"""Figures of an evaluation (matplotlib, each written as PNG and PDF).
+
+- ``curves_<env>``: training curves, the mean across seeds of the deterministic evaluation return
+  over training frames (read from each run's CSV log) with a +-1 standard-error band; frames in k/M.
+- ``boxes_<env>``: box plots of episode returns per algorithm under the weak and the strong
+  Gaussian noise (thesis Figure 5.9; defaults std 0.01 and 0.1).
+- ``noise_<env>``: return vs evaluation noise std, one line per algorithm and distribution, mean
+  across agents +- SE (thesis Figures 5.4-5.5).
+- ``attack_<env>``: return vs the attacker's KL radius (mean across agents +- SE).
+- ``shift_<env>_<algorithm>``: heat map of the mean return over the mass x friction grid.
+
+Each figure is written only when the rows hold its data; :func:`write_figures` returns the paths.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from torchrl_tg.stats import sample_stats
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"font.size": 10, "axes.titlesize": 11, "legend.fontsize": 8})
+    return plt
+
+
+def frames_formatter(x: float, _pos: Any = None) -> str:
+    """``2.5M``, ``500k``, ``0``: axis labels for frame counts.
+
+    Examples:
+        >>> from torchrl_tg.evaluation.figures import frames_formatter
+        >>> frames_formatter(2_500_000), frames_formatter(500_000), frames_formatter(0), frames_formatter(256)
+        ('2.5M', '500k', '0', '256')
+    """
+    x = float(x)
+    if abs(x) >= 1e6:
+        return f"{x / 1e6:g}M"
+    if abs(x) >= 1e3:
+        return f"{x / 1e3:g}k"
+    return f"{x:g}"
+
+
+def _slug(s: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", s)
+
+
+def _save(fig: Any, out: Path, stem: str) -> list[Path]:
+    paths = [out / f"{stem}.png", out / f"{stem}.pdf"]
+    fig.tight_layout()
+    for p in paths:
+        fig.savefig(p, dpi=130)
+    _plt().close(fig)
+    return paths
+
+
+def run_curve(run: str | Path) -> list[tuple[int, float]]:
+    """``(frames, eval/return_mean)`` points of a run's CSV log (empty without one)."""
+    files = sorted(Path(run).glob("logs/*/scalars/eval/return_mean.csv"))
+    if not files:
+        return []
+    pts = []
+    for line in files[0].read_text().splitlines():
+        if line.strip():
+            s, v = line.split(",")[:2]
+            pts.append((int(float(s)), float(v)))
+    return pts
+
+
+def _mean_se(values: Sequence[float]) -> tuple[float, float]:
+    s = sample_stats(values)
+    return s.mean, (0.0 if math.isnan(s.sem) else s.sem)
+
+
+def curves_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
+    runs: dict[tuple[str, str], set[str]] = defaultdict(set)
+    for r in rows:
+        if r.get("selection") != "checkpoint":
+            runs[(r["env"], r["algorithm"])].add(r["run"])
+    written = []
+    for env in sorted({e for e, _ in runs}):
+        fig, ax = _plt().subplots(figsize=(6, 4))
+        drawn = False
+        for (e, alg), dirs in sorted(runs.items()):
+            if e != env:
+                continue
+            curves = [dict(run_curve(d)) for d in sorted(dirs)]
+            curves = [c for c in curves if c]
+            if not curves:
+                continue
+            xs = sorted(set.intersection(*(set(c) for c in curves)))
+            if not xs:
+                continue
+            stats = [_mean_se([c[x] for c in curves]) for x in xs]
+            m = np.array([s[0] for s in stats])
+            se = np.array([s[1] for s in stats])
+            ax.plot(xs, m, label=f"{alg} ({len(curves)} seeds)")
+            ax.fill_between(xs, m - se, m + se, alpha=0.25)
+            drawn = True
+        if not drawn:
+            _plt().close(fig)
+            continue
+        ax.xaxis.set_major_formatter(frames_formatter)
+        ax.xaxis.set_major_locator(_plt().MaxNLocator(6))
+        ax.set_xlabel("training frames")
+        ax.set_ylabel("evaluation return (deterministic)")
+        ax.set_title(f"{env}: mean across seeds, band +-1 SE")
+        ax.legend()
+        written += _save(fig, out, f"curves_{_slug(env)}")
+    return written
+
+
+def _agent_means(rows: Sequence[Mapping[str, Any]], keep) -> dict[tuple, list[float]]:
+    per: dict[tuple, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for r in rows:
+        k = keep(r)
+        if k is not None:
+            per[k][r["run"]].append(float(r["return"]))
+    return {k: [sum(v) / len(v) for v in d.values()] for k, d in per.items()}
+
+
+def boxes_figure(rows: Sequence[Mapping[str, Any]], out: Path, weak: float, strong: float) -> list[Path]:
+    written = []
+    for env in sorted({r["env"] for r in rows}):
+        data: dict[float, dict[str, list[float]]] = {weak: defaultdict(list), strong: defaultdict(list)}
+        for r in rows:
+            if r["env"] == env and r["kind"] == "noise" and r["noise"] == "gaussian" and float(r["std"]) in data:
+                data[float(r["std"])][r["algorithm"]].append(float(r["return"]))
+        if not any(data[weak].values()) and not any(data[strong].values()):
+            continue
+        algs = sorted(set(data[weak]) | set(data[strong]))
+        fig, axes = _plt().subplots(1, 2, figsize=(max(6, 1.6 * len(algs) * 2), 4), sharey=True)
+        for ax, std, title in ((axes[0], weak, "weak"), (axes[1], strong, "strong")):
+            vals = [data[std].get(a, []) for a in algs]
+            present = [(a, v) for a, v in zip(algs, vals) if v]
+            if present:
+                ax.boxplot([v for _, v in present], tick_labels=[a for a, _ in present])
+            ax.set_title(f"{title} Gaussian noise, std {std:g}")
+            ax.set_xlabel("algorithm")
+            ax.tick_params(axis="x", rotation=20)
+        axes[0].set_ylabel("episode return")
+        fig.suptitle(env)
+        written += _save(fig, out, f"boxes_{_slug(env)}")
+    return written
+
+
+def noise_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
+    means = _agent_means(rows, lambda r: (r["env"], r["algorithm"], r["noise"], float(r["std"]))
+                         if r["kind"] == "noise" else None)
+    written = []
+    for env in sorted({k[0] for k in means}):
+        fig, ax = _plt().subplots(figsize=(6, 4))
+        zero = {k[1]: v for k, v in means.items() if k[0] == env and k[3] == 0}
+        lines = sorted({(k[1], k[2]) for k in means if k[0] == env and k[2] != "none"})
+        if not lines:
+            lines = sorted({(k[1], "none") for k in means if k[0] == env})
+        for alg, dist in lines:
+            pts = sorted((k[3], v) for k, v in means.items() if k[0] == env and k[1] == alg and k[2] == dist)
+            if alg in zero and dist != "none":
+                pts = sorted([(0.0, zero[alg])] + pts)
+            xs = [p[0] for p in pts]
+            st = [_mean_se(p[1]) for p in pts]
+            ax.errorbar(xs, [s[0] for s in st], yerr=[s[1] for s in st], marker="o", capsize=3,
+                        linestyle="-" if dist != "uniform" else "--", label=f"{alg}, {dist}")
+        ax.set_xlabel("evaluation noise std")
+        ax.set_ylabel("return (mean across agents +-1 SE)")
+        ax.set_title(f"{env}: return vs velocity noise")
+        ax.legend()
+        written += _save(fig, out, f"noise_{_slug(env)}")
+    return written
+
+
+def attack_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
+    means = _agent_means(rows, lambda r: (r["env"], r["algorithm"], float(r["kl_radius"]))
+                         if r["kind"] == "adversary" else None)
+    written = []
+    for env in sorted({k[0] for k in means}):
+        fig, ax = _plt().subplots(figsize=(6, 4))
+        for alg in sorted({k[1] for k in means if k[0] == env}):
+            pts = sorted((k[2], v) for k, v in means.items() if k[0] == env and k[1] == alg)
+            st = [_mean_se(p[1]) for p in pts]
+            ax.errorbar([p[0] for p in pts], [s[0] for s in st], yerr=[s[1] for s in st], marker="o",
+                        capsize=3, label=alg)
+        ax.set_xscale("log")
+        ax.set_xlabel("attacker KL radius (nats per step)")
+        ax.set_ylabel("return under the attacker (mean +-1 SE)")
+        ax.set_title(f"{env}: return vs worst-case adversary")
+        ax.legend()
+        written += _save(fig, out, f"attack_{_slug(env)}")
+    return written
+
+
+def shift_figures(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
+    means = _agent_means(rows, lambda r: (r["env"], r["algorithm"], float(r["mass_scale"]),
+                                          float(r["friction_scale"])) if r["kind"] == "shift" else None)
+    written = []
+    for env, alg in sorted({(k[0], k[1]) for k in means}):
+        cells = {(k[2], k[3]): sum(v) / len(v) for k, v in means.items() if k[0] == env and k[1] == alg}
+        ms = sorted({m for m, _ in cells})
+        fs = sorted({f for _, f in cells})
+        grid = np.full((len(ms), len(fs)), np.nan)
+        for (m, f), v in cells.items():
+            grid[ms.index(m), fs.index(f)] = v
+        fig, ax = _plt().subplots(figsize=(1.1 * len(fs) + 2.5, 0.8 * len(ms) + 2))
+        im = ax.imshow(grid, origin="lower", cmap="viridis", aspect="auto")
+        ax.set_xticks(range(len(fs)), [f"{f:g}x" for f in fs])
+        ax.set_yticks(range(len(ms)), [f"{m:g}x" for m in ms])
+        ax.set_xlabel("friction scale")
+        ax.set_ylabel("mass scale")
+        finite = grid[np.isfinite(grid)]
+        mid = (finite.min() + finite.max()) / 2 if finite.size else 0
+        for i in range(len(ms)):
+            for j in range(len(fs)):
+                if np.isfinite(grid[i, j]):
+                    ax.text(j, i, f"{grid[i, j]:.0f}", ha="center", va="center", fontsize=8,
+                            color="black" if grid[i, j] > mid else "white")
+        fig.colorbar(im, ax=ax, label="mean return")
+        ax.set_title(f"{env}, {alg}")
+        written += _save(fig, out, f"shift_{_slug(env)}_{_slug(alg)}")
+    return written
+
+
+def write_figures(rows: Sequence[Mapping[str, Any]], out: str | Path, *, weak: float = 0.01,
+                  strong: float = 0.1) -> list[Path]:
+    """Every figure the rows have data for, into ``out`` (created); the paths written."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    return (curves_figure(rows, out) + boxes_figure(rows, out, weak, strong) + noise_figure(rows, out)
+            + attack_figure(rows, out) + shift_figures(rows, out))
