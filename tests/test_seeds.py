@@ -109,9 +109,12 @@ def test_group_run_writes_single_run_folders_and_resumes_exactly(tmp_path):
     # stopped after one batch, then resumed from the group folder: the same parameters, bitwise
     part = run_seeds(compose_config([*base, "stop_after_frames=64"]), tmp_path / "split")
     assert part["status"] == "stopped" and [r["status"] for r in part["runs"]] == ["stopped", "stopped"]
-    # what `train.py resume=<group dir>` runs: the group's stored config (stop_after_frames dropped)
-    resumed = config_for_resume(compose_config([f"resume={tmp_path / 'split'}"]), [f"resume={tmp_path / 'split'}"])
+    # what `train.py resume=<group dir> stop_after_frames=null` runs: the group's stored config
+    # with this command line's overrides
+    overrides = [f"resume={tmp_path / 'split'}", "stop_after_frames=null"]
+    resumed = config_for_resume(compose_config(overrides), overrides)
     assert resumed.num_seeds == 2 and resumed.seed == 5 and resumed.stop_after_frames is None
+    assert resumed.collector.total_frames == 192
     assert run_seeds(resumed, tmp_path / "split")["status"] == "complete"
     for seed in (5, 6):
         a = _params(tmp_path / "whole" / seed_dirname(seed))
