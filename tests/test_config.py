@@ -128,3 +128,18 @@ def test_constructor_keywords_have_config_fields():
     adv -= {"observation_dim", "action_dim", "velocity_dim", "normalizer", "device", "std", "activation"}
     renamed = {"hidden_sizes": "hidden_sizes", "num_sigma_points": "num_sigma_points", "ratio_mode": "ratio_mode"}
     assert {renamed.get(a, a) for a in adv} <= set(cfg.adversary.keys()), adv
+
+
+def test_composes_beside_torchrl_config_system():
+    """TorchRL's config system registers logger/csv and logger/wandb in Hydra's ConfigStore; our
+    files of the same names must still compose (Hydra would otherwise merge the two)."""
+    from hydra.core.config_store import ConfigStore
+
+    import torchrl_tg.configs  # noqa: F401  (registers TorchRL's nodes)
+
+    assert "csv.yaml" in ConfigStore.instance().repo["logger"]
+    for logger in ("csv", "wandb", "none"):
+        cfg = _compose([f"logger={logger}"])
+        validate_config(cfg)
+        assert cfg.logger.backend == logger
+    assert "csv.yaml" in ConfigStore.instance().repo["logger"]  # restored for TorchRL's users

@@ -14,6 +14,7 @@ Examples:
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -259,9 +260,39 @@ def compose_config(overrides: Sequence[str] = (), *, config_dir: str | os.PathLi
     register_configs()
     if GlobalHydra.instance().is_initialized():  # inside a running Hydra app or another compose
         GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(config_dir or CONF_DIR), version_base="1.3"):
+    config_dir = Path(config_dir or CONF_DIR)
+    with _without_same_named_schemas(config_dir), \
+            initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
         return compose(config_name=config_name, overrides=list(overrides),
                        return_hydra_config=return_hydra_config)
+
+
+@contextlib.contextmanager
+def _without_same_named_schemas(config_dir: Path):
+    """Hides ConfigStore entries named like this folder's config files while composing.
+
+    Why: Hydra 1.3 still merges a config file with a ConfigStore node of the same group and name
+    ("automatic schema matching"). TorchRL's config system (``torchrl.trainers.algorithms.configs``,
+    imported by ``torchrl_tg.configs``) registers ``logger/csv`` and ``logger/wandb``, so in a process
+    that loaded it, ``conf/logger/csv.yaml`` would be merged into TorchRL's ``CSVLoggerConfig`` and
+    fail. Our files carry their schemas explicitly (``defaults: [<group>_schema, _self_]``).
+    """
+    from hydra.core.config_store import ConfigStore
+
+    repo = ConfigStore.instance().repo
+    hidden = []
+    for group_dir in (p for p in config_dir.iterdir() if p.is_dir()):
+        node = repo.get(group_dir.name)
+        if not isinstance(node, dict):
+            continue
+        for f in group_dir.glob("*.yaml"):
+            if f.name in node:
+                hidden.append((node, f.name, node.pop(f.name)))
+    try:
+        yield
+    finally:
+        for node, name, value in hidden:
+            node[name] = value
 
 
 def _check(cond: bool, field_name: str, message: str) -> None:
