@@ -162,14 +162,15 @@ def main(argv: list[str] | None = None) -> dict:
     before = _machine()
     jobs = []
     for env in envs:
+        for S in seeds:
+            jobs.append(("raw", env, "-", S))
+        if sb3:
+            jobs.append(("sb3", env, "ppo", 1))
         for algo in algos:
             for S in seeds:
                 jobs.append(("group", env, algo, S))
-        if sb3:
-            jobs.append(("sb3", env, "ppo", 1))
-        for S in seeds:
-            jobs.append(("raw", env, "-", S))
     samples: dict[str, list[dict]] = {}
+    partial = Path(args.out) / "partial.json" if args.out else None
     for rep in range(args.reps):
         for kind, env, algo, S in jobs:  # interleaved: every configuration once per repetition
             key = f"{kind}/{env}/{algo}/S={S}"
@@ -187,6 +188,10 @@ def main(argv: list[str] | None = None) -> dict:
             samples.setdefault(key, []).append(r)
             print(f"rep {rep}: {key}: {r['fps']:.0f} frames per CPU-second ({r['wall_fps']:.0f} wall)",
                   file=sys.stderr, flush=True)
+            if partial is not None:  # an interrupted run keeps what it measured
+                partial.parent.mkdir(parents=True, exist_ok=True)
+                partial.write_text(json.dumps({"args": vars(args), "machine_before": before, "samples": samples},
+                                              indent=1))
     after = _machine()
     med = {k: {f: statistics.median(x[f] for x in v) for f in v[0]} for k, v in samples.items()}
     rows = []
@@ -215,6 +220,8 @@ def main(argv: list[str] | None = None) -> dict:
         out.mkdir(parents=True, exist_ok=True)
         (out / "results.json").write_text(json.dumps(result, indent=2))
         (out / "results.md").write_text(md)
+        if partial is not None:
+            partial.unlink(missing_ok=True)
     return result
 
 

@@ -10,13 +10,14 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import pytest
 import torch
 
-from torchrl_tg.training.config import ConfigError, compose_config
 from torchrl_tg.training.checkpoint import config_for_resume
+from torchrl_tg.training.config import ConfigError, compose_config
 from torchrl_tg.training.seeds import build_group, run_seeds, seed_config, seed_dirname
 from torchrl_tg.training.trainer import from_config, run
 
@@ -168,3 +169,24 @@ def test_four_seeds_together_match_four_single_runs_statistically(tmp_path):
     assert all(x is not None for x in a + b)
     assert min(a) > 30 and min(b) > 30  # both learn (random CartPole: ~22)
     assert stats.mannwhitneyu(a, b).pvalue > 0.05, (a, b)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_joblib_launcher") is None,
+                    reason="hydra-joblib-launcher not installed")
+def test_hydra_multirun_with_seeds_inside_each_job(tmp_path):
+    """``train.py -m algo=ppo,tg_ppo num_seeds=2`` (joblib): 2 jobs, each a group of 2 seed folders."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    cmd = [sys.executable, str(root / "train.py"), "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
+           f"hydra.sweep.dir={tmp_path}", "env=cartpole", "algo=ppo,tg_ppo", "seed=0", "num_seeds=2", *TINY]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    summaries = sorted(tmp_path.rglob("summary.json"))
+    assert len(summaries) == 4
+    got = {(json.loads(p.read_text())["config"]["algo"]["name"], json.loads(p.read_text())["config"]["adversary"]["name"],
+            json.loads(p.read_text())["config"]["seed"], p.parent.name) for p in summaries}
+    assert got == {(a, adv, s, f"s{s}") for a, adv in (("ppo", "none"), ("ppo", "tg")) for s in (0, 1)}
+    assert len(list(tmp_path.rglob("seed_group.json"))) == 2
