@@ -163,7 +163,7 @@ def evaluate(
     """Evaluates every run under ``paths`` over ``cfg``'s conditions into ``out/episodes.csv``.
 
     Args:
-        paths: checkpoints, run folders or multirun folders (:func:`~torchrl_tg.evaluation.runs.discover_runs`).
+        paths: a path or a list of checkpoints, run folders or multirun folders (:func:`~torchrl_tg.evaluation.runs.discover_runs`).
         cfg: the grid, episodes, selection and seed (defaults: :class:`EvaluationConfig`).
 
     Keyword Args:
@@ -182,6 +182,8 @@ def evaluate(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / CSV_NAME
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
     runs = discover_runs(list(paths))
     if not runs:
         raise ValueError(f"no run folder (checkpoints/, summary.json or .hydra/) under {list(map(str, paths))}")

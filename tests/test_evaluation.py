@@ -1,0 +1,271 @@
+"""torchrl_tg.evaluation: parameter shifts, per-episode CSV (resumable, failures reported),
+aggregation against hand-computed numbers, figures, the command line."""
+
+from __future__ import annotations
+
+import csv
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from torchrl_tg.evaluation.aggregate import aggregate, markdown, probability_of_improvement
+from torchrl_tg.evaluation.cli import evaluate_and_report, main
+from torchrl_tg.evaluation.conditions import EvaluationConfig, make_conditions
+from torchrl_tg.evaluation.evaluate import COLUMNS, evaluate
+from torchrl_tg.evaluation.figures import write_figures
+from torchrl_tg.evaluation.parameter_shift import ParameterShift, model_parameters, mujoco_model
+from torchrl_tg.training.config import compose_config
+from torchrl_tg.training.factories import make_env
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "env=inverted_pendulum",
+    "collector.frames_per_batch=128",
+    "collector.total_frames=256",
+    "algo.num_epochs=1",
+    "algo.num_minibatches=4",
+    "eval.episodes=1",
+    "eval.max_steps=20",
+    "eval.interval=128",
+    "logger.progress_bar=false",
+]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Two short InvertedPendulum runs (PPO seed 0, TG-PPO seed 1), a corrupt and a crashed one."""
+    from torchrl_tg.training.trainer import run
+
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("runs")
+    run(compose_config(TINY + ["seed=0"]), root / "0_ppo")
+    run(compose_config(TINY + ["algo=tg_ppo", "seed=1"]), root / "1_tg_ppo")
+    (root / "2_corrupt" / "checkpoints").mkdir(parents=True)
+    (root / "2_corrupt" / "checkpoints" / "last.pt").write_bytes(b"not a checkpoint")
+    (root / "3_crashed" / ".hydra").mkdir(parents=True)  # a Hydra job that died before checkpointing
+    return root
+
+
+SMALL = dict(episodes=2, noise=["gaussian"], stds=[0.01, 0.1], seed=7)
+
+
+def _csv(path: Path) -> str:
+    return path.read_text()
+
+
+# ------------------------------------------------------------------------------ parameter shift
+def test_parameter_shift_changes_masses_and_friction_and_restores():
+    env = gym.make("Hopper-v5")
+    model = mujoco_model(env)
+    mass0 = model.body_mass.copy()
+    fric0 = model.geom_friction.copy()
+    with ParameterShift(env, mass_scale=0.5, friction_scale=1.5) as shift:
+        read = model_parameters(env)  # read back from the simulator's model
+        np.testing.assert_allclose(read["body_mass"], 0.5 * mass0[:])
+        np.testing.assert_allclose(read["friction"], 1.5 * fric0[:, 0])
+        np.testing.assert_array_equal(model.geom_friction[:, 1:], fric0[:, 1:])  # torsional/rolling kept
+        np.testing.assert_allclose(shift.applied["body_mass"], read["body_mass"])
+        assert mass0[1:].sum() > 0
+    np.testing.assert_array_equal(model.body_mass, mass0)
+    np.testing.assert_array_equal(model.geom_friction, fric0)
+    with pytest.raises(RuntimeError), ParameterShift(env, mass_scale=2.0, friction_scale=2.0):
+        raise RuntimeError("episode crashed")
+    np.testing.assert_array_equal(model.body_mass, mass0)  # restored on an exception too
+    np.testing.assert_array_equal(model.geom_friction, fric0)
+    env.close()
+
+
+def test_parameter_shift_reaches_the_torchrl_env_simulation():
+    cfg = compose_config(TINY)
+    env = make_env(cfg.env, seed=0)
+    nominal = model_parameters(env)
+    with ParameterShift(env, mass_scale=1.5, friction_scale=0.5):
+        np.testing.assert_allclose(model_parameters(env)["body_mass"], 1.5 * nominal["body_mass"])
+        np.testing.assert_allclose(model_parameters(env)["friction"], 0.5 * nominal["friction"])
+    np.testing.assert_array_equal(model_parameters(env)["body_mass"], nominal["body_mass"])
+    env.close()
+
+
+def test_parameter_shift_refuses_clearly():
+    env = gym.make("CartPole-v1")
+    with pytest.raises(ValueError, match="CartPole-v1 is not a MuJoCo env"):
+        ParameterShift(env, mass_scale=1.0)
+    with pytest.raises(ValueError, match="mass_scale: must be a finite number > 0"):
+        ParameterShift(gym.make("Hopper-v5"), mass_scale=0.0)
+
+
+# ------------------------------------------------------------------------------ config
+def test_conditions_grid_and_config_errors_name_the_field():
+    cfg = EvaluationConfig(noise=["gaussian", "uniform"], stds=[0, 0.1], mass_scales=[0.5], friction_scales=[1, 2],
+                           attack_kl=[0.01])
+    assert [c.name for c in make_conditions(cfg)] == [
+        "gaussian_std0", "gaussian_std0.1", "uniform_std0.1", "shift_m0.5_f1", "shift_m0.5_f2", "adversary_kl0.01"]
+    for kwargs, field in [({"stds": [-0.1]}, "stds"), ({"episodes": 0}, "episodes"),
+                          ({"noise": ["laplace"]}, "noise"), ({"mass_scales": [1.0]}, "mass_scales"),
+                          ({"selection": "best"}, "selection")]:
+        with pytest.raises(ValueError, match=field):
+            EvaluationConfig(**kwargs)
+    with pytest.raises(ValueError, match="unknown field"):
+        EvaluationConfig.from_dict({"episode": 3})
+
+
+# ------------------------------------------------------------------------------ aggregation
+def _rows(table):
+    return [{"run": run, "env": "E", "algorithm": alg, "condition": "gaussian_std0.1", "kind": "noise",
+             "noise": "gaussian", "std": "0.1", "return": str(ret), "selection": "final"}
+            for alg, run, rets in table for ret in rets]
+
+
+def test_aggregation_against_a_hand_computed_table():
+    table = [("A", "a0", [1.0, 3.0]), ("A", "a1", [2.0, 2.0]), ("A", "a2", [4.0, 6.0]), ("A", "a3", [10.0, 10.0]),
+             ("B", "b0", [0.0, 0.0]), ("B", "b1", [3.0, 3.0])]
+    t = aggregate(_rows(table), reps=500)
+    a, b = t["summary"]
+    # A: agent means 2, 2, 5, 10 -> mean 4.75; sample std sqrt(((2.75^2)*2 + 0.25^2 + 5.25^2) / 3)
+    assert (a["algorithm"], a["agents"], a["episodes"]) == ("A", 4, 8)
+    assert a["mean"] == pytest.approx(4.75)
+    assert a["se_agents"] == pytest.approx(math.sqrt((2 * 2.75**2 + 0.25**2 + 5.25**2) / 3) / 2)
+    # pooled: 8 episodes 1,3,2,2,4,6,10,10: mean 4.75, squared deviations 14.0625 + 3.0625 + 2 * 7.5625
+    # + 0.5625 + 1.5625 + 2 * 27.5625 = 89.5, sample variance 89.5 / 7
+    assert a["pooled_mean"] == pytest.approx(4.75)
+    assert a["se_pooled"] == pytest.approx(math.sqrt(89.5 / 7) / math.sqrt(8))
+    # IQM of 2, 2, 5, 10: the middle half 2, 5 -> 3.5
+    assert a["iqm"] == pytest.approx(3.5)
+    assert a["iqm_low"] <= 3.5 <= a["iqm_high"]
+    assert (b["mean"], b["se_agents"], b["iqm"]) == (pytest.approx(1.5), pytest.approx(1.5), pytest.approx(1.5))
+    # P(A > B): pairs (2,0) (2,3) (2,0) (2,3) (5,*) (5,*) (10,*) (10,*) -> (1+0+1+0+1+1+1+1) / 8
+    pab = next(p for p in t["poi"] if p["algorithm_x"] == "A")
+    assert pab["poi"] == pytest.approx(6 / 8)
+    pba = next(p for p in t["poi"] if p["algorithm_x"] == "B")
+    assert pba["poi"] == pytest.approx(2 / 8)
+    md = markdown(t)
+    assert "| gaussian_std0.1 | A | 4 x 2 | 4.8 +- 1.9 | 4.8 +- 1.3 | 3.5 [" in md
+    # ties count one half
+    assert probability_of_improvement([1.0, 2.0], [1.0, 2.0], reps=50)[0] == pytest.approx(0.5)
+
+
+def test_shift_table_mean_and_worst():
+    rows = []
+    for m, ret in ((0.5, 10.0), (1.0, 30.0), (1.5, 20.0)):
+        rows.append({"run": "r", "env": "E", "algorithm": "A", "condition": f"shift_m{m:g}_f1", "kind": "shift",
+                     "mass_scale": str(m), "friction_scale": "1", "return": str(ret)})
+    (s,) = aggregate(rows, reps=50)["shift"]
+    assert (s["grid_points"], s["shift_mean"], s["shift_worst"], s["worst_condition"]) == (3, 20.0, 10.0, "shift_m0.5_f1")
+
+
+# ------------------------------------------------------------------------------ end to end
+def test_end_to_end_two_runs_conditions_tables_and_every_figure(runs, tmp_path):
+    cfg = EvaluationConfig(**SMALL, mass_scales=[0.5, 1.5], friction_scales=[1.0], attack_kl=[0.01],
+                           attack_frames=200)
+    lines = []
+    report = evaluate(runs, cfg, out=tmp_path, log=lines.append)
+    rows = report["rows"]
+    assert len(report["runs"]) == 4
+    # the corrupt and the crashed run: one clear line each; the other two still evaluate
+    assert len(report["problems"]) == 2
+    assert any("2_corrupt" in p and "truncated or corrupt" in p for p in report["problems"])
+    assert any("3_crashed" in p and "no checkpoint" in p for p in report["problems"])
+    assert (tmp_path / "problems.txt").read_text().count("\n") == 2
+    assert len(rows) == 2 * 5 * 2  # runs x conditions x episodes
+    assert {r["algorithm"] for r in rows} == {"ppo-G", "tg_ppo"}
+    assert list(rows[0]) == list(COLUMNS)
+    assert {r["frames"] for r in rows} == {"256"} and {r["selection"] for r in rows} == {"final"}
+    adv = [r for r in rows if r["kind"] == "adversary"]
+    assert adv and all(float(r["kl_reached"]) > 0 and r["kl_radius"] == "0.01" for r in adv)
+    # every policy meets the same episode seeds in one condition
+    seeds = {(r["condition"], r["episode"]): r["episode_seed"] for r in rows if r["run"].endswith("0_ppo")}
+    assert all(seeds[(r["condition"], r["episode"])] == r["episode_seed"] for r in rows)
+    tables = aggregate(rows, reps=100)
+    assert {s["condition"] for s in tables["summary"]} == {c.name for c in make_conditions(cfg)}
+    written = {p.name for p in write_figures(rows, tmp_path / "figures")}
+    for stem in ("curves_InvertedPendulum-v5", "boxes_InvertedPendulum-v5", "noise_InvertedPendulum-v5",
+                 "attack_InvertedPendulum-v5", "shift_InvertedPendulum-v5_ppo-G", "shift_InvertedPendulum-v5_tg_ppo"):
+        for ext in ("png", "pdf"):
+            assert f"{stem}.{ext}" in written
+            assert (tmp_path / "figures" / f"{stem}.{ext}").stat().st_size > 1000
+
+
+def test_resumed_evaluation_writes_the_same_csv(runs, tmp_path):
+    full = EvaluationConfig(**SMALL)
+    whole = evaluate([runs / "0_ppo", runs / "1_tg_ppo"], full, out=tmp_path / "whole", log=lambda _: None)
+    # interrupted after the first condition ...
+    part = EvaluationConfig(**{**SMALL, "stds": [0.01]})
+    evaluate([runs / "0_ppo", runs / "1_tg_ppo"], part, out=tmp_path / "resumed", log=lambda _: None)
+    # ... and inside a block (the last rows lost)
+    path = tmp_path / "resumed" / "episodes.csv"
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(lines[:-1]))
+    logged = []
+    again = evaluate([runs / "0_ppo", runs / "1_tg_ppo"], full, out=tmp_path / "resumed", log=logged.append)
+    assert _csv(tmp_path / "resumed" / "episodes.csv") == _csv(tmp_path / "whole" / "episodes.csv")
+    assert again["rows"] == whole["rows"]
+    # the partial block (run 1, std 0.01) gets its one lost episode, the two std 0.1 blocks are new
+    assert sorted(line.split(": ")[1].split(",")[0] for line in logged) == ["1 episodes", "2 episodes", "2 episodes"]
+    # a finished evaluation reruns as a no-op
+    logged.clear()
+    evaluate([runs / "0_ppo", runs / "1_tg_ppo"], full, out=tmp_path / "resumed", log=logged.append)
+    assert logged == []
+
+
+def test_a_checkpoint_file_is_evaluated_as_given(runs, tmp_path):
+    ckpt = runs / "0_ppo" / "checkpoints" / "last.pt"
+    rows = evaluate([ckpt], EvaluationConfig(**{**SMALL, "stds": [0.1]}), out=tmp_path, log=lambda _: None)["rows"]
+    assert len(rows) == 2 and {r["selection"] for r in rows} == {"checkpoint"} and rows[0]["run"] == str(ckpt)
+
+
+def test_cartpole_rule_without_kept_checkpoints_is_reported(runs, tmp_path):
+    cfg = EvaluationConfig(**{**SMALL, "stds": [0.1]}, selection="cartpole_rule")
+    report = evaluate([runs / "0_ppo"], cfg, out=tmp_path, log=lambda _: None)
+    assert report["rows"] == [] and "keep_checkpoints" in report["problems"][0]
+
+
+def test_cli_writes_tables_and_figures_and_refuses_clearly(runs, tmp_path, capsys):
+    report = evaluate_and_report([runs / "0_ppo"], EvaluationConfig(**{**SMALL, "stds": [0.01, 0.1]}),
+                                 out=tmp_path / "lib", reps=100)
+    assert (tmp_path / "lib" / "summary.md").read_text().startswith("## InvertedPendulum-v5")
+    with (tmp_path / "lib" / "summary.csv").open() as f:
+        assert len(list(csv.DictReader(f))) == 2
+    assert any(p.endswith("noise_InvertedPendulum-v5.png") for p in report["figures"])
+    with pytest.raises(SystemExit) as e:
+        main([str(runs / "0_ppo"), "--out", str(tmp_path / "x"), "--std", "-1"])
+    assert e.value.code == 2
+    assert "error: stds: every value must be finite and >= 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "nothing_here"), "--out", str(tmp_path / "x")])
+    assert "no such file or folder" in capsys.readouterr().err
+
+
+def test_python_m_entry(runs, tmp_path):
+    res = subprocess.run([sys.executable, "-m", "torchrl_tg.evaluation.cli", str(runs / "0_ppo"), "--out",
+                          str(tmp_path), "--episodes", "1", "--noise", "gaussian", "--std", "0.1", "--reps", "50",
+                          "--no-figures"], capture_output=True, text=True, cwd=ROOT, timeout=300,
+                         env={"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"})
+    assert res.returncode == 0, res.stderr
+    assert "| gaussian_std0.1 | ppo-G | 1 x 1 |" in res.stdout
+
+
+def test_attack_kl_target_adapts_beta():
+    from torchrl_tg.training.attack import AttackConfig, train_adversary
+    from torchrl_tg.training.factories import make_models
+
+    cfg = compose_config(TINY)
+    proof = make_env(cfg.env, seed=0)
+    models = make_models(cfg.algo, cfg.adversary, cfg.env, proof)
+    proof.close()
+
+    def make_env_fn(noise_source=None):
+        return make_env(cfg.env, seed=3, noise_source=noise_source)
+
+    _, fixed = train_adversary(models.actor, make_env_fn, AttackConfig(std=0.01, beta=0.05, frames=200,
+                                                                       frames_per_batch=100, minibatch=50))
+    _, adapted = train_adversary(models.actor, make_env_fn, AttackConfig(std=0.01, beta=0.05, frames=200,
+                                                                         frames_per_batch=100, minibatch=50,
+                                                                         kl_target=1e-6, kl_lr=0.5))
+    assert fixed[-1]["beta"] == pytest.approx(0.05)
+    assert adapted[-1]["beta"] > 0.05  # KL above a tiny radius: beta rises
