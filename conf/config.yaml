@@ -19,6 +19,8 @@ seed: 0
 device: cpu            # networks and updates; collection always runs on CPU
 torch_threads: 1       # 1 thread is fastest for 64-64 MLPs on small CPUs
 checkpoint_interval: 100000   # frames between checkpoints (a final one is always written)
+keep_checkpoints: false  # true: also keep the policy at each checkpoint in checkpoints/history/
+                         # (policy selection by training returns: torchrl-tg-evaluate --selection)
 resume: null           # path to a checkpoint.pt (or its run directory) to continue from
 stop_after_frames: null
 run_name: null         # default: <method>_<env>_s<seed>, e.g. tg_ppo_hopper_s0

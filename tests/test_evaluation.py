@@ -269,3 +269,35 @@ def test_attack_kl_target_adapts_beta():
                                                                          kl_target=1e-6, kl_lr=0.5))
     assert fixed[-1]["beta"] == pytest.approx(0.05)
     assert adapted[-1]["beta"] > 0.05  # KL above a tiny radius: beta rises
+
+
+# ------------------------------------------------------------------------------ policy selection
+def test_keep_checkpoints_and_the_cartpole_rule(tmp_path):
+    from torchrl_tg.evaluation.runs import load_run, select_checkpoint
+    from torchrl_tg.training.trainer import run
+
+    torch.set_num_threads(1)
+    summary = run(compose_config(TINY + ["keep_checkpoints=true", "checkpoint_interval=128"]), tmp_path / "r")
+    commit = summary["commit"]
+    assert commit is None or (len(commit) == 40 and int(commit, 16) >= 0)  # git rev-parse HEAD
+    kept = sorted((tmp_path / "r" / "checkpoints" / "history").glob("*.pt"))
+    assert [p.name for p in kept] == ["frames_000000000128.pt", "frames_000000000256.pt"]
+    payloads = [torch.load(p, weights_only=True) for p in kept]
+    averages = [p["extra"]["train_return_last100"] for p in payloads]
+    assert all(a is not None for a in averages)
+    # the first checkpoint reaching the threshold ...
+    path, _ = select_checkpoint(tmp_path / "r", "cartpole_rule", threshold=min(averages))
+    assert path == kept[0]
+    # ... else the best average
+    path, _ = select_checkpoint(tmp_path / "r", "cartpole_rule", threshold=1e9)
+    assert path == kept[max(range(2), key=lambda i: (averages[i], -i))]
+    loaded = load_run(tmp_path / "r", selection="cartpole_rule", threshold=1e9)
+    assert loaded.selection == "cartpole_rule" and loaded.frames == 256
+    assert loaded.checkpoint_frames == int(path.name[7:-3])
+    assert loaded.commit == commit
+    # the final checkpoint is unchanged by keeping the history (same weights as the last kept one)
+    last = torch.load(tmp_path / "r" / "checkpoints" / "last.pt", weights_only=True)["models"]
+    kept_last = payloads[-1]["models"]
+    assert last.keys() == kept_last.keys()
+    for part in last:
+        assert all(torch.equal(v, kept_last[part][k]) for k, v in last[part].items()), part

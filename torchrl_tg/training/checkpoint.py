@@ -37,7 +37,8 @@ from torchrl_tg.errors import CheckpointError  # noqa: F401
 
 #: Config fields (or whole nodes) a resumed run may set differently from the checkpoint's: they do
 #: not touch the maths of training. Every other field must be equal.
-RESUME_FREE_FIELDS = ("resume", "stop_after_frames", "run_name", "checkpoint_interval", "logger")
+RESUME_FREE_FIELDS = ("resume", "stop_after_frames", "run_name", "checkpoint_interval", "logger",
+                      "keep_checkpoints")
 
 FORMAT_VERSION = 1
 

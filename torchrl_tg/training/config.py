@@ -169,6 +169,7 @@ class TrainConfig:
     stop_after_frames: int | None = None  # end early (for tests / pre-emption), checkpointing first
     run_name: str | None = None
     num_seeds: int = 1  # S > 1: seeds seed..seed+S-1 trained in one process (torchrl_tg.training.seeds)
+    keep_checkpoints: bool = False  # also keep the policy at every checkpoint (checkpoints/history/)
 
 
 _GROUPS: dict[str, type] = {

@@ -737,6 +737,13 @@ def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None
             frames=t.frames, iteration=t.iteration, collector=t.collector,
             **({"extra": {"beta": float(loss.beta)}} if kl_budget else {}),
         )
+        if cfg.get("keep_checkpoints", False):  # the policy along training (torchrl_tg.evaluation.runs)
+            r = t.recent_returns
+            kept = ckpt_path.parent / "history" / f"frames_{t.frames:012d}.pt"
+            kept.parent.mkdir(parents=True, exist_ok=True)
+            torch.save({"format_version": ckpt.FORMAT_VERSION, "config": plain_cfg, "models": models.state_dict(),
+                        "frames": int(t.frames), "iteration": int(t.iteration),
+                        "extra": {"train_return_last100": (sum(r) / len(r)) if r else None}}, kept)
 
     trainer.save_fn = save
     trainer.checkpoint_path = ckpt_path
@@ -771,6 +778,18 @@ def _register_adversary_hooks(trainer: Trainer, cfg: Any, models: Any, loss: tor
         lmbda=1.0 if getattr(estimator, "monte_carlo", False) else float(estimator.lmbda),
         ratio_clip=adv_cfg.ratio_clip, collection=adv_cfg.collection, ess_warning=adv_cfg.ess_warning,
     ).register(trainer)
+
+
+def code_commit() -> str | None:
+    """``git rev-parse HEAD`` of the checkout this package runs from, or ``None`` (not a git checkout)."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
+                             cwd=Path(__file__).resolve().parent)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return (out.stdout.strip() or None) if out.returncode == 0 else None
 
 
 def run(cfg: Any, output_dir: str | os.PathLike) -> dict[str, Any]:
@@ -828,6 +847,7 @@ def run(cfg: Any, output_dir: str | os.PathLike) -> dict[str, Any]:
         "train_return_last100": (sum(r) / len(r)) if r else None,
         "checkpoint": str(trainer.checkpoint_path),
         "output_dir": str(output_dir),
+        "commit": code_commit(),
     }
     if status != "preempted":
         (output_dir / "summary.json").write_text(json.dumps(summary, indent=2))
