@@ -120,6 +120,9 @@ def summarise(targets, seeds, frames, tag: str = "") -> list[dict]:
                 "kl_target": target, "seed": seed, "status": "complete" if done else f"partial ({last} frames)",
                 "kl_mean_2nd_half": kl_achieved,
                 "kl_ratio_to_target": kl_achieved / target if kl_achieved is not None else None,
+                # the median over batches is robust to the runaway bursts the mean is dominated by
+                "kl_batch_median_2nd_half": statistics.median(half) if half else None,
+                "bursts_over_10x_target": sum(v > 10 * target for _, v in kl),
                 "kl_p90_2nd_half": mean("adversary/kl_p90"),
                 "beta_median_2nd_half": med("adversary/beta"),
                 "ess_horizon_median_2nd_half": med("adversary/ess_horizon"),
