@@ -4,6 +4,7 @@ aggregation against hand-computed numbers, figures, the command line."""
 from __future__ import annotations
 
 import csv
+import importlib.util
 import math
 import subprocess
 import sys
@@ -228,7 +229,7 @@ def test_cartpole_rule_without_kept_checkpoints_is_reported(runs, tmp_path):
 def test_cli_writes_tables_and_figures_and_refuses_clearly(runs, tmp_path, capsys):
     report = evaluate_and_report([runs / "0_ppo"], EvaluationConfig(**{**SMALL, "stds": [0.01, 0.1]}),
                                  out=tmp_path / "lib", reps=100)
-    assert (tmp_path / "lib" / "summary.md").read_text().startswith("## InvertedPendulum-v5")
+    assert (tmp_path / "lib" / "summary.md").read_text().startswith("## InvertedPendulum-v5\n\nPolicy selection: final.")
     with (tmp_path / "lib" / "summary.csv").open() as f:
         assert len(list(csv.DictReader(f))) == 2
     assert any(p.endswith("noise_InvertedPendulum-v5.png") for p in report["figures"])
@@ -301,3 +302,47 @@ def test_keep_checkpoints_and_the_cartpole_rule(tmp_path):
     assert last.keys() == kept_last.keys()
     for part in last:
         assert all(torch.equal(v, kept_last[part][k]) for k, v in last[part].items()), part
+
+
+# ------------------------------------------------------------------------------ experiment configs
+@pytest.mark.parametrize("name,algos,envs,frames", [
+    ("thesis_cartpole_pg", "pg,tg_pg", None, 500_000),
+    ("thesis_cartpole_ac", "ac,tg_ac", None, 500_000),
+    ("thesis_mujoco_dr", None, "walker2d,hopper,halfcheetah,ant,reacher,inverted_pendulum", 3_000_000),
+    ("thesis_mujoco_tg", None, "walker2d,hopper,halfcheetah,ant,reacher,inverted_pendulum", 3_000_000),
+])
+def test_experiment_configs_compose(name, algos, envs, frames):
+    cfg = compose_config([f"+experiment={name}"], return_hydra_config=True)
+    params = cfg.hydra.sweeper.params
+    assert cfg.collector.total_frames == frames and params.seed == "range(15)"
+    assert "joblib" in cfg.hydra.launcher._target_
+    if algos:
+        assert cfg.env.id == "CartPole-v1" and params.algo == algos and cfg.keep_checkpoints
+    else:
+        assert params.env == envs and cfg.env.noise.std == 0.01
+    if name == "thesis_mujoco_tg":
+        assert cfg.adversary.name == "tg"
+    if name == "thesis_mujoco_dr":
+        assert params["env.noise.distribution"] == "none,gaussian,uniform" and cfg.adversary.name == "none"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None,
+                    reason="hydra-submitit-launcher not installed")
+def test_submitit_local_two_job_sweep_then_evaluation(tmp_path):
+    """``train.py -m +experiment=thesis_cartpole_pg hydra/launcher=submitit_local`` (2 jobs), then
+    ``torchrl-tg-evaluate`` over the multirun folder with the thesis's CartPole selection rule."""
+    cmd = [sys.executable, str(ROOT / "train.py"), "-m", "+experiment=thesis_cartpole_pg",
+           "hydra/launcher=submitit_local", f"hydra.sweep.dir={tmp_path / 'mr'}", "hydra.launcher.timeout_min=10",
+           "algo=pg,tg_pg", "env.noise.std=0.01", "seed=0", "collector.total_frames=256",
+           "collector.frames_per_batch=128", "eval.episodes=1", "eval.max_steps=30", "eval.interval=128",
+           "logger.progress_bar=false", "checkpoint_interval=128"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert len(list((tmp_path / "mr").glob("*/summary.json"))) == 2
+    report = evaluate(tmp_path / "mr", EvaluationConfig(episodes=1, noise=["gaussian"], stds=[0.01],
+                                                        selection="cartpole_rule"),
+                      out=tmp_path / "eval", log=lambda _: None)
+    assert report["problems"] == []
+    assert {(r["algorithm"], r["selection"]) for r in report["rows"]} == {("pg-G", "cartpole_rule"),
+                                                                          ("tg_pg", "cartpole_rule")}

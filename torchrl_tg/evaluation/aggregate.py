@@ -161,7 +161,8 @@ def markdown(tables: Mapping[str, list[dict]]) -> str:
     lines: list[str] = []
     envs = list(dict.fromkeys(s["env"] for s in tables["summary"]))
     for env in envs:
-        lines += [f"## {env}", "",
+        sel = ", ".join(sorted({str(s["selection"]) for s in tables["summary"] if s["env"] == env}))
+        lines += [f"## {env}", "", f"Policy selection: {sel}.", "",
                   "| condition | algorithm | agents x episodes | mean +- SE (agents) | mean +- SE (pooled episodes) "
                   "| IQM [95% CI] | attacker KL reached |",
                   "|---|---|---|---|---|---|---|"]

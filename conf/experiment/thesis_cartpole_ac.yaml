@@ -1,0 +1,29 @@
+# @package _global_
+# Thesis 5.2.2 (Figures 5.3-5.5): CartPole actor-critic with and without the transition gradient,
+# training noise 0.001, 0.01 (weak), 0.015 and 0.02 (strong), 15 agents each (120 runs).
+#   python train.py -m +experiment=thesis_cartpole_ac
+#   torchrl-tg-evaluate multirun/<date>/<time> --out docs/results/cartpole_ac \
+#       --noise gaussian --std 0 0.001 0.005 0.01 0.015 0.02 --selection cartpole_rule
+# The thesis does not state CartPole's frame budget; 500k frames reach 500 with AC on most seeds.
+defaults:
+  - override /env: cartpole
+  - override /algo: ac
+  - override /hydra/launcher: joblib   # local parallelism; hydra/launcher=submitit_slurm for a cluster
+
+env:
+  noise:
+    distribution: gaussian
+collector:
+  total_frames: 500000
+keep_checkpoints: true      # the thesis's policy selection (first 100-episode average of 500)
+checkpoint_interval: 20480
+eval:
+  interval: 50000
+  max_steps: 500
+
+hydra:
+  sweeper:
+    params:
+      algo: ac,tg_ac
+      env.noise.std: 0.001,0.01,0.015,0.02
+      seed: range(15)
