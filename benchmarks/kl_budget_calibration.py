@@ -160,6 +160,7 @@ def _figure(targets, seeds, frames, tag: str = "") -> None:
         return
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    reached = 0
     for i, target in enumerate(targets):
         c = colors[i % len(colors)]
         for seed in seeds:
@@ -168,6 +169,7 @@ def _figure(targets, seeds, frames, tag: str = "") -> None:
             for ax, name in zip(axes, ("adversary/kl_mean", "adversary/beta", "adversary/ess_horizon")):
                 s = _series(d, name)
                 if s:
+                    reached = max(reached, s[-1][0])
                     ax.plot([x for x, _ in s], [y for _, y in s], color=c, alpha=0.8, lw=1,
                             ls="-" if seed == seeds[0] else "--", label=label if ax is axes[0] else None)
         axes[0].axhline(target, color=c, ls=":", lw=1)
@@ -176,7 +178,8 @@ def _figure(targets, seeds, frames, tag: str = "") -> None:
     axes[2].set(yscale="log", ylabel="normalised ESS", title="ESS of 17-step ratio products")
     for ax in axes:
         ax.set_xlabel("frames")
-        ax.axvline(frames // 2, color="grey", lw=0.5)
+        if reached >= frames:  # the second half the table averages over (complete runs)
+            ax.axvline(frames // 2, color="grey", lw=0.5)
     axes[0].legend(fontsize=8)
     fig.suptitle("TG-PPO, Hopper-v5, std 0.01: adversary.kl_target calibration (solid seed 0, dashed seed 1)")
     fig.tight_layout()
