@@ -131,25 +131,40 @@ def write_report(rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], 
 
 
 def plot_curves(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
-    """One panel per env: each run's deterministic evaluation return over frames."""
+    """One panel per env: per label, the mean across seeds of the evaluation return over frames with a
+    +-1 standard-error band (frames where every seed has a point), frames labelled in k/M."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    from torchrl_tg.evaluation.figures import frames_formatter
 
     envs = sorted({r["env"] for r in rows})
-    fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 3.5), squeeze=False)
+    fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 3.8), squeeze=False)
     for ax, env in zip(axes[0], envs):
+        by_label: dict[str, list[dict[int, float]]] = defaultdict(list)
         for r in rows:
-            if r["env"] != env:
+            if r["env"] == env:
+                pts = dict(curve(r["run"]))
+                if pts:
+                    by_label[r["label"]].append(pts)
+        for label, curves in sorted(by_label.items()):
+            xs = sorted(set.intersection(*(set(c) for c in curves)))
+            if not xs:
                 continue
-            pts = curve(r["run"])
-            if pts:
-                ax.plot(*zip(*pts), label=f"{r['label']} s{r['seed']}", alpha=0.8)
-        ax.set_title(env)
-        ax.set_xlabel("frames")
+            stats = [sample_stats([c[x] for c in curves]) for x in xs]
+            mean = [st.mean for st in stats]
+            se = [0.0 if st.n < 2 else st.sem for st in stats]
+            ax.plot(xs, mean, label=f"{label} ({len(curves)} seeds)")
+            ax.fill_between(xs, [m - e for m, e in zip(mean, se)], [m + e for m, e in zip(mean, se)], alpha=0.25)
+        ax.xaxis.set_major_formatter(frames_formatter)
+        ax.xaxis.set_major_locator(MaxNLocator(6))
+        ax.set_title(f"{env}: mean across seeds, band +-1 SE")
+        ax.set_xlabel("training frames")
         ax.set_ylabel("eval return (deterministic)")
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
