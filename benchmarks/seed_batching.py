@@ -155,7 +155,13 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--no-sb3", action="store_true")
     p.add_argument("--timeout", type=float, default=3600)
     p.add_argument("--out", default=None, help="folder for results.json and results.md")
+    p.add_argument("--from-partial", action="store_true",
+                   help="write results.json/.md from <out>/partial.json (an interrupted run) and exit")
     args = p.parse_args(argv)
+    if args.from_partial:
+        part = json.loads((Path(args.out) / "partial.json").read_text())
+        saved = argparse.Namespace(**{**part["args"], "out": args.out})
+        return _finish(saved, part["machine_before"], part["samples"], any(k.startswith("sb3/") for k in part["samples"]))
     envs, algos = args.envs.split(","), args.algos.split(",")
     seeds = [int(s) for s in args.seeds.split(",")]
     sb3 = not args.no_sb3 and _has_sb3()
@@ -192,13 +198,24 @@ def main(argv: list[str] | None = None) -> dict:
                 partial.parent.mkdir(parents=True, exist_ok=True)
                 partial.write_text(json.dumps({"args": vars(args), "machine_before": before, "samples": samples},
                                               indent=1))
+    return _finish(args, before, samples, sb3)
+
+
+def _finish(args: argparse.Namespace, before: dict, samples: dict, sb3: bool) -> dict:
+    """Medians, rows, JSON and Markdown from the samples (also used by ``--from-partial``)."""
+    envs, algos = args.envs.split(","), args.algos.split(",")
+    seeds = [int(s) for s in args.seeds.split(",")]
     after = _machine()
     med = {k: {f: statistics.median(x[f] for x in v) for f in v[0]} for k, v in samples.items()}
     rows = []
     for env in envs:
         for algo in algos:
+            if f"group/{env}/{algo}/S=1" not in med:
+                continue
             one = med[f"group/{env}/{algo}/S=1"]
             for S in seeds:
+                if f"group/{env}/{algo}/S={S}" not in med:
+                    continue  # an interrupted run
                 g = med[f"group/{env}/{algo}/S={S}"]
                 raw = med[f"raw/{env}/-/S={S}"]
                 rows.append({
@@ -211,6 +228,7 @@ def main(argv: list[str] | None = None) -> dict:
                     "marginal_mb_per_seed": (g["rss_mb"] - one["rss_mb"]) / (S - 1) if S > 1 else None,
                     "sb3_fps": med[f"sb3/{env}/ppo/S=1"]["fps"] if sb3 and algo == "ppo" else None,
                 })
+    partial = Path(args.out) / "partial.json" if args.out else None
     result = {"args": vars(args), "machine_before": before, "machine_after": after, "rows": rows,
               "samples": samples, "sb3": sb3, "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())}
     md = _markdown(result)
