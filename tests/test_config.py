@@ -28,6 +28,9 @@ def test_groups_present():
     [(g, p.stem) for g in GROUPS for p in sorted((CONF / g).glob("*.yaml"))],
 )
 def test_every_option_composes_and_validates(group, option):
+    if group == "experiment":  # sweep presets (package _global_), added with +experiment=
+        validate_config(_compose([f"+experiment={option}"]))
+        return
     cfg = _compose([f"{group}={option}"])
     validate_config(cfg)
     assert OmegaConf.select(cfg, group) is not None
