@@ -10,7 +10,8 @@ target, the median beta over the second half, the horizon ESS, and the agent's o
 return under p vs p~ (``adversary/return_*``), plus the final deterministic evaluation.
 
 Resumable: each run lives in ``outputs/kl_budget/<name>/``; a run with a complete ``summary.json``
-is skipped, a run with a checkpoint resumes from it. At most ``--jobs`` (default 2) trainings run
+is skipped, a run with a checkpoint resumes from it. The seeds of a target train as one seed-vectorised
+group (``num_seeds``; one folder per seed). At most ``--jobs`` (default 4) groups train
 at once (subprocesses). After every finished run the table (``results.csv``, ``results.json``) and
 the figure (``calibration.png``: KL and beta trajectories per target) under
 ``docs/results/kl_budget/`` are rewritten, so partial results are always on disk.
@@ -42,28 +43,43 @@ SEEDS = (0, 1)
 FRAMES = 300_000
 
 
-def run_name(target: float, seed: int, tag: str = "") -> str:
-    return f"tg_ppo_hopper_kl{target:g}{tag}_s{seed}"
+#: the estimator each budget is run with under ``--recommended`` (docs/method.md, "Stable at larger
+#: budgets"): none needed up to 0.01; the per-step clip of ``recommended_ratio_clip`` at 0.03;
+#: adversarial collection at 0.1, where no clip keeps the nominal-collection ESS usable.
+RECOMMENDED = {0.03: ["adversary.ratio_clip=1.5"], 0.1: ["adversary.collection=adversarial"]}
 
 
-def overrides(target: float, seed: int, frames: int, extra: list[str], tag: str = "") -> list[str]:
+def group_name(target: float, tag: str = "") -> str:
+    return f"tg_ppo_hopper_kl{target:g}{tag}"
+
+
+def run_dir(target: float, seed: int, tag: str = "") -> Path:
+    """One seed's run folder: the seeds of a target train together (``num_seeds``), one folder each."""
+    from torchrl_tg.training.seeds import seed_dirname
+
+    return RUNS / group_name(target, tag) / seed_dirname(seed)
+
+
+def overrides(target: float, seeds: list[int], frames: int, extra: list[str], tag: str = "") -> list[str]:
+    if list(seeds) != list(range(min(seeds), min(seeds) + len(seeds))):
+        raise SystemExit(f"--seeds must be consecutive (one seed-vectorised group), got {seeds}")
     return [
         "env=hopper", "algo=tg_ppo", "env.noise.std=0.01", f"adversary.kl_target={target}",
-        f"seed={seed}", f"collector.total_frames={frames}", "logger=csv", "logger.progress_bar=false",
-        f"run_name={run_name(target, seed, tag)}", *extra,
+        f"seed={min(seeds)}", f"num_seeds={len(seeds)}", f"collector.total_frames={frames}", "logger=csv",
+        "logger.progress_bar=false", f"run_name={group_name(target, tag)}", *extra,
     ]
 
 
 def train_one(out_dir: str, overrides_json: str) -> None:
-    """The child process: one training run (resumed from its checkpoint if there is one)."""
+    """The child process: one seed group (resumed from its checkpoints if it has them)."""
     from torchrl_tg.training.config import compose_config
-    from torchrl_tg.training.trainer import run
+    from torchrl_tg.training.seeds import run_seeds, seed_dirname, seed_list
 
     ovr = json.loads(overrides_json)
-    ckpt = Path(out_dir) / "checkpoints" / "last.pt"
-    if ckpt.is_file():
-        ovr.append(f"resume={ckpt}")
-    run(compose_config(ovr), out_dir)
+    cfg = compose_config(ovr)
+    if all((Path(out_dir) / seed_dirname(s) / "checkpoints" / "last.pt").is_file() for s in seed_list(cfg)):
+        cfg = compose_config([*ovr, f"resume={out_dir}"])
+    run_seeds(cfg, out_dir)
 
 
 def _complete(out_dir: Path, stop_after: int | None = None) -> bool:
@@ -97,7 +113,7 @@ def summarise(targets, seeds, frames, tag: str = "") -> list[dict]:
     rows = []
     for target in targets:
         for seed in seeds:
-            d = RUNS / run_name(target, seed, tag)
+            d = run_dir(target, seed, tag)
             kl = _series(d, "adversary/kl_mean")
             if not kl:
                 continue
@@ -164,7 +180,7 @@ def _figure(targets, seeds, frames, tag: str = "") -> None:
     for i, target in enumerate(targets):
         c = colors[i % len(colors)]
         for seed in seeds:
-            d = RUNS / run_name(target, seed, tag)
+            d = run_dir(target, seed, tag)
             label = f"target {target:g}" if seed == seeds[0] else None
             for ax, name in zip(axes, ("adversary/kl_mean", "adversary/beta", "adversary/ess_horizon")):
                 s = _series(d, name)
@@ -192,12 +208,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--targets", type=float, nargs="+", default=list(TARGETS))
     ap.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
     ap.add_argument("--frames", type=int, default=FRAMES)
-    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--jobs", type=int, default=4, help="seed groups (one per target) trained at once")
     ap.add_argument("--stop-after", type=int, default=None,
                     help="stop every run at this many frames (checkpointed; a later call without it resumes)")
     ap.add_argument("--report", action="store_true", help="only rewrite the table and the figure")
     ap.add_argument("--extra", nargs="*", default=[], help="more Hydra overrides for every run")
     ap.add_argument("--tag", default="", help="suffix of run and result names (for variants)")
+    ap.add_argument("--recommended", action="store_true",
+                    help="run each target with its recommended estimator (RECOMMENDED: clip at 0.03, "
+                         "adversarial collection at 0.1)")
     ap.add_argument("--_child", nargs=2, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args._child:
@@ -208,16 +227,16 @@ def main(argv: list[str] | None = None) -> int:
         report(args.targets, args.seeds, args.frames, command, args.tag)
         return 0
     pending = []
-    for seed in args.seeds:  # seed-major: both seeds of every target come early
-        for target in args.targets:
-            d = RUNS / run_name(target, seed, args.tag)
-            if _complete(d, args.stop_after):
-                print(f"skip {d.name} (complete)", flush=True)
-                continue
-            ovr = overrides(target, seed, args.frames, args.extra, args.tag)
-            if args.stop_after is not None:
-                ovr.append(f"stop_after_frames={args.stop_after}")
-            pending.append((d, ovr))
+    for target in args.targets:
+        d = RUNS / group_name(target, args.tag)
+        if all(_complete(run_dir(target, s, args.tag), args.stop_after) for s in args.seeds):
+            print(f"skip {d.name} (complete)", flush=True)
+            continue
+        extra = [*RECOMMENDED.get(target, []), *args.extra] if args.recommended else args.extra
+        ovr = overrides(target, args.seeds, args.frames, extra, args.tag)
+        if args.stop_after is not None:
+            ovr.append(f"stop_after_frames={args.stop_after}")
+        pending.append((d, ovr))
     running: list[tuple[subprocess.Popen, Path, float]] = []
     while pending or running:
         while pending and len(running) < args.jobs:

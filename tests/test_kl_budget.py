@@ -25,10 +25,11 @@ def test_beta_moves_the_right_way_and_stays_in_bounds():
     beta = torch.tensor(1.0)
     ctl = KLBudgetController(beta, kl_target=0.01, lr=0.1, beta_min=0.5, beta_max=2.0)
     assert ctl.step(0.01) == pytest.approx(1.0)  # on target: no move
-    up = ctl.step(0.02)  # KL above target: relative error +1
-    assert up == pytest.approx(math.exp(0.1)) and float(beta) == pytest.approx(up)
-    down = ctl.step(0.0)  # KL below target: relative error -1
+    up = ctl.step(0.02)  # KL above target: error log 2
+    assert up == pytest.approx(2 ** 0.1) and float(beta) == pytest.approx(up)
+    down = ctl.step(0.005)  # KL below target: error log 1/2, back exactly (symmetric)
     assert down == pytest.approx(1.0, rel=1e-6)
+    assert ctl.step(0.0) == pytest.approx(10 ** -0.1)  # no KL: the clipped error -log 10
     for _ in range(100):
         ctl.step(1.0)  # far above: capped relative error, then the upper bound
     assert float(beta) == pytest.approx(2.0)
@@ -38,10 +39,13 @@ def test_beta_moves_the_right_way_and_stays_in_bounds():
     assert ctl.step(float("nan")) == pytest.approx(0.5)  # skipped
 
 
-def test_relative_error_is_capped():
+def test_log_error_is_clipped_symmetrically():
     beta = torch.tensor(1.0)
-    ctl = KLBudgetController(beta, kl_target=0.01, lr=0.01, max_relative_error=3.0)
-    assert ctl.step(10.0) == pytest.approx(math.exp(0.03))
+    ctl = KLBudgetController(beta, kl_target=0.01, lr=0.01, max_error_ratio=3.0)
+    assert ctl.step(10.0) == pytest.approx(3 ** 0.01)  # 1000x the target counts as 3x
+    assert ctl.step(1e-6) == pytest.approx(1.0)  # 1e-4 of the target counts as 1/3: back exactly
+    with pytest.raises(ValueError, match="max_error_ratio"):
+        KLBudgetController(beta, kl_target=0.01, max_error_ratio=1.0)
 
 
 def test_hook_steps_only_on_adversary_turns_and_names_a_missing_key():
@@ -50,7 +54,7 @@ def test_hook_steps_only_on_adversary_turns_and_names_a_missing_key():
     ctl(None, {"kl": torch.tensor(1.0)}, False)
     assert float(beta) == 1.0 and ctl.steps == 0
     ctl(None, {"kl": torch.tensor(0.2)}, True)
-    assert float(beta) == pytest.approx(math.exp(0.5)) and ctl.steps == 1
+    assert float(beta) == pytest.approx(2 ** 0.5) and ctl.steps == 1
     with pytest.raises(KeyError, match="'kl'"):
         ctl(None, {"loss_objective": torch.tensor(0.0)}, True)
 
@@ -165,7 +169,7 @@ def _betas(overrides, batches=2):
 def test_beta_schedule_reaches_the_update_path(kind):
     """A strong controller moves beta; the adversary's update differs from one at the fixed beta."""
     fused = f"algo.fused_update={'true' if kind == 'fused' else 'false'}"
-    adapted, p_adapted, _ = _betas([fused, "adversary.kl_target=1e-5", "adversary.kl_lr=0.2"])
+    adapted, p_adapted, _ = _betas([fused, "adversary.kl_target=1e-5", "adversary.kl_lr=0.5"])
     fixed, p_fixed, _ = _betas([fused])
     assert fixed == [1.0, 1.0]
     assert adapted[0] > 2.0 and adapted[1] > adapted[0]  # KL far above a tiny target: beta grows

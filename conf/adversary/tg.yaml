@@ -24,7 +24,7 @@ hidden_sizes: [64, 64]
 # each adversary turn, so the mean KL(p~ || p) per visited step tracks kl_target.
 kl_target: null          # nats per step, summed over velocity dims; null keeps the fixed beta above
 kl_per_dim: false        # true: kl_target is per velocity dimension (x D for the summed KL)
-kl_lr: 1.0e-3            # dual step on log beta per unit of relative error (KL - target) / target
+kl_lr: 1.0e-3            # dual step on log beta per unit of log(KL / target), clipped to +-log 10
 beta_min: 1.0e-3         # bounds of the adapted beta (the initial value is `beta`)
 beta_max: 1.0e3
 ess_warning: 0.05        # warn when the ESS of the estimator's ratio products falls below this

@@ -9,14 +9,19 @@ Lagrangian of Objective 1 restores the radius as the knob: the adversary minimis
 
 .. math::
 
-    \\log\\beta \\leftarrow \\log\\beta + \\eta \\, \\frac{\\mathrm{KL} - \\epsilon}{\\epsilon}
+    \\log\\beta \\leftarrow \\log\\beta + \\eta \\,
+        \\mathrm{clip}\\Big(\\log\\frac{\\mathrm{KL}}{\\epsilon}, -\\log r, \\log r\\Big)
 
 after each adversary turn (SAC adapts its temperature the same way: ``beta`` grows while the KL exceeds
 the target ``epsilon`` and shrinks while it is below). The step is taken on ``log beta`` (``beta``
-stays positive) and in units of the target (the relative error ``(KL - eps) / eps``), so one
-learning rate ``eta`` serves budgets from 1e-3 to 1 nat; the relative error is capped at
-``max_relative_error`` so a single noisy minibatch cannot throw ``beta`` to its bound, and ``beta``
-is kept in ``[beta_min, beta_max]``.
+stays positive) and on the *log ratio* ``log(KL / eps)``, whose sign is that of the Lagrangian's
+gradient ``KL - eps`` (same fixed point), so one learning rate ``eta`` serves budgets from 1e-3 to
+1 nat. The error is symmetric and clipped at ``+-log r`` (``max_error_ratio``, default 10), so a
+single noisy minibatch cannot throw ``beta`` to its bound, and the recovery after a burst (KL at
+1/10 of the target) is as fast as the reaction to it (KL at 10x). The first version used the
+relative error ``(KL - eps) / eps``, capped at +10 but bounded by -1 below: on Hopper
+(``docs/results/kl_budget/``) ``beta`` then rose within a batch after a burst and took ~7 batches to
+come back, so the KL sat far below target. ``beta`` is kept in ``[beta_min, beta_max]``.
 
 ``beta`` lives in the loss's buffer (``TGPPOLoss.beta``), which the controller writes in place, so the
 loss-module path, the fused update and any TorchRL parameter scheduler see the same value; the
@@ -27,12 +32,12 @@ Examples:
     >>> import torch
     >>> beta = torch.tensor(1.0)
     >>> ctl = KLBudgetController(beta, kl_target=0.01, lr=0.1)
-    >>> round(ctl.step(0.03), 4)  # KL above the target: beta grows, by exp(0.1 * 2)
-    1.2214
+    >>> round(ctl.step(0.03), 4)  # KL 3x the target: beta grows, by exp(0.1 * log 3) = 3 ** 0.1
+    1.1161
     >>> round(float(beta), 4)  # written in place
-    1.2214
-    >>> ctl.step(0.0) < 1.2214  # no KL at all: beta shrinks
-    True
+    1.1161
+    >>> round(ctl.step(0.0), 4)  # no KL at all: the clipped error -log 10 shrinks beta by 10 ** -0.1
+    0.8866
 """
 
 from __future__ import annotations
@@ -79,12 +84,12 @@ class KLBudgetController:
     Keyword Args:
         kl_target (float): the target ``KL(p~ || p)`` per visited step, summed over the velocity
             dimensions (see :func:`kl_budget_target` for a per-dimension budget). ``> 0``.
-        lr (float): dual step size ``eta`` on ``log beta`` per unit of relative error. Defaults to
-            ``1e-3`` (with 320 adversary turns per batch, ``beta`` moves by at most a factor
-            ``e^0.32`` per batch while the KL is zero, and quickly when it is far above).
+        lr (float): dual step size ``eta`` on ``log beta`` per unit of ``log(KL / kl_target)``.
+            Defaults to ``1e-3`` (with 320 adversary turns per batch, ``beta`` moves by at most a
+            factor ``10^0.32 = 2.1`` per batch, either way).
         beta_min, beta_max (float): bounds on ``beta``. Defaults to ``1e-3`` and ``1e3``.
-        max_relative_error (float): cap of ``(KL - kl_target) / kl_target`` per step. Defaults to
-            ``10``.
+        max_error_ratio (float): ``r > 1``; the error ``log(KL / kl_target)`` is clipped to
+            ``[-log r, log r]`` (a KL of zero counts as ``kl_target / r``). Defaults to ``10``.
         key (str): the loss output holding the minibatch's mean KL. Defaults to ``"kl"`` (what
             ``TGPPOLoss`` and ``FusedPPOObjective`` emit).
 
@@ -112,7 +117,7 @@ class KLBudgetController:
         lr: float = 1e-3,
         beta_min: float = 1e-3,
         beta_max: float = 1e3,
-        max_relative_error: float = 10.0,
+        max_error_ratio: float = 10.0,
         key: str = "kl",
     ) -> None:
         if not isinstance(beta, torch.Tensor) or beta.numel() != 1 or not beta.is_floating_point():
@@ -122,15 +127,17 @@ class KLBudgetController:
             )
         self.kl_target = kl_budget_target(kl_target)
         for name, value in (("lr", lr), ("beta_min", beta_min), ("beta_max", beta_max),
-                            ("max_relative_error", max_relative_error)):
+                            ("max_error_ratio", max_error_ratio)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not max_error_ratio > 1:
+            raise ValueError(f"max_error_ratio must be > 1, got {max_error_ratio!r}")
         if beta_min > beta_max:
             raise ValueError(f"beta_min={beta_min} must be <= beta_max={beta_max}")
         self.beta = beta
         self.lr = float(lr)
         self.beta_min, self.beta_max = float(beta_min), float(beta_max)
-        self.max_relative_error = float(max_relative_error)
+        self.max_log_error = math.log(float(max_error_ratio))
         self.key = key
         self.steps = 0
 
@@ -147,7 +154,8 @@ class KLBudgetController:
         kl = float(kl)
         if not math.isfinite(kl):
             return self.value
-        error = min((kl - self.kl_target) / self.kl_target, self.max_relative_error)
+        cap = self.max_log_error
+        error = -cap if kl <= 0 else min(max(math.log(kl / self.kl_target), -cap), cap)
         current = min(max(self.value, self.beta_min), self.beta_max)
         log_beta = math.log(current) + self.lr * error
         new = min(max(math.exp(log_beta), self.beta_min), self.beta_max)
