@@ -75,3 +75,36 @@ def test_attack_trains_through_the_losses_loss_adversary(policy, monkeypatch):
 def test_attack_config_rejects_unknown_fields():
     with pytest.raises(TypeError, match="'betta' \\(did you mean 'beta'\\?\\).*Accepted keyword arguments"):
         AttackConfig(betta=0.1)
+
+
+@pytest.mark.parametrize("collection", ["adversarial", "nominal"])
+def test_attack_collects_from_the_adversary_or_the_nominal_kernel(policy, collection):
+    """Adversarial collection: the collecting env draws its noise from the attacker (its live noise
+    source); nominal: from p, the ratios correct it. The loss is told which."""
+    from torchrl_tg.objectives import TGPPOLoss
+
+    sources, modes = [], []
+    mk = _make_env_fn(STD)
+
+    def recording_mk(noise_source=None):
+        sources.append(noise_source)
+        return mk(noise_source=noise_source)
+
+    original = TGPPOLoss.loss_adversary
+
+    def spy(self, tensordict):
+        modes.append(self.collection)
+        return original(self, tensordict)
+
+    cfg = AttackConfig(std=STD, beta=0.7, frames=100, frames_per_batch=100, epochs=1, minibatch=50,
+                       collection=collection)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(TGPPOLoss, "loss_adversary", spy)
+        train_adversary(policy, recording_mk, cfg)
+    assert callable(sources[-1]) == (collection == "adversarial")
+    assert modes and set(modes) == {collection}
+
+
+def test_attack_names_a_bad_collection(policy):
+    with pytest.raises(ValueError, match="collection"):
+        train_adversary(policy, _make_env_fn(STD), AttackConfig(std=STD, collection="both"))

@@ -54,6 +54,11 @@ class AttackConfig:
     kl_lr: float = 0.02
     beta_min: float = 1e-3
     beta_max: float = 1e3
+    #: ``"adversarial"``: the attacker collects its own data (the env draws its noise from p~, on
+    #: policy for the adversary, no ratio products: the documented choice for budgets of 0.03 nats
+    #: per step and more, ``docs/method.md``); ``"nominal"``: data from p corrected by the
+    #: transition ratios (Theorem 4), as TG training does by default.
+    collection: str = "adversarial"
 
 
 AttackConfig.__init__ = strict_kwargs()(AttackConfig.__init__)  # a misspelt field names itself
@@ -68,8 +73,10 @@ def train_adversary(
 ) -> tuple[nn.Module, list[dict[str, float]]]:
     """Trains a :class:`~torchrl_tg.modules.TransitionAdversary` against ``policy`` (frozen).
 
-    Data come from the nominal kernel (``make_env_fn(noise_source=None)``, a ``NoisyVelocity`` env
-    with Gaussian noise of ``cfg.std``) and are corrected by transition ratios (Theorem 4). Each
+    With ``cfg.collection="adversarial"`` (default) the data come from the adversary itself
+    (``make_env_fn(noise_source=adversary.noise_source())``); with ``"nominal"`` from the nominal
+    kernel (``make_env_fn(noise_source=None)``, a ``NoisyVelocity`` env with Gaussian noise of
+    ``cfg.std``), corrected by transition ratios (Theorem 4). Each
     batch: ratio-weighted GAE with the current adversary and critic, then ``cfg.epochs`` passes
     of minibatch steps on the adversary's transition-gradient surrogate plus ``beta`` KL and on the
     critic's regression to the ratio-weighted value target. Both are a
@@ -86,6 +93,8 @@ def train_adversary(
     Returns:
         ``(adversary, history)``: the trained adversary and per-batch diagnostics.
     """
+    if cfg.collection not in ("nominal", "adversarial"):
+        raise ValueError(f"AttackConfig.collection must be 'nominal' or 'adversarial', got {cfg.collection!r}")
     torch.manual_seed(cfg.seed)
     env = make_env_fn(noise_source=None)
     obs_dim = env.observation_spec["observation"].shape[-1]
@@ -106,7 +115,7 @@ def train_adversary(
     # only the adversary's and the critic's parts of the loss are used: the policy is fixed
     loss = TGPPOLoss(
         policy, critic, adversary, beta=cfg.beta, critic_coeff=1.0, loss_critic_type="l2",
-        entropy_bonus=False, normalize_advantage=False,
+        entropy_bonus=False, normalize_advantage=False, collection=cfg.collection,
     )
     loss.make_value_estimator(gamma=cfg.gamma, lmbda=cfg.lmbda)
     estimator = loss.value_estimator
@@ -118,6 +127,9 @@ def train_adversary(
                                         beta_min=cfg.beta_min, beta_max=cfg.beta_max)
     adv_opt = torch.optim.Adam(adversary.parameters(), lr=cfg.lr)
     critic_opt = torch.optim.Adam(value_net.parameters(), lr=cfg.critic_lr)
+    if cfg.collection == "adversarial":  # the attacker's own kernel collects (read live, on policy)
+        env.close()
+        env = make_env_fn(noise_source=adversary.noise_source())
     collector = Collector(
         env, policy, frames_per_batch=cfg.frames_per_batch, total_frames=cfg.frames,
         exploration_type=ExplorationType.DETERMINISTIC if deterministic_policy else ExplorationType.RANDOM,
