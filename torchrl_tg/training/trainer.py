@@ -145,6 +145,32 @@ class FusedUpdater:
         return dict(self.objective.adversary_loss(data, idx))
 
 
+class _MetricMeans:
+    """Running means of an update's scalar outputs, and of the agent's gradient norm."""
+
+    def __init__(self) -> None:
+        self.sums: dict[str, list[float]] = {}  # metric -> [total, count]
+        self.grad_norm_sum: torch.Tensor | None = None
+        self.grad_norms = 0
+
+    def add(self, out: dict[str, torch.Tensor]) -> None:
+        for k, v in out.items():
+            if v.numel() == 1:
+                acc = self.sums.setdefault(k, [0.0, 0])
+                acc[0] += float(v.detach())
+                acc[1] += 1
+
+    def add_grad_norm(self, norm: torch.Tensor) -> None:
+        self.grad_norm_sum = norm if self.grad_norm_sum is None else self.grad_norm_sum + norm
+        self.grad_norms += 1
+
+    def result(self) -> dict[str, float]:
+        means = {k: total / count for k, (total, count) in self.sums.items()}
+        if self.grad_norm_sum is not None:
+            means["grad_norm"] = float(self.grad_norm_sum) / self.grad_norms
+        return means
+
+
 # ------------------------------------------------------------------------------------- trainer
 class Trainer:
     """Collects batches and trains the agent (and the adversary, if any) on them.
@@ -314,13 +340,38 @@ class Trainer:
             op()
         if self.alternation == "strict" and self.schedule.adversary:
             return self._update_strict(batch)
-        flat = batch.reshape(-1)
-        data = self.updater.gather(flat)
         schedule, optimizers = self.schedule, self.optimizers
         extra_steps = schedule.extra_adversary_steps
-        sums: dict[str, list[float]] = {}  # metric -> [total, count]
-        grad_norm_sum = None
+        means = _MetricMeans()
         n_updates = 0
+        for data, idx in self._minibatches(batch):
+            adversary_turn = schedule.adversary_turn(n_updates)
+            out = self.updater.losses(data, idx, with_adversary=adversary_turn)
+            for opt in optimizers.values():
+                opt.zero_grad(set_to_none=True)
+            # one backward for both players: their graphs are disjoint (tests/test_tg_loss.py)
+            sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+            self._clip_agent_grad(means)
+            optimizers["agent"].step()
+            if adversary_turn:
+                optimizers["adversary"].step()
+                for _extra in range(extra_steps):
+                    optimizers["adversary"].zero_grad(set_to_none=True)
+                    self.updater.adversary_loss(data, idx).backward()
+                    optimizers["adversary"].step()
+            n_updates += 1
+            self._record(means, out, adversary_turn)
+        return self._finish_update(batch, means)
+
+    def _minibatches(self, batch: TensorDictBase):
+        """Yields ``(data, idx)``: ``num_epochs`` shuffled passes over ``batch`` in minibatches.
+
+        ``data`` is the updater's view of the flattened batch, gathered when the first minibatch is
+        asked for; with ``refresh_estimates_every="epoch"`` the estimates are rerun (and ``data``
+        gathered again) before every epoch after the first.
+        """
+        flat = batch.reshape(-1)
+        data = self.updater.gather(flat)
         for epoch in range(self.num_epochs):
             if epoch > 0 and self.refresh_estimates_every == "epoch":
                 self.refresh_estimates(batch)
@@ -328,39 +379,29 @@ class Trainer:
                 data = self.updater.gather(flat)
             perm = torch.randperm(flat.numel(), device=flat.device)
             for start in range(0, flat.numel(), self.minibatch_size):
-                idx = perm[start : start + self.minibatch_size]
-                adversary_turn = schedule.adversary_turn(n_updates)
-                out = self.updater.losses(data, idx, with_adversary=adversary_turn)
-                for opt in optimizers.values():
-                    opt.zero_grad(set_to_none=True)
-                # one backward for both players: their graphs are disjoint (tests/test_tg_loss.py)
-                sum(v for k, v in out.items() if k.startswith("loss_")).backward()
-                if self.max_grad_norm is not None:
-                    norm = torch.nn.utils.clip_grad_norm_(self._agent_params, self.max_grad_norm, foreach=True)
-                    grad_norm_sum = norm if grad_norm_sum is None else grad_norm_sum + norm
-                optimizers["agent"].step()
-                if adversary_turn:
-                    optimizers["adversary"].step()
-                    for _extra in range(extra_steps):
-                        optimizers["adversary"].zero_grad(set_to_none=True)
-                        self.updater.adversary_loss(data, idx).backward()
-                        optimizers["adversary"].step()
-                n_updates += 1
-                for k, v in out.items():
-                    if v.numel() == 1:
-                        acc = sums.setdefault(k, [0.0, 0])
-                        acc[0] += float(v.detach())
-                        acc[1] += 1
-                for op in self._hooks["post_optim"]:
-                    op(self, out, adversary_turn)
+                yield data, perm[start : start + self.minibatch_size]
+
+    def _clip_agent_grad(self, means: _MetricMeans) -> None:
+        """Clips the agent's gradient norm at ``max_grad_norm`` (if set) and records the norm."""
+        if self.max_grad_norm is not None:
+            means.add_grad_norm(
+                torch.nn.utils.clip_grad_norm_(self._agent_params, self.max_grad_norm, foreach=True)
+            )
+
+    def _record(self, means: _MetricMeans, out: dict[str, torch.Tensor], adversary_turn: bool) -> None:
+        """Adds a step's scalar outputs to ``means`` and runs the ``post_optim`` hooks."""
+        means.add(out)
+        for op in self._hooks["post_optim"]:
+            op(self, out, adversary_turn)
+
+    def _finish_update(self, batch: TensorDictBase, means: _MetricMeans) -> dict[str, float]:
+        """Updates the observation statistics from ``batch``; returns the checked means."""
         if self.observation_normalizer is not None:
             obs = batch["observation"]
             self.observation_normalizer.update(obs.reshape(-1, obs.shape[-1]))
-        means = {k: total / count for k, (total, count) in sums.items()}
-        if grad_norm_sum is not None:
-            means["grad_norm"] = float(grad_norm_sum) / n_updates
-        self._check_finite(means)
-        return means
+        result = means.result()
+        self._check_finite(result)
+        return result
 
     def refresh_estimates(self, batch: TensorDictBase) -> TensorDictBase:
         """Reruns the loss's value estimator on ``batch`` with the current critic and adversary.
@@ -387,73 +428,30 @@ class Trainer:
     def _update_strict(self, batch: TensorDictBase) -> dict[str, float]:
         """Strict alternation: the adversary's epochs (agent frozen), new estimates, the agent's epochs."""
         schedule, optimizers = self.schedule, self.optimizers
-        sums: dict[str, list[float]] = {}
-        grad_norm_sum = None
-        n_updates = 0
-
-        def record(out: dict[str, torch.Tensor], adversary_turn: bool) -> None:
-            for k, v in out.items():
-                if v.numel() == 1:
-                    acc = sums.setdefault(k, [0.0, 0])
-                    acc[0] += float(v.detach())
-                    acc[1] += 1
-            for op in self._hooks["post_optim"]:
-                op(self, out, adversary_turn)
-
+        means = _MetricMeans()
         # the adversary's turn: the agent is frozen (its optimiser does not step)
-        flat = batch.reshape(-1)
-        data = self.updater.gather(flat)
-        n_adv = 0
-        for epoch in range(self.num_epochs):
-            if epoch > 0 and self.refresh_estimates_every == "epoch":
-                self.refresh_estimates(batch)
-                flat = batch.reshape(-1)
-                data = self.updater.gather(flat)
-            perm = torch.randperm(flat.numel(), device=flat.device)
-            for start in range(0, flat.numel(), self.minibatch_size):
-                idx = perm[start : start + self.minibatch_size]
-                turn = schedule.adversary_turn(n_adv)
-                n_adv += 1
-                if not turn:
-                    continue
-                for step in range(schedule.steps_per_round):
-                    optimizers["adversary"].zero_grad(set_to_none=True)
-                    out = self.updater.adversary_losses(data, idx)
-                    out["loss_adversary"].backward()
-                    optimizers["adversary"].step()
-                    if step == 0:
-                        record(out, True)
+        for n_adv, (data, idx) in enumerate(self._minibatches(batch)):
+            if not schedule.adversary_turn(n_adv):
+                continue
+            for step in range(schedule.steps_per_round):
+                optimizers["adversary"].zero_grad(set_to_none=True)
+                out = self.updater.adversary_losses(data, idx)
+                out["loss_adversary"].backward()
+                optimizers["adversary"].step()
+                if step == 0:
+                    self._record(means, out, True)
         # the agent's turn, on estimates under the updated adversary; the adversary is frozen
         self.refresh_estimates(batch)
-        flat = batch.reshape(-1)
-        data = self.updater.gather(flat)
-        for epoch in range(self.num_epochs):
-            if epoch > 0 and self.refresh_estimates_every == "epoch":
-                self.refresh_estimates(batch)
-                flat = batch.reshape(-1)
-                data = self.updater.gather(flat)
-            perm = torch.randperm(flat.numel(), device=flat.device)
-            for start in range(0, flat.numel(), self.minibatch_size):
-                idx = perm[start : start + self.minibatch_size]
-                out = self.updater.losses(data, idx, with_adversary=False)
-                for k in ADVERSARY_METRICS:  # the loss module computes them anyway; not this turn's
-                    out.pop(k, None)
-                optimizers["agent"].zero_grad(set_to_none=True)
-                sum(v for k, v in out.items() if k.startswith("loss_")).backward()
-                if self.max_grad_norm is not None:
-                    norm = torch.nn.utils.clip_grad_norm_(self._agent_params, self.max_grad_norm, foreach=True)
-                    grad_norm_sum = norm if grad_norm_sum is None else grad_norm_sum + norm
-                optimizers["agent"].step()
-                n_updates += 1
-                record(out, False)
-        if self.observation_normalizer is not None:
-            obs = batch["observation"]
-            self.observation_normalizer.update(obs.reshape(-1, obs.shape[-1]))
-        means = {k: total / count for k, (total, count) in sums.items()}
-        if grad_norm_sum is not None:
-            means["grad_norm"] = float(grad_norm_sum) / n_updates
-        self._check_finite(means)
-        return means
+        for data, idx in self._minibatches(batch):
+            out = self.updater.losses(data, idx, with_adversary=False)
+            for k in ADVERSARY_METRICS:  # the loss module computes them anyway; not this turn's
+                out.pop(k, None)
+            optimizers["agent"].zero_grad(set_to_none=True)
+            sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+            self._clip_agent_grad(means)
+            optimizers["agent"].step()
+            self._record(means, out, False)
+        return self._finish_update(batch, means)
 
     def _check_finite(self, means: dict[str, float]) -> None:
         where = f"at frame {self.frames} (iteration {self.iteration})"
