@@ -9,3 +9,8 @@ project: torchrl_tg
 mode: offline
 log_interval: 1
 progress_bar: true
+# wandb group: by default the sweep's folder in a multirun (every job of one sweep shares it) and
+# the run folder with num_seeds > 1 (every seed shares it); none for a single run. Any name wins;
+# logger.group=null: no group. (torchrl_tg.training.config.default_wandb_group)
+group: ${tg_wandb_group:}
+job_type: train

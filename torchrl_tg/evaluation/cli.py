@@ -10,7 +10,8 @@
 or ``--config FILE.yaml`` with the fields of
 :class:`~torchrl_tg.evaluation.conditions.EvaluationConfig` (flags given on the command line win).
 Writes into ``--out``: ``episodes.csv`` (resumed when present), ``problems.txt``, ``summary.csv``,
-``poi.csv``, ``shift.csv``, ``summary.md`` and the figures (``figures/*.png|pdf``). The library
+``poi.csv``, ``shift.csv``, ``summary.md`` and the figures (``figures/*.png|pdf``); with ``--wandb``,
+each run's results also go into its training wandb run (offline, ``--out``/wandb). The library
 functions behind it: :func:`~torchrl_tg.evaluation.evaluate.evaluate`,
 :func:`~torchrl_tg.evaluation.aggregate.aggregate` and
 :func:`~torchrl_tg.evaluation.figures.write_figures`.
@@ -36,13 +37,24 @@ _FLAGS = {"episodes": "episodes", "noise": "noise", "std": "stds", "mass": "mass
 
 
 def evaluate_and_report(paths: Sequence[str | Path], cfg: EvaluationConfig, *, out: str | Path,
-                        reps: int = 2000, figures: bool = True) -> dict[str, Any]:
-    """:func:`evaluate`, then the tables and the figures from the whole CSV (resumed rows included)."""
+                        reps: int = 2000, figures: bool = True, wandb: bool = False) -> dict[str, Any]:
+    """:func:`evaluate`, then the tables and the figures from the whole CSV (resumed rows included).
+
+    With ``wandb=True`` each run trained with ``logger=wandb`` also gets its results in its own
+    wandb run, offline (:func:`~torchrl_tg.evaluation.wandb_results.attach_results`; returned
+    under ``"wandb"``, runs without a wandb run added to ``problems``).
+    """
     result = evaluate(paths, cfg, out=out)
     tables = aggregate(result["rows"], reps=reps) if result["rows"] else {"summary": [], "poi": [], "shift": []}
     write_tables(tables, out)
     written = write_figures(result["rows"], Path(out) / "figures") if figures and result["rows"] else []
-    return {**result, "tables": tables, "figures": [str(p) for p in written]}
+    report = {**result, "tables": tables, "figures": [str(p) for p in written]}
+    if wandb and result["rows"]:
+        from torchrl_tg.evaluation.wandb_results import attach_results
+
+        report["wandb"] = attach_results(result["rows"], out=out, tables=tables)
+        report["problems"] = [*result["problems"], *report["wandb"]["problems"]]
+    return report
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -63,6 +75,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, help="base evaluation seed (default 12345)")
     p.add_argument("--reps", type=int, default=2000, help="bootstrap replications (default 2000)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--wandb", action="store_true",
+                   help="also write each run's results into its training wandb run (offline, under OUT/wandb)")
     a = p.parse_args(argv)
     fields: dict[str, Any] = {}
     try:
@@ -80,11 +94,17 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     try:
-        report = evaluate_and_report(a.paths, cfg, out=a.out, reps=a.reps, figures=not a.no_figures)
+        report = evaluate_and_report(a.paths, cfg, out=a.out, reps=a.reps, figures=not a.no_figures,
+                                     wandb=a.wandb)
     except ValueError as err:
         p.exit(2, f"{p.prog}: error: {err}\n")
     print(f"{len(report['rows'])} episode rows in {report['csv']}; {len(report['problems'])} problem(s)"
           + "".join(f"\n  {line}" for line in report["problems"]), file=sys.stderr)
+    if "wandb" in report:
+        w = report["wandb"]
+        print(f"wandb: results attached to {len(w['attached'])} run(s), {len(w['groups'])} group evaluation "
+              f"run(s), offline under {Path(a.out) / 'wandb'} (upload: wandb sync <dir>/offline-run-*)",
+              file=sys.stderr)
     print((Path(a.out) / "summary.md").read_text())
     return 0
 

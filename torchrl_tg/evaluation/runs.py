@@ -4,7 +4,8 @@
 run's checkpoint; a folder with ``checkpoints/``, ``summary.json`` or ``.hydra/`` is one run (a
 Hydra job that crashed before its first checkpoint still counts, so it is reported, not
 dropped); any other folder is searched recursively (a ``multirun/<date>/<time>`` sweep, a seed
-group's ``s<seed>/`` folders). :func:`load_run` loads one run's policy and identity, or raises
+group's ``s<seed>/`` folders: a folder with ``seed_group.json`` is never a run itself, even with the
+Hydra job's ``.hydra/`` in it). :func:`load_run` loads one run's policy and identity, or raises
 :class:`RunError` with a one-line reason.
 
 Policy selection (:data:`~torchrl_tg.evaluation.conditions.SELECTIONS`):
@@ -31,6 +32,7 @@ from omegaconf import OmegaConf
 
 from torchrl_tg.training.factories import make_env, make_models
 from torchrl_tg.training.robustness import run_label, upgrade_config
+from torchrl_tg.training.seeds import GROUP_INDEX as SEED_GROUP_INDEX
 
 
 class RunError(ValueError):
@@ -60,6 +62,8 @@ class LoadedRun:
 
 
 def _is_run_dir(p: Path) -> bool:
+    if (p / SEED_GROUP_INDEX).is_file():  # num_seeds > 1: the runs are its s<seed>/ folders (its .hydra/
+        return False                      # is the Hydra job's, not a run's)
     return (p / "checkpoints").is_dir() or (p / "summary.json").is_file() or (p / ".hydra").is_dir()
 
 

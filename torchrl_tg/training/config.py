@@ -132,13 +132,21 @@ class OptimConfig:
 
 @dataclass
 class LoggerConfig:
-    """Metrics backend: CSV (default, no account), wandb (offline unless ``mode=online``) or none."""
+    """Metrics backend: CSV (default, no account), wandb (offline unless ``mode=online``) or none.
+
+    ``group`` and ``job_type`` are wandb's (the other backends ignore them). ``conf/logger/wandb.yaml``
+    sets ``group: ${tg_wandb_group:}`` (:func:`default_wandb_group`): the sweep's folder in a Hydra
+    multirun, so every job of one sweep shares a group; a seed group's label with ``num_seeds > 1``,
+    so its seeds share one; else none. Any string on the command line wins (``logger.group=null``: none).
+    """
 
     backend: str = "csv"
     project: str = "torchrl_tg"
     mode: str = "offline"
     log_interval: int = 1
     progress_bar: bool = True
+    group: str | None = None
+    job_type: str = "train"
 
 
 @dataclass
@@ -214,11 +222,59 @@ def method_label(cfg: Any) -> str:
     return f"tg_{algo}" if has_adversary(cfg) else algo
 
 
+def default_wandb_group(cfg: Any) -> str | None:
+    """The default wandb group of a run: one group per command that trains several runs.
+
+    - in a Hydra multirun job: the sweep's folder (``hydra.sweep.dir`` as configured, e.g.
+      ``multirun/2026-12-16/10-00-00``), shared by every job of the sweep;
+    - with ``num_seeds > 1`` (one process, one folder per seed): the run folder (``hydra.run.dir``)
+      inside a Hydra app, else ``run_name`` if set, else ``<method>_<env>_s<first>-<last>``; every
+      seed folder's logger gets the same group, because
+      :func:`~torchrl_tg.training.seeds.seed_config` resolves the group's config before it splits it
+      into seeds;
+    - else ``None`` (a single run needs no group).
+
+    Examples:
+        >>> default_wandb_group({"algo": {"name": "ppo"}, "adversary": {"name": "tg"},
+        ...                      "env": {"name": "hopper"}, "seed": 3, "num_seeds": 4, "run_name": None})
+        'tg_ppo_hopper_s3-6'
+        >>> default_wandb_group({"seed": 0, "num_seeds": 1}) is None
+        True
+    """
+    hydra_dirs = _hydra_dirs()
+    if hydra_dirs is not None and hydra_dirs[0] == "MULTIRUN":
+        return hydra_dirs[1]
+    num_seeds = int(_get(cfg, "num_seeds") or 1)
+    if num_seeds <= 1:
+        return None
+    if hydra_dirs is not None and hydra_dirs[2]:
+        return hydra_dirs[2]
+    if _get(cfg, "run_name"):
+        return str(_get(cfg, "run_name"))  # the seeds' run names are <run_name>_s<seed>
+    seed = int(_get(cfg, "seed") or 0)
+    return f"{method_label(cfg)}_{_get(cfg, 'env.name')}_s{seed}-{seed + num_seeds - 1}"
+
+
+def _hydra_dirs() -> tuple[str, str, str] | None:
+    """``(mode, sweep dir, run dir)`` of the running Hydra job, or ``None`` outside a Hydra app."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        if not HydraConfig.initialized():
+            return None
+        hc = HydraConfig.get()
+        return str(getattr(hc.mode, "name", hc.mode)), str(hc.sweep.dir), str(hc.run.dir)
+    except Exception:  # noqa: BLE001  (a partial Hydra config: behave as outside Hydra)
+        return None
+
+
 def register_configs() -> None:
-    """Registers every schema in Hydra's ConfigStore and the ``tg_method`` resolver (idempotent).
+    """Registers every schema in Hydra's ConfigStore and the ``tg_method`` and ``tg_wandb_group``
+    resolvers (idempotent).
 
     ``${tg_method:${algo.name},${adversary.name}}`` gives :func:`method_label` in config strings
-    (run directory names).
+    (run directory names); ``${tg_wandb_group:}`` gives :func:`default_wandb_group` of the config it
+    is resolved in (``logger.group`` of ``conf/logger/wandb.yaml``).
     """
     from hydra.core.config_store import ConfigStore
     from omegaconf import OmegaConf
@@ -227,6 +283,8 @@ def register_configs() -> None:
         OmegaConf.register_new_resolver(
             "tg_method", lambda algo, adv: method_label({"algo": {"name": algo}, "adversary": {"name": adv}})
         )
+    if not OmegaConf.has_resolver("tg_wandb_group"):
+        OmegaConf.register_new_resolver("tg_wandb_group", lambda *, _root_: default_wandb_group(_root_))
 
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConfig)
@@ -373,6 +431,7 @@ def validate_config(cfg: Any) -> None:
         cfg.logger.backend in LOGGER_BACKENDS, "logger.backend", f"one of {LOGGER_BACKENDS}"
     )
     _check(cfg.logger.mode in ("offline", "online", "disabled"), "logger.mode", "offline|online|disabled")
+    _check(bool(str(cfg.logger.get("job_type", "train") or "")), "logger.job_type", "must be a non-empty string")
     _check(cfg.device.split(":")[0] in ("cpu", "cuda", "mps"), "device", f"unknown {cfg.device!r}")
     _check(int(cfg.get("num_seeds", 1)) >= 1, "num_seeds", f"must be >= 1, got {cfg.get('num_seeds')}")
     if has_adversary(cfg):

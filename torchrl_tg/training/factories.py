@@ -404,11 +404,38 @@ def make_optimizers(optim_cfg: Any, adversary_cfg: Any, models: Models) -> dict[
 
 
 # -------------------------------------------------------------------------------------- logger
+#: the wandb run of a run folder (id, project, group, job type, mode, dir), written by
+#: :func:`make_logger`; ``torchrl-tg-evaluate --wandb`` attaches its results to that run.
+WANDB_RUN_FILE = "wandb_run.json"
+#: ``torchrl_tg.training.trainer.PREEMPTED_MARKER`` (not imported: the trainer imports this module)
+_PREEMPTED_MARKER = "PREEMPTED"
+
+
+def read_wandb_run(run_dir: str | os.PathLike) -> dict | None:
+    """The :data:`WANDB_RUN_FILE` of a run folder, or ``None`` (not trained with ``logger=wandb``)."""
+    import json
+
+    path = os.path.join(run_dir, WANDB_RUN_FILE)
+    if not os.path.isfile(path):
+        return None
+    try:
+        with open(path) as f:
+            info = json.loads(f.read())
+    except ValueError:
+        return None
+    return info if isinstance(info, dict) and info.get("id") else None
+
+
 def make_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict | None = None):
     """TorchRL ``CSVLogger`` / ``WandbLogger`` (offline by default), or ``None``.
 
     wandb never prompts: ``WANDB_MODE`` is forced to ``offline`` unless ``mode=online``, and
-    ``WANDB_SILENT``/``WANDB_DISABLE_CODE`` keep it quiet and local.
+    ``WANDB_SILENT``/``WANDB_DISABLE_CODE`` keep it quiet and local. ``logger.group`` and
+    ``logger.job_type`` go to ``wandb.init`` (through TorchRL's ``WandbLogger`` keyword arguments);
+    the run's id, project, group, job type, mode and folder are written to
+    ``<log_dir>/wandb_run.json`` (:data:`WANDB_RUN_FILE`), where the evaluation finds them. A run
+    continued in the same folder after a pre-emption (its ``PREEMPTED`` marker present) continues
+    the same wandb run (same id).
     """
     if logger_cfg.backend == "none":
         return None
@@ -416,17 +443,34 @@ def make_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict | 
         from torchrl.record.loggers import CSVLogger
 
         return CSVLogger(exp_name=run_name, log_dir=os.path.join(log_dir, "logs"))
+    import json
+
     from torchrl.record.loggers import WandbLogger
 
     os.environ["WANDB_MODE"] = logger_cfg.mode
     os.environ.setdefault("WANDB_SILENT", "true")
     os.environ.setdefault("WANDB_DISABLE_CODE", "true")
+    group = logger_cfg.get("group", None)
+    job_type = logger_cfg.get("job_type", None) or "train"
+    previous = read_wandb_run(log_dir) if os.path.isfile(os.path.join(log_dir, _PREEMPTED_MARKER)) else None
     logger = WandbLogger(
         exp_name=run_name,
         offline=logger_cfg.mode != "online",
         save_dir=log_dir,
+        id=previous["id"] if previous else None,
         project=logger_cfg.project,
         config=config,
         mode=logger_cfg.mode,
+        group=None if group is None else str(group),
+        job_type=str(job_type),
+        # a new run even while another is active (the seeds of num_seeds > 1 in one process; wandb's
+        # default would hand every seed's logger the first seed's run)
+        reinit="create_new",
     )
+    run = logger.experiment
+    info = {"id": run.id, "project": logger_cfg.project, "group": None if group is None else str(group),
+            "job_type": str(job_type), "name": run_name, "mode": logger_cfg.mode,
+            "dir": os.path.abspath(log_dir)}
+    with open(os.path.join(log_dir, WANDB_RUN_FILE), "w") as f:
+        f.write(json.dumps(info, indent=2))
     return logger

@@ -1,0 +1,211 @@
+"""wandb, offline: the group (a sweep's, a seed group's), the stored run id, and the evaluation's
+results attached to the training runs (``torchrl-tg-evaluate --wandb``).
+
+The offline runs are read back from wandb's own files: ``run-<id>.wandb`` is a LevelDB-style log of
+protobuf ``Record`` messages (wandb's ``wandb_internal.proto``); :func:`wandb_records` reads it.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import struct
+from pathlib import Path
+
+import pytest
+import torch
+
+pytestmark = pytest.mark.skipif(importlib.util.find_spec("wandb") is None, reason="wandb not installed")
+
+TINY = ["env=cartpole", "collector.frames_per_batch=128", "collector.total_frames=128", "algo.num_epochs=1",
+        "algo.num_minibatches=4", "eval.episodes=1", "eval.max_steps=20", "eval.interval=128",
+        "logger=wandb", "logger.progress_bar=false"]
+
+
+def wandb_records(path: Path) -> list:
+    """The ``Record`` protobufs of an offline ``run-<id>.wandb`` file (32 KiB blocks of
+    ``crc32, length, type`` chunks after a 7-byte ``:W&B`` header)."""
+    from wandb.proto import wandb_internal_pb2 as pb
+
+    data = path.read_bytes()
+    assert data[:4] == b":W&B", path
+    out, pos, buf, block = [], 7, b"", 32768
+    while pos + 7 <= len(data):
+        if block - pos % block < 7:  # a block's tail too short for a chunk header is padding
+            pos += block - pos % block
+            continue
+        _crc, length, kind = struct.unpack("<IHB", data[pos:pos + 7])
+        pos += 7
+        if kind == 0 and length == 0:
+            break
+        buf += data[pos:pos + length]
+        pos += length
+        if kind in (1, 4):  # a full record, or the last chunk of one
+            rec = pb.Record()
+            rec.ParseFromString(buf)
+            out.append(rec)
+            buf = b""
+    return out
+
+
+def offline_runs(root: Path, run_id: str) -> list[dict]:
+    """Each offline run folder of ``run_id`` under ``root``: its run record and summary keys."""
+    found = []
+    for f in sorted(root.rglob(f"offline-run-*-{run_id}/run-{run_id}.wandb")):
+        recs = wandb_records(f)
+        run = next(r.run for r in recs if r.WhichOneof("record_type") == "run")
+        summary = {}
+        for r in recs:
+            if r.WhichOneof("record_type") == "summary":
+                summary.update({u.key: json.loads(u.value_json) for u in r.summary.update if u.key})
+        found.append({"run": run, "summary": summary, "dir": f.parent})
+    return found
+
+
+def _finish_active_runs() -> None:
+    """Training loggers are never finished by the trainer (wandb finishes them at exit); finish them here."""
+    from wandb.sdk import wandb_setup
+
+    finish = getattr(wandb_setup.singleton(), "finish_all_active_runs", None)
+    if finish is not None:
+        finish()
+
+
+@pytest.fixture(scope="module")
+def seed_group(tmp_path_factory):
+    """A 2-seed group trained in one process with ``logger=wandb`` (offline), in a folder that also
+    has a Hydra job's ``.hydra/`` (as ``train.py seed=0 num_seeds=2`` leaves it)."""
+    from torchrl_tg.training.config import compose_config
+    from torchrl_tg.training.seeds import run_seeds
+
+    root = tmp_path_factory.mktemp("wandb_seeds")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.delenv("WANDB_API_KEY", raising=False)
+        mp.setenv("WANDB_MODE", "offline")
+        mp.setenv("WANDB_DIR", str(root))
+        torch.set_num_threads(1)
+        cfg = compose_config([*TINY, "num_seeds=2"])
+        assert cfg.logger.group == "ppo_cartpole_s0-1"  # resolved from the group's config
+        run_seeds(cfg, root / "group")
+        _finish_active_runs()
+    (root / "group" / ".hydra").mkdir()
+    return root / "group"
+
+
+def test_default_group_single_run_seed_group_and_override():
+    from torchrl_tg.training.config import compose_config, validate_config
+
+    cfg = compose_config(TINY)
+    validate_config(cfg)
+    assert cfg.logger.group is None and cfg.logger.job_type == "train"  # a single run needs no group
+    cfg.seed, cfg.num_seeds = 3, 4  # the default is resolved from the config it is read in
+    assert cfg.logger.group == "ppo_cartpole_s3-6"
+    cfg.run_name = "abc"  # the seeds are abc_s3, ..., abc_s6
+    assert cfg.logger.group == "abc"
+    cfg = compose_config([*TINY, "num_seeds=2", "logger.group=mine", "logger.job_type=tune"])
+    assert (cfg.logger.group, cfg.logger.job_type) == ("mine", "tune")
+    assert compose_config([*TINY, "num_seeds=2", "logger.group=null"]).logger.group is None
+
+
+def test_default_group_of_a_hydra_multirun_job_is_the_sweep_folder():
+    """Inside a job of a Hydra multirun (every job of one sweep) the group is the sweep's folder."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+    from omegaconf import open_dict
+
+    from torchrl_tg.training.config import compose_config, default_wandb_group
+
+    cfg = compose_config([*TINY, "hydra.sweep.dir=multirun/day/time"], return_hydra_config=True)
+    with open_dict(cfg):
+        cfg.hydra.mode = RunMode.MULTIRUN
+    hydra = HydraConfig.instance()
+    previous = hydra.cfg
+    try:
+        hydra.set_config(cfg)
+        assert default_wandb_group(cfg) == "multirun/day/time"
+        for num_seeds in (1, 3):  # a seed group inside a sweep: the sweep's group too
+            assert compose_config([*TINY, f"num_seeds={num_seeds}"]).logger.group == "multirun/day/time"
+        single = compose_config([*TINY, "hydra.run.dir=outputs/day/time_run"], return_hydra_config=True)
+        with open_dict(single):
+            single.hydra.mode = RunMode.RUN
+        hydra.set_config(single)
+        assert default_wandb_group({"num_seeds": 1}) is None
+        assert default_wandb_group({"num_seeds": 2, "seed": 0}) == "outputs/day/time_run"  # the run folder
+    finally:
+        hydra.cfg = previous
+
+
+def test_seed_group_shares_the_group_and_stores_each_run_id(seed_group):
+    ids = []
+    for seed in (0, 1):
+        info = json.loads((seed_group / f"s{seed}" / "wandb_run.json").read_text())
+        assert (info["group"], info["job_type"], info["project"], info["mode"]) == (
+            "ppo_cartpole_s0-1", "train", "torchrl_tg", "offline")
+        assert info["name"] == f"ppo_cartpole_s{seed}"
+        (found,) = offline_runs(seed_group / f"s{seed}", info["id"])  # the offline run in the seed folder
+        assert found["run"].run_id == info["id"]
+        assert (found["run"].run_group, found["run"].job_type) == ("ppo_cartpole_s0-1", "train")
+        ids.append(info["id"])
+    assert ids[0] != ids[1]  # one wandb run per seed, not the first seed's run handed to both
+
+
+def test_evaluation_attaches_results_to_the_training_runs(seed_group, tmp_path, monkeypatch, capsys):
+    from torchrl_tg.evaluation.cli import main
+
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    monkeypatch.setenv("WANDB_DIR", str(tmp_path))
+    assert main([str(seed_group), "--out", str(tmp_path / "eval"), "--episodes", "2", "--noise", "gaussian",
+                 "--std", "0.01", "--reps", "50", "--no-figures", "--wandb"]) == 0
+    err = capsys.readouterr().err
+    assert "0 problem(s)" in err and "attached to 2 run(s), 1 group evaluation run(s)" in err
+    with (tmp_path / "eval" / "episodes.csv").open() as f:
+        rows = [r for r in __import__("csv").DictReader(f)]
+    for seed in (0, 1):
+        info = json.loads((seed_group / f"s{seed}" / "wandb_run.json").read_text())
+        (found,) = offline_runs(tmp_path / "eval" / "wandb", info["id"])  # the same id, resumed
+        assert found["run"].resume and found["run"].run_group == "ppo_cartpole_s0-1"
+        mine = [float(r["return"]) for r in rows if r["run"].endswith(f"s{seed}")]
+        assert found["summary"]["robustness/gaussian_std0.01/return_mean"] == pytest.approx(sum(mine) / 2)
+        assert found["summary"]["robustness/gaussian_std0.01/episodes"] == 2
+        assert list((found["dir"] / "files").rglob("*")), "artifact files staged"
+    group_runs = [f for f in (tmp_path / "eval" / "wandb").glob("offline-run-*")
+                  if not any(f.name.endswith(json.loads((seed_group / s / "wandb_run.json").read_text())["id"])
+                             for s in ("s0", "s1"))]
+    (group_run,) = group_runs
+    run = offline_runs(group_run.parent, group_run.name.rsplit("-", 1)[1])[0]["run"]
+    assert (run.run_group, run.job_type) == ("ppo_cartpole_s0-1", "evaluation")
+
+
+def test_runs_without_a_wandb_run_are_reported(tmp_path):
+    from torchrl_tg.evaluation.wandb_results import attach_results
+
+    (tmp_path / "csv_run").mkdir()
+    report = attach_results([{"run": str(tmp_path / "csv_run"), "condition": "c", "return": "1", "env": "E"}],
+                            out=tmp_path / "eval")
+    assert report["attached"] == [] and len(report["problems"]) == 1
+    assert "no wandb_run.json (not trained with logger=wandb)" in report["problems"][0]
+    with pytest.raises(ValueError, match="mode"):
+        attach_results([], out=tmp_path, mode="dryrun")
+
+
+def test_a_preempted_run_continues_its_wandb_run(tmp_path, monkeypatch):
+    from omegaconf import OmegaConf
+
+    from torchrl_tg.training import factories, trainer
+
+    assert factories._PREEMPTED_MARKER == trainer.PREEMPTED_MARKER
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    monkeypatch.setenv("WANDB_DIR", str(tmp_path))
+    cfg = OmegaConf.create({"backend": "wandb", "project": "torchrl_tg", "mode": "offline", "group": "g",
+                            "job_type": "train"})
+    first = factories.make_logger(cfg, run_name="r", log_dir=str(tmp_path / "r"))
+    first.experiment.finish()
+    (tmp_path / "r" / trainer.PREEMPTED_MARKER).write_text("{}")
+    again = factories.make_logger(cfg, run_name="r", log_dir=str(tmp_path / "r"))
+    again.experiment.finish()
+    assert again.experiment.id == first.experiment.id
+    assert factories.read_wandb_run(tmp_path / "r")["id"] == first.experiment.id
+    (tmp_path / "r" / trainer.PREEMPTED_MARKER).unlink()  # a fresh run into the same folder: a new run
+    fresh = factories.make_logger(cfg, run_name="r", log_dir=str(tmp_path / "r"))
+    fresh.experiment.finish()
+    assert fresh.experiment.id != first.experiment.id
