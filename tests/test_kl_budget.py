@@ -170,7 +170,7 @@ def test_beta_schedule_reaches_the_update_path(kind):
     """A strong controller moves beta; the adversary's update differs from one at the fixed beta."""
     fused = f"algo.fused_update={'true' if kind == 'fused' else 'false'}"
     adapted, p_adapted, _ = _betas([fused, "adversary.kl_target=1e-5", "adversary.kl_lr=0.5"])
-    fixed, p_fixed, _ = _betas([fused])
+    fixed, p_fixed, _ = _betas([fused, "adversary.kl_target=null"])
     assert fixed == [1.0, 1.0]
     assert adapted[0] > 2.0 and adapted[1] > adapted[0]  # KL far above a tiny target: beta grows
     assert not torch.allclose(p_adapted, p_fixed)
@@ -241,6 +241,6 @@ def test_per_dim_budget_from_the_config():
 def test_fixed_beta_registers_no_controller():
     from torchrl_tg.objectives.kl_budget import KLBudgetController as Ctl
 
-    betas, _, trainer = _betas(["adversary.beta=0.7"], batches=1)
+    betas, _, trainer = _betas(["adversary.beta=0.7", "adversary.kl_target=null"], batches=1)
     assert betas == [pytest.approx(0.7)]
     assert not [op for op in trainer._hooks["post_optim"] if isinstance(op, Ctl)]
