@@ -62,9 +62,11 @@ from torchrl_tg.collectors.policy import LeanPolicy
 from torchrl_tg.envs.noise import (
     NoiseSource,
     check_noise_config,
+    check_noise_source,
     draw_velocity_noise,
     noise_from_source,
     noise_scales,
+    noise_source_assignment_error,
     perturb_velocity,
     velocity_index,
 )
@@ -448,16 +450,13 @@ class VectorCollector:
 
     @noise_source.setter
     def noise_source(self, fn: NoiseSource | None) -> None:
-        raise AttributeError(
-            "VectorCollector.noise_source cannot be assigned; call "
-            "collector.set_noise_source(fn) (fn(td) -> Tensor[num_envs, D], or None)."
+        raise noise_source_assignment_error(
+            "VectorCollector", name="collector", signature="fn(td) -> Tensor[num_envs, D]"
         )
 
     def set_noise_source(self, fn: NoiseSource | None) -> None:
         """Sets (or removes, with ``None``) the callable replacing the nominal noise draw."""
-        if fn is not None and not callable(fn):
-            raise ValueError("VectorCollector: noise_source must be callable or None.")
-        self._noise_source = fn
+        self._noise_source = check_noise_source(fn, owner="VectorCollector")
 
     # ------------------------------------------------------------------ checkpointing
     def state_dict(self) -> dict[str, Any]:

@@ -6,7 +6,8 @@ noise (thesis section 4.2). Both go through this module, so the distribution, it
 constants, the order of the random draws, the ``noise_source`` contract and the write into the
 simulator exist once:
 
-- :func:`check_noise_config` validates ``std`` and ``distribution``;
+- :func:`check_noise_config` validates ``std`` and ``distribution``, :func:`check_noise_source` a
+  ``noise_source`` (and :func:`noise_source_assignment_error` refuses assigning one);
 - :func:`noise_scales` turns ``std`` into the float32 constants the draw multiplies by;
 - :func:`draw_velocity_noise` draws ``[*B, D]`` values from one ``torch.Generator``: DR-G
   (``randn * std``), DR-U (``rand * 2a - a`` with ``a = sqrt(3) std``, so the standard deviation is
@@ -41,6 +42,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -53,9 +55,11 @@ __all__ = [
     "NOISE_DISTRIBUTIONS",
     "NoiseSource",
     "check_noise_config",
+    "check_noise_source",
     "draw_velocity_noise",
     "noise_from_source",
     "noise_scales",
+    "noise_source_assignment_error",
     "perturb_velocity",
     "velocity_index",
 ]
@@ -109,6 +113,45 @@ def check_noise_config(
             f"{owner}: {distribution_name} must be one of {NOISE_DISTRIBUTIONS}, got {distribution!r}."
         )
     return std
+
+
+def check_noise_source(fn: Any, *, owner: str) -> NoiseSource | None:
+    """Returns ``fn`` if it can serve as a ``noise_source`` (a callable, or ``None`` for the draw).
+
+    Keyword Args:
+        owner: the class named in the error message.
+
+    Raises:
+        ValueError: ``fn`` is neither callable nor ``None``.
+
+    Examples:
+        >>> from torchrl_tg.envs.noise import check_noise_source
+        >>> check_noise_source(None, owner="Demo") is None
+        True
+        >>> check_noise_source(3, owner="Demo")
+        Traceback (most recent call last):
+            ...
+        ValueError: Demo: noise_source must be callable or None, got int.
+    """
+    if fn is not None and not callable(fn):
+        raise ValueError(f"{owner}: noise_source must be callable or None, got {type(fn).__name__}.")
+    return fn
+
+
+def noise_source_assignment_error(owner: str, *, name: str, signature: str) -> AttributeError:
+    """The error for ``obj.noise_source = fn``: the source is changed with ``set_noise_source``.
+
+    Args:
+        owner: the class.
+
+    Keyword Args:
+        name: what the message calls an instance (``"transform"``, ``"collector"``).
+        signature: the callable's contract, e.g. ``"fn(td) -> Tensor[num_envs, D]"``.
+    """
+    return AttributeError(
+        f"{owner}.noise_source cannot be assigned; call {name}.set_noise_source(fn) "
+        f"({signature}, or None)."
+    )
 
 
 def noise_scales(std: float) -> tuple[torch.Tensor, torch.Tensor]:

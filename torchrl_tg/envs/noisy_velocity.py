@@ -52,9 +52,11 @@ from torchrl_tg.envs.noise import (
     NOISE_DTYPE,
     NoiseSource,
     check_noise_config,
+    check_noise_source,
     draw_velocity_noise,
     noise_from_source,
     noise_scales,
+    noise_source_assignment_error,
     perturb_velocity,
     velocity_index,
 )
@@ -191,8 +193,7 @@ class NoisyVelocity(Transform):
             velocity_indices = tuple(int(i) for i in velocity_indices)
             if not velocity_indices:
                 raise ValueError("NoisyVelocity: velocity_indices must not be empty.")
-        if noise_source is not None and not callable(noise_source):
-            raise ValueError("NoisyVelocity: noise_source must be callable or None.")
+        check_noise_source(noise_source, owner="NoisyVelocity")
         super().__init__(
             in_keys=[], out_keys=[observation_key, nominal_observation_key, noise_key]
         )
@@ -249,9 +250,8 @@ class NoisyVelocity(Transform):
         if name == "noise_source":
             # nn.Module would silently register a module value as a submodule and leave the
             # noise source unchanged
-            raise AttributeError(
-                "NoisyVelocity.noise_source cannot be assigned; call "
-                "transform.set_noise_source(fn) (fn(tensordict) -> Tensor[*B, D], or None)."
+            raise noise_source_assignment_error(
+                "NoisyVelocity", name="transform", signature="fn(tensordict) -> Tensor[*B, D]"
             )
         super().__setattr__(name, value)
 
@@ -261,9 +261,7 @@ class NoisyVelocity(Transform):
         The callable is kept as a plain reference, never registered as a submodule, so an
         adversary module passed here stays out of this transform's ``state_dict``.
         """
-        if fn is not None and not callable(fn):
-            raise ValueError("NoisyVelocity.set_noise_source expects a callable or None.")
-        self.__dict__["_noise_source"] = fn
+        self.__dict__["_noise_source"] = check_noise_source(fn, owner="NoisyVelocity")
 
     def get_extra_state(self) -> dict[str, torch.Tensor]:
         """Generator state, saved in ``state_dict`` so a checkpoint resumes the noise stream."""
