@@ -1,8 +1,9 @@
-"""Keyword-argument checking for public constructors: a misspelt option fails, naming itself.
+"""Argument checking for public constructors: a misspelt option or a bad count fails, naming itself.
 
 A constructor that forwards ``**kwargs`` to a parent (``TGPPOLoss`` -> ``ClipPPOLoss``) would
 otherwise accept ``betta=0.1`` silently, and one with an explicit signature raises Python's
-``unexpected keyword argument`` without saying what *is* accepted.
+``unexpected keyword argument`` without saying what *is* accepted. :func:`check_positive_int` is the
+one check of the counts (dimensions, epochs, steps) that must be integers ``>= 1``.
 """
 
 from __future__ import annotations
@@ -11,8 +12,9 @@ import difflib
 import functools
 import inspect
 from collections.abc import Callable, Iterable
+from typing import Any
 
-__all__ = ["check_kwargs", "signature_keywords", "strict_kwargs"]
+__all__ = ["check_kwargs", "check_positive_int", "signature_keywords", "strict_kwargs"]
 
 _KEYWORD_KINDS = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
 
@@ -31,6 +33,31 @@ def signature_keywords(*functions: Callable) -> frozenset[str]:
             if p.kind in _KEYWORD_KINDS and p.name != "self":
                 names.add(p.name)
     return frozenset(names)
+
+
+def check_positive_int(name: str, value: Any, *, allow_none: bool = False) -> Any:
+    """Returns ``value`` if it is an ``int`` ``>= 1`` (a ``bool`` is not), or ``None`` if allowed.
+
+    Raises:
+        ValueError: naming ``name`` and the value.
+
+    Examples:
+        >>> check_positive_int("num_epochs", 4)
+        4
+        >>> check_positive_int("num_epochs", True)
+        Traceback (most recent call last):
+        ...
+        ValueError: num_epochs must be an integer >= 1, got True.
+        >>> check_positive_int("num_actions", 0, allow_none=True)
+        Traceback (most recent call last):
+        ...
+        ValueError: num_actions must be an integer >= 1 or None, got 0.
+    """
+    if value is None and allow_none:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1{' or None' if allow_none else ''}, got {value!r}.")
+    return value
 
 
 def check_kwargs(

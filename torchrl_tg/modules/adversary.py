@@ -19,7 +19,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 
-from torchrl_tg._kwargs import strict_kwargs
+from torchrl_tg._kwargs import check_positive_int, strict_kwargs
 from torchrl_tg.modules.normalization import ObservationNormalizer
 from torchrl_tg.modules.sigma_points import (
     _cell_tables,
@@ -39,8 +39,7 @@ _RATIO_MODES = ("exact", "thesis")
 
 def _validate_common(num_sigma_points, std, velocity_dim, ratio_mode) -> tuple[int, float, int]:
     num_sigma_points, std = validate_sigma_point_args(num_sigma_points, std)
-    if isinstance(velocity_dim, bool) or not isinstance(velocity_dim, int) or velocity_dim < 1:
-        raise ValueError(f"velocity_dim must be an integer >= 1, got {velocity_dim!r}.")
+    check_positive_int("velocity_dim", velocity_dim)
     if ratio_mode not in _RATIO_MODES:
         raise ValueError(f"ratio_mode must be one of {_RATIO_MODES}, got {ratio_mode!r}.")
     return num_sigma_points, std, velocity_dim
@@ -376,10 +375,7 @@ class TransitionAdversary(TensorDictModuleBase):
             raise TypeError(
                 "normalizer must provide normalize(tensor), e.g. an ObservationNormalizer."
             )
-        if num_actions is not None and (
-            isinstance(num_actions, bool) or not isinstance(num_actions, int) or num_actions < 1
-        ):
-            raise ValueError(f"num_actions must be an integer >= 1 or None, got {num_actions!r}.")
+        check_positive_int("num_actions", num_actions, allow_none=True)
         super().__init__()
         self.network = network
         self.normalizer = normalizer
@@ -673,9 +669,8 @@ def make_transition_adversary(
     num_sigma_points, std, velocity_dim = _validate_common(
         num_sigma_points, std, velocity_dim, ratio_mode
     )
-    for name, value in (("observation_dim", observation_dim), ("action_dim", action_dim)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {value!r}.")
+    check_positive_int("observation_dim", observation_dim)
+    check_positive_int("action_dim", action_dim)
     hidden_sizes = list(hidden_sizes)
     if any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in hidden_sizes):
         raise ValueError(f"hidden_sizes must be positive integers, got {hidden_sizes!r}.")

@@ -23,6 +23,7 @@ import torch
 from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
 from torchrl.trainers.algorithms import PPOTrainer
 
+from torchrl_tg._kwargs import check_positive_int
 from torchrl_tg.trainers.hooks import TGValueEstimatorHook
 from torchrl_tg.trainers.stepper import TwoPlayerOptimizationStepper
 
@@ -104,9 +105,8 @@ def make_tg_ppo_trainer(
     for name in trainer_kwargs:
         if name in _OWNED:
             raise TypeError(f"make_tg_ppo_trainer() does not take {name!r}: {_OWNED[name]}.")
-    for name, value in (("num_epochs", num_epochs), ("minibatch_size", minibatch_size)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {value!r}.")
+    check_positive_int("num_epochs", num_epochs)
+    check_positive_int("minibatch_size", minibatch_size)
     if not hasattr(loss_module, "agent_parameters"):
         raise TypeError(
             "loss_module must be a TG loss (TGPPOLoss, TGACLoss, TGPGLoss), got "

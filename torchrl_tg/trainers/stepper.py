@@ -25,6 +25,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.trainers import OptimizationStepper, Trainer
 
+from torchrl_tg._kwargs import check_positive_int
+
 __all__ = ["TwoPlayerOptimizationStepper"]
 
 
@@ -71,19 +73,22 @@ class TwoPlayerOptimizationStepper(OptimizationStepper):
     so a trainer checkpoint resumes them.
 
     Examples:
+        The optimisers are checked against the loss's players when the stepper is registered
+        (``make_tg_ppo_trainer`` builds and registers it); at construction, only against each
+        other:
+
         >>> import torch
-        >>> from tensordict.nn import TensorDictModule as Mod
-        >>> from tensordict.nn import ProbabilisticTensorDictModule as Prob
-        >>> from tensordict.nn import ProbabilisticTensorDictSequential as Seq
-        >>> from torchrl_tg.objectives import TGPPOLoss
-        >>> actor = Seq(Mod(torch.nn.Linear(3, 2), ["observation"], ["logits"]),
-        ...             Prob(["logits"], ["action"], distribution_class=torch.distributions.Categorical,
-        ...                  return_log_prob=True))
-        >>> loss = TGPPOLoss(actor, Mod(torch.nn.Linear(3, 1), ["observation"], ["state_value"]))
+        >>> agent, adversary = torch.nn.Linear(3, 2), torch.nn.Linear(3, 9)
         >>> stepper = TwoPlayerOptimizationStepper(
-        ...     torch.optim.Adam(loss.agent_parameters(), lr=3e-4), None, agent_clip_norm=0.5)
+        ...     torch.optim.Adam(agent.parameters(), lr=3e-4),
+        ...     torch.optim.Adam(adversary.parameters(), lr=3e-4), agent_clip_norm=0.5)
         >>> sorted(stepper.state_dict())
         ['adversary_optimizer', 'agent_optimizer']
+        >>> TwoPlayerOptimizationStepper(torch.optim.Adam(agent.parameters()),
+        ...                              torch.optim.Adam(agent.parameters()))
+        Traceback (most recent call last):
+        ...
+        ValueError: agent_optimizer and adversary_optimizer share 2 parameter(s): build them from loss.agent_parameters() and loss.adversary_parameters().
     """
 
     def __init__(
@@ -112,8 +117,7 @@ class TwoPlayerOptimizationStepper(OptimizationStepper):
         ):
             if value is not None and not value > 0:
                 raise ValueError(f"{name} must be > 0 or None, got {value!r}.")
-        if isinstance(adversary_steps, bool) or not isinstance(adversary_steps, int) or adversary_steps < 1:
-            raise ValueError(f"adversary_steps must be an integer >= 1, got {adversary_steps!r}.")
+        check_positive_int("adversary_steps", adversary_steps)
         shared = {id(p) for p in _params(agent_optimizer)} & {
             id(p) for p in _params(adversary_optimizer)
         }
