@@ -209,3 +209,25 @@ def test_a_preempted_run_continues_its_wandb_run(tmp_path, monkeypatch):
     fresh = factories.make_logger(cfg, run_name="r", log_dir=str(tmp_path / "r"))
     fresh.experiment.finish()
     assert fresh.experiment.id != first.experiment.id
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_joblib_launcher") is None,
+                    reason="hydra-joblib-launcher not installed")
+def test_every_job_of_a_joblib_sweep_shares_the_sweep_group(tmp_path):
+    """``train.py -m hydra/launcher=joblib ... logger=wandb``: both jobs record the sweep folder as group."""
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    cmd = [sys.executable, str(root / "train.py"), "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
+           "algo=ppo,tg_ppo", *TINY]
+    env = {k: v for k, v in os.environ.items() if k != "WANDB_API_KEY"}
+    env.update(OMP_NUM_THREADS="1", WANDB_MODE="offline", WANDB_DIR=str(tmp_path))
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=tmp_path, env=env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    (sweep,) = (tmp_path / "multirun").glob("*/*")  # multirun/<date>/<time>, the default sweep folder
+    infos = [json.loads(p.read_text()) for p in sorted(sweep.glob("*/wandb_run.json"))]
+    assert len(infos) == 2 and len({i["id"] for i in infos}) == 2
+    assert {i["group"] for i in infos} == {str(sweep.relative_to(tmp_path))}
