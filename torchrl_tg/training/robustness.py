@@ -29,7 +29,6 @@ and ``ppo-U`` DR-U.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 from collections import defaultdict
@@ -45,6 +44,7 @@ from torchrl_tg.training.checkpoint import CheckpointError, resolve_checkpoint_p
 from torchrl_tg.training.config import has_adversary, method_label
 from torchrl_tg.training.evaluation import evaluate_policy
 from torchrl_tg.training.factories import make_env, make_models
+from torchrl_tg.training.reports import pyplot, save_figure, write_tables
 
 #: Suffix of a baseline's label per training-noise distribution (DR-G, DR-U; none is vanilla).
 NOISE_SUFFIX = {"none": "", "gaussian": "-G", "uniform": "-U"}
@@ -216,23 +216,13 @@ def evaluate_robustness(
 
 def write_report(rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], out: str | Path) -> None:
     """Writes ``robustness.csv``, ``robustness.json`` and ``robustness.png`` into ``out`` (created)."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "robustness.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    (out / "robustness.json").write_text(json.dumps(summary, indent=2))
+    out = write_tables(out, rows, summary, rows_name="robustness.csv", summary_name="robustness.json")
     plot(summary, out / "robustness.png")
 
 
 def plot(summary: Mapping[str, Any], path: Path) -> None:
     """Bar chart of the summary: one panel per env, one bar group per evaluation std."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     envs = list(summary)
     fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 4), squeeze=False)
     for ax, env in zip(axes[0], envs):
@@ -248,9 +238,7 @@ def plot(summary: Mapping[str, Any], path: Path) -> None:
         ax.set_title(env)
         ax.set_ylabel("deterministic return")
         ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -22,7 +22,6 @@ standard error over seeds comes from :func:`torchrl_tg.stats.sample_stats`.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
@@ -30,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from torchrl_tg.stats import sample_stats
+from torchrl_tg.training.reports import pyplot, save_figure, write_tables
 from torchrl_tg.training.robustness import run_label
 
 
@@ -120,27 +120,18 @@ def summarize_runs(run_dirs: Sequence[str | Path], *, out: str | Path | None = N
 
 def write_report(rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], out: str | Path) -> None:
     """Writes ``runs.csv``, ``summary.json`` and ``curves.png`` into ``out`` (created)."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "runs.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    out = write_tables(out, rows, summary, rows_name="runs.csv", summary_name="summary.json")
     plot_curves(rows, out / "curves.png")
 
 
 def plot_curves(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
     """One panel per env: per label, the mean across seeds of the evaluation return over frames with a
     +-1 standard-error band (frames where every seed has a point), frames labelled in k/M."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.ticker import MaxNLocator
 
     from torchrl_tg.evaluation.figures import frames_formatter
 
+    plt = pyplot()
     envs = sorted({r["env"] for r in rows})
     fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 3.8), squeeze=False)
     for ax, env in zip(axes[0], envs):
@@ -165,9 +156,7 @@ def plot_curves(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
         ax.set_xlabel("training frames")
         ax.set_ylabel("eval return (deterministic)")
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
