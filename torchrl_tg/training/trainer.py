@@ -790,6 +790,35 @@ def code_commit() -> str | None:
     return (out.stdout.strip() or None) if out.returncode == 0 else None
 
 
+def finish_run(trainer: Trainer, plain_cfg: dict, output_dir: Path, marker: Path) -> dict[str, Any]:
+    """The summary of a trained run; writes ``summary.json`` unless the run was pre-empted.
+
+    The status is ``"preempted"`` (a signal stopped it: ``marker`` stays for the requeued job),
+    ``"complete"`` or ``"stopped"`` (``stop_after_frames``; ``marker`` is removed).
+    """
+    evaluation = next((op for op in trainer._hooks["pre_steps_log"] if isinstance(op, EvaluationHook)), None)
+    if trainer.stop_signal is not None:
+        status = "preempted"
+    else:
+        status = "complete" if trainer.frames >= trainer.total_frames else "stopped"
+        marker.unlink(missing_ok=True)
+    r = trainer.recent_returns
+    summary = {
+        "config": plain_cfg,
+        "status": status,
+        "frames": trainer.frames,
+        "iterations": trainer.iteration,
+        "final_eval": evaluation.last if evaluation is not None else {},
+        "train_return_last100": (sum(r) / len(r)) if r else None,
+        "checkpoint": str(trainer.checkpoint_path),
+        "output_dir": str(output_dir),
+        "commit": code_commit(),
+    }
+    if status != "preempted":
+        (output_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
 def run(cfg: Any, output_dir: str | os.PathLike) -> dict[str, Any]:
     """Trains the run described by ``cfg`` and writes its outputs under ``output_dir``.
 
@@ -829,24 +858,4 @@ def run(cfg: Any, output_dir: str | os.PathLike) -> dict[str, Any]:
         trainer.train()
     finally:
         trainer.close()
-    evaluation = next((op for op in trainer._hooks["pre_steps_log"] if isinstance(op, EvaluationHook)), None)
-    if trainer.stop_signal is not None:
-        status = "preempted"
-    else:
-        status = "complete" if trainer.frames >= trainer.total_frames else "stopped"
-        marker.unlink(missing_ok=True)
-    r = trainer.recent_returns
-    summary = {
-        "config": plain_cfg,
-        "status": status,
-        "frames": trainer.frames,
-        "iterations": trainer.iteration,
-        "final_eval": evaluation.last if evaluation is not None else {},
-        "train_return_last100": (sum(r) / len(r)) if r else None,
-        "checkpoint": str(trainer.checkpoint_path),
-        "output_dir": str(output_dir),
-        "commit": code_commit(),
-    }
-    if status != "preempted":
-        (output_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    return summary
+    return finish_run(trainer, plain_cfg, output_dir, marker)
