@@ -146,6 +146,8 @@ def test_aggregation_against_a_hand_computed_table():
     pba = next(p for p in t["poi"] if p["algorithm_x"] == "B")
     assert pba["poi"] == pytest.approx(2 / 8)
     md = markdown(t)
+    assert ("| condition | algorithm | agents x episodes | mean +- SE (agents) | mean +- SE (pooled episodes) "
+            "| IQM [95% CI] |") in md  # both standard errors, labelled
     assert "| gaussian_std0.1 | A | 4 x 2 | 4.8 +- 1.9 | 4.8 +- 1.3 | 3.5 [" in md
     # ties count one half
     assert probability_of_improvement([1.0, 2.0], [1.0, 2.0], reps=50)[0] == pytest.approx(0.5)
@@ -212,6 +214,36 @@ def test_resumed_evaluation_writes_the_same_csv(runs, tmp_path):
     logged.clear()
     evaluate([runs / "0_ppo", runs / "1_tg_ppo"], full, out=tmp_path / "resumed", log=logged.append)
     assert logged == []
+
+
+def test_a_seed_group_folder_and_the_uniform_noise_grid(runs, tmp_path):
+    """A ``num_seeds > 1`` group (``s0/``, ``s1/``, ``seed_group.json`` and the Hydra job's ``.hydra/``)
+    is two runs, alone or inside a sweep folder, never a run that "has no checkpoint"; uniform noise
+    conditions build a uniform NoisyVelocity and say so in the rows."""
+    import json
+    import shutil
+
+    from torchrl_tg.envs import NoisyVelocity
+    from torchrl_tg.evaluation.evaluate import _noise_env_cfg
+    from torchrl_tg.evaluation.runs import discover_runs, load_run
+
+    group = tmp_path / "sweep" / "0_ppo_inverted_pendulum_s0"
+    for seed, src in ((0, "0_ppo"), (1, "1_tg_ppo")):
+        shutil.copytree(runs / src, group / f"s{seed}")
+    (group / "seed_group.json").write_text(json.dumps({"seeds": [0, 1], "dirs": ["s0", "s1"]}))
+    (group / ".hydra").mkdir()
+    assert discover_runs([group]) == discover_runs([tmp_path / "sweep"]) == [group / "s0", group / "s1"]
+    cfg = EvaluationConfig(episodes=2, noise=["gaussian", "uniform"], stds=[0.1], seed=7)
+    report = evaluate([group / "s0"], cfg, out=tmp_path / "eval", log=lambda _: None)
+    assert report["problems"] == [] and len(report["rows"]) == 4
+    assert {(r["condition"], r["noise"], r["std"]) for r in report["rows"]} == {
+        ("gaussian_std0.1", "gaussian", "0.1"), ("uniform_std0.1", "uniform", "0.1")}
+    run = load_run(group / "s0")
+    for distribution in ("gaussian", "uniform"):
+        env = make_env(_noise_env_cfg(run, distribution, 0.1))
+        (noisy,) = [t for t in env.transform if isinstance(t, NoisyVelocity)]
+        assert (noisy.distribution, float(noisy.std)) == (distribution, pytest.approx(0.1))
+        env.close()
 
 
 def test_a_checkpoint_file_is_evaluated_as_given(runs, tmp_path):
