@@ -105,7 +105,7 @@ def curves_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
             stats = [_mean_se([c[x] for c in curves]) for x in xs]
             m = np.array([s[0] for s in stats])
             se = np.array([s[1] for s in stats])
-            ax.plot(xs, m, label=f"{alg} ({len(curves)} seeds)")
+            ax.plot(xs, m, label=f"{alg} ({len(curves)} seed{'' if len(curves) == 1 else 's'})")
             ax.fill_between(xs, m - se, m + se, alpha=0.25)
             drawn = True
         if not drawn:
@@ -155,6 +155,14 @@ def boxes_figure(rows: Sequence[Mapping[str, Any]], out: Path, weak: float, stro
     return written
 
 
+_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "<", ">")
+
+
+def _marker(i: int) -> dict[str, Any]:
+    """A hollow marker of its own shape and size per line, so that lines on the same point all show."""
+    return {"marker": _MARKERS[i % len(_MARKERS)], "markersize": max(4, 10 - 1.5 * (i % 5)), "mfc": "none"}
+
+
 def noise_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
     means = _agent_means(rows, lambda r: (r["env"], r["algorithm"], r["noise"], float(r["std"]))
                          if r["kind"] == "noise" else None)
@@ -165,13 +173,13 @@ def noise_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
         lines = sorted({(k[1], k[2]) for k in means if k[0] == env and k[2] != "none"})
         if not lines:
             lines = sorted({(k[1], "none") for k in means if k[0] == env})
-        for alg, dist in lines:
+        for i, (alg, dist) in enumerate(lines):
             pts = sorted((k[3], v) for k, v in means.items() if k[0] == env and k[1] == alg and k[2] == dist)
             if alg in zero and dist != "none":
                 pts = sorted([(0.0, zero[alg])] + pts)
             xs = [p[0] for p in pts]
             st = [_mean_se(p[1]) for p in pts]
-            ax.errorbar(xs, [s[0] for s in st], yerr=[s[1] for s in st], marker="o", capsize=3,
+            ax.errorbar(xs, [s[0] for s in st], yerr=[s[1] for s in st], capsize=3, **_marker(i),
                         linestyle="-" if dist != "uniform" else "--", label=f"{alg}, {dist}")
         ax.set_xlabel("evaluation noise std")
         ax.set_ylabel("return (mean across agents +-1 SE)")
@@ -187,10 +195,10 @@ def attack_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
     written = []
     for env in sorted({k[0] for k in means}):
         fig, ax = _plt().subplots(figsize=(6, 4))
-        for alg in sorted({k[1] for k in means if k[0] == env}):
+        for i, alg in enumerate(sorted({k[1] for k in means if k[0] == env})):
             pts = sorted((k[2], v) for k, v in means.items() if k[0] == env and k[1] == alg)
             st = [_mean_se(p[1]) for p in pts]
-            ax.errorbar([p[0] for p in pts], [s[0] for s in st], yerr=[s[1] for s in st], marker="o",
+            ax.errorbar([p[0] for p in pts], [s[0] for s in st], yerr=[s[1] for s in st], **_marker(i),
                         capsize=3, label=alg)
         ax.set_xscale("log")
         ax.set_xlabel("attacker KL radius (nats per step)")
