@@ -103,6 +103,11 @@ def test_parameter_shift_refuses_clearly():
 
 # ------------------------------------------------------------------------------ config
 def test_conditions_grid_and_config_errors_name_the_field():
+    default = EvaluationConfig()  # the defaults: 50 episodes, both noises, std 0-0.1, final policy
+    assert (default.episodes, default.noise, default.stds, default.selection) == (
+        50, ["gaussian", "uniform"], [0.0, 0.01, 0.02, 0.05, 0.1], "final")
+    assert [c.name for c in make_conditions(default)] == ["gaussian_std0"] + [
+        f"{d}_std{s:g}" for d in ("gaussian", "uniform") for s in (0.01, 0.02, 0.05, 0.1)]
     cfg = EvaluationConfig(noise=["gaussian", "uniform"], stds=[0, 0.1], mass_scales=[0.5], friction_scales=[1, 2],
                            attack_kl=[0.01])
     assert [c.name for c in make_conditions(cfg)] == [
