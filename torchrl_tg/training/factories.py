@@ -11,15 +11,16 @@ import copy
 import functools
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 from tensordict.nn import (
     AddStateIndependentNormalScale,
     NormalParamExtractor,  # noqa: F401  (re-exported for users building their own heads)
     TensorDictModule,
+    TensorDictModuleBase,
     TensorDictSequential,
 )
 from torch import nn
@@ -177,6 +178,80 @@ def _mlp(in_dim: int, out_dim: int, hidden: list[int], activation: str, head_std
     return net
 
 
+class ActorCritic(NamedTuple):
+    """What :func:`make_actor_critic` returns: the agent's two networks and their plain cores."""
+
+    actor: ProbabilisticActor
+    critic: TensorDictModuleBase
+    policy_head: nn.Module
+    value_head: nn.Module
+    discrete: bool
+
+
+def make_actor_critic(
+    proof_env: EnvBase,
+    hidden_sizes: Sequence[int] = (64, 64),
+    activation: str = "tanh",
+    *,
+    normalizer: ObservationNormalizer | None = None,
+    device: torch.device | str = "cpu",
+) -> ActorCritic:
+    """The agent's actor and critic (CleanRL's PPO networks), shaped by ``proof_env``'s specs.
+
+    A categorical policy over ``logits`` for discrete actions, else a Gaussian over ``loc`` and a
+    state-independent ``scale``; a value network writing ``state_value``. Both are MLPs with
+    ``hidden_sizes`` and ``activation`` (``"tanh"``, ``"relu"``, ``"elu"``), orthogonally
+    initialised (gain sqrt 2, policy head 0.01, value head 1, zero biases). Without ``normalizer``
+    they read ``"observation"``; with one (an :class:`~torchrl_tg.modules.ObservationNormalizer`),
+    both run it first and read ``"observation_normalized"``. This is what :func:`make_models` builds
+    from the config; programs without a config call it directly (``examples/``).
+
+    Examples:
+        >>> from torchrl.envs import GymEnv
+        >>> from torchrl_tg.training.factories import make_actor_critic
+        >>> nets = make_actor_critic(GymEnv("CartPole-v1"), hidden_sizes=[16])
+        >>> nets.discrete, "action" in nets.actor.out_keys, nets.critic.out_keys
+        (True, True, ['state_value'])
+    """
+    obs_dim = proof_env.observation_spec["observation"].shape[-1]
+    action_spec = proof_env.action_spec
+    discrete = not action_spec.dtype.is_floating_point
+    hidden = list(hidden_sizes)
+    obs_key = "observation" if normalizer is None else "observation_normalized"
+
+    def reading(module: TensorDictModuleBase) -> TensorDictModuleBase:
+        return module if normalizer is None else TensorDictSequential(normalizer, module)
+
+    if discrete:
+        n_actions = int(action_spec.space.n)
+        policy_head = _mlp(obs_dim, n_actions, hidden, activation, 0.01)
+        head = TensorDictModule(policy_head, [obs_key], ["logits"])
+        actor = ProbabilisticActor(
+            reading(head),
+            in_keys=["logits"],
+            spec=action_spec,
+            distribution_class=torch.distributions.Categorical,
+            return_log_prob=True,
+        )
+    else:
+        action_dim = action_spec.shape[-1]
+        policy_head = nn.Sequential(
+            _mlp(obs_dim, action_dim, hidden, activation, 0.01),
+            AddStateIndependentNormalScale(action_dim, scale_lb=1e-8),
+        )
+        head = TensorDictModule(policy_head, [obs_key], ["loc", "scale"])
+        actor = ProbabilisticActor(
+            reading(head),
+            in_keys=["loc", "scale"],
+            spec=action_spec,
+            distribution_class=IndependentNormal,
+            return_log_prob=True,
+        )
+    value_head = _mlp(obs_dim, 1, hidden, activation, 1.0)
+    critic = reading(ValueOperator(value_head, in_keys=[obs_key]))
+    return ActorCritic(actor.to(device), critic.to(device), policy_head, value_head, discrete)
+
+
 def make_models(
     algo_cfg: Any,
     adversary_cfg: Any,
@@ -194,47 +269,15 @@ def make_models(
     ``env_batch_shape`` is the collector's batch shape without time (the reward scaler carries one
     discounted return per environment).
     """
-    obs_spec = proof_env.observation_spec["observation"]
-    obs_dim = obs_spec.shape[-1]
+    obs_dim = proof_env.observation_spec["observation"].shape[-1]
     action_spec = proof_env.action_spec
-    discrete = not action_spec.dtype.is_floating_point
     # Disabled normalisation = a normaliser that is never updated and never clips (identity).
     normalizer = ObservationNormalizer(
         obs_dim, clip=10.0 if algo_cfg.normalize_observations else math.inf
     ).to(device)
-    hidden, act = list(algo_cfg.hidden_sizes), algo_cfg.activation
-
-    if discrete:
-        n_actions = int(action_spec.space.n)
-        policy_head = _mlp(obs_dim, n_actions, hidden, act, 0.01)
-        head = TensorDictModule(policy_head, ["observation_normalized"], ["logits"])
-        actor = ProbabilisticActor(
-            TensorDictSequential(normalizer, head),
-            in_keys=["logits"],
-            spec=action_spec,
-            distribution_class=torch.distributions.Categorical,
-            return_log_prob=True,
-        )
-        action_dim = n_actions
-    else:
-        action_dim = action_spec.shape[-1]
-        policy_head = nn.Sequential(
-            _mlp(obs_dim, action_dim, hidden, act, 0.01),
-            AddStateIndependentNormalScale(action_dim, scale_lb=1e-8),
-        )
-        head = TensorDictModule(policy_head, ["observation_normalized"], ["loc", "scale"])
-        actor = ProbabilisticActor(
-            TensorDictSequential(normalizer, head),
-            in_keys=["loc", "scale"],
-            spec=action_spec,
-            distribution_class=IndependentNormal,
-            return_log_prob=True,
-        )
-    value_head = _mlp(obs_dim, 1, hidden, act, 1.0)
-    critic = TensorDictSequential(
-        normalizer, ValueOperator(value_head, in_keys=["observation_normalized"])
-    )
-    actor, critic = actor.to(device), critic.to(device)
+    nets = make_actor_critic(proof_env, algo_cfg.hidden_sizes, algo_cfg.activation,
+                             normalizer=normalizer, device=device)
+    action_dim = int(action_spec.space.n) if nets.discrete else action_spec.shape[-1]
     reward_scaler = (
         RewardScaler(env_batch_shape, gamma=algo_cfg.gamma).to(device)
         if algo_cfg.normalize_rewards
@@ -254,7 +297,8 @@ def make_models(
             normalizer=normalizer,
             device=device,
         )
-    return Models(actor, critic, policy_head, value_head, normalizer, reward_scaler, adversary, discrete)
+    return Models(nets.actor, nets.critic, nets.policy_head, nets.value_head, normalizer, reward_scaler,
+                  adversary, nets.discrete)
 
 
 # ----------------------------------------------------------------------------------- collector
