@@ -21,8 +21,11 @@ update_every: 1          # the adversary takes its turn on every n-th agent mini
 collection: nominal      # nominal: data from p, ratios correct it (thesis); adversarial: noise from p~
 hidden_sizes: [64, 64]
 # KL budget (docs/method.md, "The adversary's size"): beta adapted by dual ascent on log beta after
-# each adversary turn, so the mean KL(p~ || p) per visited step tracks kl_target.
-kl_target: null          # nats per step, summed over velocity dims; null keeps the fixed beta above
+# each adversary turn, so the mean KL(p~ || p) per visited step tracks kl_target. The default 0.01
+# is the largest budget the default estimator (nominal collection, no ratio clip) holds without
+# bursts on Hopper (docs/results/kl_budget/); for 0.03 add ratio_clip=1.5, for 0.1 and more use
+# collection=adversarial. beta above is then only the initial value.
+kl_target: 0.01          # nats per step, summed over velocity dims; null keeps the fixed beta above (the thesis)
 kl_per_dim: false        # true: kl_target is per velocity dimension (x D for the summed KL)
 kl_lr: 1.0e-3            # dual step on log beta per unit of log(KL / target), clipped to +-log 10
 beta_min: 1.0e-3         # bounds of the adapted beta (the initial value is `beta`)

@@ -13,6 +13,8 @@ defaults:
 env:
   noise:
     distribution: gaussian
+adversary:
+  kl_target: null           # the thesis's fixed beta (Objective 2); a budget: adversary.kl_target=<nats>
 collector:
   total_frames: 500000
 keep_checkpoints: true      # the thesis's policy selection (first 100-episode average of 500)

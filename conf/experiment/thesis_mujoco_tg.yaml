@@ -1,7 +1,7 @@
 # @package _global_
 # Thesis 5.3: TG-PPO (Gaussian velocity noise, std 0.01) on six MuJoCo envs, 3M frames, 15 seeds
-# (90 runs); the baselines are thesis_mujoco_dr. The KL budget (adversary.kl_target) is left at the
-# thesis's fixed beta; add adversary.kl_target=<value> for a calibrated budget (docs/method.md).
+# (90 runs); the baselines are thesis_mujoco_dr. As the thesis, a fixed beta (adversary.kl_target is
+# pinned to null; the package's default is a KL budget of 0.01 nats per step, docs/method.md).
 #   python train.py -m +experiment=thesis_mujoco_tg
 defaults:
   - override /algo: tg_ppo
@@ -11,6 +11,8 @@ env:
   noise:
     distribution: gaussian
     std: 0.01
+adversary:
+  kl_target: null           # the thesis's fixed beta (Objective 2); a budget: adversary.kl_target=<nats>
 collector:
   total_frames: 3000000
 
