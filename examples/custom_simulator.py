@@ -16,17 +16,14 @@ import argparse
 
 import numpy as np
 import torch
-from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
-from torch import nn
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, DoubleToFloat, GymEnv, TransformedEnv
-from torchrl.modules import MLP, ProbabilisticActor, ValueOperator
-from torchrl.modules.distributions import IndependentNormal
 
 from torchrl_tg.envs import NoisyVelocity, SimulatorAdapter, register_simulator
 from torchrl_tg.modules import make_transition_adversary
 from torchrl_tg.objectives import TGPPOLoss
 from torchrl_tg.trainers import make_tg_ppo_trainer
+from torchrl_tg.training.factories import make_actor_critic
 
 
 class PendulumAdapter(SimulatorAdapter):
@@ -57,14 +54,8 @@ def main(frames: int = 4000, batch: int = 1000, std: float = 0.05, beta: float =
     env.set_seed(seed)
     obs_dim, act_dim = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
     vel_dim = env.observation_spec["transition_noise"].shape[-1]  # 1: theta_dot only
-    actor = ProbabilisticActor(
-        TensorDictModule(nn.Sequential(MLP(in_features=obs_dim, out_features=act_dim, num_cells=[64]),
-                                       AddStateIndependentNormalScale(act_dim)),
-                         ["observation"], ["loc", "scale"]),
-        in_keys=["loc", "scale"], spec=env.action_spec, distribution_class=IndependentNormal,
-        return_log_prob=True,
-    )
-    critic = ValueOperator(MLP(in_features=obs_dim, out_features=1, num_cells=[64]), in_keys=["observation"])
+    nets = make_actor_critic(env, hidden_sizes=[64])
+    actor, critic = nets.actor, nets.critic
     loss = TGPPOLoss(actor, critic, make_transition_adversary(obs_dim, act_dim, vel_dim, std=std), beta=beta)
     loss.make_value_estimator(gamma=0.99, lmbda=0.95)
     collector = Collector(env, actor, frames_per_batch=batch, total_frames=frames,

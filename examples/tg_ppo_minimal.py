@@ -6,8 +6,9 @@ This is how a user of another TorchRL pipeline lifts the three torchrl_tg compon
 - ``TransitionAdversary`` is the perturbed kernel p~_theta over sigma-point cells;
 - ``TGPPOLoss`` trains the agent on ratio-weighted GAE and the adversary by the transition gradient.
 
-Everything else is TorchRL: ``GymEnv``, ``Collector``, ``ProbabilisticActor``, ``ValueOperator``,
-Adam. Run ``python examples/tg_ppo_minimal.py --frames 20000`` (InvertedPendulum-v5 by default).
+Everything else is TorchRL: ``GymEnv``, ``Collector``, Adam, and a ``ProbabilisticActor`` and
+``ValueOperator`` (here the package's CleanRL-style ones, ``make_actor_critic``; any will do).
+Run ``python examples/tg_ppo_minimal.py --frames 20000`` (InvertedPendulum-v5 by default).
 """
 
 from __future__ import annotations
@@ -15,16 +16,13 @@ from __future__ import annotations
 import argparse
 
 import torch
-from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
-from torch import nn
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, DoubleToFloat, GymEnv, RewardSum, TransformedEnv
-from torchrl.modules import MLP, ProbabilisticActor, ValueOperator
-from torchrl.modules.distributions import IndependentNormal
 
 from torchrl_tg.envs import NoisyVelocity
 from torchrl_tg.modules import make_transition_adversary
 from torchrl_tg.objectives import TGPPOLoss
+from torchrl_tg.training.factories import make_actor_critic
 
 
 def main(env_id: str = "InvertedPendulum-v5", frames: int = 20_000, batch: int = 1000,
@@ -38,17 +36,10 @@ def main(env_id: str = "InvertedPendulum-v5", frames: int = 20_000, batch: int =
     act_dim = env.action_spec.shape[-1]
     vel_dim = env.observation_spec["transition_noise"].shape[-1]
 
-    actor = ProbabilisticActor(
-        TensorDictModule(
-            nn.Sequential(MLP(in_features=obs_dim, out_features=act_dim, num_cells=[64, 64],
-                              activation_class=nn.Tanh), AddStateIndependentNormalScale(act_dim)),
-            ["observation"], ["loc", "scale"],
-        ),
-        in_keys=["loc", "scale"], spec=env.action_spec, distribution_class=IndependentNormal,
-        return_log_prob=True,
-    )
-    critic = ValueOperator(MLP(in_features=obs_dim, out_features=1, num_cells=[64, 64],
-                               activation_class=nn.Tanh), in_keys=["observation"])
+    # any TorchRL actor (writing "action" and "action_log_prob") and critic ("state_value") will
+    # do; these are the package's: CleanRL's PPO MLPs, shaped by the env's specs
+    nets = make_actor_critic(env, hidden_sizes=[64, 64])
+    actor, critic = nets.actor, nets.critic
     adversary = make_transition_adversary(obs_dim, act_dim, vel_dim, std=std)
 
     loss = TGPPOLoss(actor, critic, adversary, beta=beta, entropy_coeff=0.0)

@@ -15,17 +15,14 @@ import argparse
 import tempfile
 
 import torch
-from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
-from torch import nn
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, DoubleToFloat, GymEnv, RewardSum, StepCounter, TransformedEnv
-from torchrl.modules import MLP, ProbabilisticActor, ValueOperator
-from torchrl.modules.distributions import IndependentNormal
 from torchrl.record.loggers import CSVLogger
 
 from torchrl_tg.envs import NoisyVelocity
 from torchrl_tg.modules import make_transition_adversary
 from torchrl_tg.objectives import TGPPOLoss
+from torchrl_tg.training.factories import make_actor_critic
 from torchrl_tg.training.trainer import EvaluationHook, LoggerHook, PlayerSchedule, Trainer
 
 
@@ -45,14 +42,8 @@ def main(env_id: str = "InvertedPendulum-v5", frames: int = 20_000, batch: int =
     act_dim = env.action_spec.shape[-1]
     vel_dim = env.observation_spec["transition_noise"].shape[-1]
 
-    def mlp(out: int) -> MLP:
-        return MLP(in_features=obs_dim, out_features=out, num_cells=[64, 64], activation_class=nn.Tanh)
-
-    policy = TensorDictModule(nn.Sequential(mlp(act_dim), AddStateIndependentNormalScale(act_dim)),
-                              ["observation"], ["loc", "scale"])
-    actor = ProbabilisticActor(policy, in_keys=["loc", "scale"], spec=env.action_spec,
-                               distribution_class=IndependentNormal, return_log_prob=True)
-    critic = ValueOperator(mlp(1), in_keys=["observation"])
+    nets = make_actor_critic(env, hidden_sizes=[64, 64])  # CleanRL's PPO MLPs from the env's specs
+    actor, critic = nets.actor, nets.critic
     adversary = make_transition_adversary(obs_dim, act_dim, vel_dim, std=std)
 
     loss = TGPPOLoss(actor, critic, adversary, beta=beta, entropy_coeff=0.0, critic_coeff=0.25,
