@@ -494,8 +494,8 @@ def make_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict | 
     os.environ["WANDB_MODE"] = logger_cfg.mode
     os.environ.setdefault("WANDB_SILENT", "true")
     os.environ.setdefault("WANDB_DISABLE_CODE", "true")
-    group = logger_cfg.get("group", None)
-    job_type = logger_cfg.get("job_type", None) or "train"
+    group = getattr(logger_cfg, "group", None)  # a DictConfig or a LoggerConfig (older configs lack both)
+    job_type = getattr(logger_cfg, "job_type", None) or "train"
     previous = read_wandb_run(log_dir) if os.path.isfile(os.path.join(log_dir, _PREEMPTED_MARKER)) else None
     logger = WandbLogger(
         exp_name=run_name,
