@@ -251,6 +251,38 @@ def test_a_seed_group_folder_and_the_uniform_noise_grid(runs, tmp_path):
         env.close()
 
 
+def test_sweep_jobs_without_a_folder_are_reported(runs, tmp_path):
+    """A job of a Hydra sweep (``multirun.yaml``) that never started has no folder: one line each, named
+    by its swept overrides; a crashed job's folder is reported by its own line; the rest evaluates."""
+    import shutil
+
+    from omegaconf import OmegaConf
+
+    from torchrl_tg.evaluation.runs import expected_jobs
+
+    sweep = tmp_path / "multirun" / "day" / "time"
+    sweep.mkdir(parents=True)
+    OmegaConf.save({"hydra": {"sweeper": {"_target_": "hydra._internal.core_plugins.basic_sweeper.BasicSweeper",
+                                          "params": {"seed": "0,1"}},
+                              "overrides": {"task": ["algo=ppo,tg_ppo", "env=inverted_pendulum"]}}},
+                   sweep / "multirun.yaml")
+    assert [" ".join(j) for j in expected_jobs(sweep)] == [
+        "seed=0 algo=ppo env=inverted_pendulum", "seed=0 algo=tg_ppo env=inverted_pendulum",
+        "seed=1 algo=ppo env=inverted_pendulum", "seed=1 algo=tg_ppo env=inverted_pendulum"]
+    shutil.copytree(runs / "0_ppo", sweep / "0_ppo_inverted_pendulum_s0")
+    for num, name in ((0, "0_ppo_inverted_pendulum_s0"), (2, "2_ppo_inverted_pendulum_s1")):  # 2: crashed
+        (sweep / name / ".hydra").mkdir(parents=True, exist_ok=True)
+        OmegaConf.save({"hydra": {"job": {"num": num}}}, sweep / name / ".hydra" / "hydra.yaml")
+    cfg = EvaluationConfig(episodes=1, noise=["gaussian"], stds=[0.1], seed=7)
+    report = evaluate([tmp_path / "multirun"], cfg, out=tmp_path / "eval", log=lambda _: None)
+    assert len(report["rows"]) == 1
+    assert report["problems"][:2] == [
+        f"sweep {str(sweep)!r}, job 1 (seed=0 algo=tg_ppo): no job folder (never started, or lost)",
+        f"sweep {str(sweep)!r}, job 3 (seed=1 algo=tg_ppo): no job folder (never started, or lost)"]
+    assert "2_ppo_inverted_pendulum_s1" in report["problems"][2] and "no checkpoint" in report["problems"][2]
+    assert (tmp_path / "eval" / "problems.txt").read_text().count("\n") == 3
+
+
 def test_a_checkpoint_file_is_evaluated_as_given(runs, tmp_path):
     ckpt = runs / "0_ppo" / "checkpoints" / "last.pt"
     rows = evaluate([ckpt], EvaluationConfig(**{**SMALL, "stds": [0.1]}), out=tmp_path, log=lambda _: None)["rows"]

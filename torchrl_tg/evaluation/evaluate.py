@@ -13,7 +13,8 @@ the same CSV as an uninterrupted one.
 
 A run that cannot be evaluated (missing or corrupt checkpoint, a crashed job) is reported in
 ``problems.txt`` and in the returned ``problems`` (one line each) and the other runs still
-evaluate.
+evaluate; so is each job of a Hydra sweep (its ``multirun.yaml``) that has no folder at all (never
+started: :func:`~torchrl_tg.evaluation.runs.missing_jobs`).
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from torchrl_tg.evaluation.conditions import (
     make_conditions,
 )
 from torchrl_tg.evaluation.parameter_shift import ParameterShift, mujoco_model
-from torchrl_tg.evaluation.runs import LoadedRun, RunError, discover_runs, load_run
+from torchrl_tg.evaluation.runs import LoadedRun, RunError, discover_runs, load_run, missing_jobs
 from torchrl_tg.training.factories import make_env
 
 IDENTITY_COLUMNS = ("run", "algorithm", "env", "seed", "frames", "commit", "selection", "checkpoint_frames")
@@ -190,7 +191,9 @@ def evaluate(
     conditions = make_conditions(cfg)
     existing = read_rows(csv_path)
     done = {(r["run"], r["condition"], int(r["episode"])) for r in existing}
-    problems: list[str] = []
+    problems: list[str] = [line for p in dict.fromkeys(Path(p) for p in paths) for line in missing_jobs(p)]
+    for line in problems:
+        log(line)
     for run_dir in runs:
         todo = {c.name: [i for i in range(cfg.episodes) if (str(run_dir), c.name, i) not in done]
                 for c in conditions}

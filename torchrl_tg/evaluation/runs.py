@@ -94,6 +94,64 @@ def discover_runs(paths: list[str | Path]) -> list[Path]:
     return out
 
 
+def expected_jobs(sweep: str | Path) -> list[list[str]] | None:
+    """The jobs (override lists, in job-number order) of the Hydra sweep whose ``multirun.yaml`` is
+    in ``sweep``, as Hydra's basic sweeper expands them (``hydra.sweeper.params`` first, then the
+    command line's overrides, the later value of a key winning); ``None`` for another sweeper or an
+    unreadable file."""
+    try:
+        cfg = OmegaConf.load(Path(sweep) / "multirun.yaml")
+        target = str(OmegaConf.select(cfg, "hydra.sweeper._target_", default="") or "")
+        if not target.endswith("BasicSweeper"):
+            return None
+        params = OmegaConf.select(cfg, "hydra.sweeper.params", default=None)
+        params = OmegaConf.to_container(params, resolve=False) if params is not None else {}
+        task = OmegaConf.select(cfg, "hydra.overrides.task", default=None)
+        task = list(OmegaConf.to_container(task, resolve=False)) if task is not None else []
+        from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+
+        overrides = OverridesParser.create().parse_overrides([f"{k}={v}" for k, v in params.items()] + task)
+        return [list(job) for batch in BasicSweeper.split_arguments(overrides, None) for job in batch]
+    except Exception:  # noqa: BLE001  (not a sweep this version can expand: no check, no false alarm)
+        return None
+
+
+def missing_jobs(path: str | Path) -> list[str]:
+    """One line per job of the Hydra sweeps at or under ``path`` that has no job folder.
+
+    A job that crashed still has its folder (Hydra writes ``.hydra/`` before the job runs; it is
+    reported by :func:`load_run`); a job with no folder at all never started (a SLURM array task
+    cancelled or still pending) and would otherwise be silently absent. Each job folder's number is
+    read from its ``.hydra/hydra.yaml`` (``hydra.job.num``).
+    """
+    path = Path(path)
+    if not path.is_dir():
+        return []
+    sweeps = [path] if (path / "multirun.yaml").is_file() else sorted(q.parent for q in path.glob("**/multirun.yaml"))
+    lines = []
+    for sweep in sweeps:
+        jobs = expected_jobs(sweep)
+        if jobs is None:
+            continue
+        found = set()
+        for hydra_yaml in sweep.glob("**/.hydra/hydra.yaml"):
+            try:
+                num = OmegaConf.select(OmegaConf.load(hydra_yaml), "hydra.job.num", default=None)
+            except Exception:  # noqa: BLE001  (an unreadable file: that folder still counts below)
+                num = None
+            if num is not None:
+                found.add(int(num))
+        values: dict[str, set[str]] = {}
+        for job in jobs:
+            for o in job:
+                values.setdefault(o.split("=", 1)[0], set()).add(o)
+        swept = {k for k, v in values.items() if len(v) > 1}  # name a job by what the sweep varies
+        lines += [f"sweep {str(sweep)!r}, job {num} ({' '.join(o for o in job if o.split('=', 1)[0] in swept)}): "
+                  "no job folder (never started, or lost)" for num, job in enumerate(jobs) if num not in found]
+    return lines
+
+
 def _read(path: Path) -> dict[str, Any]:
     try:
         payload = torch.load(path, weights_only=True, map_location="cpu")
