@@ -34,6 +34,7 @@ from torchrl_tg.training.summarize import summarize_runs
 
 ROOT = Path(__file__).resolve().parents[1]
 PROGRAMS = {
+    "torchrl-tg-evaluate": "torchrl_tg.evaluation.cli",
     "torchrl-tg-robustness": "torchrl_tg.training.robustness",
     "torchrl-tg-summarize": "torchrl_tg.training.summarize",
     "torchrl-tg-tabular": "torchrl_tg.tabular.experiments",
