@@ -90,6 +90,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = EvaluationConfig.from_dict(fields)
     except (ValueError, TypeError, OSError) as err:
         p.exit(2, f"{p.prog}: error: {err}\n")
+    if a.wandb:
+        import importlib.util
+
+        if importlib.util.find_spec("wandb") is None:
+            p.exit(2, f"{p.prog}: error: --wandb needs the wandb package (pip install wandb)\n")
     import torch
 
     torch.set_num_threads(1)
