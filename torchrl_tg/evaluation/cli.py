@@ -52,7 +52,7 @@ def evaluate_and_report(paths: Sequence[str | Path], cfg: EvaluationConfig, *, o
     if wandb and result["rows"]:
         from torchrl_tg.evaluation.wandb_results import attach_results
 
-        report["wandb"] = attach_results(result["rows"], out=out, tables=tables)
+        report["wandb"] = attach_results(result["rows"], out=out, tables=tables, reps=reps)
         report["problems"] = [*result["problems"], *report["wandb"]["problems"]]
     return report
 

@@ -96,7 +96,7 @@ def _finite(x: float) -> float | None:
 
 
 def attach_results(rows: Sequence[Mapping[str, Any]], *, out: str | Path, tables: Mapping[str, list] | None = None,
-                   mode: str = "offline") -> dict[str, Any]:
+                   mode: str = "offline", reps: int = 2000) -> dict[str, Any]:
     """Writes each run's evaluation results into its training wandb run (see the module's docstring).
 
     Args:
@@ -104,9 +104,11 @@ def attach_results(rows: Sequence[Mapping[str, Any]], *, out: str | Path, tables
 
     Keyword Args:
         out: the evaluation's output folder; the offline runs go to ``<out>/wandb/``.
-        tables: :func:`~torchrl_tg.evaluation.aggregate.aggregate`'s tables; their ``summary``
-            rows of each group's envs go into the group's ``evaluation`` run (omitted: no such run).
+        tables: :func:`~torchrl_tg.evaluation.aggregate.aggregate`'s tables of ``rows``: their
+            ``summary`` goes into the group's ``evaluation`` run when all rows are one group's; with
+            several groups each gets the statistics of its own rows (omitted: no group runs).
         mode: ``offline`` (default: no network, never a prompt) or ``online``.
+        reps: bootstrap replications of a group's own statistics.
 
     Returns:
         ``{"attached": [{"run", "id", "group", "dir"}], "groups": [{"group", "id", "dir"}],
@@ -123,7 +125,7 @@ def attach_results(rows: Sequence[Mapping[str, Any]], *, out: str | Path, tables
     for r in rows:
         by_run[run_folder(r["run"])].append(r)
     attached, problems = [], []
-    groups: dict[tuple[str, str], set[str]] = defaultdict(set)  # (project, group) -> envs
+    groups: dict[tuple[str, str], list[Mapping[str, Any]]] = defaultdict(list)  # (project, group) -> rows
     for folder, rs in by_run.items():
         info = read_wandb_run(folder)
         if info is None:
@@ -154,10 +156,15 @@ def attach_results(rows: Sequence[Mapping[str, Any]], *, out: str | Path, tables
         finally:
             run.finish()
         if info.get("group"):
-            groups[(info.get("project"), info["group"])].update(str(r["env"]) for r in rs)
+            groups[(info.get("project"), info["group"])].extend(rs)
     group_runs = []
-    for (project, group), envs in groups.items() if tables is not None else ():
-        summary = [s for s in tables.get("summary", []) if str(s["env"]) in envs]
+    for (project, group), group_rows in groups.items() if tables is not None else ():
+        if len(groups) == 1 and len(group_rows) == len(rows):
+            summary = list(tables.get("summary", []))  # the group is the whole evaluation
+        else:  # several groups (or runs outside any): each group's own statistics
+            from torchrl_tg.evaluation.aggregate import aggregate
+
+            summary = aggregate(group_rows, reps=reps)["summary"]
         if not summary:
             continue
         run = wandb.init(project=project, group=group, job_type="evaluation", name=f"evaluation_{Path(group).name}",
