@@ -2,14 +2,14 @@
 results attached to the training runs (``torchrl-tg-evaluate --wandb``).
 
 The offline runs are read back from wandb's own files: ``run-<id>.wandb`` is a LevelDB-style log of
-protobuf ``Record`` messages (wandb's ``wandb_internal.proto``); :func:`wandb_records` reads it.
+protobuf ``Record`` messages (wandb's ``wandb_internal.proto``), which
+``torchrl_tg.evaluation.wandb_results.wandb_records`` reads.
 """
 
 from __future__ import annotations
 
 import importlib.util
 import json
-import struct
 from pathlib import Path
 
 import pytest
@@ -22,34 +22,10 @@ TINY = ["env=cartpole", "collector.frames_per_batch=128", "collector.total_frame
         "logger=wandb", "logger.progress_bar=false"]
 
 
-def wandb_records(path: Path) -> list:
-    """The ``Record`` protobufs of an offline ``run-<id>.wandb`` file (32 KiB blocks of
-    ``crc32, length, type`` chunks after a 7-byte ``:W&B`` header)."""
-    from wandb.proto import wandb_internal_pb2 as pb
-
-    data = path.read_bytes()
-    assert data[:4] == b":W&B", path
-    out, pos, buf, block = [], 7, b"", 32768
-    while pos + 7 <= len(data):
-        if block - pos % block < 7:  # a block's tail too short for a chunk header is padding
-            pos += block - pos % block
-            continue
-        _crc, length, kind = struct.unpack("<IHB", data[pos:pos + 7])
-        pos += 7
-        if kind == 0 and length == 0:
-            break
-        buf += data[pos:pos + length]
-        pos += length
-        if kind in (1, 4):  # a full record, or the last chunk of one
-            rec = pb.Record()
-            rec.ParseFromString(buf)
-            out.append(rec)
-            buf = b""
-    return out
-
-
 def offline_runs(root: Path, run_id: str) -> list[dict]:
     """Each offline run folder of ``run_id`` under ``root``: its run record and summary keys."""
+    from torchrl_tg.evaluation.wandb_results import wandb_records
+
     found = []
     for f in sorted(root.rglob(f"offline-run-*-{run_id}/run-{run_id}.wandb")):
         recs = wandb_records(f)
@@ -147,6 +123,17 @@ def test_seed_group_shares_the_group_and_stores_each_run_id(seed_group):
         assert (found["run"].run_group, found["run"].job_type) == ("ppo_cartpole_s0-1", "train")
         ids.append(info["id"])
     assert ids[0] != ids[1]  # one wandb run per seed, not the first seed's run handed to both
+
+
+def test_training_curves_are_read_from_the_wandb_files(seed_group):
+    """No CSV log with logger=wandb: the curves figure reads ``eval/return_mean`` over ``eval/step``
+    (frames) from the run's offline wandb files."""
+    from torchrl_tg.evaluation.figures import run_curve
+
+    for seed in (0, 1):
+        ((frames, value),) = run_curve(seed_group / f"s{seed}")
+        summary = json.loads((seed_group / f"s{seed}" / "summary.json").read_text())
+        assert frames == 128 and value == pytest.approx(summary["final_eval"]["return_mean"])
 
 
 def test_evaluation_attaches_results_to_the_training_runs(seed_group, tmp_path, monkeypatch, capsys):

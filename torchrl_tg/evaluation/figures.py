@@ -66,10 +66,13 @@ def _save(fig: Any, out: Path, stem: str) -> list[Path]:
 
 
 def run_curve(run: str | Path) -> list[tuple[int, float]]:
-    """``(frames, eval/return_mean)`` points of a run's CSV log (empty without one)."""
+    """``(frames, eval/return_mean)`` points of a run's CSV log, else of its local wandb files
+    (``logger=wandb``), else empty."""
     files = sorted(Path(run).glob("logs/*/scalars/eval/return_mean.csv"))
     if not files:
-        return []
+        from torchrl_tg.evaluation.wandb_results import wandb_history
+
+        return wandb_history(run, "eval/return_mean", "eval/step")
     pts = []
     for line in files[0].read_text().splitlines():
         if line.strip():

@@ -24,8 +24,10 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import os
+import struct
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -36,6 +38,60 @@ from torchrl_tg.training.factories import WANDB_RUN_FILE, read_wandb_run
 
 CONDITION_TABLE_COLUMNS = ("condition", "kind", "noise", "std", "mass_scale", "friction_scale", "kl_radius",
                            "kl_reached", "episodes", "return_mean", "return_se", "return_min", "return_max")
+
+
+def wandb_records(path: str | Path) -> list[Any]:
+    """The protobuf ``Record`` messages of a local wandb run file (``run-<id>.wandb``).
+
+    The file is a LevelDB-style log: a 7-byte header (``:W&B``, magic, version), then 32 KiB
+    blocks of chunks, each ``crc32 (4 bytes), length (2), type (1)`` and its data; a record is one
+    FULL chunk or FIRST, MIDDLE..., LAST; a block's tail shorter than a chunk header is padding.
+    """
+    from wandb.proto import wandb_internal_pb2 as pb
+
+    data = Path(path).read_bytes()
+    if data[:4] != b":W&B":
+        raise ValueError(f"{str(path)!r} is not a wandb run file")
+    out, pos, buf, block = [], 7, b"", 32768
+    while pos + 7 <= len(data):
+        if block - pos % block < 7:
+            pos += block - pos % block
+            continue
+        _crc, length, kind = struct.unpack("<IHB", data[pos:pos + 7])
+        pos += 7
+        if kind == 0 and length == 0:  # zero padding: the end of what was written
+            break
+        buf += data[pos:pos + length]
+        pos += length
+        if kind in (1, 4):  # FULL, or the LAST chunk of a record
+            rec = pb.Record()
+            rec.ParseFromString(buf)
+            out.append(rec)
+            buf = b""
+    return out
+
+
+def wandb_history(run_dir: str | Path, key: str, step_key: str) -> list[tuple[int, float]]:
+    """``(step, value)`` of metric ``key`` (steps from ``step_key``) in a run folder's local wandb
+    files (``wandb/offline-run-*`` and ``wandb/run-*``; a resumed run's files merged by step, the
+    later file winning). Empty without wandb files, or without wandb installed."""
+    files = sorted(Path(run_dir).glob("wandb/*run-*/run-*.wandb"), key=lambda f: f.parent.name.split("run-", 1)[1])
+    points: dict[int, float] = {}
+    for f in files:
+        try:
+            records = wandb_records(f)
+        except (ImportError, ValueError, OSError):
+            return []
+        for r in records:
+            if r.WhichOneof("record_type") != "history":
+                continue
+            items = {(i.key or "/".join(i.nested_key)): i.value_json for i in r.history.item}
+            if key in items and step_key in items:
+                try:
+                    points[int(float(json.loads(items[step_key])))] = float(json.loads(items[key]))
+                except (TypeError, ValueError):
+                    continue
+    return sorted(points.items())
 
 
 def run_folder(run: str | Path) -> Path:
