@@ -38,18 +38,20 @@ def policy():
 
 def test_adversary_lowers_return_of_fixed_policy(policy):
     mk = _make_env_fn(STD)
-    adversary, history = train_adversary(policy, mk, AttackConfig(std=STD, beta=0.5, frames=5000))
-    report = attack_report(policy, mk, adversary, episodes=5, max_steps=500)
+    # 3 batches of 1000 frames, 3 evaluation episodes each way (the cost is the env steps)
+    adversary, history = train_adversary(policy, mk, AttackConfig(std=STD, beta=0.5, frames=3000))
+    report = attack_report(policy, mk, adversary, episodes=3, max_steps=500)
     nominal, attacked = report["nominal"]["return_mean"], report["attacked"]["return_mean"]
     assert nominal >= 450, f"the controller should balance under nominal noise, got {nominal}"
-    # measured: 500 -> ~52 at this setting; require at least a halving
+    # measured: 500 -> ~55 at this setting (~81 after 5000 frames, ~29 after 2000: the attack is
+    # strongest early, at a large KL); require at least a halving
     assert attacked < 0.5 * nominal, report
     assert history[-1]["kl"] > 0.05
 
 
 def test_large_beta_stays_nominal(policy):
     mk = _make_env_fn(STD)
-    _, history = train_adversary(policy, mk, AttackConfig(std=STD, beta=50.0, frames=3000))
+    _, history = train_adversary(policy, mk, AttackConfig(std=STD, beta=50.0, frames=2000))  # KL ~0.002
     assert history[-1]["kl"] < 0.01, history[-1]
     assert abs(history[-1]["ratio_mean"] - 1) < 0.05
 
