@@ -18,7 +18,9 @@ others repetition by repetition (group S=1,4,8,16, SB3, raw stepping, group S=1,
     python benchmarks/seed_batching.py --envs hopper,halfcheetah --algos ppo,tg_ppo \
         --seeds 1,4,8,16 --batches 2 --reps 3 --out docs/results/seed_batching
 
-writes ``results.json`` and ``results.md`` (the machine's load is recorded with them: on a shared
+(``--baseline-root DIR`` also measures another checkout's group runs, e.g. the previous commit's from
+``git archive <rev> | tar -x -C DIR``, interleaved with this one's at ``--baseline-seeds``, for a
+before/after ratio) writes ``results.json`` and ``results.md`` (the machine's load is recorded with them: on a shared
 machine the absolute numbers are low and the ratios are what carries over).
 """
 
@@ -70,8 +72,9 @@ with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stderr(io.StringI
     elapsed = time.perf_counter() - start
     cpu = time.process_time() - cpu0
 rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+import torchrl_tg
 print(json.dumps({"seconds": elapsed, "cpu_seconds": cpu, "frames": S * fpb * batches, "collect_s": collect,
-                  "update_s": update, "rss_mb": rss_mb}))
+                  "update_s": update, "rss_mb": rss_mb, "code": torchrl_tg.__file__}))
 """
 
 _CHILD_RAW = r"""
@@ -153,8 +156,13 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--frames-per-batch", type=int, default=2048)
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--no-sb3", action="store_true")
+    p.add_argument("--raw-steps", type=int, default=2000, help="steps per env of the raw-stepping measurement")
     p.add_argument("--timeout", type=float, default=3600)
     p.add_argument("--out", default=None, help="folder for results.json and results.md")
+    p.add_argument("--baseline-root", default=None,
+                   help="another checkout (e.g. `git archive <rev> | tar -x -C DIR`): its group runs are measured "
+                        "interleaved with this one's, for a before/after ratio")
+    p.add_argument("--baseline-seeds", default="1,8", help="the S values measured with --baseline-root")
     p.add_argument("--from-partial", action="store_true",
                    help="write results.json/.md from <out>/partial.json (an interrupted run) and exit")
     args = p.parse_args(argv)
@@ -164,6 +172,7 @@ def main(argv: list[str] | None = None) -> dict:
         return _finish(saved, part["machine_before"], part["samples"], any(k.startswith("sb3/") for k in part["samples"]))
     envs, algos = args.envs.split(","), args.algos.split(",")
     seeds = [int(s) for s in args.seeds.split(",")]
+    base_seeds = [int(s) for s in args.baseline_seeds.split(",")]
     sb3 = not args.no_sb3 and _has_sb3()
     before = _machine()
     jobs = []
@@ -175,20 +184,23 @@ def main(argv: list[str] | None = None) -> dict:
         for algo in algos:
             for S in seeds:
                 jobs.append(("group", env, algo, S))
+                if args.baseline_root and S in base_seeds:
+                    jobs.append(("base", env, algo, S))
     samples: dict[str, list[dict]] = {}
     partial = Path(args.out) / "partial.json" if args.out else None
     for rep in range(args.reps):
         for kind, env, algo, S in jobs:  # interleaved: every configuration once per repetition
             key = f"{kind}/{env}/{algo}/S={S}"
-            if kind == "group":
-                spec = {"root": str(ROOT), "env": env, "algo": algo, "S": S, "batches": args.batches,
+            if kind in ("group", "base"):
+                root = ROOT if kind == "group" else Path(args.baseline_root).resolve()
+                spec = {"root": str(root), "env": env, "algo": algo, "S": S, "batches": args.batches,
                         "frames_per_batch": args.frames_per_batch}
                 r = _child(_CHILD_TRAIN, spec, args.timeout)
             elif kind == "sb3":
                 r = _child(_CHILD_SB3, {"env_id": ENV_IDS[env], "frames_per_batch": args.frames_per_batch,
                                         "batches": args.batches}, args.timeout)
             else:
-                r = _child(_CHILD_RAW, {"env_id": ENV_IDS[env], "n_envs": S, "steps": 2000}, args.timeout)
+                r = _child(_CHILD_RAW, {"env_id": ENV_IDS[env], "n_envs": S, "steps": args.raw_steps}, args.timeout)
             r["fps"] = r["frames"] / r["cpu_seconds"]  # per core: frames per CPU-second of the process
             r["wall_fps"] = r["frames"] / r["seconds"]
             samples.setdefault(key, []).append(r)
@@ -206,7 +218,7 @@ def _finish(args: argparse.Namespace, before: dict, samples: dict, sb3: bool) ->
     envs, algos = args.envs.split(","), args.algos.split(",")
     seeds = [int(s) for s in args.seeds.split(",")]
     after = _machine()
-    med = {k: {f: statistics.median(x[f] for x in v) for f in v[0]} for k, v in samples.items()}
+    med = {k: {f: statistics.median(x[f] for x in v) for f in v[0] if f != "code"} for k, v in samples.items()}
     rows = []
     for env in envs:
         for algo in algos:
@@ -228,6 +240,11 @@ def _finish(args: argparse.Namespace, before: dict, samples: dict, sb3: bool) ->
                     "marginal_mb_per_seed": (g["rss_mb"] - one["rss_mb"]) / (S - 1) if S > 1 else None,
                     "sb3_fps": med[f"sb3/{env}/ppo/S=1"]["fps"] if sb3 and algo == "ppo" else None,
                 })
+                base = med.get(f"base/{env}/{algo}/S={S}")
+                if base is not None:  # before/after, measured interleaved (a ratio per repetition)
+                    pairs = zip(samples[f"group/{env}/{algo}/S={S}"], samples[f"base/{env}/{algo}/S={S}"])
+                    rows[-1]["baseline_fps"] = base["fps"]
+                    rows[-1]["x_baseline"] = statistics.median(a["fps"] / b["fps"] for a, b in pairs)
     partial = Path(args.out) / "partial.json" if args.out else None
     result = {"args": vars(args), "machine_before": before, "machine_after": after, "rows": rows,
               "samples": samples, "sb3": sb3, "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())}
@@ -268,6 +285,13 @@ def _markdown(result: dict) -> str:
             f"{r['collect_share']:.0%} | {r['collect_fps']:.0f} | {r['raw_step_fps']:.0f} | "
             f"{r['rss_mb_per_seed']:.0f} | {marg} | {sb3} |"
         )
+    based = [r for r in result["rows"] if r.get("baseline_fps") is not None]
+    if based:
+        lines += ["", f"Against the baseline checkout ({a.get('baseline_root')}), measured interleaved:", "",
+                  "| env | algo | S | this code frames/s per core | baseline frames/s per core | this / baseline |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {r['env']} | {r['algo']} | {r['S']} | {r['fps_per_core']:.0f} | {r['baseline_fps']:.0f} | "
+                  f"{r['x_baseline']:.2f} |" for r in based]
     return "\n".join(lines) + "\n"
 
 

@@ -17,9 +17,10 @@ single runs would have collected, bit for bit:
   single-run checkpoints resume as a group).
 
 The policy runs as one batched call per step (:class:`StackedActor`: elementwise work on
-``[S, ...]`` tensors, per-seed matrix products and draws, bitwise equal to the single runs), or,
+``[S, ...]`` tensors, one ``baddbmm`` per layer where a probe shows it gives the single run's bits
+and per-seed matrix products elsewhere, per-seed draws; bitwise equal to the single runs), or,
 for actors it does not recognise, once per seed on that seed's rows. Everything else of the step
-(env stepping, buffers, noise bookkeeping) is shared.
+(env stepping, buffers, the nominal noise draw, noise bookkeeping) is shared.
 """
 
 from __future__ import annotations
@@ -41,12 +42,16 @@ __all__ = ["SeedGroupCollector", "SeedRNG", "StackedActor"]
 
 
 class SeedRNG:
-    """One torch global-generator state per seed, swapped in around that seed's work.
+    """One torch generator per seed, swapped into the global generator around that seed's work.
 
     A single run draws its initial weights, actions, adversary noise and minibatch permutations from
     torch's global generator after ``torch.manual_seed(seed)``. Giving each seed of a group its own
-    saved state, and restoring it around every call made for that seed, makes seed ``s``'s draws the
-    ones a single run with seed ``s`` makes, whatever the other seeds draw in between.
+    generator, and making it the global generator's state around every call made for that seed
+    (:meth:`use`), makes seed ``s``'s draws the ones a single run with seed ``s`` makes, whatever the
+    other seeds draw in between. Hot loops that draw directly (the batched policy's action noise)
+    pass :meth:`generator` ``(s)`` to the draw instead: a CPU ``torch.Generator`` holding the global
+    generator's state draws the same numbers for the same calls, without the two state copies
+    (~5 KB each) of a swap.
 
     Args:
         states (sequence of ByteTensor): initial states (``torch.get_rng_state()`` of each seed).
@@ -56,8 +61,7 @@ class SeedRNG:
         >>> rng = SeedRNG.from_seeds([3, 4])
         >>> with rng.use(1):
         ...     a = torch.rand(2)
-        >>> with rng.use(0):
-        ...     b = torch.rand(2)
+        >>> b = torch.rand(2, generator=rng.generator(0))
         >>> _ = torch.manual_seed(4)
         >>> bool((a == torch.rand(2)).all())
         True
@@ -67,7 +71,11 @@ class SeedRNG:
     """
 
     def __init__(self, states: Sequence[torch.Tensor]) -> None:
-        self.states = [s.clone() for s in states]
+        self._generators = []
+        for st in states:
+            g = torch.Generator()
+            g.set_state(st.clone())
+            self._generators.append(g)
 
     @classmethod
     def from_seeds(cls, seeds: Sequence[int]) -> SeedRNG:
@@ -81,16 +89,26 @@ class SeedRNG:
         return cls(states)
 
     def __len__(self) -> int:
-        return len(self.states)
+        return len(self._generators)
+
+    @property
+    def states(self) -> list[torch.Tensor]:
+        """Each seed's current generator state."""
+        return [g.get_state() for g in self._generators]
+
+    def generator(self, s: int) -> torch.Generator:
+        """Seed ``s``'s generator, for draws made outside :meth:`use` (``generator=`` argument)."""
+        return self._generators[s]
 
     @contextmanager
     def use(self, s: int):
         """Runs the block with seed ``s``'s state as torch's global generator state (then saves it)."""
-        torch.set_rng_state(self.states[s])
+        g = self._generators[s]
+        torch.set_rng_state(g.get_state())
         try:
             yield
         finally:
-            self.states[s] = torch.get_rng_state()
+            g.set_state(torch.get_rng_state())
 
 
 class StackedActor:
@@ -104,9 +122,18 @@ class StackedActor:
     - normalisation, activations, the ``exp`` scale mapping, ``loc + eps * scale`` and the
       distribution's ``log_prob`` run once on ``[S, ...]`` tensors (elementwise: the same bits per
       seed as on that seed's own tensor);
-    - the matrix products run per seed (``F.linear`` on that seed's rows, the kernel the single run
-      calls: a batched matmul over the seeds rounds differently for small output layers);
-    - ``eps`` is drawn per seed, with the single run's shape, from that seed's generator state.
+    - each ``nn.Linear`` runs as one ``torch.baddbmm`` over the seeds' stacked weights where that
+      gives the bits of the single run's ``F.linear`` (decided per layer and input shape by a probe,
+      see :meth:`_linear`: on the machines measured the 64-wide hidden layers qualify, the 64 -> 3
+      action head at one env per seed does not), else per seed with ``F.linear`` on that seed's rows;
+      the stacked weights, scales and normaliser statistics are rebuilt only when they change;
+    - ``eps`` is drawn per seed, with the single run's shape, from that seed's generator
+      (:meth:`SeedRNG.generator`), into that seed's row.
+
+    Neither TorchRL nor tensordict has a stacked actor that reproduces its members' draws and bits
+    (tensordict's ``EnsembleModule`` vmaps one module over stacked parameters, with one random
+    stream, and vmapped small matmuls round differently); this class exists for the bitwise
+    contract of ``tests/test_seeds.py``.
 
     :meth:`from_actors` returns ``None`` for any other structure (the collector then calls each
     seed's policy on its own rows).
@@ -122,6 +149,13 @@ class StackedActor:
         self._log_prob_key = prob.log_prob_key
         self._norm_keys = (normalizers[0].in_keys[0], normalizers[0].out_keys[0])
         self._clip = normalizers[0].clip
+        self._cache: dict[Any, tuple[list[torch.Tensor], tuple, Any]] = {}
+        #: (layer index, input shape) -> whether the batched matmul gives the per-seed bits
+        self.batched_layers: dict[tuple[int, tuple[int, ...]], bool] = {}
+        # the parameter objects (updates write into them in place), looked up once
+        self._params = {j: ([x[j].weight for x in layers], [x[j].bias for x in layers])
+                        for j, layer in enumerate(layers[0]) if isinstance(layer, nn.Linear)}
+        self._scale_params = [sc.state_independent_scale for sc in scales]
 
     @classmethod
     def from_actors(cls, members: Sequence[VectorCollector], rng: SeedRNG) -> StackedActor | None:
@@ -162,34 +196,93 @@ class StackedActor:
             return None
         return cls(normalizers, layers, scales, members[0]._lean, rng, members[0]._interaction)
 
+    # ------------------------------------------------------------------ stacked, cached tensors
+    def _stacked(self, name: Any, tensors: list[torch.Tensor], build: Callable[[], Any]) -> Any:
+        """``build()``, cached until one of ``tensors`` is replaced or written in place.
+
+        The seeds' weights, scales and normaliser statistics change once per batch (the update's
+        write-back, a normaliser update, a checkpoint load), not per step: stacking them once per
+        change instead of once per step saves ~10 stacks per step.
+        """
+        key = tuple((id(t), t._version) for t in tensors)
+        hit = self._cache.get(name)
+        if hit is None or hit[1] != key:
+            hit = (list(tensors), key, build())  # the references keep the ids from being reused
+            self._cache[name] = hit
+        return hit[2]
+
+    def _weights(self, j: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Layer ``j``'s weights ``[S, out, in]`` and biases ``[S, out]`` over the seeds."""
+        ws, bs = self._params[j]
+        return self._stacked(("linear", j), ws + bs,
+                             lambda: (torch.stack([w.detach() for w in ws]), torch.stack([b.detach() for b in bs])))
+
+    def _per_seed_linear(self, j: int, h: torch.Tensor) -> torch.Tensor:
+        return torch.stack([F.linear(h[s], self.layers[s][j].weight, self.layers[s][j].bias)
+                            for s in range(len(self.layers))])
+
+    def _batched_linear(self, j: int, h: torch.Tensor) -> torch.Tensor:
+        w, b = self._weights(j)
+        x = h if h.ndim == 3 else h.unsqueeze(1)  # [S, n, in]
+        y = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
+        return y if h.ndim == 3 else y.squeeze(1)
+
+    def _linear(self, j: int, h: torch.Tensor) -> torch.Tensor:
+        """Layer ``j`` for every seed: one ``baddbmm`` where it gives the per-seed bits, else per seed.
+
+        Whether a batched GEMM over the seeds rounds like the single run's ``F.linear`` (``addmv``
+        for one env, ``addmm`` for several) depends on the BLAS kernels chosen for the shapes, not
+        on the values: on the machines measured, 64-wide layers agree and the small output layers
+        (64 -> 3 at one env per seed) do not. So it is decided per (layer, input shape) by a probe:
+        three random inputs (from a private generator: the seeds' streams are not touched) through
+        both paths, batched only if every output is bitwise equal. A different reduction order
+        would show in the last bits of some of the ``3 x S x n x out`` outputs.
+        """
+        key = (j, tuple(h.shape))
+        ok = self.batched_layers.get(key)
+        if ok is None:
+            g = torch.Generator().manual_seed(12345)
+            ok = True
+            for _ in range(3):
+                x = torch.randn(h.shape, generator=g, dtype=h.dtype)
+                if not torch.equal(self._batched_linear(j, x), self._per_seed_linear(j, x)):
+                    ok = False
+                    break
+            self.batched_layers[key] = ok
+        return self._batched_linear(j, h) if ok else self._per_seed_linear(j, h)
+
     def __call__(self, obs: torch.Tensor) -> dict[Any, torch.Tensor]:
         """``obs``: ``[S, D]`` (one env per seed: each row is a single run's unbatched input) or
         ``[S, n, D]``; returns the actor's outputs with the same leading dims."""
         S = len(self.normalizers)
-        stats = [n._cast_stats(obs.dtype, obs.device) for n in self.normalizers]
         shape = (S,) + (1,) * (obs.ndim - 2) + (obs.shape[-1],)
-        mean = torch.stack([m for m, _ in stats]).reshape(shape)
-        std = torch.stack([sd for _, sd in stats]).reshape(shape)
+
+        def stack_stats() -> tuple[torch.Tensor, torch.Tensor]:
+            stats = [n._cast_stats(obs.dtype, obs.device) for n in self.normalizers]  # what normalize uses
+            return (torch.stack([m for m, _ in stats]).reshape(shape),
+                    torch.stack([sd for _, sd in stats]).reshape(shape))
+
+        buffers = [t for n in self.normalizers for t in (n.mean, n.var)]
+        mean, std = self._stacked(("stats", shape, obs.dtype), buffers, stack_stats)
         h = (obs - mean) / std
         if math.isfinite(self._clip):
             h = h.clamp(-self._clip, self._clip)
         out: dict[Any, torch.Tensor] = {self._norm_keys[1]: h}
         for j, layer in enumerate(self.layers[0]):
-            if isinstance(layer, nn.Linear):
-                h = torch.stack([F.linear(h[s], self.layers[s][j].weight, self.layers[s][j].bias) for s in range(S)])
-            else:
-                h = layer(h)
+            h = self._linear(j, h) if isinstance(layer, nn.Linear) else layer(h)
         loc = h
-        param = torch.stack([sc.state_independent_scale for sc in self.scales])
+        params = self._scale_params
+        param = self._stacked("scale", params, lambda: torch.stack([p.detach() for p in params]))
         param = param.reshape((S,) + (1,) * (loc.ndim - param.ndim) + tuple(param.shape[1:]))
         scale = torch.exp(param.expand_as(loc)).clamp_min(self.scales[0].scale_lb)
         keys = self._lean._dist_in_keys
         out[keys[0]], out[keys[1]] = loc, scale
-        eps = []
+        # Normal.rsample's draw (torch.empty(shape).normal_()) with the single run's shape, from
+        # each seed's generator, into that seed's (contiguous) row
+        eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device)
         for s in range(S):
-            with self.rng.use(s):  # Normal.rsample's draw, with the single run's shape
-                eps.append(torch.empty(loc.shape[1:], dtype=loc.dtype, device=loc.device).normal_())
-        action = loc + torch.stack(eps) * scale
+            eps[s].normal_(generator=self.rng.generator(s))
+        action = loc + eps * scale
         out[self._sample_key] = action
         out[self._log_prob_key] = self._dist_cls(loc, scale).log_prob(action)
         return out
@@ -244,7 +337,8 @@ class SeedGroupCollector(VectorCollector):
             raise ValueError(f"SeedGroupCollector: {len(members)} members but {len(rng)} generator states.")
         first = members[0]
         for m in members[1:]:
-            for attr in ("num_envs", "frames_per_batch", "obs_dim", "noise_dim", "discrete", "track_traj_ids"):
+            for attr in ("num_envs", "frames_per_batch", "obs_dim", "noise_dim", "discrete", "track_traj_ids",
+                         "noise_distribution"):
                 if getattr(m, attr) != getattr(first, attr):
                     raise ValueError(f"SeedGroupCollector: members differ in {attr}.")
         self.members, self.rng = members, rng
@@ -315,6 +409,10 @@ class SeedGroupCollector(VectorCollector):
         return {k: join([o[k] for o in outs]) for k in outs[0] if k != "observation"}
 
     def _draw_noise(self, td_fn: Callable[[], TensorDictBase]) -> np.ndarray | None:
+        if all(m._noise_source is None for m in self.members):
+            # nominal noise: one draw per env from its own generator, all envs in one stack
+            # (VectorCollector's draw over the members' generators, in the members' env order)
+            return super()._draw_noise(td_fn)
         n = self.per_seed_envs
         cache: list[TensorDictBase] = []
 

@@ -72,6 +72,13 @@ def _distance(target: torch.Tensor, value: torch.Tensor, kind: str) -> torch.Ten
     return F.smooth_l1_loss(target, value, reduction="none")
 
 
+def _rows(data: dict[str, torch.Tensor], idx: torch.Tensor | None):
+    """``key -> data[key][idx]`` (``idx=None``: ``data`` holds the minibatch rows already)."""
+    if idx is None:
+        return data.__getitem__
+    return lambda key: data[key][idx]
+
+
 class FusedPPOObjective(nn.Module):
     """PPO's clipped surrogate, value loss and entropy bonus on flat tensors, from a loss module.
 
@@ -345,18 +352,33 @@ class FusedPPOObjective(nn.Module):
 
     # -- per minibatch -------------------------------------------------------------------------
 
-    def adversary_loss(self, data: dict[str, torch.Tensor], idx: torch.Tensor) -> dict[str, Any]:
-        """``loss_adversary`` and its diagnostics on the minibatch ``idx`` (as ``TGPPOLoss``)."""
+    #: entries of :meth:`gather`'s output that describe the whole batch (not indexed per minibatch)
+    per_batch_keys = frozenset({"log_nominal_cell", "ess"})
+
+    def minibatch(self, data: dict[str, torch.Tensor], idx: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Rows ``idx`` of every per-sample entry of gathered ``data`` (per-batch entries as they are).
+
+        ``forward(self.minibatch(data, idx), None)`` equals ``forward(data, idx)``; a caller that
+        batches the rows itself (several seeds' minibatches in one gather) passes ``idx=None``.
+        """
+        return {k: v if k in self.per_batch_keys else v[idx] for k, v in data.items()}
+
+    def adversary_loss(self, data: dict[str, torch.Tensor], idx: torch.Tensor | None) -> dict[str, Any]:
+        """``loss_adversary`` and its diagnostics on the minibatch ``idx`` (as ``TGPPOLoss``).
+
+        ``idx=None``: ``data`` already holds the minibatch's rows (:meth:`minibatch`).
+        """
         adv = self.adversary
-        log_w = adv.cell_log_probs(adv.logits_from_input(data["adversary_input"][idx]))  # [n, D, K]
+        rows = _rows(data, idx)
+        log_w = adv.cell_log_probs(adv.logits_from_input(rows("adversary_input")))  # [n, D, K]
         log_ratio = adv.log_ratio_from_cell_log_probs(
-            log_w, data["cells"][idx], data["log_ratio_offset"][idx]
+            log_w, rows("cells"), rows("log_ratio_offset")
         )
         kl = adv.kl_from_cell_log_probs(log_w, data["log_nominal_cell"])
         # log p~ - log q: the nominal density cancels in both modes, leaving log-ratio differences
         per_sample = self.loss.adversary_surrogate(
-            log_ratio, data["behaviour_log_ratio"][idx], data["transition_advantage"][idx],
-            data["adversary_weight"][idx], kl,
+            log_ratio, rows("behaviour_log_ratio"), rows("transition_advantage"),
+            rows("adversary_weight"), kl,
         )
         with torch.no_grad():
             ratio = log_ratio.exp()
@@ -378,19 +400,21 @@ class FusedPPOObjective(nn.Module):
         return logp, entropy
 
     def forward(
-        self, data: dict[str, torch.Tensor], idx: torch.Tensor, *, with_adversary: bool = True
+        self, data: dict[str, torch.Tensor], idx: torch.Tensor | None, *, with_adversary: bool = True
     ) -> dict[str, Any]:
         """Losses and detached diagnostics on the minibatch ``idx`` of gathered ``data``.
 
+        ``idx=None``: ``data`` already holds the minibatch's rows (:meth:`minibatch`).
         ``with_adversary=False`` skips the adversary's term (a step where only the agent learns).
         """
         loss = self.loss
-        obs_n = data["observation_normalized"][idx]
-        action = data["action"][idx]
-        old_logp = data["action_log_prob"][idx]
-        adv = data["advantage"][idx]
+        rows = _rows(data, idx)
+        obs_n = rows("observation_normalized")
+        action = rows("action")
+        old_logp = rows("action_log_prob")
+        adv = rows("advantage")
         if "state_weight" in data:  # TG-PPO weights the advantage before standardising it
-            adv = adv * data["state_weight"][idx]
+            adv = adv * rows("state_weight")
         if loss.normalize_advantage and adv.numel() > 1:
             adv = (adv - adv.mean()) / adv.std().clamp_min(torch.finfo(torch.float).resolution)
         logp, entropy = self.log_prob_and_entropy(obs_n, action)
@@ -408,11 +432,11 @@ class FusedPPOObjective(nn.Module):
         if self._has_critic:
             kind = loss.loss_critic_type
             value = self.value_head(obs_n)
-            target = data["value_target"][idx]
+            target = rows("value_target")
             loss_value = _distance(target, value, kind)
             clip_value = self._clip_value()
             if clip_value is not None:
-                old_v = data["state_value"][idx]
+                old_v = rows("state_value")
                 clipped = old_v + (value - old_v).clamp(-clip_value, clip_value)
                 loss_value = torch.maximum(loss_value, _distance(target, clipped, kind))
             out["loss_critic"] = loss.critic_coeff * loss_value.mean()

@@ -38,6 +38,7 @@ from __future__ import annotations
 import json
 import signal
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -127,7 +128,7 @@ class _ObjectiveCall(nn.Module):
             self.adversary = objective.adversary
         self.__dict__["objective"] = objective
 
-    def forward(self, data: dict, idx: torch.Tensor, mode: str) -> dict[str, torch.Tensor]:
+    def forward(self, data: dict, idx: torch.Tensor | None, mode: str) -> dict[str, torch.Tensor]:
         if mode == "adversary":
             return self.objective.adversary_loss(data, idx)
         return self.objective(data, idx, with_adversary=mode == "joint")
@@ -221,19 +222,21 @@ class StackedUpdate:
         self.seed_optimizers = optimizers
         self._import_optimizer_state()
         self._has_beta = "beta" in self.objectives[0].loss._buffers
-        in_dims = (0, 0 if self._has_beta else None, 0, 0)
+        in_dims = (0, 0 if self._has_beta else None, 0)
         self._fns = {mode: vmap(self._per_seed(mode), in_dims=in_dims) for mode in ("agent", "joint", "adversary")}
+        self._seed_rows = torch.arange(self.num_seeds).unsqueeze(1)  # [S, 1], for the minibatch gather
+        self._per_batch_keys = objectives[0].per_batch_keys
 
     # ---------------------------------------------------------------------------- vmapped call
     def _per_seed(self, mode: str):
         template, loss = self.template, self.objectives[0].loss
 
-        def fn(params: dict, beta: torch.Tensor | None, data: dict, idx: torch.Tensor) -> dict:
+        def fn(params: dict, beta: torch.Tensor | None, rows: dict) -> dict:
             saved = loss._buffers.get("beta") if beta is not None else None
             if beta is not None:
                 loss._buffers["beta"] = beta  # this seed's beta, for loss.adversary_surrogate
-            try:
-                out = functional_call(template, params, (data, idx, mode))
+            try:  # rows: this seed's minibatch already (FusedPPOObjective.minibatch), so idx=None
+                out = functional_call(template, params, (rows, None, mode))
             finally:
                 if beta is not None:
                     loss._buffers["beta"] = saved
@@ -252,8 +255,14 @@ class StackedUpdate:
 
         ``mode``: ``"agent"`` (no adversary term), ``"joint"`` (both players) or ``"adversary"``
         (``loss_adversary`` and its diagnostics only).
+
+        The minibatch rows of all seeds are gathered here, one indexing per entry over ``[S, n]``
+        (what :meth:`FusedPPOObjective.minibatch` does for one seed), so the vmapped objective
+        reads rows instead of indexing under ``vmap`` (measured: a sixth of the vmapped call).
         """
-        return self._fns[mode](self.params, self.betas(), data, idx)
+        per_batch, seed_rows = self._per_batch_keys, self._seed_rows
+        rows = {k: v if k in per_batch else v[seed_rows, idx] for k, v in data.items()}
+        return self._fns[mode](self.params, self.betas(), rows)
 
     # ----------------------------------------------------------------------------- gradients
     def clip_grad_norm_(self, player: str, max_norm: float) -> torch.Tensor:
@@ -326,6 +335,27 @@ class StackedUpdate:
 
 
 # ------------------------------------------------------------------------------ group trainer
+class _SeedRow(Mapping):
+    """Seed ``s``'s entries of the stacked minibatch outputs, indexed when read.
+
+    ``post_optim`` hooks get it in place of a single run's output dict; they read one or two
+    entries (the KL budget reads ``kl``), so indexing all of them for every seed and minibatch is
+    skipped.
+    """
+
+    def __init__(self, out: dict[str, torch.Tensor], s: int) -> None:
+        self._out, self._s = out, s
+
+    def __getitem__(self, key: str) -> torch.Tensor:
+        return self._out[key][self._s]
+
+    def __iter__(self):
+        return iter(self._out)
+
+    def __len__(self) -> int:
+        return len(self._out)
+
+
 class SeedGroupTrainer:
     """Trains S single-seed :class:`~torchrl_tg.training.trainer.Trainer`\\ s in lockstep.
 
@@ -434,7 +464,7 @@ class SeedGroupTrainer:
                 if any(with_hooks):
                     for s, t in enumerate(trainers):
                         if with_hooks[s]:
-                            out_s = {k: v[s] for k, v in out.items()}
+                            out_s = _SeedRow(out, s)
                             for op in t._hooks["post_optim"]:
                                 op(t, out_s, turn)
         stacked.write_back()
@@ -453,10 +483,6 @@ class SeedGroupTrainer:
     # ---------------------------------------------------------------------------------- step
     def step(self) -> list[dict[str, float]]:
         """One batch for every seed; returns each seed's metrics."""
-        from torchrl import timeit
-
-        from torchrl_tg.training.trainer import ADVERSARY_METRICS
-
         trainers, rng = self.trainers, self.rng
         tic = time.perf_counter()
         parts = self.collector.split(self.collector.rollout())
@@ -475,23 +501,9 @@ class SeedGroupTrainer:
         out = []
         for s, (t, b) in enumerate(zip(trainers, batches)):
             with rng.use(s):
-                metrics = t.metrics
-                for k, v in losses[s].items():
-                    prefix = "adversary/" if k in ADVERSARY_METRICS else "train/"
-                    metrics[prefix + (k if k != "loss_adversary" else "loss")] = v
-                metrics["train/lr"] = t.optimizers["agent"].param_groups[0]["lr"]
-                metrics["time/collect"] = collect_s
-                metrics["time/update"] = update_s
-                metrics["time/fps"] = b.numel() / max(collect_s + update_s, 1e-9)  # this seed's frames
-                metrics["time/group_fps"] = self.num_seeds * metrics["time/fps"]
-                timeit.erase()
-                for op in t._hooks["pre_steps_log"]:
-                    metrics.update(op(t) or {})
-                for op in t._hooks["post_steps_log"]:
-                    op(t, metrics)
-                for op in t._hooks["post_steps"]:
-                    op(t)
-            out.append(metrics)
+                fps = b.numel() / max(collect_s + update_s, 1e-9)  # this seed's frames
+                out.append(t.finish_step(b, losses[s], collect_s, update_s,
+                                         extra={"time/group_fps": self.num_seeds * fps}))
         return out
 
     def save(self) -> None:
@@ -538,32 +550,6 @@ class SeedGroupTrainer:
 
 
 # ----------------------------------------------------------------------------------------- run
-def _summary(trainer: Any, plain_cfg: dict, output_dir: Path, marker: Path) -> dict[str, Any]:
-    """The ``summary.json`` of one seed, as :func:`~torchrl_tg.training.trainer.run` writes it."""
-    from torchrl_tg.training.trainer import EvaluationHook
-
-    evaluation = next((op for op in trainer._hooks["pre_steps_log"] if isinstance(op, EvaluationHook)), None)
-    if trainer.stop_signal is not None:
-        status = "preempted"
-    else:
-        status = "complete" if trainer.frames >= trainer.total_frames else "stopped"
-        marker.unlink(missing_ok=True)
-    r = trainer.recent_returns
-    summary = {
-        "config": plain_cfg,
-        "status": status,
-        "frames": trainer.frames,
-        "iterations": trainer.iteration,
-        "final_eval": evaluation.last if evaluation is not None else {},
-        "train_return_last100": (sum(r) / len(r)) if r else None,
-        "checkpoint": str(trainer.checkpoint_path),
-        "output_dir": str(output_dir),
-    }
-    if status != "preempted":
-        (output_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    return summary
-
-
 def build_group(cfg: Any, output_dir: str | Path) -> tuple[SeedGroupTrainer, list[dict], list[Path]]:
     """The group trainer of ``cfg`` (``num_seeds > 1``), each seed resumed where a checkpoint says.
 
@@ -616,7 +602,7 @@ def run_seeds(cfg: Any, output_dir: str | Path) -> dict[str, Any]:
     output_dir.mkdir(parents=True, exist_ok=True)
     from omegaconf import OmegaConf
 
-    from torchrl_tg.training.trainer import PREEMPTED_MARKER
+    from torchrl_tg.training.trainer import PREEMPTED_MARKER, finish_run
 
     seeds = seed_list(cfg)
     plain_group = OmegaConf.to_container(cfg, resolve=True)
@@ -634,7 +620,7 @@ def run_seeds(cfg: Any, output_dir: str | Path) -> dict[str, Any]:
         group.train()
     finally:
         group.close()
-    runs = [_summary(t, p, d, d / PREEMPTED_MARKER) for t, p, d in zip(group.trainers, plains, dirs)]
+    runs = [finish_run(t, p, d, d / PREEMPTED_MARKER) for t, p, d in zip(group.trainers, plains, dirs)]
     statuses = [r["status"] for r in runs]
     status = next((s for s in ("preempted", "stopped") if s in statuses), "complete")
     write_index(statuses, group.frames)

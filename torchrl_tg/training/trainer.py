@@ -478,15 +478,27 @@ class Trainer:
             self.prepare(batch)
             losses = self.update(batch)
         self.collector.update_policy_weights_()
+        times = timeit.todict(percall=False)
+        return self.finish_step(batch, losses, times.get("collect", 0.0), times.get("update", 0.0))
+
+    def finish_step(self, batch: TensorDictBase, losses: dict[str, float], collect_s: float, update_s: float,
+                    *, extra: dict[str, float] | None = None) -> dict[str, float]:
+        """The end of :meth:`step`: the batch's metrics, then the log and ``post_steps`` hooks.
+
+        Losses go under ``adversary/`` or ``train/``, with the learning rate, the phase times and
+        frames/s (``extra`` is added after them; a seed group adds its aggregate frames/s).
+        """
+        from torchrl import timeit
+
         metrics = self.metrics
         for k, v in losses.items():
             prefix = "adversary/" if k in ADVERSARY_METRICS else "train/"
             metrics[prefix + (k if k != "loss_adversary" else "loss")] = v
         metrics["train/lr"] = self.optimizers["agent"].param_groups[0]["lr"]
-        times = timeit.todict(percall=False)
-        metrics["time/collect"] = times.get("collect", 0.0)
-        metrics["time/update"] = times.get("update", 0.0)
-        metrics["time/fps"] = batch.numel() / max(metrics["time/collect"] + metrics["time/update"], 1e-9)
+        metrics["time/collect"] = collect_s
+        metrics["time/update"] = update_s
+        metrics["time/fps"] = batch.numel() / max(collect_s + update_s, 1e-9)
+        metrics.update(extra or {})
         timeit.erase()
         for op in self._hooks["pre_steps_log"]:
             metrics.update(op(self) or {})
