@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 from torchrl.objectives import ClipPPOLoss, KLPENPPOLoss
 
 from torchrl_tg.objectives import TGPGLoss
 from torchrl_tg.objectives.fused import FusedPPOObjective, UnsupportedByFusedUpdate
 from torchrl_tg.training.config import compose_config
-from torchrl_tg.training.factories import make_env, make_loss, make_models
+from torchrl_tg.training.factories import make_collector, make_env, make_loss, make_models
 
 
 def _setup(env, overrides=()):
@@ -20,10 +21,10 @@ def _setup(env, overrides=()):
     # non-trivial normaliser statistics and a non-zero policy so clipping and ratios matter
     models.normalizer.update(torch.randn(500, proof.observation_spec["observation"].shape[-1]) * 3 + 1)
     loss = make_loss(cfg.algo, cfg.adversary, models)
-    from torchrl.collectors import Collector
-
-    collector = Collector(make_env(cfg.env, seed=0), models.actor, frames_per_batch=256,
-                          total_frames=256, auto_register_policy_transforms=False)
+    # VectorCollector: the batch of TorchRL's Collector over make_env(cfg.env, seed=0), bitwise
+    # (tests/test_vector_collector.py), at a quarter of the cost
+    collector_cfg = OmegaConf.merge(cfg.collector, {"backend": "vector", "num_envs": 1, "frames_per_batch": 256})
+    collector = make_collector(collector_cfg, cfg.env, models.actor, seed=0, total_frames=256)
     batch = next(iter(collector))
     collector.shutdown()
     with torch.no_grad():
