@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_minimal_tg_ppo_example_runs():
     main = runpy.run_path(str(ROOT / "examples" / "tg_ppo_minimal.py"))["main"]
-    log = main(frames=400, batch=200, beta=0.01)
+    log = main(frames=200, batch=200, beta=0.01)  # one batch: 4 epochs of updates move the adversary
     assert log["kl"] > 0, "the adversary should have moved away from the nominal kernel"
     assert 0 < log["ratio_mean"] < 10
 

@@ -213,7 +213,7 @@ def test_preemption_signal_checkpoints_and_a_rerun_resumes_exactly(tmp_path):
     import subprocess
     import time
 
-    overrides = ["env=cartpole", "algo=tg_ppo", *TINY, "collector.total_frames=2560",
+    overrides = ["env=cartpole", "algo=tg_ppo", *TINY, "collector.total_frames=1280",
                  "checkpoint_interval=128", "eval.interval=100000"]
     run_dir = tmp_path / "run"
     cmd = [sys.executable, str(ROOT / "train.py"), *overrides, f"hydra.run.dir={run_dir}"]
@@ -228,10 +228,10 @@ def test_preemption_signal_checkpoints_and_a_rerun_resumes_exactly(tmp_path):
     assert out.startswith("preempted"), out
     assert (run_dir / "PREEMPTED").is_file() and not (run_dir / "summary.json").exists()
     stopped_at = torch.load(ckpt, weights_only=True)["frames"]
-    assert 0 < stopped_at < 2560
+    assert 0 < stopped_at < 1280  # signalled after the first of 10 batches
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert again.returncode == 0, again.stderr[-3000:]
-    assert again.stdout.startswith("complete: 2560 frames"), again.stdout
+    assert again.stdout.startswith("complete: 1280 frames"), again.stdout
     assert not (run_dir / "PREEMPTED").exists()
     train.run(compose_cfg(overrides), tmp_path / "full")
     a, b = _params(tmp_path / "full"), _params(run_dir)
