@@ -218,3 +218,27 @@ def test_every_job_of_a_joblib_sweep_shares_the_sweep_group(tmp_path):
     infos = [json.loads(p.read_text()) for p in sorted(sweep.glob("*/wandb_run.json"))]
     assert len(infos) == 2 and len({i["id"] for i in infos}) == 2
     assert {i["group"] for i in infos} == {str(sweep.relative_to(tmp_path))}
+
+
+def test_online_mode_without_credentials_is_refused_not_prompted(tmp_path, monkeypatch):
+    from omegaconf import OmegaConf
+
+    from torchrl_tg.training.config import ConfigError
+    from torchrl_tg.training.factories import make_logger, wandb_credentials_available
+
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    monkeypatch.delenv("WANDB_BASE_URL", raising=False)
+    monkeypatch.setenv("NETRC", str(tmp_path / "no_netrc"))
+    assert not wandb_credentials_available()
+    cfg = OmegaConf.create({"backend": "wandb", "mode": "online", "project": "p", "group": None,
+                            "job_type": "train"})
+    with pytest.raises(ConfigError, match="logger.mode=online"):
+        make_logger(cfg, run_name="r", log_dir=str(tmp_path))
+    netrc_file = tmp_path / "netrc"
+    netrc_file.write_text("machine api.wandb.ai\n  login user\n  password " + "k" * 40 + "\n")
+    netrc_file.chmod(0o600)
+    monkeypatch.setenv("NETRC", str(netrc_file))
+    assert wandb_credentials_available()
+    monkeypatch.setenv("NETRC", str(tmp_path / "no_netrc"))
+    monkeypatch.setenv("WANDB_API_KEY", "k" * 40)
+    assert wandb_credentials_available()

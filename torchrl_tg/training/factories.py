@@ -470,6 +470,28 @@ def read_wandb_run(run_dir: str | os.PathLike) -> dict | None:
     return info if isinstance(info, dict) and info.get("id") else None
 
 
+def wandb_credentials_available() -> bool:
+    """Whether wandb can log in without asking: ``WANDB_API_KEY`` or a ``~/.netrc`` entry for its host.
+
+    ``make_logger`` refuses ``logger.mode=online`` without one, so wandb never prompts for a key.
+
+    Examples:
+        >>> isinstance(wandb_credentials_available(), bool)
+        True
+    """
+    if os.environ.get("WANDB_API_KEY"):
+        return True
+    import netrc
+    from urllib.parse import urlparse
+
+    host = urlparse(os.environ.get("WANDB_BASE_URL", "https://api.wandb.ai")).hostname or "api.wandb.ai"
+    try:
+        entry = netrc.netrc(os.environ.get("NETRC")).authenticators(host)
+    except (OSError, netrc.NetrcParseError):
+        return False
+    return bool(entry and entry[2])
+
+
 def make_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict | None = None):
     """TorchRL ``CSVLogger`` / ``WandbLogger`` (offline by default), or ``None``.
 
@@ -491,6 +513,15 @@ def make_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict | 
 
     from torchrl.record.loggers import WandbLogger
 
+    if logger_cfg.mode == "online" and not wandb_credentials_available():
+        from torchrl_tg.training.config import ConfigError
+
+        # wandb would otherwise prompt for a key in a terminal (or hang a batch job waiting for one)
+        raise ConfigError(
+            "logger.mode=online needs a Weights & Biases API key (WANDB_API_KEY, or a `wandb login` "
+            "entry in ~/.netrc), and none was found; use logger.mode=offline (the default) and "
+            "`wandb sync <run dir>/wandb/offline-run-*` later"
+        )
     os.environ["WANDB_MODE"] = logger_cfg.mode
     os.environ.setdefault("WANDB_SILENT", "true")
     os.environ.setdefault("WANDB_DISABLE_CODE", "true")
