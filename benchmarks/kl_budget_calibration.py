@@ -49,6 +49,12 @@ FRAMES = 300_000
 RECOMMENDED = {0.03: ["adversary.ratio_clip=1.5"], 0.1: ["adversary.collection=adversarial"]}
 
 
+def estimator(target: float, recommended: bool, extra: list[str] = ()) -> str:
+    """The estimator a target's runs used, for tables and legends (``default``: nominal, no clip)."""
+    opts = [*(RECOMMENDED.get(target, []) if recommended else []), *extra]
+    return ", ".join(o.removeprefix("adversary.") for o in opts) or "default"
+
+
 def group_name(target: float, tag: str = "") -> str:
     return f"tg_ppo_hopper_kl{target:g}{tag}"
 
@@ -109,7 +115,7 @@ def _second_half(series: list[tuple[int, float]], frames: int) -> list[float]:
     return [v for s, v in series if s > frames // 2]
 
 
-def summarise(targets, seeds, frames, tag: str = "") -> list[dict]:
+def summarise(targets, seeds, frames, tag: str = "", recommended: bool = False) -> list[dict]:
     rows = []
     for target in targets:
         for seed in seeds:
@@ -133,7 +139,7 @@ def summarise(targets, seeds, frames, tag: str = "") -> list[dict]:
             ev = _series(d, "eval/return_mean")
             kl_achieved = statistics.fmean(half) if half else None
             rows.append({
-                "kl_target": target, "seed": seed, "status": "complete" if done else f"partial ({last} frames)",
+                "kl_target": target, "estimator": estimator(target, recommended), "seed": seed, "status": "complete" if done else f"partial ({last} frames)",
                 "kl_mean_2nd_half": kl_achieved,
                 "kl_ratio_to_target": kl_achieved / target if kl_achieved is not None else None,
                 # the median over batches is robust to the runaway bursts the mean is dominated by
@@ -150,9 +156,9 @@ def summarise(targets, seeds, frames, tag: str = "") -> list[dict]:
     return rows
 
 
-def report(targets, seeds, frames, command: str, tag: str = "") -> list[dict]:
+def report(targets, seeds, frames, command: str, tag: str = "", recommended: bool = False) -> list[dict]:
     RESULTS.mkdir(parents=True, exist_ok=True)
-    rows = summarise(targets, seeds, frames, tag)
+    rows = summarise(targets, seeds, frames, tag, recommended)
     if rows:
         with open(RESULTS / f"results{tag}.csv", "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -162,11 +168,11 @@ def report(targets, seeds, frames, command: str, tag: str = "") -> list[dict]:
     (RESULTS / f"results{tag}.json").write_text(json.dumps(
         {"command": command, "frames": frames, "targets": list(targets), "seeds": list(seeds), "runs": rows},
         indent=2))
-    _figure(targets, seeds, frames, tag)
+    _figure(targets, seeds, frames, tag, recommended)
     return rows
 
 
-def _figure(targets, seeds, frames, tag: str = "") -> None:
+def _figure(targets, seeds, frames, tag: str = "", recommended: bool = False) -> None:
     try:
         import matplotlib
 
@@ -181,7 +187,7 @@ def _figure(targets, seeds, frames, tag: str = "") -> None:
         c = colors[i % len(colors)]
         for seed in seeds:
             d = run_dir(target, seed, tag)
-            label = f"target {target:g}" if seed == seeds[0] else None
+            label = f"target {target:g} ({estimator(target, recommended)})" if seed == seeds[0] else None
             for ax, name in zip(axes, ("adversary/kl_mean", "adversary/beta", "adversary/ess_horizon")):
                 s = _series(d, name)
                 if s:
@@ -224,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     command = "python benchmarks/kl_budget_calibration.py " + " ".join(sys.argv[1:] if argv is None else argv)
     if args.report:
-        report(args.targets, args.seeds, args.frames, command, args.tag)
+        report(args.targets, args.seeds, args.frames, command, args.tag, args.recommended)
         return 0
     pending = []
     for target in args.targets:
@@ -253,8 +259,8 @@ def main(argv: list[str] | None = None) -> int:
             if p.poll() is not None:
                 running.remove(item)
                 print(f"done {d.name} rc={p.returncode} in {time.time() - t0:.0f}s", flush=True)
-                report(args.targets, args.seeds, args.frames, command, args.tag)
-    report(args.targets, args.seeds, args.frames, command, args.tag)
+                report(args.targets, args.seeds, args.frames, command, args.tag, args.recommended)
+    report(args.targets, args.seeds, args.frames, command, args.tag, args.recommended)
     return 0
 
 
