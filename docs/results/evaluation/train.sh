@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# Training runs of the robustness evaluation (docs/results/evaluation/README.md): PPO (no noise),
+# DR-G and DR-U PPO (Gaussian / uniform velocity noise, std 0.01) and TG-PPO (Gaussian std 0.01, KL
+# budget adversary.kl_target=0.01 nats per step) on InvertedPendulum-v5 (5 seeds, 40,960 frames) and
+# Hopper-v5 (3 seeds, 200,704 frames), the seeds of each (env, method) trained as one seed-vectorised
+# group (num_seeds). One group at a time, in the order below. Resumable: a complete group is skipped,
+# a group with checkpoints resumes (train.py resume=<group dir>). Run from the repository root:
+#   nohup nice -n 10 bash docs/results/evaluation/train.sh > logs/evaluation_train.log 2>&1 &
+set -uo pipefail
+PY=${PY:-.venv/bin/python}
+RUNS=${RUNS:-runs}
+export OMP_NUM_THREADS=1
+
+group() {  # group <dir> <overrides...>
+  local dir=$1; shift
+  if pgrep -f "hydra.run.dir=$dir( |$)" > /dev/null; then echo "skip $dir (being trained by another process)"; return; fi
+  if [ -f "$dir/seed_group.json" ] && ! grep -q '"running"\|"preempted"\|"stopped"' "$dir/seed_group.json"; then
+    echo "skip $dir (complete)"; return
+  fi
+  local resume=()
+  if ls "$dir"/s*/checkpoints/last.pt > /dev/null 2>&1; then resume=("resume=$dir"); fi
+  echo "$(date -u +%FT%TZ) start $dir ${resume[*]}"
+  $PY train.py "$@" "${resume[@]}" hydra.run.dir="$dir" logger.progress_bar=false > /dev/null 2>&1
+  echo "$(date -u +%FT%TZ) end $dir rc=$?"
+}
+
+methods=(
+  "ppo:algo=ppo env.noise.distribution=none"
+  "ppo-G:algo=ppo env.noise.distribution=gaussian env.noise.std=0.01"
+  "ppo-U:algo=ppo env.noise.distribution=uniform env.noise.std=0.01"
+  "tg_ppo:algo=tg_ppo env.noise.distribution=gaussian env.noise.std=0.01 adversary.kl_target=0.01"
+)
+ip="env=inverted_pendulum collector.total_frames=40960 eval.interval=8192 eval.episodes=5 checkpoint_interval=8192 seed=0 num_seeds=5"
+hopper="env=hopper collector.total_frames=200704 eval.interval=20480 eval.episodes=5 checkpoint_interval=20480 seed=0 num_seeds=3"
+for m in "${methods[@]}"; do group "$RUNS/ip/${m%%:*}" $ip ${m#*:}; done
+for m in "${methods[@]}"; do group "$RUNS/hopper/${m%%:*}" $hopper ${m#*:}; done
