@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from tests.tiny import TINY_RUN
 from torchrl_tg.stats import sample_stats
 from torchrl_tg.tabular.experiments import run_experiment
 from torchrl_tg.training.config import compose_config
@@ -41,14 +42,7 @@ PROGRAMS = {
 }
 TINY = [
     "env=cartpole",
-    "collector.frames_per_batch=128",
-    "collector.total_frames=256",
-    "algo.num_epochs=2",
-    "algo.num_minibatches=4",
-    "eval.episodes=1",
-    "eval.max_steps=30",
-    "eval.interval=128",
-    "logger.progress_bar=false",
+    *TINY_RUN,
     "algo.fused_update=false",  # the reference (TorchRL loss) update: these tests are about the programs
 ]
 

@@ -10,22 +10,14 @@ from pathlib import Path
 import pytest
 import torch
 
+from tests.tiny import TINY_RUN
 from torchrl_tg.training import trainer as train
 from torchrl_tg.training.checkpoint import CheckpointError
 from torchrl_tg.training.config import ConfigError, compose_config, has_adversary
 
 ROOT = Path(__file__).resolve().parents[1]
 
-TINY = [
-    "collector.frames_per_batch=128",
-    "collector.total_frames=256",
-    "algo.num_epochs=2",
-    "algo.num_minibatches=4",
-    "eval.episodes=1",
-    "eval.max_steps=30",
-    "eval.interval=128",
-    "logger.progress_bar=false",
-]
+TINY = TINY_RUN
 
 
 def compose_cfg(overrides):

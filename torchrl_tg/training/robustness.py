@@ -123,14 +123,22 @@ def load_policy(run_dir: str | Path) -> tuple[Any, Any, int]:
         stored = payload["config"]
     except Exception as err:  # noqa: BLE001  (any unpickling error means "not our checkpoint")
         raise ValueError(f"run {str(run_dir)!r}: {str(path)!r} is not a readable checkpoint ({err})") from err
-    cfg = OmegaConf.create(upgrade_config(stored))
+    cfg, models = rebuild_models(stored, payload["models"])
+    return cfg, models, payload["frames"]
+
+
+def rebuild_models(config: Mapping[str, Any], state: Mapping[str, Any]) -> tuple[Any, Any]:
+    """``(cfg, models)`` of a checkpoint: its ``config`` in today's layout (:func:`upgrade_config`)
+    and the run's networks (:func:`~torchrl_tg.training.factories.make_models`) holding ``state``
+    (the payload's ``"models"``)."""
+    cfg = OmegaConf.create(upgrade_config(config))
     proof = make_env(cfg.env, seed=0)
     n_envs = cfg.collector.num_envs * cfg.collector.num_workers
     models = make_models(cfg.algo, cfg.adversary, cfg.env, proof,
                          env_batch_shape=(n_envs,) if n_envs > 1 else ())
     proof.close()
-    models.load_state_dict(payload["models"])
-    return cfg, models, payload["frames"]
+    models.load_state_dict(state)
+    return cfg, models
 
 
 def evaluate_runs(run_dirs: Sequence[str | Path], stds: Sequence[float], episodes: int,
