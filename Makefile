@@ -7,6 +7,8 @@ PY := $(VENV)/bin/python
 # torch==2.13.0 first: on these machines it is a CPU build on local disk; a bare `torch`
 # requirement could otherwise pull a multi-GB CUDA build.
 TORCH ?= torch==2.13.0
+# pytest-xdist workers for `make test` (CI has 2 cores); e.g. `make test TEST_WORKERS=8`
+TEST_WORKERS ?= 2
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,7 +25,7 @@ train: $(VENV)/.installed
 
 test: $(VENV)/.installed
 	$(PY) -m ruff check torchrl_tg tests train.py benchmarks examples
-	$(PY) -m pytest -q -m "not slow" --doctest-modules torchrl_tg tests
+	$(PY) -m pytest -q -m "not slow" -n $(TEST_WORKERS) --dist worksteal --doctest-modules torchrl_tg tests
 
 lint: $(VENV)/.installed
 	$(PY) -m ruff check torchrl_tg tests train.py benchmarks examples
