@@ -1,6 +1,6 @@
 """The thesis's MuJoCo protocol (6 envs x 4 methods x 15 seeds x 3M frames) on 16 cores, from results.json.
 
-    python docs/results/seed_batching/protocol.py [docs/results/seed_batching/results.json]
+    python docs/results/seed_batching/protocol.py [RESULTS_JSON ...]   (rows of all files are merged)
 
 Assumptions (printed with the numbers): one process per core with one torch thread, so a core's
 rate is the measured frames per CPU-second; the four other MuJoCo envs cost like the mean of
@@ -39,8 +39,9 @@ def hours(rate: dict[tuple[str, str], float], envs: list[str]) -> tuple[float, f
     return core_s / CORES / 3600, max(cores) / 3600
 
 
-def main(path: str = "docs/results/seed_batching/results.json") -> None:
-    rows = json.loads(Path(path).read_text())["rows"]
+def main(*paths: str) -> None:
+    rows = [r for p in (paths or ("docs/results/seed_batching/results.json",))
+            for r in json.loads(Path(p).read_text())["rows"]]
     by = {(r["env"], r["algo"], r["S"]): r for r in rows}
     envs = sorted({e for e, a, S in by if (e, "ppo", 1) in by and (e, "tg_ppo", 16) in by and (e, "ppo", 16) in by
                    and (e, "tg_ppo", 1) in by})
