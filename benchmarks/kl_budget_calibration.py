@@ -2,7 +2,8 @@
 
 TG-PPO on Hopper-v5 (training noise std 0.01), 300k frames, ``adversary.kl_target`` in
 {0.003, 0.01, 0.03, 0.1} nats per step (summed over the 6 velocity dimensions), 2 seeds each, all
-other settings the defaults (nominal collection, no ratio clip, ``kl_lr=1e-3``, initial beta 1).
+other settings the defaults of the time (nominal collection, no ratio clip, ``kl_lr=1e-3``, initial
+beta 1; the estimator is passed explicitly, so resuming is unaffected by later default changes).
 For each run it reads the per-batch ``adversary/`` diagnostics from the CSV logs and reports the
 achieved mean KL over the second half of training (``adversary/kl_mean``: mean over the batch's
 visited, non-done steps, at the adversary that collected-and-estimated the batch), its ratio to the
@@ -50,9 +51,9 @@ RECOMMENDED = {0.03: ["adversary.ratio_clip=1.5"], 0.1: ["adversary.collection=a
 
 
 def estimator(target: float, recommended: bool, extra: list[str] = ()) -> str:
-    """The estimator a target's runs used, for tables and legends (``default``: nominal, no clip)."""
+    """The estimator a target's runs used, for tables and legends."""
     opts = [*(RECOMMENDED.get(target, []) if recommended else []), *extra]
-    return ", ".join(o.removeprefix("adversary.") for o in opts) or "default"
+    return ", ".join(o.removeprefix("adversary.") for o in opts) or "nominal, no clip"
 
 
 def group_name(target: float, tag: str = "") -> str:
@@ -69,10 +70,15 @@ def run_dir(target: float, seed: int, tag: str = "") -> Path:
 def overrides(target: float, seeds: list[int], frames: int, extra: list[str], tag: str = "") -> list[str]:
     if list(seeds) != list(range(min(seeds), min(seeds) + len(seeds))):
         raise SystemExit(f"--seeds must be consecutive (one seed-vectorised group), got {seeds}")
+    # the estimator is spelt out (nominal collection, no clip, unless `extra` says otherwise), so a
+    # run resumes with the settings it started with whatever the package defaults are by then
+    estimator_opts = {"adversary.collection": "nominal", "adversary.ratio_clip": "null"}
+    estimator_opts.update(o.split("=", 1) for o in extra)
     return [
         "env=hopper", "algo=tg_ppo", "env.noise.std=0.01", f"adversary.kl_target={target}",
         f"seed={min(seeds)}", f"num_seeds={len(seeds)}", f"collector.total_frames={frames}", "logger=csv",
-        "logger.progress_bar=false", f"run_name={group_name(target, tag)}", *extra,
+        "logger.progress_bar=false", f"run_name={group_name(target, tag)}",
+        *(f"{k}={v}" for k, v in estimator_opts.items()),
     ]
 
 

@@ -19,8 +19,10 @@ TINY = ["collector.frames_per_batch=128", "collector.total_frames=256", "algo.nu
 
 def _trainer(overrides=()):
     torch.manual_seed(0)
-    # a fixed beta: these tests replay update() from a saved state, which the loss's beta is not part of
-    cfg = compose_config(["env=cartpole", "algo=tg_ppo", *TINY, "adversary.kl_target=null", *overrides])
+    # a fixed beta (these tests replay update() from a saved state, which the loss's beta is not part
+    # of) and nominal collection (the ratio-weighted estimates they recompute by hand)
+    cfg = compose_config(["env=cartpole", "algo=tg_ppo", *TINY, "adversary.kl_target=null",
+                          "adversary.collection=nominal", *overrides])
     validate_config(cfg)
     trainer, models = from_config(cfg, tempfile.mkdtemp())
     trainer.observation_normalizer = None  # keep the statistics fixed across update calls

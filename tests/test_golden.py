@@ -23,8 +23,9 @@ TINY = ["collector.frames_per_batch=128", "collector.total_frames=256", "algo.nu
         "algo.num_minibatches=4", "eval.episodes=1", "eval.max_steps=30", "eval.interval=128",
         "logger=none", "logger.progress_bar=false"]
 
-#: the adversary's settings at cc8a18b: a fixed beta of 1 (``adversary.kl_target`` did not exist)
-RECORDED_WITH = {"kl_target": None, "beta": 1.0}
+#: the adversary's settings at cc8a18b: a fixed beta of 1 (``adversary.kl_target`` did not exist),
+#: nominal collection
+RECORDED_WITH = {"kl_target": None, "beta": 1.0, "collection": "nominal"}
 
 
 def _checksum(models: dict) -> dict[str, list[float]]:

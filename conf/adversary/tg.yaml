@@ -18,14 +18,16 @@ lr: 3.0e-4
 steps_per_round: 1       # adversary optimiser steps per adversary turn (Algorithm 3: one per agent step)
 update_every: 1          # the adversary takes its turn on every n-th agent minibatch (1: strict
                          # alternation; larger values trade adversary updates for throughput)
-collection: nominal      # nominal: data from p, ratios correct it (thesis); adversarial: noise from p~
+collection: adversarial  # adversarial: the env draws its noise from p~ (no ratio products in the agent's
+                         # estimate); nominal: data from p, ratios correct it (the thesis, Theorem 4)
 hidden_sizes: [64, 64]
 # KL budget (docs/method.md, "The adversary's size"): beta adapted by dual ascent on log beta after
-# each adversary turn, so the mean KL(p~ || p) per visited step tracks kl_target. The default 0.01
-# is the largest budget the default estimator (nominal collection, no ratio clip) holds without
-# bursts on Hopper (docs/results/kl_budget/); for 0.03 add ratio_clip=1.5, for 0.1 and more use
-# collection=adversarial. beta above is then only the initial value.
-kl_target: 0.01          # nats per step, summed over velocity dims; null keeps the fixed beta above (the thesis)
+# each adversary turn, so the mean KL(p~ || p) per visited step tracks kl_target. Defaults chosen by
+# measurement (docs/results/kl_budget/, Hopper-v5, 2 seeds per budget): with adversarial collection
+# a budget of 0.1 is tracked (batch median 0.67-0.77x, no burst, ESS 1); with nominal collection
+# every budget from 0.003 to 0.03 had runaway bursts (KL > 10x target) within 75k frames, once
+# beta fell toward the cliff, ratio_clip=1.5 included. beta above is then only the initial value.
+kl_target: 0.1           # nats per step, summed over velocity dims; null keeps the fixed beta above (the thesis)
 kl_per_dim: false        # true: kl_target is per velocity dimension (x D for the summed KL)
 kl_lr: 1.0e-3            # dual step on log beta per unit of log(KL / target), clipped to +-log 10
 beta_min: 1.0e-3         # bounds of the adapted beta (the initial value is `beta`)

@@ -1,7 +1,6 @@
 # @package _global_
 # Thesis 5.3: TG-PPO (Gaussian velocity noise, std 0.01) on six MuJoCo envs, 3M frames, 15 seeds
-# (90 runs); the baselines are thesis_mujoco_dr. As the thesis, a fixed beta (adversary.kl_target is
-# pinned to null; the package's default is a KL budget of 0.01 nats per step, docs/method.md).
+# (90 runs); the baselines are thesis_mujoco_dr. As the thesis: a fixed beta, nominal collection.
 #   python train.py -m +experiment=thesis_mujoco_tg
 defaults:
   - override /algo: tg_ppo
@@ -11,8 +10,9 @@ env:
   noise:
     distribution: gaussian
     std: 0.01
-adversary:
-  kl_target: null           # the thesis's fixed beta (Objective 2); a budget: adversary.kl_target=<nats>
+adversary:                  # the thesis's adversary: a fixed beta (Objective 2), nominal collection with
+  kl_target: null           # transition adjustment sampling (Theorem 4); the package's defaults are a
+  collection: nominal       # KL budget of 0.1 with adversarial collection (docs/method.md)
 collector:
   total_frames: 3000000
 
