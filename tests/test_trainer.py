@@ -77,3 +77,14 @@ def test_constructor_checks():
     with pytest.raises(ValueError, match="no 'adversary'"):
         Trainer([], torch.nn.Module(), {"agent": opt}, total_frames=1, num_epochs=1, minibatch_size=1,
                 schedule=PlayerSchedule(adversary=True))
+
+
+def test_logger_hook_close_finishes_a_wandb_style_run_and_leaves_csv_alone():
+    from types import SimpleNamespace
+
+    from torchrl_tg.training.trainer import LoggerHook
+
+    finished = []
+    LoggerHook(SimpleNamespace(experiment=SimpleNamespace(finish=lambda: finished.append(True)))).close()
+    assert finished == [True]
+    LoggerHook(SimpleNamespace(experiment=object())).close()  # no finish(): nothing to do

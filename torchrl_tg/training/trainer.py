@@ -612,6 +612,13 @@ class LoggerHook:
             if v is not None:
                 self.logger.log_scalar(k, float(v), step=trainer.frames)
 
+    def close(self) -> None:
+        """Finishes the logger's run where it has one (a wandb run; CSV files need nothing), so a
+        run's wandb record is complete when training ends, not when the process exits."""
+        finish = getattr(getattr(self.logger, "experiment", None), "finish", None)
+        if callable(finish):
+            finish()
+
 
 class CheckpointHook:
     """``post_steps`` hook: :meth:`Trainer.save` every ``interval`` frames."""
