@@ -133,6 +133,24 @@ def _agent_means(rows: Sequence[Mapping[str, Any]], keep) -> dict[tuple, list[fl
     return {k: [sum(v) / len(v) for v in d.values()] for k, d in per.items()}
 
 
+def _episodes(rows: Sequence[Mapping[str, Any]], keep) -> dict[tuple, list[float]]:
+    """Every episode's return per key (pooled over agents)."""
+    out: dict[tuple, list[float]] = defaultdict(list)
+    for r in rows:
+        k = keep(r)
+        if k is not None:
+            out[k].append(float(r["return"]))
+    return out
+
+
+def _point(agent_means: Sequence[float], episodes: Sequence[float]) -> tuple[float, float, bool]:
+    """``(mean, SE, pooled)``: the SE across agents, or over the episodes where there is one agent
+    (an SE across one agent does not exist, and a bar of zero would read as certainty)."""
+    if len(agent_means) > 1:
+        return (*_mean_se(agent_means), False)
+    return (*_mean_se(episodes), True)
+
+
 def boxes_figure(rows: Sequence[Mapping[str, Any]], out: Path, weak: float, strong: float) -> list[Path]:
     written = []
     for env in sorted({r["env"] for r in rows}):
@@ -167,23 +185,26 @@ def _marker(i: int) -> dict[str, Any]:
 
 
 def noise_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
-    means = _agent_means(rows, lambda r: (r["env"], r["algorithm"], r["noise"], float(r["std"]))
-                         if r["kind"] == "noise" else None)
+    def keep(r):
+        return (r["env"], r["algorithm"], r["noise"], float(r["std"])) if r["kind"] == "noise" else None
+
+    means, episodes = _agent_means(rows, keep), _episodes(rows, keep)
     written = []
     for env in sorted({k[0] for k in means}):
         fig, ax = _plt().subplots(figsize=(6, 4))
-        zero = {k[1]: v for k, v in means.items() if k[0] == env and k[3] == 0}
         lines = sorted({(k[1], k[2]) for k in means if k[0] == env and k[2] != "none"})
         if not lines:
             lines = sorted({(k[1], "none") for k in means if k[0] == env})
+        zero_keys = {k[1]: k for k in means if k[0] == env and k[3] == 0}
         for i, (alg, dist) in enumerate(lines):
-            pts = sorted((k[3], v) for k, v in means.items() if k[0] == env and k[1] == alg and k[2] == dist)
-            if alg in zero and dist != "none":
-                pts = sorted([(0.0, zero[alg])] + pts)
-            xs = [p[0] for p in pts]
-            st = [_mean_se(p[1]) for p in pts]
-            ax.errorbar(xs, [s[0] for s in st], yerr=[s[1] for s in st], capsize=3, **_marker(i),
-                        linestyle="-" if dist != "uniform" else "--", label=f"{alg}, {dist}")
+            keys = sorted((k for k in means if k[0] == env and k[1] == alg and k[2] == dist), key=lambda k: k[3])
+            if alg in zero_keys and dist != "none":
+                keys = sorted([zero_keys[alg], *keys], key=lambda k: k[3])
+            st = [_point(means[k], episodes[k]) for k in keys]
+            pooled = " (1 agent: SE over episodes)" if any(p for _, _, p in st) else ""
+            ax.errorbar([k[3] for k in keys], [s[0] for s in st], yerr=[s[1] for s in st], capsize=3,
+                        **_marker(i), linestyle="-" if dist != "uniform" else "--",
+                        label=f"{alg}, {dist}{pooled}")
         ax.set_xlabel("evaluation noise std")
         ax.set_ylabel("return (mean across agents +-1 SE)")
         ax.set_title(f"{env}: return vs velocity noise")
@@ -193,16 +214,19 @@ def noise_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
 
 
 def attack_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
-    means = _agent_means(rows, lambda r: (r["env"], r["algorithm"], float(r["kl_radius"]))
-                         if r["kind"] == "adversary" else None)
+    def keep(r):
+        return (r["env"], r["algorithm"], float(r["kl_radius"])) if r["kind"] == "adversary" else None
+
+    means, episodes = _agent_means(rows, keep), _episodes(rows, keep)
     written = []
     for env in sorted({k[0] for k in means}):
         fig, ax = _plt().subplots(figsize=(6, 4))
         for i, alg in enumerate(sorted({k[1] for k in means if k[0] == env})):
-            pts = sorted((k[2], v) for k, v in means.items() if k[0] == env and k[1] == alg)
-            st = [_mean_se(p[1]) for p in pts]
-            ax.errorbar([p[0] for p in pts], [s[0] for s in st], yerr=[s[1] for s in st], **_marker(i),
-                        capsize=3, label=alg)
+            keys = sorted((k for k in means if k[0] == env and k[1] == alg), key=lambda k: k[2])
+            st = [_point(means[k], episodes[k]) for k in keys]
+            pooled = " (1 agent: SE over episodes)" if any(p for _, _, p in st) else ""
+            ax.errorbar([k[2] for k in keys], [s[0] for s in st], yerr=[s[1] for s in st], **_marker(i),
+                        capsize=3, label=f"{alg}{pooled}")
         ax.set_xscale("log")
         ax.set_xlabel("attacker KL radius (nats per step)")
         ax.set_ylabel("return under the attacker (mean +-1 SE)")
