@@ -24,9 +24,9 @@ hidden_sizes: [64, 64]
 # KL budget (docs/method.md, "The adversary's size"): beta adapted by dual ascent on log beta after
 # each adversary turn, so the mean KL(p~ || p) per visited step tracks kl_target. Defaults chosen by
 # measurement (docs/results/kl_budget/, Hopper-v5, 2 seeds per budget): with adversarial collection
-# a budget of 0.1 is tracked (batch median 0.67-0.77x, no burst, ESS 1); with nominal collection
-# every budget from 0.003 to 0.03 had runaway bursts (KL > 10x target) within 75k frames, once
-# beta fell toward the cliff, ratio_clip=1.5 included. beta above is then only the initial value.
+# a budget of 0.1 is tracked (batch medians 0.77-0.91x, ESS 1, excursions back within 2-3
+# batches); with nominal collection 5 of 6 runs at budgets 0.003-0.03 had runaway bursts (KL > 10x
+# target, 5-15 batches long) within 110k frames, once beta fell toward the cliff, ratio_clip=1.5 included. beta above is then only the initial value.
 kl_target: 0.1           # nats per step, summed over velocity dims; null keeps the fixed beta above (the thesis)
 kl_per_dim: false        # true: kl_target is per velocity dimension (x D for the summed KL)
 kl_lr: 1.0e-3            # dual step on log beta per unit of log(KL / target), clipped to +-log 10

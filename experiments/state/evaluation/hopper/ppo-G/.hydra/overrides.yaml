@@ -1,0 +1,11 @@
+- env=hopper
+- collector.total_frames=200704
+- eval.interval=20480
+- eval.episodes=5
+- checkpoint_interval=20480
+- logger.progress_bar=false
+- num_seeds=3
+- seed=0
+- algo=ppo
+- env.noise.distribution=gaussian
+- env.noise.std=0.01

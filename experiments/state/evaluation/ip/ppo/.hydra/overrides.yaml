@@ -1,0 +1,10 @@
+- env=inverted_pendulum
+- collector.total_frames=40960
+- eval.interval=8192
+- eval.episodes=5
+- checkpoint_interval=8192
+- seed=0
+- num_seeds=5
+- algo=ppo
+- env.noise.distribution=none
+- logger.progress_bar=false

@@ -1,8 +1,0 @@
-- env=inverted_pendulum
-- collector.total_frames=40960
-- eval.interval=8192
-- eval.episodes=5
-- checkpoint_interval=8192
-- logger.progress_bar=false
-- algo=tg_ppo
-- seed=0
