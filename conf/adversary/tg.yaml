@@ -23,10 +23,10 @@ collection: adversarial  # adversarial: the env draws its noise from p~ (no rati
 hidden_sizes: [64, 64]
 # KL budget (docs/method.md, "The adversary's size"): beta adapted by dual ascent on log beta after
 # each adversary turn, so the mean KL(p~ || p) per visited step tracks kl_target. Defaults chosen by
-# measurement (docs/results/kl_budget/, Hopper-v5, 2 seeds per budget): with adversarial collection
-# a budget of 0.1 is tracked (batch medians 0.77-0.91x, ESS 1, excursions back within 2-3
-# batches); with nominal collection 5 of 6 runs at budgets 0.003-0.03 had runaway bursts (KL > 10x
-# target, 5-15 batches long) within 110k frames, once beta fell toward the cliff, ratio_clip=1.5 included. beta above is then only the initial value.
+# measurement, PROVISIONAL (docs/results/kl_budget/, Hopper-v5, 2 seeds per budget): at 70k-110k
+# frames adversarial collection tracked 0.1 (medians 0.77-0.91x, short excursions) while nominal
+# collection burst in 5 of 6 runs (KL > 10x target for 5-15 batches); by 123k-200k frames every run
+# had bursts, adversarial included, so no estimator holds a budget yet (see that README). beta above is then only the initial value.
 kl_target: 0.1           # nats per step, summed over velocity dims; null keeps the fixed beta above (the thesis)
 kl_per_dim: false        # true: kl_target is per velocity dimension (x D for the summed KL)
 kl_lr: 1.0e-3            # dual step on log beta per unit of log(KL / target), clipped to +-log 10
