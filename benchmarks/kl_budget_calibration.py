@@ -121,7 +121,7 @@ def _second_half(series: list[tuple[int, float]], frames: int) -> list[float]:
     return [v for s, v in series if s > frames // 2]
 
 
-def summarise(targets, seeds, frames, tag: str = "", recommended: bool = False) -> list[dict]:
+def summarise(targets, seeds, frames, tag: str = "", recommended: bool = False, extra=()) -> list[dict]:
     rows = []
     for target in targets:
         for seed in seeds:
@@ -145,7 +145,7 @@ def summarise(targets, seeds, frames, tag: str = "", recommended: bool = False) 
             ev = _series(d, "eval/return_mean")
             kl_achieved = statistics.fmean(half) if half else None
             rows.append({
-                "kl_target": target, "estimator": estimator(target, recommended), "seed": seed, "status": "complete" if done else f"partial ({last} frames)",
+                "kl_target": target, "estimator": estimator(target, recommended, extra), "seed": seed, "status": "complete" if done else f"partial ({last} frames)",
                 "kl_mean_2nd_half": kl_achieved,
                 "kl_ratio_to_target": kl_achieved / target if kl_achieved is not None else None,
                 # the median over batches is robust to the runaway bursts the mean is dominated by
@@ -162,9 +162,9 @@ def summarise(targets, seeds, frames, tag: str = "", recommended: bool = False) 
     return rows
 
 
-def report(targets, seeds, frames, command: str, tag: str = "", recommended: bool = False) -> list[dict]:
+def report(targets, seeds, frames, command: str, tag: str = "", recommended: bool = False, extra=()) -> list[dict]:
     RESULTS.mkdir(parents=True, exist_ok=True)
-    rows = summarise(targets, seeds, frames, tag, recommended)
+    rows = summarise(targets, seeds, frames, tag, recommended, extra)
     if rows:
         with open(RESULTS / f"results{tag}.csv", "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -174,11 +174,11 @@ def report(targets, seeds, frames, command: str, tag: str = "", recommended: boo
     (RESULTS / f"results{tag}.json").write_text(json.dumps(
         {"command": command, "frames": frames, "targets": list(targets), "seeds": list(seeds), "runs": rows},
         indent=2))
-    _figure(targets, seeds, frames, tag, recommended)
+    _figure(targets, seeds, frames, tag, recommended, extra)
     return rows
 
 
-def _figure(targets, seeds, frames, tag: str = "", recommended: bool = False) -> None:
+def _figure(targets, seeds, frames, tag: str = "", recommended: bool = False, extra=()) -> None:
     try:
         import matplotlib
 
@@ -193,7 +193,7 @@ def _figure(targets, seeds, frames, tag: str = "", recommended: bool = False) ->
         c = colors[i % len(colors)]
         for seed in seeds:
             d = run_dir(target, seed, tag)
-            label = f"target {target:g} ({estimator(target, recommended)})" if seed == seeds[0] else None
+            label = f"target {target:g} ({estimator(target, recommended, extra)})" if seed == seeds[0] else None
             for ax, name in zip(axes, ("adversary/kl_mean", "adversary/beta", "adversary/ess_horizon")):
                 s = _series(d, name)
                 if s:
@@ -236,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     command = "python benchmarks/kl_budget_calibration.py " + " ".join(sys.argv[1:] if argv is None else argv)
     if args.report:
-        report(args.targets, args.seeds, args.frames, command, args.tag, args.recommended)
+        report(args.targets, args.seeds, args.frames, command, args.tag, args.recommended, args.extra)
         return 0
     pending = []
     for target in args.targets:
@@ -265,8 +265,8 @@ def main(argv: list[str] | None = None) -> int:
             if p.poll() is not None:
                 running.remove(item)
                 print(f"done {d.name} rc={p.returncode} in {time.time() - t0:.0f}s", flush=True)
-                report(args.targets, args.seeds, args.frames, command, args.tag, args.recommended)
-    report(args.targets, args.seeds, args.frames, command, args.tag, args.recommended)
+                report(args.targets, args.seeds, args.frames, command, args.tag, args.recommended, args.extra)
+    report(args.targets, args.seeds, args.frames, command, args.tag, args.recommended, args.extra)
     return 0
 
 

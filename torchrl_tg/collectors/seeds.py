@@ -218,7 +218,10 @@ class StackedActor:
                              lambda: (torch.stack([w.detach() for w in ws]), torch.stack([b.detach() for b in bs])))
 
     def _per_seed_linear(self, j: int, h: torch.Tensor) -> torch.Tensor:
-        return torch.stack([F.linear(h[s], self.layers[s][j].weight, self.layers[s][j].bias)
+        # h[s].clone(): a fresh (aligned) buffer, as the single run's input is. A row view at an
+        # odd offset can round differently: measured on an AMD EPYC, F.linear on seed 1's view of
+        # [2 seeds, 2 envs, 11] differed in the last bit from the same values in their own tensor.
+        return torch.stack([F.linear(h[s].clone(), self.layers[s][j].weight, self.layers[s][j].bias)
                             for s in range(len(self.layers))])
 
     def _batched_linear(self, j: int, h: torch.Tensor) -> torch.Tensor:

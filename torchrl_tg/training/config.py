@@ -100,7 +100,8 @@ class AdversaryConfig:
     # KL budget (torchrl_tg.objectives.kl_budget): null keeps the fixed beta above
     kl_target: float | None = None  # nats per visited step, summed over velocity dims
     kl_per_dim: bool = False  # kl_target is per velocity dimension
-    kl_lr: float = 1.0e-3  # dual step on log beta per unit of relative KL error, per adversary turn
+    kl_lr: float = 1.0e-3  # dual step on log beta per unit of log(KL / target), per adversary turn
+    kl_stop_ratio: float | None = None  # the adversary's turns end for the batch once a minibatch's KL > this x target
     beta_min: float = 1.0e-3
     beta_max: float = 1.0e3
     ess_warning: float | None = 0.05  # warn when the horizon ESS falls below this; null: never
@@ -484,6 +485,9 @@ def _validate_kl_budget(adv: Any) -> None:
                f"{adv.beta_max} is smaller than adversary.beta_min={adv.beta_min}")
         _check(adv.beta_min <= adv.beta <= adv.beta_max, "adversary.beta",
                f"the initial beta {adv.beta} must lie in [beta_min, beta_max] = [{adv.beta_min}, {adv.beta_max}]")
+    if adv.kl_stop_ratio is not None:
+        _check(math.isfinite(adv.kl_stop_ratio) and adv.kl_stop_ratio > 1, "adversary.kl_stop_ratio",
+               f"must be > 1 (a multiple of kl_target) or null for no early stop, got {adv.kl_stop_ratio}")
     if adv.ess_warning is not None:
         _check(0 < adv.ess_warning < 1, "adversary.ess_warning",
                f"must be in (0, 1) (a normalised ESS) or null, got {adv.ess_warning}")

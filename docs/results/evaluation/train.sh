@@ -6,6 +6,8 @@
 # group (num_seeds). One group at a time, in the order below. Resumable: a complete group is skipped,
 # a group with checkpoints resumes (train.py resume=<group dir>). Run from the repository root:
 #   nohup nice -n 10 bash docs/results/evaluation/train.sh > logs/evaluation_train.log 2>&1 &
+# ENVS and METHODS (space-separated) restrict it, e.g. to run two instances on two cores:
+#   ENVS=ip METHODS="ppo ppo-G" bash docs/results/evaluation/train.sh
 set -uo pipefail
 PY=${PY:-.venv/bin/python}
 RUNS=${RUNS:-runs}
@@ -32,5 +34,11 @@ methods=(
 )
 ip="env=inverted_pendulum collector.total_frames=40960 eval.interval=8192 eval.episodes=5 checkpoint_interval=8192 seed=0 num_seeds=5"
 hopper="env=hopper collector.total_frames=200704 eval.interval=20480 eval.episodes=5 checkpoint_interval=20480 seed=0 num_seeds=3"
-for m in "${methods[@]}"; do group "$RUNS/ip/${m%%:*}" $ip ${m#*:}; done
-for m in "${methods[@]}"; do group "$RUNS/hopper/${m%%:*}" $hopper ${m#*:}; done
+ENVS=${ENVS:-ip hopper}
+METHODS=${METHODS:-ppo ppo-G ppo-U tg_ppo}
+for env in $ENVS; do
+  for m in "${methods[@]}"; do
+    [[ " $METHODS " == *" ${m%%:*} "* ]] || continue
+    group "$RUNS/$env/${m%%:*}" ${!env} ${m#*:}
+  done
+done
