@@ -415,3 +415,36 @@ def test_submitit_local_two_job_sweep_then_evaluation(tmp_path):
     assert report["problems"] == []
     assert {(r["algorithm"], r["selection"]) for r in report["rows"]} == {("pg-G", "cartpole_rule"),
                                                                           ("tg_pg", "cartpole_rule")}
+
+
+# ------------------------------------------------------------------------ batched episodes
+@pytest.mark.parametrize("env_name, n", [("cartpole", 4), ("hopper", 1), ("hopper", 3)])
+def test_batched_episodes_against_torchrl_rollouts_one_at_a_time(env_name, n):
+    """run_episodes (one VectorCollector, one batched policy call per step) against TorchRL's
+    ``env.rollout`` of each episode alone from ``make_env(seed=s)``, the loop reference: equal for
+    one env and for CartPole's argmax policy; for batched Hopper, the mean action's matmul rounds
+    differently per batch shape, so returns agree to float tolerance over a short horizon."""
+    from torchrl.envs import ExplorationType, set_exploration_type
+
+    from torchrl_tg.evaluation.evaluate import run_episodes
+    from torchrl_tg.training.factories import make_models
+
+    cfg = compose_config([f"env={env_name}", "env.noise.std=0.05"])
+    env = make_env(cfg.env, seed=0)
+    torch.manual_seed(0)
+    actor = make_models(cfg.algo, cfg.adversary, cfg.env, env).actor
+    env.close()
+    seeds = [11, 12, 13, 14][:n]
+    max_steps = 200 if env_name == "cartpole" else 40
+    batched = run_episodes(cfg.env, actor, seeds, max_steps=max_steps)
+    for s, (ret, length) in zip(seeds, batched):
+        env = make_env(cfg.env, seed=s)
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            td = env.rollout(max_steps, actor, break_when_any_done=True)
+        env.close()
+        assert length == td.shape[-1], (s, length, td.shape)
+        ref = float(td["next", "reward"].double().sum())
+        if env_name == "cartpole" or n == 1:
+            assert ret == pytest.approx(ref, rel=1e-12), s
+        else:
+            assert ret == pytest.approx(ref, rel=1e-4), s

@@ -120,9 +120,11 @@ class VectorCollector:
             or ``"none"``. Defaults to ``"gaussian"``.
         velocity_indices (sequence of int, optional): perturbed velocity entries (default: the
             simulator registry's).
-        seed (int, optional): env ``i``'s simulator is seeded with the ``i``-th seed of
-            :func:`torchrl_seed_chain` and its noise generator with ``seed + i`` (what
-            ``make_env`` does); ``None``: unseeded.
+        seed (int or sequence of int, optional): an int: env ``i``'s simulator is seeded with the
+            ``i``-th seed of :func:`torchrl_seed_chain` and its noise generator with ``seed + i``
+            (what ``make_env`` does for a ``SerialEnv``); a sequence: one seed per env, env ``i``'s
+            simulator and noise generator both seeded with ``seed[i]`` (what ``make_env(seed=seed[i])``
+            does for one env: N independent episodes, as evaluation runs them); ``None``: unseeded.
         noise_source (callable, optional): ``fn(td) -> Tensor[N, D]`` replacing the nominal draw,
             called once per step on the ``[N]`` step TensorDict (used even with
             ``noise_distribution="none"``).
@@ -164,7 +166,7 @@ class VectorCollector:
         noise_std: float = 0.0,
         noise_distribution: Literal["gaussian", "uniform", "none"] = "gaussian",
         velocity_indices: Sequence[int] | None = None,
-        seed: int | None = None,
+        seed: int | Sequence[int] | None = None,
         noise_source: Callable[[TensorDictBase], torch.Tensor] | None = None,
         clip_actions: bool = True,
         exploration_type: Literal["random", "deterministic", "mode", "mean"] = "random",
@@ -229,19 +231,26 @@ class VectorCollector:
         self.set_seed(seed)
 
     # ------------------------------------------------------------------ seeding / reset
-    def set_seed(self, seed: int | None) -> None:
-        """Seeds simulators (TorchRL's chain) and noise generators (``seed + i``); resets on next use."""
+    def set_seed(self, seed: int | Sequence[int] | None) -> None:
+        """Seeds simulators and noise generators (see ``seed`` in the class docstring); resets on next use."""
+        if seed is not None and not isinstance(seed, (int, np.integer)):
+            seed = [int(x) for x in seed]
+            if len(seed) != self.num_envs:
+                raise ValueError(f"VectorCollector: {len(seed)} seeds for {self.num_envs} envs; give one per env")
         self._seed = seed
         for i, g in enumerate(self._generators):
             if seed is None:
                 g.seed()
             else:
-                g.manual_seed(int(seed) + i)
+                g.manual_seed(seed[i] if isinstance(seed, list) else int(seed) + i)
         self._started = False
 
     def _reset_all(self) -> None:
         n = self.num_envs
-        seeds = torchrl_seed_chain(self._seed, n) if self._seed is not None else [None] * n
+        if isinstance(self._seed, list):
+            seeds = self._seed
+        else:
+            seeds = torchrl_seed_chain(self._seed, n) if self._seed is not None else [None] * n
         self._obs = np.zeros((n, self.obs_dim), np.float32)
         for i, env in enumerate(self.envs):
             if seeds[i] is not None:

@@ -26,9 +26,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from omegaconf import OmegaConf
-from torchrl.envs import ExplorationType, set_exploration_type
 
 from torchrl_tg.evaluation.conditions import (
     CONDITION_COLUMNS,
@@ -50,14 +50,82 @@ COLUMNS = IDENTITY_COLUMNS + CONDITION_COLUMNS + EPISODE_COLUMNS
 CSV_NAME = "episodes.csv"
 
 
+#: episodes stepped together, one batched policy call per step. Each block of a (run, condition)
+#: runs its episodes in chunks of exactly this many envs, always episode indices ``[kC, (k+1)C)``
+#: (a short last chunk is padded with the next indices, whose rows are dropped): a GEMM's rounding
+#: can depend on its number of rows and on a row's position, and a deterministic policy in chaotic
+#: dynamics turns a last-bit difference into another return, so a row must be computed in the same
+#: chunk whatever ``--episodes`` is and whether the evaluation was resumed.
+EPISODE_CHUNK = 10
+
+
 @torch.no_grad()
-def run_episode(env: Any, policy: torch.nn.Module, *, seed: int, max_steps: int) -> tuple[float, int]:
-    """``(return, length)`` of one deterministic episode from ``env.set_seed(seed)``."""
-    env.set_seed(int(seed))
-    torch.manual_seed(int(seed))  # an adversary's noise source draws from torch's generator
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        td = env.rollout(max_steps, policy, break_when_any_done=True, auto_cast_to_device=True)
-    return float(td["next", "reward"].sum()), int(td.shape[-1])
+def run_episodes(env_cfg: Any, policy: torch.nn.Module, seeds: Sequence[int], *, max_steps: int,
+                 noise_source: Callable | None = None, shift: Callable[[Any], Any] | None = None,
+                 ) -> list[tuple[float, int]]:
+    """``(return, length)`` of one deterministic (mean-action) episode per seed, stepped together.
+
+    Why not ``env.rollout`` per episode (what this replaced): TorchRL's per-step TensorDict and
+    transform plumbing costs ~2 ms a step on these machines, 20-40x the simulator; the
+    :class:`~torchrl_tg.collectors.VectorCollector` steps ``len(seeds)`` gymnasium envs with the
+    same velocity noise (``env_cfg.noise``, or ``noise_source``) and one batched policy call per
+    step. Env ``i``'s simulator and noise generator are seeded with ``seeds[i]``; an episode ends at
+    its first ``done`` (terminated or truncated) or after ``max_steps`` steps. The envs keep stepping
+    (auto-reset) until every episode has ended, so the batch never changes shape.
+
+    Args:
+        env_cfg: the run's env config (id, ``max_episode_steps``, noise).
+        policy: the actor (a ``ProbabilisticActor``), run at its mean action.
+        seeds: one seed per episode.
+
+    Keyword Args:
+        max_steps (int): the longest episode counted.
+        noise_source (callable, optional): the transition noise (a trained adversary's
+            ``noise_source()``), replacing the nominal draw; torch's global generator is seeded
+            with ``seeds[0]`` for its draws.
+        shift (callable, optional): ``gym_env -> context manager`` entered for every env for the
+            whole rollout (a :class:`~torchrl_tg.evaluation.parameter_shift.ParameterShift`).
+    """
+    from contextlib import ExitStack
+
+    from torchrl_tg.collectors import VectorCollector
+    from torchrl_tg.training.factories import gym_env_fn
+
+    n = len(seeds)
+    chunk = min(int(max_steps), 100)  # steps per rollout call
+    noise = env_cfg.noise
+    col = VectorCollector(
+        [gym_env_fn(env_cfg)] * n, policy, frames_per_batch=n * chunk, noise_std=float(noise.std),
+        noise_distribution=noise.distribution if float(noise.std) > 0 else "none",
+        velocity_indices=list(noise.velocity_indices) if noise.velocity_indices is not None else None,
+        seed=list(seeds), noise_source=noise_source, exploration_type="deterministic", track_traj_ids=False,
+    )
+    totals = np.zeros(n, np.float64)
+    lengths = np.zeros(n, np.int64)
+    open_ = np.ones(n, bool)
+    steps = 0
+    try:
+        with ExitStack() as stack:
+            if shift is not None:
+                for env in col.envs:
+                    stack.enter_context(shift(env))
+            if noise_source is not None:
+                torch.manual_seed(int(seeds[0]))  # the adversary's draws
+            while open_.any() and steps < max_steps:
+                batch = col.rollout()
+                reward = batch["next", "reward"].reshape(n, -1).double().numpy()
+                done = batch["next", "done"].reshape(n, -1).numpy()
+                T = min(reward.shape[1], max_steps - steps)
+                for i in np.flatnonzero(open_):
+                    ends = np.flatnonzero(done[i, :T])
+                    t = int(ends[0]) + 1 if ends.size else T
+                    totals[i] += reward[i, :t].sum()
+                    lengths[i] += t
+                    open_[i] = not ends.size
+                steps += T
+    finally:
+        col.shutdown()
+    return [(float(r), int(length)) for r, length in zip(totals, lengths)]
 
 
 def _noise_env_cfg(run: LoadedRun, distribution: str, std: float) -> Any:
@@ -65,8 +133,9 @@ def _noise_env_cfg(run: LoadedRun, distribution: str, std: float) -> Any:
                                                    "std": float(std)}})
 
 
-def _attack(run: LoadedRun, cond: AdversaryCondition, cfg: EvaluationConfig) -> tuple[Callable, dict[str, Any]]:
-    """Trains a fresh adversary against ``run``'s frozen policy; ``(make_env_fn, report columns)``."""
+def _attack(run: LoadedRun, cond: AdversaryCondition, cfg: EvaluationConfig) -> tuple[Any, Callable, dict[str, Any]]:
+    """Trains a fresh adversary against ``run``'s frozen policy; ``(env config, its noise source,
+    report columns)``."""
     from torchrl_tg.training.attack import AttackConfig, train_adversary
 
     noise = run.cfg.env.noise
@@ -86,43 +155,38 @@ def _attack(run: LoadedRun, cond: AdversaryCondition, cfg: EvaluationConfig) -> 
     report = {"kl_reached": sum(kls) / len(kls) if kls else float("nan"), "attack_beta": history[-1]["beta"],
               "std": std, "noise": "adversary"}
 
-    def attacked_env(seed_: int | None = None):
-        return make_env(env_cfg, seed=None, noise_source=adversary.noise_source())
-
-    return attacked_env, report
+    return env_cfg, adversary.noise_source(), report
 
 
 def evaluate_block(run: LoadedRun, cond: Condition, cfg: EvaluationConfig, episodes: Sequence[int]) -> list[dict]:
-    """The rows of ``episodes`` (indices) of ``run`` under ``cond``."""
+    """The rows of ``episodes`` (indices) of ``run`` under ``cond``, in chunks of :data:`EPISODE_CHUNK`."""
     max_steps = int(run.cfg.eval.max_steps)
     extra: dict[str, Any] = cond.columns()
-    shift = None
+    env_cfg, shift, noise_source = run.cfg.env, None, None
     if isinstance(cond, NoiseCondition):
-        env = make_env(_noise_env_cfg(run, cond.distribution, cond.std))
+        env_cfg = _noise_env_cfg(run, cond.distribution, cond.std)
         if cond.std == 0:
             extra["noise"] = "none"  # std 0: the noiseless simulator, whatever the distribution
     elif isinstance(cond, ShiftCondition):
-        env = make_env(run.cfg.env)
         noise = run.cfg.env.noise
         extra.update({"noise": noise.distribution, "std": float(noise.std)})
-        shift = ParameterShift(env, mass_scale=cond.mass_scale, friction_scale=cond.friction_scale)
+
+        def shift(env):
+            return ParameterShift(env, mass_scale=cond.mass_scale, friction_scale=cond.friction_scale)
     else:
-        make_attacked, report = _attack(run, cond, cfg)
+        env_cfg, noise_source, report = _attack(run, cond, cfg)
         extra.update(report)
-        env = make_attacked()
+    wanted = set(episodes)
     rows = []
-    try:
-        if shift is not None:
-            shift.__enter__()
-        for i in episodes:
-            s = episode_seed(cfg.seed, cond.name, i)
-            ret, length = run_episode(env, run.models.actor, seed=s, max_steps=max_steps)
-            rows.append({**run.identity(), "condition": cond.name, "kind": cond.kind, **extra,
-                         "episode": i, "episode_seed": s, "return": ret, "length": length})
-    finally:
-        if shift is not None:
-            shift.__exit__(None, None, None)
-        env.close()
+    for start in sorted({i - i % EPISODE_CHUNK for i in wanted}):
+        indices = range(start, start + EPISODE_CHUNK)
+        seeds = [episode_seed(cfg.seed, cond.name, i) for i in indices]
+        results = run_episodes(env_cfg, run.models.actor, seeds, max_steps=max_steps,
+                               noise_source=noise_source, shift=shift)
+        for i, s, (ret, length) in zip(indices, seeds, results):
+            if i in wanted:
+                rows.append({**run.identity(), "condition": cond.name, "kind": cond.kind, **extra,
+                             "episode": i, "episode_seed": s, "return": ret, "length": length})
     return [{c: r.get(c, "") for c in COLUMNS} for r in rows]
 
 

@@ -302,6 +302,17 @@ def make_models(
 
 
 # ----------------------------------------------------------------------------------- collector
+def gym_env_fn(env_cfg: Any) -> Callable[[], Any]:
+    """``() -> gymnasium.Env`` for ``env_cfg`` (its id and ``max_episode_steps``), what the vector
+    collector steps (the noise is the collector's, not a wrapper's)."""
+    import gymnasium as gym
+
+    kwargs = {}
+    if env_cfg.max_episode_steps is not None:
+        kwargs["max_episode_steps"] = int(env_cfg.max_episode_steps)
+    return functools.partial(gym.make, env_cfg.id, **kwargs)
+
+
 def make_collector(
     collector_cfg: Any,
     env_cfg: Any,
@@ -321,8 +332,6 @@ def make_collector(
     and random draws as ``single`` for a fixed seed, 2-3x faster.
     """
     if collector_cfg.backend == "vector":
-        import gymnasium as gym
-
         from torchrl_tg.collectors import VectorCollector
 
         weights_from = None
@@ -330,12 +339,9 @@ def make_collector(
             weights_from, policy = policy, copy.deepcopy(policy).to("cpu")
         if collector_cfg.num_workers != 1:
             raise ValueError("collector.backend=vector is single-process: set collector.num_workers=1")
-        kwargs = {}
-        if env_cfg.max_episode_steps is not None:
-            kwargs["max_episode_steps"] = int(env_cfg.max_episode_steps)
         noise = env_cfg.noise
         return VectorCollector(
-            [functools.partial(gym.make, env_cfg.id, **kwargs)] * collector_cfg.num_envs,
+            [gym_env_fn(env_cfg)] * collector_cfg.num_envs,
             policy,
             frames_per_batch=collector_cfg.frames_per_batch,
             total_frames=total_frames,
