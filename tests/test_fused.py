@@ -275,3 +275,33 @@ def test_heads_must_be_the_losses_modules():
     with pytest.raises(TypeError, match="'policy'.*Accepted keyword arguments"):
         FusedPPOObjective(loss, normalizer=models.normalizer, policy=models.policy_head,
                           value_head=models.value_head)
+
+
+@pytest.mark.parametrize("env", ["hopper", "cartpole"])
+@pytest.mark.parametrize("collection", ["nominal", "adversarial"])
+def test_fused_equals_tg_loss_with_the_adversary_clip(env, collection):
+    """``adversary.clip_epsilon``: the adversary moved after the batch was prepared, so its ratio to
+    the batch's p~ straddles the clip; both paths give the same loss and adversary gradient."""
+    cfg, models, loss, flat = _perturbed_tg_setup(
+        env, (f"adversary.collection={collection}", "adversary.clip_epsilon=0.1"))
+    if collection == "adversarial":  # the batch's kernel is the collecting adversary: its log-prob
+        flat.set("transition_log_prob", flat.get("transition_log_prob").clone())
+    fused = _fused(loss, models)
+    data = fused.gather(flat)
+    with torch.no_grad():
+        for p in models.adversary.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    idx = torch.randperm(flat.numel())[:128]
+    params = list(models.adversary.parameters())
+    ref = loss.loss_adversary(flat[idx])
+    out = fused.adversary_loss(data, idx)
+    torch.testing.assert_close(out["loss_adversary"], ref["loss_adversary"], rtol=1e-5, atol=1e-6)
+    for g, r in zip(torch.autograd.grad(out["loss_adversary"], params),
+                    torch.autograd.grad(ref["loss_adversary"], params)):
+        # the KL is float32 in the fused path and float64 in the loss module (as above)
+        torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-6 + 1e-4 * float(r.abs().max()))
+    # the clip is active on some rows and not others
+    adv_out = models.adversary(flat[idx].select(*models.adversary.in_keys, strict=False))
+    r = (adv_out["transition_log_prob"] - flat[idx]["transition_log_prob"]).exp()
+    outside = ((r - 1).abs() > 0.1).float().mean()
+    assert 0 < float(outside) < 1

@@ -734,3 +734,28 @@ def test_generic_adversary_keys_are_checked():
     )
     with pytest.raises(KeyError, match="out_keys"):
         TGPPOLoss(make_actor(), make_critic(), adversary)
+
+
+def test_adversary_clip_surrogate_against_hand_computed_values_and_gradients():
+    """transition_gradient_surrogate(clip_epsilon): max(g r, g clip(r)), g = w psi p~_old / q."""
+    from torchrl_tg.objectives.functional import transition_gradient_surrogate as tgs
+
+    psi = torch.tensor([1.0, -1.0, 1.0, -1.0, 2.0])
+    behaviour = torch.log(torch.tensor([0.5, 0.5, 0.5, 0.5, 0.5]))
+    anchor = torch.log(torch.tensor([0.25, 0.25, 0.25, 0.25, 0.5]))  # p~_old
+    # r = p~ / p~_old: 1.5, 1.5, 0.5, 0.5 and 1 (the last at the anchor)
+    log_prob = (anchor + torch.log(torch.tensor([1.5, 1.5, 0.5, 0.5, 1.0]))).requires_grad_(True)
+    loss = tgs(log_prob, behaviour, psi, clip_epsilon=0.2, anchor_log_prob=anchor)
+    g = psi * 0.5 * torch.tensor([1.0, 1.0, 1.0, 1.0, 2.0])  # w psi p~_old / q
+    # psi > 0 (the adversary wants r down): r = 1.5 is pessimistic (kept), r = 0.5 clipped to 0.8;
+    # psi < 0 (wants r up): r = 1.5 clipped to 1.2, r = 0.5 kept
+    expected = g * torch.tensor([1.5, 1.2, 0.8, 0.5, 1.0])
+    torch.testing.assert_close(loss.detach(), expected)
+    (grad,) = torch.autograd.grad(loss.sum(), log_prob)
+    # d/dlogp of g r = g r where unclipped; 0 where the clip binds; at r = 1 the transition gradient
+    torch.testing.assert_close(grad, torch.tensor([g[0] * 1.5, 0.0, 0.0, g[3] * 0.5, g[4] * 1.0]))
+    unclipped = tgs(log_prob, behaviour, psi)
+    (grad_unclipped,) = torch.autograd.grad(unclipped[4], log_prob)
+    torch.testing.assert_close(grad[4], grad_unclipped[4])
+    with pytest.raises(ValueError, match="anchor_log_prob"):
+        tgs(log_prob, behaviour, psi, clip_epsilon=0.2)

@@ -448,6 +448,8 @@ def transition_gradient_surrogate(
     *,
     transition_kl: torch.Tensor | None = None,
     beta: float | torch.Tensor = 0.0,
+    clip_epsilon: float | None = None,
+    anchor_log_prob: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Per-sample surrogate whose gradient is the transition gradient (Thm. 3 with Thm. 4's ratios).
 
@@ -473,6 +475,18 @@ def transition_gradient_surrogate(
         transition_kl (Tensor, optional): closed-form ``KL(p~_theta(.|s_t,a_t) || p(.|s_t,a_t))``,
             differentiable.
         beta (scalar): KL weight. Defaults to 0.
+        clip_epsilon (float, optional): PPO's clipped surrogate, for the adversary. With
+            ``r = p~_theta / p~_old`` (``p~_old``: the adversary when the batch was prepared,
+            ``anchor_log_prob``) and ``g = sg(w psi p~_old / q)``, the score term becomes
+            ``max(g r, g clip(r, 1 - eps, 1 + eps))`` (the adversary *minimises*, so the pessimistic
+            bound is the max). At ``r = 1`` (each batch's first step) its gradient is the transition
+            gradient above; once a sample's ratio leaves ``[1 - eps, 1 + eps]`` in the direction its
+            ``psi`` pushes, the sample stops pulling. This bounds how far the adversary moves on one
+            batch's stale ``psi`` (320 steps by default): without it the adversary runs to the
+            optimum of the penalised objective within a batch, which at a small ``beta`` is a
+            saturated cell grid (``docs/results/kl_budget/``). ``None`` (default): unclipped.
+        anchor_log_prob (Tensor, optional): ``log p~_old(xi_t | s_t, a_t)`` (no gradient), in the
+            units of ``log_prob`` (only differences matter); required with ``clip_epsilon``.
 
     Returns:
         Tensor: the per-sample loss (reduce it with a mean).
@@ -490,7 +504,17 @@ def transition_gradient_surrogate(
     """
     psi = transition_advantage.detach()
     w = torch.ones_like(psi) if weight is None else weight.detach()
-    loss = (w * psi) * (log_prob - behavior_log_prob.detach()).exp()
+    if clip_epsilon is None:
+        loss = (w * psi) * (log_prob - behavior_log_prob.detach()).exp()
+    else:
+        if anchor_log_prob is None:
+            raise ValueError("clip_epsilon needs anchor_log_prob (the adversary's log-prob when the batch was prepared)")
+        if not clip_epsilon > 0:
+            raise ValueError(f"clip_epsilon must be > 0 or None, got {clip_epsilon}")
+        anchor = anchor_log_prob.detach()
+        g = (w * psi) * (anchor - behavior_log_prob.detach()).exp()
+        r = (log_prob - anchor).exp()
+        loss = torch.maximum(g * r, g * r.clamp(1.0 - clip_epsilon, 1.0 + clip_epsilon))
     if transition_kl is not None:
         loss = loss + beta * w * transition_kl
     return loss

@@ -344,6 +344,8 @@ class FusedPPOObjective(nn.Module):
         out["behaviour_log_ratio"] = (
             behaviour if collection == "adversarial" else torch.zeros_like(behaviour)
         )
+        if self.loss.adversary_clip_epsilon is not None:  # log p~_old / p: the clip's anchor
+            out["anchor_log_ratio"] = behaviour
         log_w = flat.get(keys.log_cumulative_ratio, None)
         if log_w is None or collection == "adversarial":
             log_w = torch.zeros_like(behaviour)
@@ -379,6 +381,7 @@ class FusedPPOObjective(nn.Module):
         per_sample = self.loss.adversary_surrogate(
             log_ratio, rows("behaviour_log_ratio"), rows("transition_advantage"),
             rows("adversary_weight"), kl,
+            rows("anchor_log_ratio") if "anchor_log_ratio" in data else None,
         )
         with torch.no_grad():
             ratio = log_ratio.exp()

@@ -316,10 +316,15 @@ class TGPPOLoss(ClipPPOLoss):
         normalize_advantage: bool = True,
         beta: float | torch.Tensor = 1.0,
         collection: Collection = "nominal",
+        adversary_clip_epsilon: float | None = None,
         **kwargs,
     ):
         if collection not in ("nominal", "adversarial"):
             raise ValueError(f"collection must be 'nominal' or 'adversarial', got {collection!r}.")
+        if adversary_clip_epsilon is not None and not (
+            isinstance(adversary_clip_epsilon, (int, float)) and 0 < adversary_clip_epsilon < 1
+        ):
+            raise ValueError(f"adversary_clip_epsilon must be in (0, 1) or None, got {adversary_clip_epsilon!r}.")
         beta_dtype = _check_beta(beta)
         if isinstance(beta, torch.Tensor):  # the buffer is the loss's own, not the caller's tensor
             beta = beta.detach().clone()
@@ -345,6 +350,7 @@ class TGPPOLoss(ClipPPOLoss):
         )
         self.adversary_network = adversary_network
         self.collection = collection
+        self.adversary_clip_epsilon = adversary_clip_epsilon
         self.register_coeff_buffer("beta", beta, device=self._buffer_device(), dtype=beta_dtype)
         if adversary_network is not None:
             adversary_keys = getattr(adversary_network, "tensor_keys", None)
@@ -601,7 +607,16 @@ class TGPPOLoss(ClipPPOLoss):
         psi = psi.view_as(log_prob)
         if weight is not None:
             weight = weight.view_as(log_prob)
-        per_sample = self.adversary_surrogate(log_prob, behavior_log_prob, psi, weight, kl)
+        anchor = None
+        if self.adversary_clip_epsilon is not None:  # the adversary when the batch was prepared
+            anchor = tensordict.get(keys.transition_log_prob, None)
+            if anchor is None:
+                raise KeyError(
+                    f"adversary_clip_epsilon needs the batch's {keys.transition_log_prob!r} (the adversary's "
+                    "log-prob when the batch was prepared; the value estimator writes it)."
+                )
+            anchor = anchor.view_as(log_prob)
+        per_sample = self.adversary_surrogate(log_prob, behavior_log_prob, psi, weight, kl, anchor)
         td_out = TensorDict(
             {"loss_adversary": self._reduce_loss(per_sample, tensordict).squeeze(-1)}
         )
@@ -638,13 +653,16 @@ class TGPPOLoss(ClipPPOLoss):
         transition_advantage: torch.Tensor,
         weight: torch.Tensor | None,
         transition_kl: torch.Tensor,
+        anchor_log_prob: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Per-sample transition-gradient surrogate with this loss's ``beta`` (read at the call).
 
         :func:`~torchrl_tg.objectives.functional.transition_gradient_surrogate` weighted by the
-        buffer ``self.beta``; :meth:`loss_adversary` and the fused update both call it, so the
-        adversary's objective is wired in one place. ``log_prob - behavior_log_prob`` is the
-        log-ratio of the current adversary to the collecting kernel (only the difference matters).
+        buffer ``self.beta``, clipped with ``adversary_clip_epsilon`` around ``anchor_log_prob``
+        (the adversary when the batch was prepared); :meth:`loss_adversary` and the fused update
+        both call it, so the adversary's objective is wired in one place. ``log_prob -
+        behavior_log_prob`` is the log-ratio of the current adversary to the collecting kernel
+        (only differences matter).
         """
         return transition_gradient_surrogate(
             log_prob,
@@ -653,6 +671,8 @@ class TGPPOLoss(ClipPPOLoss):
             weight,
             transition_kl=transition_kl,
             beta=self.beta,
+            clip_epsilon=self.adversary_clip_epsilon,
+            anchor_log_prob=anchor_log_prob,
         )
 
 

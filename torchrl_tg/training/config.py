@@ -96,6 +96,7 @@ class AdversaryConfig:
     steps_per_round: int = 1
     update_every: int = 1  # adversary steps on every n-th agent minibatch step (1: Algorithm 3)
     collection: str = "nominal"
+    clip_epsilon: float | None = None  # PPO's clipped surrogate for the adversary, around the batch's p~; null: none
     hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
     # KL budget (torchrl_tg.objectives.kl_budget): null keeps the fixed beta above
     kl_target: float | None = None  # nats per visited step, summed over velocity dims
@@ -485,6 +486,9 @@ def _validate_kl_budget(adv: Any) -> None:
                f"{adv.beta_max} is smaller than adversary.beta_min={adv.beta_min}")
         _check(adv.beta_min <= adv.beta <= adv.beta_max, "adversary.beta",
                f"the initial beta {adv.beta} must lie in [beta_min, beta_max] = [{adv.beta_min}, {adv.beta_max}]")
+    if adv.clip_epsilon is not None:
+        _check(0 < adv.clip_epsilon < 1, "adversary.clip_epsilon",
+               f"must be in (0, 1) (PPO's clip, for the adversary) or null for none, got {adv.clip_epsilon}")
     if adv.kl_stop_ratio is not None:
         _check(math.isfinite(adv.kl_stop_ratio) and adv.kl_stop_ratio > 1, "adversary.kl_stop_ratio",
                f"must be > 1 (a multiple of kl_target) or null for no early stop, got {adv.kl_stop_ratio}")

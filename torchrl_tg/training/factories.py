@@ -405,6 +405,7 @@ def make_loss(algo_cfg: Any, adversary_cfg: Any, models: Models) -> nn.Module:
         clip_value=algo_cfg.clip_value,
         beta=adversary_cfg.beta if tg else 0.0,
         collection=adversary_cfg.collection if tg else "nominal",
+        adversary_clip_epsilon=adversary_cfg.get("clip_epsilon") if tg else None,
         **common,
     )
     estimator = dict(gamma=algo_cfg.gamma, lmbda=algo_cfg.lmbda)
