@@ -395,9 +395,8 @@ def test_experiment_configs_compose(name, algos, envs, frames):
         assert params["env.noise.distribution"] == "none,gaussian,uniform" and cfg.adversary.name == "none"
 
 
-@pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None,
-                    reason="hydra-submitit-launcher not installed")
+                    reason="hydra-submitit-launcher not installed (pip install -e '.[test]')")
 def test_submitit_local_two_job_sweep_then_evaluation(tmp_path):
     """``train.py -m +experiment=thesis_cartpole_pg hydra/launcher=submitit_local`` (2 jobs), then
     ``torchrl-tg-evaluate`` over the multirun folder with the thesis's CartPole selection rule."""
