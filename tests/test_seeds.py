@@ -70,6 +70,9 @@ def test_each_seed_equals_its_single_run(tmp_path, case):
     group, collected, prepared, losses = _group_first_batch(cfg, tmp_path / "group")
     # continuous actors: one batched policy call per step; discrete: one call per seed
     assert (group.collector.stacked_actor is not None) == (cfg.env.name == "hopper")
+    # adversarial collection: one batched adversary call per step, each seed's draws its own
+    adversarial = cfg.adversary.name == "tg" and cfg.adversary.collection == "adversarial"
+    assert (group.collector.stacked_adversary is not None) == adversarial
     try:
         for s, seed in enumerate((3, 4)):
             single, _ = from_config(seed_config(cfg, seed), tmp_path / f"single{seed}")

@@ -37,8 +37,9 @@ from tensordict import TensorDictBase
 from torch import nn
 
 from torchrl_tg.collectors.vector import VectorCollector
+from torchrl_tg.envs.noise import noise_from_source
 
-__all__ = ["SeedGroupCollector", "SeedRNG", "StackedActor"]
+__all__ = ["SeedGroupCollector", "SeedRNG", "StackedActor", "StackedAdversary"]
 
 
 class SeedRNG:
@@ -111,90 +112,42 @@ class SeedRNG:
             g.set_state(torch.get_rng_state())
 
 
-class StackedActor:
-    """One batched policy call for S seeds' Gaussian actors, with each seed's own random draws.
+class _StackedNetwork:
+    """S seeds' MLPs (``nn.Linear`` and stateless activations) and observation normalisers, run as one.
 
-    Recognises the project's continuous actor (``make_models``): an
-    :class:`~torchrl_tg.modules.ObservationNormalizer`, a head ``nn.Sequential(MLP,
-    AddStateIndependentNormalScale)`` of ``nn.Linear`` layers and stateless activations, and an
-    ``IndependentNormal`` ``ProbabilisticActor`` sampled with ``return_log_prob``. Per step:
-
-    - normalisation, activations, the ``exp`` scale mapping, ``loc + eps * scale`` and the
-      distribution's ``log_prob`` run once on ``[S, ...]`` tensors (elementwise: the same bits per
-      seed as on that seed's own tensor);
-    - each ``nn.Linear`` runs as one ``torch.baddbmm`` over the seeds' stacked weights where that
-      gives the bits of the single run's ``F.linear`` (decided per layer and input shape by a probe,
-      see :meth:`_linear`: on the machines measured the 64-wide hidden layers qualify, the 64 -> 3
-      action head at one env per seed does not), else per seed with ``F.linear`` on that seed's rows;
-      the stacked weights, scales and normaliser statistics are rebuilt only when they change;
-    - ``eps`` is drawn per seed, with the single run's shape, from that seed's generator
-      (:meth:`SeedRNG.generator`), into that seed's row.
-
-    Neither TorchRL nor tensordict has a stacked actor that reproduces its members' draws and bits
-    (tensordict's ``EnsembleModule`` vmaps one module over stacked parameters, with one random
-    stream, and vmapped small matmuls round differently); this class exists for the bitwise
-    contract of ``tests/test_seeds.py``.
-
-    :meth:`from_actors` returns ``None`` for any other structure (the collector then calls each
-    seed's policy on its own rows).
+    The shared machinery of :class:`StackedActor` and :class:`StackedAdversary`: the seeds' weights
+    and normaliser statistics stacked along a leading seed dimension (cached until they change),
+    normalisation and activations on ``[S, ...]`` tensors (elementwise: each seed's bits are those
+    of its own tensor), and each ``nn.Linear`` as one ``torch.baddbmm`` where a probe shows it gives
+    the per-seed bits (:meth:`_linear`), else per seed.
     """
 
-    def __init__(self, normalizers, layers, scales, lean, rng: SeedRNG, interaction) -> None:
-        self.normalizers, self.layers, self.scales, self.rng = normalizers, layers, scales, rng
-        self._lean = lean
-        self._interaction = interaction
-        prob = lean._prob
-        self._dist_cls = prob.distribution_class
-        self._sample_key = prob.dist_sample_keys[0]
-        self._log_prob_key = prob.log_prob_key
-        self._norm_keys = (normalizers[0].in_keys[0], normalizers[0].out_keys[0])
-        self._clip = normalizers[0].clip
+    def __init__(self, layers: list[list[nn.Module]]) -> None:
+        self.layers = layers
         self._cache: dict[Any, tuple[list[torch.Tensor], tuple, Any]] = {}
         #: (layer index, input shape) -> whether the batched matmul gives the per-seed bits
         self.batched_layers: dict[tuple[int, tuple[int, ...]], bool] = {}
         # the parameter objects (updates write into them in place), looked up once
         self._params = {j: ([x[j].weight for x in layers], [x[j].bias for x in layers])
                         for j, layer in enumerate(layers[0]) if isinstance(layer, nn.Linear)}
-        self._scale_params = [sc.state_independent_scale for sc in scales]
 
-    @classmethod
-    def from_actors(cls, members: Sequence[VectorCollector], rng: SeedRNG) -> StackedActor | None:
-        from tensordict.nn import AddStateIndependentNormalScale, InteractionType, TensorDictModule
-        from torchrl.modules.distributions import IndependentNormal
+    @staticmethod
+    def flat_layers(module: nn.Module) -> list[nn.Module] | None:
+        """``module``'s layers as a flat list if it is a chain of ``nn.Linear`` (with bias) and
+        stateless activations (nested ``nn.Sequential`` allowed), else ``None``."""
+        mods = list(module) if isinstance(module, nn.Sequential) else [module]
+        flat = [x for mod in mods for x in (mod if isinstance(mod, nn.Sequential) else [mod])]
+        if not flat or not all(isinstance(x, (nn.Linear, nn.Tanh, nn.ReLU, nn.ELU)) for x in flat):
+            return None
+        if any(isinstance(x, nn.Linear) and x.bias is None for x in flat):
+            return None
+        return flat
 
-        from torchrl_tg.collectors.policy import _leaves
-        from torchrl_tg.modules import ObservationNormalizer
-
-        if any(m._lean is None for m in members) or members[0]._interaction is not InteractionType.RANDOM:
-            return None
-        normalizers, layers, scales = [], [], []
-        for m in members:
-            leaves = _leaves(m.policy)
-            lean = m._lean
-            if (leaves is None or len(leaves) != 3 or not isinstance(leaves[0], ObservationNormalizer)
-                    or type(leaves[1]) is not TensorDictModule or lean._log_prob_key is None
-                    or lean._prob.distribution_class is not IndependentNormal or lean._dist_kwargs):
-                return None
-            norm, head = leaves[0], leaves[1]
-            if list(head.in_keys) != [norm.out_keys[0]] or list(head.out_keys) != list(lean._dist_in_keys):
-                return None
-            mods = list(head.module) if isinstance(head.module, nn.Sequential) else [head.module]
-            if not mods or not isinstance(mods[-1], AddStateIndependentNormalScale):
-                return None
-            scale = mods[-1]
-            if scale.scale_mapping != "exp":
-                return None
-            flat = [x for mod in mods[:-1] for x in (mod if isinstance(mod, nn.Sequential) else [mod])]
-            if not flat or not all(isinstance(x, (nn.Linear, nn.Tanh, nn.ReLU, nn.ELU)) for x in flat):
-                return None
-            normalizers.append(norm)
-            layers.append(flat)
-            scales.append(scale)
-        if any(len(x) != len(layers[0]) or [type(a) for a in x] != [type(a) for a in layers[0]] for x in layers):
-            return None
-        if len({n.clip for n in normalizers}) != 1 or len({s.scale_lb for s in scales}) != 1:
-            return None
-        return cls(normalizers, layers, scales, members[0]._lean, rng, members[0]._interaction)
+    @staticmethod
+    def same_structure(layers: list[list[nn.Module]]) -> bool:
+        first = [(type(a), tuple(a.weight.shape) if isinstance(a, nn.Linear) else None) for a in layers[0]]
+        return all([(type(a), tuple(a.weight.shape) if isinstance(a, nn.Linear) else None) for a in x] == first
+                   for x in layers)
 
     # ------------------------------------------------------------------ stacked, cached tensors
     def _stacked(self, name: Any, tensors: list[torch.Tensor], build: Callable[[], Any]) -> Any:
@@ -254,25 +207,114 @@ class StackedActor:
             self.batched_layers[key] = ok
         return self._batched_linear(j, h) if ok else self._per_seed_linear(j, h)
 
+    def _normalize(self, obs: torch.Tensor, normalizers: list[Any]) -> torch.Tensor:
+        """Each seed's ``normalizer.normalize`` of its rows of ``obs`` (``[S, ...]``), as one op."""
+        S = len(normalizers)
+        shape = (S,) + (1,) * (obs.ndim - 2) + (obs.shape[-1],)
+
+        def stack_stats() -> tuple[torch.Tensor, torch.Tensor]:
+            stats = [n._cast_stats(obs.dtype, obs.device) for n in normalizers]  # what normalize uses
+            return (torch.stack([m for m, _ in stats]).reshape(shape),
+                    torch.stack([sd for _, sd in stats]).reshape(shape))
+
+        buffers = [t for n in normalizers for t in (n.mean, n.var)]
+        mean, std = self._stacked(("stats", id(normalizers[0]), shape, obs.dtype), buffers, stack_stats)
+        h = (obs - mean) / std
+        clip = normalizers[0].clip
+        return h.clamp(-clip, clip) if math.isfinite(clip) else h
+
+    def _mlp(self, h: torch.Tensor) -> torch.Tensor:
+        for j, layer in enumerate(self.layers[0]):
+            h = self._linear(j, h) if isinstance(layer, nn.Linear) else layer(h)
+        return h
+
+
+class StackedActor(_StackedNetwork):
+    """One batched policy call for S seeds' Gaussian actors, with each seed's own random draws.
+
+    Recognises the project's continuous actor (``make_models``): an
+    :class:`~torchrl_tg.modules.ObservationNormalizer`, a head ``nn.Sequential(MLP,
+    AddStateIndependentNormalScale)`` of ``nn.Linear`` layers and stateless activations, and an
+    ``IndependentNormal`` ``ProbabilisticActor`` sampled with ``return_log_prob``. Per step:
+
+    - normalisation, activations, the ``exp`` scale mapping, ``loc + eps * scale`` and the
+      distribution's ``log_prob`` run once on ``[S, ...]`` tensors (elementwise: the same bits per
+      seed as on that seed's own tensor);
+    - each ``nn.Linear`` runs as one ``torch.baddbmm`` over the seeds' stacked weights where that
+      gives the bits of the single run's ``F.linear`` (decided per layer and input shape by a probe,
+      see :meth:`_linear`: on the machines measured the 64-wide hidden layers qualify, the 64 -> 3
+      action head at one env per seed does not), else per seed with ``F.linear`` on that seed's rows;
+      the stacked weights, scales and normaliser statistics are rebuilt only when they change;
+    - ``eps`` is drawn per seed, with the single run's shape, from that seed's generator
+      (:meth:`SeedRNG.generator`), into that seed's row.
+
+    Neither TorchRL nor tensordict has a stacked actor that reproduces its members' draws and bits
+    (tensordict's ``EnsembleModule`` vmaps one module over stacked parameters, with one random
+    stream, and vmapped small matmuls round differently); this class exists for the bitwise
+    contract of ``tests/test_seeds.py``.
+
+    :meth:`from_actors` returns ``None`` for any other structure (the collector then calls each
+    seed's policy on its own rows).
+    """
+
+    def __init__(self, normalizers, layers, scales, lean, rng: SeedRNG, interaction) -> None:
+        super().__init__(layers)
+        self.normalizers, self.scales, self.rng = normalizers, scales, rng
+        self._lean = lean
+        self._interaction = interaction
+        prob = lean._prob
+        self._dist_cls = prob.distribution_class
+        self._sample_key = prob.dist_sample_keys[0]
+        self._log_prob_key = prob.log_prob_key
+        self._norm_keys = (normalizers[0].in_keys[0], normalizers[0].out_keys[0])
+        self._scale_params = [sc.state_independent_scale for sc in scales]
+
+    @classmethod
+    def from_actors(cls, members: Sequence[VectorCollector], rng: SeedRNG) -> StackedActor | None:
+        from tensordict.nn import AddStateIndependentNormalScale, InteractionType, TensorDictModule
+        from torchrl.modules.distributions import IndependentNormal
+
+        from torchrl_tg.collectors.policy import _leaves
+        from torchrl_tg.modules import ObservationNormalizer
+
+        if any(m._lean is None for m in members) or members[0]._interaction is not InteractionType.RANDOM:
+            return None
+        normalizers, layers, scales = [], [], []
+        for m in members:
+            leaves = _leaves(m.policy)
+            lean = m._lean
+            if (leaves is None or len(leaves) != 3 or not isinstance(leaves[0], ObservationNormalizer)
+                    or type(leaves[1]) is not TensorDictModule or lean._log_prob_key is None
+                    or lean._prob.distribution_class is not IndependentNormal or lean._dist_kwargs):
+                return None
+            norm, head = leaves[0], leaves[1]
+            if list(head.in_keys) != [norm.out_keys[0]] or list(head.out_keys) != list(lean._dist_in_keys):
+                return None
+            mods = list(head.module) if isinstance(head.module, nn.Sequential) else [head.module]
+            if not mods or not isinstance(mods[-1], AddStateIndependentNormalScale):
+                return None
+            scale = mods[-1]
+            if scale.scale_mapping != "exp":
+                return None
+            flat = cls.flat_layers(nn.Sequential(*mods[:-1]))
+            if flat is None:
+                return None
+            normalizers.append(norm)
+            layers.append(flat)
+            scales.append(scale)
+        if not cls.same_structure(layers):
+            return None
+        if len({n.clip for n in normalizers}) != 1 or len({s.scale_lb for s in scales}) != 1:
+            return None
+        return cls(normalizers, layers, scales, members[0]._lean, rng, members[0]._interaction)
+
     def __call__(self, obs: torch.Tensor) -> dict[Any, torch.Tensor]:
         """``obs``: ``[S, D]`` (one env per seed: each row is a single run's unbatched input) or
         ``[S, n, D]``; returns the actor's outputs with the same leading dims."""
         S = len(self.normalizers)
-        shape = (S,) + (1,) * (obs.ndim - 2) + (obs.shape[-1],)
-
-        def stack_stats() -> tuple[torch.Tensor, torch.Tensor]:
-            stats = [n._cast_stats(obs.dtype, obs.device) for n in self.normalizers]  # what normalize uses
-            return (torch.stack([m for m, _ in stats]).reshape(shape),
-                    torch.stack([sd for _, sd in stats]).reshape(shape))
-
-        buffers = [t for n in self.normalizers for t in (n.mean, n.var)]
-        mean, std = self._stacked(("stats", shape, obs.dtype), buffers, stack_stats)
-        h = (obs - mean) / std
-        if math.isfinite(self._clip):
-            h = h.clamp(-self._clip, self._clip)
+        h = self._normalize(obs, self.normalizers)
         out: dict[Any, torch.Tensor] = {self._norm_keys[1]: h}
-        for j, layer in enumerate(self.layers[0]):
-            h = self._linear(j, h) if isinstance(layer, nn.Linear) else layer(h)
+        h = self._mlp(h)
         loc = h
         params = self._scale_params
         param = self._stacked("scale", params, lambda: torch.stack([p.detach() for p in params]))
@@ -289,6 +331,75 @@ class StackedActor:
         out[self._sample_key] = action
         out[self._log_prob_key] = self._dist_cls(loc, scale).log_prob(action)
         return out
+
+
+class StackedAdversary(_StackedNetwork):
+    """One batched noise-source call for S seeds' transition adversaries (``collection=adversarial``).
+
+    Recognises members whose ``noise_source`` is the project's
+    :class:`~torchrl_tg.modules.adversary.AdversaryNoiseSource` drawing from torch's global
+    generator, on :class:`~torchrl_tg.modules.TransitionAdversary` members with an MLP network and
+    continuous actions. Per step: the network input (normalised observation, action), the MLP
+    (:class:`_StackedNetwork`) and the kernel's sampling run once on all seeds' rows; the sampling's
+    uniforms are drawn per seed, with the single run's shapes and order, from that seed's generator
+    (:meth:`~torchrl_tg.modules.adversary.SigmaPointKernel.draw_uniforms`), so each seed's noise is
+    the single run's, bit for bit (``tests/test_seeds.py``). Measured before it existed: the per-seed
+    adversary calls were ~40% of an S=8 Hopper TG-PPO group's batch (cProfile,
+    ``docs/results/seed_batching/where.py``).
+
+    :meth:`from_members` returns ``None`` for anything else (the group then calls each seed's noise
+    source on its own rows, under that seed's generator).
+    """
+
+    def __init__(self, adversaries, layers, rng: SeedRNG, per_seed_envs: int) -> None:
+        super().__init__(layers)
+        self.adversaries, self.rng, self.per_seed_envs = adversaries, rng, per_seed_envs
+        self.normalizers = [a.normalizer for a in adversaries]
+        first = adversaries[0]
+        self._keys = first._tensor_keys
+        self._dk = (first.velocity_dim, first.num_sigma_points)
+
+    @classmethod
+    def from_members(cls, members: Sequence[VectorCollector], rng: SeedRNG) -> StackedAdversary | None:
+        from torchrl_tg.modules.adversary import AdversaryNoiseSource
+
+        sources = [m._noise_source for m in members]
+        if not all(isinstance(x, AdversaryNoiseSource) and x.generator is None for x in sources):
+            return None
+        advs = [x.adversary for x in sources]
+        first = advs[0]
+        if members[0].discrete:  # index actions are one-hot encoded by the adversary; not stacked
+            return None
+        layers = [cls.flat_layers(a.network) for a in advs]
+        if any(x is None for x in layers) or not cls.same_structure(layers):
+            return None
+        for a in advs:
+            if ((a.normalizer is None) != (first.normalizer is None) or a.std != first.std
+                    or a.ratio_mode != first.ratio_mode or a.velocity_dim != first.velocity_dim
+                    or a.num_sigma_points != first.num_sigma_points):
+                return None
+        if first.normalizer is not None and len({a.normalizer.clip for a in advs}) != 1:
+            return None
+        return cls(advs, layers, rng, members[0].num_envs)
+
+    def __call__(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """Noise ``[S x n, D]`` for the group's ``[S x n]`` step TensorDict (seed-major rows)."""
+        S, n = len(self.adversaries), self.per_seed_envs
+        keys = self._keys
+        obs = tensordict.get(keys.observation)
+        action = tensordict.get(keys.action)
+        obs = obs.reshape(S, n, obs.shape[-1])
+        if not obs.is_floating_point():
+            obs = obs.to(torch.get_default_dtype())
+        if self.normalizers[0] is not None:
+            obs = self._normalize(obs, self.normalizers)
+        h = torch.cat([obs, action.reshape(S, n, action.shape[-1]).to(obs.dtype)], -1)
+        logits = self._mlp(h).unflatten(-1, self._dk)  # [S, n, D, K]
+        dist = self.adversaries[0].dist_from_logits(logits)
+        shape = (n, self._dk[0])
+        draws = [dist.draw_uniforms(shape, self.rng.generator(s)) for s in range(S)]
+        uniforms = [torch.stack([d[i] for d in draws]) for i in range(len(draws[0]))]
+        return dist.sample_from_uniforms(uniforms).reshape(S * n, self._dk[0])
 
 
 class SeedGroupCollector(VectorCollector):
@@ -370,6 +481,8 @@ class SeedGroupCollector(VectorCollector):
         self._frames = sum(m._frames for m in members)
         #: one batched policy call per step when the actors allow it (else one call per seed)
         self.stacked_actor = StackedActor.from_actors(members, rng) if batch_policy else None
+        #: one batched adversary call per step (collection=adversarial) when the members allow it
+        self.stacked_adversary = StackedAdversary.from_members(members, rng) if batch_policy else None
         self._join_state()
 
     # ------------------------------------------------------------------ state
@@ -416,6 +529,9 @@ class SeedGroupCollector(VectorCollector):
             # nominal noise: one draw per env from its own generator, all envs in one stack
             # (VectorCollector's draw over the members' generators, in the members' env order)
             return super()._draw_noise(td_fn)
+        if self.stacked_adversary is not None:
+            return noise_from_source(self.stacked_adversary, td_fn(), (self.num_envs, self.noise_dim),
+                                     owner="SeedGroupCollector", batch="S x num_envs").numpy()
         n = self.per_seed_envs
         cache: list[TensorDictBase] = []
 

@@ -31,7 +31,7 @@ from torchrl_tg.modules.sigma_points import (
     validate_sigma_point_args,
 )
 
-__all__ = ["SigmaPointKernel", "TransitionAdversary", "make_transition_adversary"]
+__all__ = ["AdversaryNoiseSource", "SigmaPointKernel", "TransitionAdversary", "make_transition_adversary"]
 
 RatioMode = Literal["exact", "thesis"]
 _RATIO_MODES = ("exact", "thesis")
@@ -199,16 +199,32 @@ class SigmaPointKernel(torch.distributions.Distribution):
         categorical and multiplies it by the spacing ``std * sqrt(2 ln 2)``, section 4.2).
         """
         shape = torch.Size(sample_shape) + self.batch_shape
+        return self.sample_from_uniforms(self.draw_uniforms(shape, generator), shape)
+
+    def draw_uniforms(self, shape: torch.Size | Sequence[int], generator: torch.Generator | None = None
+                      ) -> tuple[torch.Tensor, ...]:
+        """The ``float64`` uniforms :meth:`sample` consumes for ``shape``, in its order: the cells',
+        then (exact mode) the inverse CDF's inside the cells. A seed group draws them per seed
+        from that seed's generator and samples all seeds at once (:meth:`sample_from_uniforms`)."""
         device = self.logits.device
+        n = 2 if self.ratio_mode == "exact" else 1
+        return tuple(torch.rand(tuple(shape), generator=generator, dtype=torch.float64, device=device)
+                     for _ in range(n))
+
+    def sample_from_uniforms(self, uniforms: Sequence[torch.Tensor],
+                             shape: torch.Size | Sequence[int] | None = None) -> torch.Tensor:
+        """:meth:`sample` from given uniforms (:meth:`draw_uniforms`); elementwise, so a batch of
+        several seeds' rows gives each row the bits of that row sampled alone."""
+        shape = self.batch_shape if shape is None else torch.Size(shape)
         cdf = self.log_weights.exp().cumsum(-1)
         cdf = cdf.expand(*shape, self.num_sigma_points)
-        u = torch.rand(shape, generator=generator, dtype=torch.float64, device=device)
-        u = u * cdf[..., -1]
+        u = uniforms[0] * cdf[..., -1]
         cells = (cdf < u.unsqueeze(-1)).sum(-1).clamp(max=self.num_sigma_points - 1)
         if self.ratio_mode == "exact":
             return sample_truncated_normal_in_cell(
-                cells, self.num_sigma_points, self.std, generator=generator, dtype=self.out_dtype
+                cells, self.num_sigma_points, self.std, dtype=self.out_dtype, uniform=uniforms[1]
             )
+        device = self.logits.device
         points = _cell_tables(self.num_sigma_points, self.std, str(device)).points
         return points[cells].to(self.out_dtype)
 
@@ -617,10 +633,20 @@ class TransitionAdversary(TensorDictModuleBase):
             torch.Size([5, 1])
         """
 
-        def fn(tensordict: TensorDictBase) -> torch.Tensor:
-            return self.sample_noise(tensordict, generator=generator)
+        return AdversaryNoiseSource(self, generator)
 
-        return fn
+
+class AdversaryNoiseSource:
+    """``fn(tensordict) -> Tensor[*B, D]``: draws from ``adversary``'s current kernel (see
+    :meth:`TransitionAdversary.noise_source`). A class rather than a closure so that a seed group
+    can recognise its members' adversaries and call them as one (``collectors.seeds``)."""
+
+    def __init__(self, adversary: TransitionAdversary, generator: torch.Generator | None = None) -> None:
+        self.adversary = adversary
+        self.generator = generator
+
+    def __call__(self, tensordict: TensorDictBase) -> torch.Tensor:
+        return self.adversary.sample_noise(tensordict, generator=self.generator)
 
 
 @strict_kwargs()

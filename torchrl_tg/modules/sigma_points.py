@@ -332,6 +332,7 @@ def sample_truncated_normal_in_cell(
     *,
     generator: torch.Generator | None = None,
     dtype: torch.dtype | None = None,
+    uniform: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Samples ``N(0, std^2)`` truncated to the given cells, by inverse CDF in ``float64``.
 
@@ -350,6 +351,9 @@ def sample_truncated_normal_in_cell(
     Keyword Args:
         generator (torch.Generator, optional): source of randomness.
         dtype (torch.dtype, optional): output dtype. Defaults to ``torch.get_default_dtype()``.
+        uniform (Tensor, optional): the ``float64`` uniforms of the inverse CDF, ``cell``'s shape,
+            drawn by the caller (a seed group draws each seed's from its own generator); default:
+            ``torch.rand(cell.shape, generator=generator, dtype=torch.float64)``.
 
     Returns:
         Noise values of ``cell``'s shape, each inside its cell.
@@ -364,7 +368,8 @@ def sample_truncated_normal_in_cell(
     if dtype is None:
         dtype = torch.get_default_dtype()
     t = _cell_tables(num_sigma_points, float(std), str(cell.device))
-    u = torch.rand(cell.shape, generator=generator, dtype=torch.float64, device=cell.device)
+    u = uniform if uniform is not None else torch.rand(cell.shape, generator=generator, dtype=torch.float64,
+                                                       device=cell.device)
     # every cell is mapped to its mirror image on the lower tail, [a, b] with b <= spacing / 2
     a, b = t.tail_lo[cell], t.tail_hi[cell]
     cdf_a, cdf_b = t.tail_cdf_lo[cell], t.tail_cdf_hi[cell]
