@@ -30,8 +30,7 @@ from typing import Any
 import torch
 from omegaconf import OmegaConf
 
-from torchrl_tg.training.factories import make_env, make_models
-from torchrl_tg.training.robustness import run_label, upgrade_config
+from torchrl_tg.training.robustness import rebuild_models, run_label
 from torchrl_tg.training.seeds import GROUP_INDEX as SEED_GROUP_INDEX
 
 
@@ -222,13 +221,7 @@ def load_run(run: str | Path, *, selection: str = "final", threshold: float = 50
     else:
         path, payload = select_checkpoint(run, selection, threshold)
     try:
-        cfg = OmegaConf.create(upgrade_config(payload["config"]))
-        proof = make_env(cfg.env, seed=0)
-        n_envs = cfg.collector.num_envs * cfg.collector.num_workers
-        models = make_models(cfg.algo, cfg.adversary, cfg.env, proof,
-                             env_batch_shape=(n_envs,) if n_envs > 1 else ())
-        proof.close()
-        models.load_state_dict(payload["models"])
+        cfg, models = rebuild_models(payload["config"], payload["models"])
     except RunError:
         raise
     except Exception as err:  # noqa: BLE001  (a checkpoint from another version of the code)
