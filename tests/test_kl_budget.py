@@ -136,8 +136,7 @@ def test_config_fields_are_validated():
                        ("adversary.beta_max=1e-4", "adversary.beta_max"),
                        ("adversary.estimate_refresh=never", "adversary.estimate_refresh"),
                        ("adversary.alternation=sometimes", "adversary.alternation"),
-                       ("adversary.ess_warning=2", "adversary.ess_warning"),
-                       ("adversary.kl_stop_ratio=1", "adversary.kl_stop_ratio")]:
+                       ("adversary.ess_warning=2", "adversary.ess_warning")]:
         cfg = compose_config(["algo=tg_ppo", "env=cartpole", "adversary.kl_target=0.01", bad])
         with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
             validate_config(cfg)
@@ -243,75 +242,3 @@ def test_fixed_beta_registers_no_controller():
     betas, _, trainer = _betas(["adversary.beta=0.7", "adversary.kl_target=null"], batches=1)
     assert betas == [pytest.approx(0.7)]
     assert not [op for op in trainer._hooks["post_optim"] if isinstance(op, Ctl)]
-
-
-# ------------------------------------------------------------------------------- early stop
-#: a tiny budget with a fast adversary: its KL crosses 2 x 6e-4 after a few steps of the first batch
-EARLY_STOP = ["adversary.collection=nominal", "adversary.lr=0.002", "adversary.kl_target=0.0006",
-              "adversary.kl_lr=1e-6", "adversary.kl_stop_ratio=2"]
-
-
-def _one_batch_trace(overrides):
-    """One batch on Hopper; per minibatch: (KL seen by post_optim or None, adversary_turn, params)."""
-    import tempfile
-
-    from torchrl_tg.training.trainer import from_config
-
-    cfg = compose_config(["env=hopper", "algo=tg_ppo", *TINY, "collector.frames_per_batch=64",
-                          "seed=3", *overrides])
-    validate_config(cfg)
-    trainer, models = from_config(cfg, tempfile.mkdtemp())
-    trace = []
-
-    def record(t, out, turn):
-        params = torch.cat([p.detach().reshape(-1) for p in models.adversary.parameters()]).clone()
-        trace.append((float(out["kl"]) if "kl" in out else None, turn, params))
-
-    trainer.register_op("post_optim", record)
-    try:
-        batch = trainer.collect()
-        trainer.prepare(batch)
-        before = torch.cat([p.detach().reshape(-1) for p in models.adversary.parameters()]).clone()
-        means = trainer.update(batch)
-    finally:
-        trainer.close()
-    return trainer, before, trace, means
-
-
-@pytest.mark.parametrize("alternation", ["simultaneous", "strict"])
-def test_early_stop_ends_the_adversarys_turns_once_its_kl_exceeds_the_stop(alternation):
-    trainer, before, trace, means = _one_batch_trace([*EARLY_STOP, f"adversary.alternation={alternation}"])
-    stop = trainer.adversary_kl_stop
-    assert stop == pytest.approx(2 * 0.0006)
-    turns = [(kl, p) for kl, turn, p in trace if turn]
-    kls = [kl for kl, _ in turns]
-    # the turns run until the first KL above the stop, which is seen (the budget reacts) but not taken
-    first_over = next(i for i, kl in enumerate(kls) if kl > stop)
-    assert first_over == len(kls) - 1 and all(kl <= stop for kl in kls[:-1]) and first_over >= 1
-    assert means["adversary_turns"] == first_over
-    # each turn before it moved the adversary; the over-budget turn and everything after did not
-    prev = before
-    for _, p in turns[:-1]:
-        assert not torch.equal(p, prev)
-        prev = p
-    over_at = max(i for i, (_, turn, _) in enumerate(trace) if turn)
-    assert all(torch.equal(p, prev) for _, _, p in trace[over_at:])
-    # the agent still takes all its minibatch steps (2 epochs x 4 minibatches), with or without turns
-    agent_steps = len(trace) if alternation == "simultaneous" else len([t for t in trace if not t[1]])
-    assert agent_steps == 8
-
-
-def test_early_stop_above_every_kl_changes_nothing():
-    """A stop no minibatch reaches: the same adversary, bitwise, as no stop at all."""
-    loose = [o for o in EARLY_STOP if "kl_stop_ratio" not in o]
-    _, _, trace_none, m_none = _one_batch_trace([*loose, "adversary.kl_stop_ratio=null"])
-    _, _, trace_far, m_far = _one_batch_trace([*loose, "adversary.kl_stop_ratio=1e6"])
-    assert torch.equal(trace_none[-1][2], trace_far[-1][2])
-    assert m_far["adversary_turns"] == 8 and "adversary_turns" not in m_none
-    assert m_far["loss_adversary"] == m_none["loss_adversary"]
-
-
-def test_early_stop_is_off_with_a_fixed_beta():
-    trainer, _, trace, means = _one_batch_trace([*EARLY_STOP, "adversary.kl_target=null"])
-    assert trainer.adversary_kl_stop is None and "adversary_turns" not in means
-    assert sum(turn for _, turn, _ in trace) == 8

@@ -25,10 +25,6 @@ TINY = ["collector.frames_per_batch=64", "collector.total_frames=128", "algo.num
         "algo.num_minibatches=4", "eval.episodes=1", "eval.max_steps=10", "eval.interval=100000",
         "logger=none", "logger.progress_bar=false"]
 
-#: an adversary early stop that each seed of a group reaches at a different turn of its first batch
-KL_STOP = ["adversary.collection=nominal", "adversary.lr=0.002", "adversary.kl_target=0.0006",
-           "adversary.kl_lr=1e-6", "adversary.kl_stop_ratio=2"]
-
 #: parameters after one batch of updates: |group - single| <= PARAM_RTOL * max |single| per tensor
 PARAM_RTOL = 1e-5
 
@@ -59,8 +55,6 @@ CASES = {
     "ppo-cartpole-2envs": ["env=cartpole", "algo=ppo", "collector.num_envs=2"],
     "tg_ppo-hopper-adversarial": ["env=hopper", "algo=tg_ppo", "adversary.collection=adversarial"],
     "ppo-hopper-2envs": ["env=hopper", "algo=ppo", "collector.num_envs=2"],
-    # the adversary's early stop hits seed 3 after 2 steps and seed 4 after 3 (SeedMaskedAdam)
-    "tg_ppo-hopper-kl-stop": ["env=hopper", "algo=tg_ppo", *KL_STOP],
 }
 
 
@@ -90,16 +84,13 @@ def test_each_seed_equals_its_single_run(tmp_path, case):
                     assert err <= PARAM_RTOL * scale, (seed, tuple(p.shape), err, scale)
                 for k in ("loss_objective", "loss_critic"):
                     assert losses[s][k] == pytest.approx(ref_losses[k], rel=1e-4, abs=1e-6), k
-                for k in ("loss_adversary", "kl"):
-                    if k in ref_losses:
-                        assert losses[s][k] == pytest.approx(ref_losses[k], rel=1e-4, abs=1e-6), k
-                assert losses[s].get("adversary_turns") == ref_losses.get("adversary_turns")
+                if "loss_adversary" in ref_losses:
+                    assert losses[s]["loss_adversary"] == pytest.approx(ref_losses["loss_adversary"],
+                                                                        rel=1e-4, abs=1e-6)
             finally:
                 single.close()
         # the seeds really are different runs
         assert not torch.equal(collected[0]["action"], collected[1]["action"])
-        if case == "tg_ppo-hopper-kl-stop":  # the seeds' adversaries stopped at different turns
-            assert [losses[s]["adversary_turns"] for s in (0, 1)] == [2.0, 3.0]
     finally:
         group.close()
 
@@ -161,54 +152,6 @@ def test_group_run_writes_single_run_folders_and_resumes_exactly(tmp_path):
             for i, st in a["optimizers"][player]["state"].items():
                 for k, v in st.items():
                     assert torch.equal(v, b["optimizers"][player]["state"][i][k]), (seed, player, i, k)
-
-
-def test_group_with_an_adversary_early_stop_resumes_exactly(tmp_path):
-    """The seeds' adversaries stop at different turns, so their Adam step counts differ: they are
-    checkpointed per seed and stacked back on resume (SeedMaskedAdam), bitwise."""
-    base = ["env=hopper", "algo=tg_ppo", *TINY, *KL_STOP, "collector.total_frames=192", "seed=3", "num_seeds=2"]
-    run_seeds(compose_config(base), tmp_path / "whole")
-    run_seeds(compose_config([*base, "stop_after_frames=64"]), tmp_path / "split")
-    steps = [_params(tmp_path / "split" / seed_dirname(seed))["optimizers"]["adversary"]["state"][0]["step"]
-             for seed in (3, 4)]
-    assert [float(x) for x in steps] == [2.0, 3.0]
-    assert run_seeds(compose_config([*base, f"resume={tmp_path / 'split'}"]), tmp_path / "split")["status"] == "complete"
-    for seed in (3, 4):
-        a = _params(tmp_path / "whole" / seed_dirname(seed))
-        b = _params(tmp_path / "split" / seed_dirname(seed))
-        for group in a["models"]:
-            for k, v in a["models"][group].items():
-                assert torch.equal(v, b["models"][group][k]), (seed, group, k)
-        for i, st in a["optimizers"]["adversary"]["state"].items():
-            for k, v in st.items():
-                assert torch.equal(v, b["optimizers"]["adversary"]["state"][i][k]), (seed, i, k)
-
-
-def test_seed_masked_adam_is_one_torch_adam_per_seed():
-    """Against S torch Adams (fused, as the package builds them), each stepped only where the mask says."""
-    from torchrl_tg.training.seed_adam import SeedMaskedAdam
-
-    g = torch.Generator().manual_seed(0)
-    S, shape = 3, (4, 5)
-    init = torch.randn(S, *shape, generator=g)
-    stacked = init.clone().requires_grad_(True)
-    mine = SeedMaskedAdam([stacked], lr=0.01, betas=(0.9, 0.999), eps=1e-8)
-    singles = [init[s].clone().requires_grad_(True) for s in range(S)]
-    refs = [torch.optim.Adam([p], lr=0.01, fused=True) for p in singles]
-    for _ in range(30):
-        grad = torch.randn(S, *shape, generator=g)
-        mask = torch.rand(S, generator=g) < 0.6
-        stacked.grad = grad.clone()
-        mine.step(mask=mask)
-        for s in range(S):
-            if mask[s]:
-                singles[s].grad = grad[s].clone()
-                refs[s].step()
-    for s in range(S):
-        assert float(mine.state[stacked]["step"][s]) == float(refs[s].state[singles[s]]["step"])
-        torch.testing.assert_close(stacked[s].detach(), singles[s].detach(), rtol=1e-6, atol=1e-7)
-    with pytest.raises(ValueError, match="mask must have shape"):
-        mine.step(mask=torch.ones(2, dtype=torch.bool))
 
 
 def test_seed_checkpoint_resumes_as_a_single_run(tmp_path):

@@ -32,8 +32,6 @@ hidden_sizes: [64, 64]
 kl_target: 0.1           # nats per step, summed over velocity dims; null keeps the fixed beta above (the thesis)
 kl_per_dim: false        # true: kl_target is per velocity dimension (x D for the summed KL)
 kl_lr: 1.0e-3            # dual step on log beta per unit of log(KL / target), clipped to +-log 10
-kl_stop_ratio: null      # early stop (PPO's target_kl for the adversary): its turns end for the batch once a
-                         # minibatch's KL exceeds kl_stop_ratio x kl_target; null: none; ignored without kl_target
 beta_min: 1.0e-3         # bounds of the adapted beta (the initial value is `beta`)
 beta_max: 1.0e3
 ess_warning: 0.05        # warn when the ESS of the estimator's ratio products falls below this

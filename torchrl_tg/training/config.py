@@ -102,7 +102,6 @@ class AdversaryConfig:
     kl_target: float | None = None  # nats per visited step, summed over velocity dims
     kl_per_dim: bool = False  # kl_target is per velocity dimension
     kl_lr: float = 1.0e-3  # dual step on log beta per unit of log(KL / target), per adversary turn
-    kl_stop_ratio: float | None = None  # the adversary's turns end for the batch once a minibatch's KL > this x target
     beta_min: float = 1.0e-3
     beta_max: float = 1.0e3
     ess_warning: float | None = 0.05  # warn when the horizon ESS falls below this; null: never
@@ -489,9 +488,6 @@ def _validate_kl_budget(adv: Any) -> None:
     if adv.clip_epsilon is not None:
         _check(0 < adv.clip_epsilon < 1, "adversary.clip_epsilon",
                f"must be in (0, 1) (PPO's clip, for the adversary) or null for none, got {adv.clip_epsilon}")
-    if adv.kl_stop_ratio is not None:
-        _check(math.isfinite(adv.kl_stop_ratio) and adv.kl_stop_ratio > 1, "adversary.kl_stop_ratio",
-               f"must be > 1 (a multiple of kl_target) or null for no early stop, got {adv.kl_stop_ratio}")
     if adv.ess_warning is not None:
         _check(0 < adv.ess_warning < 1, "adversary.ess_warning",
                f"must be in (0, 1) (a normalised ESS) or null, got {adv.ess_warning}")

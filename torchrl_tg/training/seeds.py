@@ -47,8 +47,6 @@ from torch import nn
 from torch.func import functional_call, vmap
 
 from torchrl_tg.collectors.seeds import SeedGroupCollector, SeedRNG
-from torchrl_tg.training.seed_adam import SeedMaskedAdam
-from torchrl_tg.training.trainer import ADVERSARY_METRICS
 
 __all__ = ["SeedGroupTrainer", "StackedUpdate", "run_seeds", "seed_config", "seed_dirname", "seed_list"]
 
@@ -145,9 +143,6 @@ class StackedUpdate:
         optimizers (sequence of dict): each seed's ``{"agent": Adam, "adversary": Adam}``; their
             hyper-parameters and (on resume) state are taken over, and :meth:`export_optimizer_state`
             writes the stacked state back into them (for checkpoints).
-        masked (sequence of str): players whose seeds may skip steps (the adversary under an early
-            stop): their stacked optimiser is a :class:`~torchrl_tg.training.seed_adam.SeedMaskedAdam`
-            with a step count per seed, whose ``step(mask=...)`` steps only the masked seeds. Default none.
 
     The per-seed modules keep their own parameters; :meth:`write_back` copies the stacked values
     into them (after each batch's steps), so collection, value estimation, evaluation and
@@ -175,8 +170,7 @@ class StackedUpdate:
         2
     """
 
-    def __init__(self, objectives: list[nn.Module], optimizers: list[dict[str, torch.optim.Optimizer]],
-                 masked: tuple[str, ...] = ()) -> None:
+    def __init__(self, objectives: list[nn.Module], optimizers: list[dict[str, torch.optim.Optimizer]]) -> None:
         if len(objectives) != len(optimizers) or not objectives:
             raise ValueError("StackedUpdate: need one optimiser dict per objective (at least one).")
         self.num_seeds = len(objectives)
@@ -220,18 +214,11 @@ class StackedUpdate:
         for k in self.players:
             ref = optimizers[0][k]
             g = ref.param_groups[0]
-            player_params = [self.params[n] for n in names if owner.get(n) == k]
-            if k in masked:
-                if not isinstance(ref, torch.optim.Adam) or g.get("weight_decay") or g.get("amsgrad"):
-                    raise ValueError(f"StackedUpdate: masked steps for {k!r} need a plain Adam (no weight decay, "
-                                     f"no amsgrad), got {type(ref).__name__}")
-                self.optimizers[k] = SeedMaskedAdam(player_params, lr=g["lr"], betas=g["betas"], eps=g["eps"])
-                continue
             kwargs = {a: g[a] for a in ("lr", "betas", "eps", "weight_decay", "amsgrad") if a in g}
             for flag in ("fused", "foreach"):
                 if g.get(flag) is not None:
                     kwargs[flag] = g[flag]
-            self.optimizers[k] = type(ref)(player_params, **kwargs)
+            self.optimizers[k] = type(ref)([self.params[n] for n in names if owner.get(n) == k], **kwargs)
         self.seed_optimizers = optimizers
         self._import_optimizer_state()
         self._has_beta = "beta" in self.objectives[0].loss._buffers
@@ -316,10 +303,8 @@ class StackedUpdate:
                 st = opt.state.get(stacked)
                 if not st:
                     continue
-                per_seed_step = isinstance(opt, SeedMaskedAdam)  # its "step" is [S]
                 own.state[p] = {
-                    k: (v[s].clone() if torch.is_tensor(v) and (v.shape == stacked.shape or
-                                                                 (per_seed_step and k == "step")) else
+                    k: (v[s].clone() if torch.is_tensor(v) and v.shape == stacked.shape else
                         (v.clone() if torch.is_tensor(v) else v))
                     for k, v in st.items()
                 }
@@ -341,8 +326,6 @@ class StackedUpdate:
                 for k, v in states[0].items():
                     if torch.is_tensor(v) and v.shape == self.per_seed_params[0][n].shape:
                         st[k] = torch.stack([x[k] for x in states]).to(stacked.dtype)
-                    elif k == "step" and isinstance(opt, SeedMaskedAdam):  # the seeds' own counts
-                        st[k] = torch.stack([torch.as_tensor(x[k], dtype=torch.float32).reshape(()) for x in states])
                     else:
                         if any(not torch.equal(torch.as_tensor(x[k]), torch.as_tensor(v)) for x in states):
                             raise ValueError(f"StackedUpdate: the seeds' optimisers differ in {k!r} (resume "
@@ -405,13 +388,7 @@ class SeedGroupTrainer:
         self.trainers, self.rng = trainers, rng
         self.num_seeds = len(trainers)
         self.collector = SeedGroupCollector([t.collector for t in trainers], rng)
-        stops = [t.adversary_kl_stop for t in trainers]
-        if any(x is not None for x in stops) and not all(x is not None for x in stops):
-            raise ValueError("SeedGroupTrainer: some trainers have an adversary early stop and others none.")
-        # each seed's adversary stops on its own KL, so its optimiser skips steps per seed
-        self.kl_stop = torch.tensor(stops, dtype=torch.float32) if stops[0] is not None else None
-        self.stacked = StackedUpdate([t.updater.objective for t in trainers], [t.optimizers for t in trainers],
-                                     masked=("adversary",) if self.kl_stop is not None else ())
+        self.stacked = StackedUpdate([t.updater.objective for t in trainers], [t.optimizers for t in trainers])
         self.stop_signal: int | None = None
         for s, t in enumerate(trainers):
             save = t.save_fn
@@ -457,23 +434,14 @@ class SeedGroupTrainer:
         stacked.set_lr("agent", t0.optimizers["agent"].param_groups[0]["lr"])
         with_hooks = [bool(t._hooks["post_optim"]) for t in trainers]
         sums: dict[str, torch.Tensor] = {}
-        counts: dict[str, torch.Tensor] = {}  # per seed: a stopped adversary's outputs stop counting
+        counts: dict[str, int] = {}
         grad_norm_sum = None
         n_updates = 0
-        kl_stop = self.kl_stop
-        active = torch.ones(S, dtype=torch.bool)  # the seeds whose adversary has not hit its early stop
-        no_seed = torch.zeros(S, dtype=torch.bool)
-        turns_taken = torch.zeros(S, dtype=torch.float64)
         for epoch in range(t0.num_epochs):
             for start in range(0, n, t0.minibatch_size):
                 idx = perms[:, epoch, start : start + t0.minibatch_size]
-                turn = schedule.adversary_turn(n_updates) and bool(active.any())
+                turn = schedule.adversary_turn(n_updates)
                 out = stacked.losses(data, idx, "joint" if turn else "agent")
-                seed_turn = active.clone() if turn else no_seed  # as each seed's single run: a turn
-                stepping = seed_turn
-                if turn and kl_stop is not None:  # Trainer.update's early stop, per seed
-                    stepping = seed_turn & ~(out["kl"].detach() > kl_stop)
-                    active &= stepping
                 for opt in opts.values():
                     opt.zero_grad(set_to_none=True)
                 sum(v for k, v in out.items() if k.startswith("loss_")).sum().backward()
@@ -482,40 +450,32 @@ class SeedGroupTrainer:
                     grad_norm_sum = norm if grad_norm_sum is None else grad_norm_sum + norm
                 opts["agent"].step()
                 if turn:
-                    step_kw = {"mask": stepping} if kl_stop is not None else {}
-                    opts["adversary"].step(**step_kw)
+                    opts["adversary"].step()
                     for _extra in range(extra_steps):
                         opts["adversary"].zero_grad(set_to_none=True)
                         stacked.losses(data, idx, "adversary")["loss_adversary"].sum().backward()
-                        opts["adversary"].step(**step_kw)
-                    turns_taken += stepping.double()
+                        opts["adversary"].step()
                 n_updates += 1
                 for k, v in out.items():
                     if v.dim() == 1:  # a scalar per seed
-                        # the adversary's outputs count on the seeds' turns (its loss: on its steps)
-                        w = (stepping if k == "loss_adversary" else seed_turn) if turn and k in ADVERSARY_METRICS else None
                         v = v.detach().double()
-                        c = torch.ones(S, dtype=torch.float64) if w is None else w.double()
-                        v = v if w is None else torch.where(w, v, 0.0)
                         sums[k] = v if k not in sums else sums[k] + v
-                        counts[k] = c if k not in counts else counts[k] + c
+                        counts[k] = counts.get(k, 0) + 1
                 if any(with_hooks):
                     for s, t in enumerate(trainers):
                         if with_hooks[s]:
                             out_s = _SeedRow(out, s)
                             for op in t._hooks["post_optim"]:
-                                op(t, out_s, bool(seed_turn[s]))
+                                op(t, out_s, turn)
         stacked.write_back()
         results = []
         for s, (t, b) in enumerate(zip(trainers, batches)):
             if t.observation_normalizer is not None:
                 obs = b["observation"]
                 t.observation_normalizer.update(obs.reshape(-1, obs.shape[-1]))
-            means = {k: float(sums[k][s]) / float(counts[k][s]) for k in sums if counts[k][s] > 0}
+            means = {k: float(sums[k][s]) / counts[k] for k in sums}
             if grad_norm_sum is not None:
                 means["grad_norm"] = float(grad_norm_sum[s]) / n_updates
-            if kl_stop is not None:
-                means["adversary_turns"] = float(turns_taken[s])
             t._check_finite(means)
             results.append(means)
         return results

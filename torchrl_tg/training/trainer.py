@@ -40,10 +40,7 @@ from tensordict import TensorDictBase
 STAGES = ("batch_process", "pre_optim_steps", "post_optim", "pre_steps_log", "post_steps_log", "post_steps")
 
 #: loss-module outputs logged under ``adversary/`` rather than ``train/``.
-ADVERSARY_METRICS = frozenset({"loss_adversary", "kl", "ratio_mean", "ratio_max", "ess", "adversary_turns"})
-
-#: loss outputs logged under another name (``adversary/loss``, ``adversary/turns``).
-_LOGGED_NAMES = {"loss_adversary": "loss", "adversary_turns": "turns"}
+ADVERSARY_METRICS = frozenset({"loss_adversary", "kl", "ratio_mean", "ratio_max", "ess"})
 
 #: the signals that make the trainer checkpoint and stop: SLURM sends SIGTERM (and, with
 #: ``--signal=USR1@120``, SIGUSR1 two minutes early) before pre-emption; submitit's launcher asks
@@ -155,7 +152,6 @@ class _MetricMeans:
         self.sums: dict[str, list[float]] = {}  # metric -> [total, count]
         self.grad_norm_sum: torch.Tensor | None = None
         self.grad_norms = 0
-        self.adversary_turns = 0  # adversary turns taken (reported with an early stop)
 
     def add(self, out: dict[str, torch.Tensor]) -> None:
         for k, v in out.items():
@@ -208,12 +204,6 @@ class Trainer:
             ascent on pi with p~ fixed"): the adversary's epochs run first with the agent frozen, the
             estimates are recomputed with the updated adversary, then the agent's epochs run with the
             adversary frozen (see :meth:`update`).
-        adversary_kl_stop (float, optional): the adversary's early stop (PPO's ``target_kl``, applied
-            to the adversary): once a minibatch's mean KL at the adversary's current parameters
-            exceeds this many nats per step, the adversary takes no more turns in this batch (that
-            minibatch's adversary step is skipped too; the ``post_optim`` hooks still see its KL, so
-            a KL budget raises ``beta``). ``None`` (default): no stop. Read from the loss output
-            ``"kl"``; the batch's number of adversary turns is reported as ``adversary_turns``.
 
     Examples:
         >>> s = PlayerSchedule(adversary=False)
@@ -242,7 +232,6 @@ class Trainer:
         device: torch.device | str = "cpu",
         refresh_estimates: str = "batch",
         alternation: str = "simultaneous",
-        adversary_kl_stop: float | None = None,
     ) -> None:
         if refresh_estimates not in ("batch", "epoch"):
             raise ValueError(f"refresh_estimates must be 'batch' or 'epoch', got {refresh_estimates!r}")
@@ -272,9 +261,6 @@ class Trainer:
         self.device = torch.device(device)
         self.refresh_estimates_every = refresh_estimates
         self.alternation = alternation
-        if adversary_kl_stop is not None and not (math.isfinite(adversary_kl_stop) and adversary_kl_stop > 0):
-            raise ValueError(f"adversary_kl_stop must be a finite number > 0 or None, got {adversary_kl_stop!r}")
-        self.adversary_kl_stop = adversary_kl_stop
         self.metrics: dict[str, float] = {}
         self.recent_returns: list[float] = []
         self.save_fn: Callable[[Trainer], Any] | None = None
@@ -357,41 +343,25 @@ class Trainer:
         schedule, optimizers = self.schedule, self.optimizers
         extra_steps = schedule.extra_adversary_steps
         means = _MetricMeans()
-        n_updates, stopped = 0, False
+        n_updates = 0
         for data, idx in self._minibatches(batch):
-            adversary_turn = schedule.adversary_turn(n_updates) and not stopped
+            adversary_turn = schedule.adversary_turn(n_updates)
             out = self.updater.losses(data, idx, with_adversary=adversary_turn)
-            over = adversary_turn and self._over_kl_stop(out)
-            if over:  # this turn's step is skipped, and the adversary's turns end for this batch
-                stopped = True
-                out.pop("loss_adversary", None)
-            adversary_steps = adversary_turn and not over
             for opt in optimizers.values():
                 opt.zero_grad(set_to_none=True)
             # one backward for both players: their graphs are disjoint (tests/test_tg_loss.py)
             sum(v for k, v in out.items() if k.startswith("loss_")).backward()
             self._clip_agent_grad(means)
             optimizers["agent"].step()
-            if adversary_steps:
+            if adversary_turn:
                 optimizers["adversary"].step()
                 for _extra in range(extra_steps):
                     optimizers["adversary"].zero_grad(set_to_none=True)
                     self.updater.adversary_loss(data, idx).backward()
                     optimizers["adversary"].step()
-                means.adversary_turns += 1
             n_updates += 1
             self._record(means, out, adversary_turn)
         return self._finish_update(batch, means)
-
-    def _over_kl_stop(self, out: dict[str, torch.Tensor]) -> bool:
-        """Whether a turn's KL (at the adversary's parameters before its step) exceeds the early stop."""
-        if self.adversary_kl_stop is None:
-            return False
-        kl = out.get("kl")
-        if kl is None:
-            raise KeyError(f"adversary_kl_stop reads the minibatch's KL from the loss output 'kl', which is "
-                           f"missing (outputs: {sorted(out)}); it needs a TG loss with an adversary")
-        return float(kl) > self.adversary_kl_stop
 
     def _minibatches(self, batch: TensorDictBase):
         """Yields ``(data, idx)``: ``num_epochs`` shuffled passes over ``batch`` in minibatches.
@@ -430,8 +400,6 @@ class Trainer:
             obs = batch["observation"]
             self.observation_normalizer.update(obs.reshape(-1, obs.shape[-1]))
         result = means.result()
-        if self.adversary_kl_stop is not None:
-            result["adversary_turns"] = float(means.adversary_turns)
         self._check_finite(result)
         return result
 
@@ -465,19 +433,13 @@ class Trainer:
         for n_adv, (data, idx) in enumerate(self._minibatches(batch)):
             if not schedule.adversary_turn(n_adv):
                 continue
-            out = self.updater.adversary_losses(data, idx)
-            if self._over_kl_stop(out):  # the early stop ends the adversary's phase
-                self._record(means, out, True)
-                break
             for step in range(schedule.steps_per_round):
-                if step > 0:
-                    out = self.updater.adversary_losses(data, idx)
                 optimizers["adversary"].zero_grad(set_to_none=True)
+                out = self.updater.adversary_losses(data, idx)
                 out["loss_adversary"].backward()
                 optimizers["adversary"].step()
                 if step == 0:
                     self._record(means, out, True)
-            means.adversary_turns += 1
         # the agent's turn, on estimates under the updated adversary; the adversary is frozen
         self.refresh_estimates(batch)
         for data, idx in self._minibatches(batch):
@@ -531,7 +493,7 @@ class Trainer:
         metrics = self.metrics
         for k, v in losses.items():
             prefix = "adversary/" if k in ADVERSARY_METRICS else "train/"
-            metrics[prefix + _LOGGED_NAMES.get(k, k)] = v
+            metrics[prefix + (k if k != "loss_adversary" else "loss")] = v
         metrics["train/lr"] = self.optimizers["agent"].param_groups[0]["lr"]
         metrics["time/collect"] = collect_s
         metrics["time/update"] = update_s
@@ -782,7 +744,6 @@ def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None
         device=device,
         refresh_estimates=adv_cfg.estimate_refresh if tg else "batch",
         alternation=adv_cfg.alternation if tg else "simultaneous",
-        adversary_kl_stop=_adversary_kl_stop(adv_cfg, models) if tg else None,
     )
     ckpt_path = output_dir / "checkpoints" / "last.pt"
     kl_budget = tg and adv_cfg.kl_target is not None
@@ -816,30 +777,18 @@ def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None
     return trainer, models
 
 
-def _kl_budget(adv_cfg: Any, models: Any) -> float:
-    """The budget's per-step KL summed over velocity dims (``kl_target``, times D with ``kl_per_dim``)."""
-    from torchrl_tg.objectives.kl_budget import kl_budget_target
-
-    return kl_budget_target(adv_cfg.kl_target, per_dim=adv_cfg.kl_per_dim, velocity_dim=models.adversary.velocity_dim)
-
-
-def _adversary_kl_stop(adv_cfg: Any, models: Any) -> float | None:
-    """``adversary.kl_stop_ratio`` times the budget, or ``None`` (no budget: a fixed beta has no stop)."""
-    if adv_cfg.kl_target is None or adv_cfg.get("kl_stop_ratio") is None:
-        return None
-    return float(adv_cfg.kl_stop_ratio) * _kl_budget(adv_cfg, models)
-
-
 def _register_adversary_hooks(trainer: Trainer, cfg: Any, models: Any, loss: torch.nn.Module) -> None:
     """The KL budget (``adversary.kl_target``: a ``post_optim`` dual-ascent controller on
     ``loss.beta``) and the ``adversary/`` size diagnostics with the low-ESS warning."""
-    from torchrl_tg.objectives.kl_budget import KLBudgetController
+    from torchrl_tg.objectives.kl_budget import KLBudgetController, kl_budget_target
     from torchrl_tg.training.adversary_hooks import AdversaryDiagnosticsHook
 
     adv_cfg = cfg.adversary
     if adv_cfg.kl_target is not None:
+        target = kl_budget_target(adv_cfg.kl_target, per_dim=adv_cfg.kl_per_dim,
+                                  velocity_dim=models.adversary.velocity_dim)
         trainer.register_op("post_optim", KLBudgetController(
-            loss.beta, kl_target=_kl_budget(adv_cfg, models), lr=adv_cfg.kl_lr, beta_min=adv_cfg.beta_min, beta_max=adv_cfg.beta_max))
+            loss.beta, kl_target=target, lr=adv_cfg.kl_lr, beta_min=adv_cfg.beta_min, beta_max=adv_cfg.beta_max))
     estimator = loss.value_estimator
     AdversaryDiagnosticsHook(
         models.adversary, beta=loss.beta, gamma=float(estimator.gamma),
