@@ -21,7 +21,7 @@ def _trainer(overrides=()):
     torch.manual_seed(0)
     # a fixed beta (these tests replay update() from a saved state, which the loss's beta is not part
     # of) and nominal collection (the ratio-weighted estimates they recompute by hand)
-    cfg = compose_config(["env=cartpole", "algo=tg_ppo", *TINY, "adversary.kl_target=null",
+    cfg = compose_config(["env=cartpole", "algo=tg_ppo", *TINY, "adversary.kl_target=null", "adversary.clip_epsilon=null",
                           "adversary.collection=nominal", *overrides])
     validate_config(cfg)
     trainer, models = from_config(cfg, tempfile.mkdtemp())

@@ -20,7 +20,7 @@ update_every: 1          # the adversary takes its turn on every n-th agent mini
                          # alternation; larger values trade adversary updates for throughput)
 collection: adversarial  # adversarial: the env draws its noise from p~ (no ratio products in the agent's
                          # estimate); nominal: data from p, ratios correct it (the thesis, Theorem 4)
-clip_epsilon: null        # PPO's clipped surrogate for the adversary: r = p~/p~_batch clipped to 1 +- eps, so
+clip_epsilon: 0.2        # PPO's clipped surrogate for the adversary: r = p~/p~_batch clipped to 1 +- eps, so
                          # one batch's 320 steps cannot run it to the saturated optimum; null: unclipped (thesis)
 hidden_sizes: [64, 64]
 # KL budget (docs/method.md, "The adversary's size"): beta adapted by dual ascent on log beta after

@@ -15,7 +15,8 @@ env:
     distribution: gaussian
 adversary:                  # the thesis's adversary: a fixed beta (Objective 2), nominal collection with
   kl_target: null           # transition adjustment sampling (Theorem 4); the package's defaults are a
-  collection: nominal       # KL budget of 0.1 with adversarial collection (docs/method.md)
+  collection: nominal       # KL budget of 0.1 with adversarial collection and a clipped
+  clip_epsilon: null        # adversary surrogate (docs/method.md)
 collector:
   total_frames: 500000
 keep_checkpoints: true      # the thesis's policy selection (first 100-episode average of 500)
