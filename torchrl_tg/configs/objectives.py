@@ -98,6 +98,7 @@ class TGPPOLossConfig(LossConfig):
     normalize_advantage: bool = True
     beta: float = 1.0  # KL weight of the adversary
     collection: str = "nominal"  # nominal (the thesis) | adversarial
+    adversary_clip_epsilon: float | None = None  # PPO's clip for the adversary's surrogate; null: unclipped
     value_estimator: Any = None
     _target_: str = "torchrl_tg.configs.objectives.make_tg_ppo_loss"
 
