@@ -178,6 +178,11 @@ def report(targets, seeds, frames, command: str, tag: str = "", recommended: boo
     return rows
 
 
+#: the third panel: the adversary's size in the noise's own units (the ESS, the earlier panel, is 1
+#: under adversarial collection; it stays in the table)
+PANEL3 = "adversary/shift_sigma_abs"
+
+
 def _figure(targets, seeds, frames, tag: str = "", recommended: bool = False, extra=()) -> None:
     try:
         import matplotlib
@@ -186,15 +191,18 @@ def _figure(targets, seeds, frames, tag: str = "", recommended: bool = False, ex
         import matplotlib.pyplot as plt
     except ImportError:  # pragma: no cover
         return
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.4))
+    estimators = {estimator(t, recommended, extra) for t in targets}
+    shared = len(estimators) == 1  # one estimator for every target: named in the title
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     reached = 0
     for i, target in enumerate(targets):
         c = colors[i % len(colors)]
         for seed in seeds:
             d = run_dir(target, seed, tag)
-            label = f"target {target:g} ({estimator(target, recommended, extra)})" if seed == seeds[0] else None
-            for ax, name in zip(axes, ("adversary/kl_mean", "adversary/beta", "adversary/ess_horizon")):
+            label = (f"target {target:g}" + ("" if shared else f" ({estimator(target, recommended, extra)})")
+                     if seed == seeds[0] else None)
+            for ax, name in zip(axes, ("adversary/kl_mean", "adversary/beta", PANEL3)):
                 s = _series(d, name)
                 if s:
                     reached = max(reached, s[-1][0])
@@ -203,14 +211,21 @@ def _figure(targets, seeds, frames, tag: str = "", recommended: bool = False, ex
         axes[0].axhline(target, color=c, ls=":", lw=1)
     axes[0].set(yscale="log", ylabel="mean KL per step (nats)", title="achieved KL (dotted: targets)")
     axes[1].set(yscale="log", ylabel="beta", title="beta (dual ascent)")
-    axes[2].set(yscale="log", ylabel="normalised ESS", title="ESS of 17-step ratio products")
+    axes[2].set(ylabel="mean |noise shift| (sigma)", title="the adversary's mean shift per velocity dim")
+    from matplotlib.ticker import FuncFormatter
+
+    from torchrl_tg.evaluation.figures import frames_formatter
+
     for ax in axes:
         ax.set_xlabel("frames")
+        ax.xaxis.set_major_formatter(FuncFormatter(frames_formatter))
         if reached >= frames:  # the second half the table averages over (complete runs)
             ax.axvline(frames // 2, color="grey", lw=0.5)
-    axes[0].legend(fontsize=8)
-    fig.suptitle("TG-PPO, Hopper-v5, std 0.01: adversary.kl_target calibration (solid seed 0, dashed seed 1)")
-    fig.tight_layout()
+    fig.suptitle("TG-PPO, Hopper-v5, std 0.01: adversary.kl_target calibration (solid seed 0, dashed seed 1)"
+                 + (f"; {next(iter(estimators))}" if shared else ""))
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=len(targets) if shared else 2,
+               fontsize=9)
     fig.savefig(RESULTS / f"calibration{tag}.png", dpi=110)
     plt.close(fig)
 
