@@ -100,6 +100,10 @@ def test_return_under_p_and_p_tilde_by_hand():
     assert m["adversary/return_adversarial"] == pytest.approx((1.75 + 1.5 + 1.0) / 3)
     assert m["adversary/return_nominal"] == pytest.approx((0.6875 + 0.75 + 1.0) / 3)
     assert m["adversary/ess_horizon"] == pytest.approx(1.0)  # no ratios in the agent's estimate
+    # ... but p's return is weighted, by 1 / rho: its weights' ESS over the horizon (H = 1 at
+    # gamma lambda = 0: the per-step weights 1/2, 1/2, 1, 1/2)
+    w = torch.tensor([0.5, 0.5, 1.0, 0.5], dtype=torch.float64)
+    assert m["adversary/return_weight_ess"] == pytest.approx(float(w.sum() ** 2 / (4 * (w**2).sum())))
 
 
 def test_low_ess_warning_fires_once_with_advice():

@@ -21,6 +21,9 @@
   and under p~ (per-decision importance weighting with the untruncated ratios, Eq. 3.11), and their
   difference (nominal minus adversarial: how much the adversary costs the agent, by the agent's own
   estimator). In adversarial collection the data come from p~ and the weights are inverted.
+  ``return_weight_ess`` is the normalised ESS of those weights' products over the horizon: read the
+  weighted one of the two returns only while it is healthy (in adversarial collection
+  ``ess_horizon`` is 1, since the agent's estimator uses no ratios, but p's return is weighted).
 
 ``docs/method.md`` ("Reading the adversary's diagnostics") says how to read them.
 
@@ -249,8 +252,14 @@ def adversary_diagnostics(
         if bool(complete.any()):
             plain = _discounted_return(r, done, torch.zeros_like(log_ratio), gamma)
             # nominal data: weight by p~/p to get p~'s return; adversarial data: by p/p~ for p's
-            weighted = _discounted_return(r, done, log_ratio if collection == "nominal" else -log_ratio, gamma)
+            weight = log_ratio if collection == "nominal" else -log_ratio
+            weighted = _discounted_return(r, done, weight, gamma)
             nominal, adversarial = (plain, weighted) if collection == "nominal" else (weighted, plain)
+            # the health of the weighted estimate: ESS of its (untruncated) weights over the horizon;
+            # in adversarial collection ess_horizon is 1 (the agent uses no ratios) but p's return
+            # is still importance-weighted, by p / p~
+            out["return_weight_ess"] = _normalised_ess(
+                horizon_log_products(weight, done, estimator_horizon(gamma, lmbda)))
             out["return_nominal"] = float(nominal[complete].mean())
             out["return_adversarial"] = float(adversarial[complete].mean())
             out["return_gap"] = out["return_nominal"] - out["return_adversarial"]
