@@ -112,7 +112,11 @@ def test_conditions_grid_and_config_errors_name_the_field():
                            attack_kl=[0.01])
     assert [c.name for c in make_conditions(cfg)] == [
         "gaussian_std0", "gaussian_std0.1", "uniform_std0.1", "shift_m0.5_f1", "shift_m0.5_f2", "adversary_kl0.01"]
+    # attackers centred on stated nominal stds: one per radius and std, named by both
+    cfg = EvaluationConfig(stds=[0.1], noise=["gaussian"], attack_kl=[0.01, 0.1], attack_stds=[0.1])
+    assert [c.name for c in make_conditions(cfg)][1:] == ["adversary_kl0.01_std0.1", "adversary_kl0.1_std0.1"]
     for kwargs, field in [({"stds": [-0.1]}, "stds"), ({"episodes": 0}, "episodes"),
+                          ({"attack_stds": [0.0]}, "attack_stds"),
                           ({"noise": ["laplace"]}, "noise"), ({"mass_scales": [1.0]}, "mass_scales"),
                           ({"selection": "best"}, "selection")]:
         with pytest.raises(ValueError, match=field):
@@ -186,6 +190,8 @@ def test_end_to_end_two_runs_conditions_tables_and_every_figure(runs, tmp_path):
     assert {r["frames"] for r in rows} == {"256"} and {r["selection"] for r in rows} == {"final"}
     adv = [r for r in rows if r["kind"] == "adversary"]
     assert adv and all(float(r["kl_reached"]) > 0 and r["kl_radius"] == "0.01" for r in adv)
+    # the training std (0.01 for DR-G, the 0.01 fallback for the noiseless TG run's default) is the centre
+    assert {r["std"] for r in adv} == {"0.01"}
     # every policy meets the same episode seeds in one condition
     seeds = {(r["condition"], r["episode"]): r["episode_seed"] for r in rows if r["run"].endswith("0_ppo")}
     assert all(seeds[(r["condition"], r["episode"])] == r["episode_seed"] for r in rows)
@@ -447,3 +453,11 @@ def test_batched_episodes_against_torchrl_rollouts_one_at_a_time(env_name, n):
             assert ret == pytest.approx(ref, rel=1e-12), s
         else:
             assert ret == pytest.approx(ref, rel=1e-4), s
+
+
+def test_attacker_centred_on_a_stated_std(runs, tmp_path):
+    """``attack_stds``: the attacker's nominal kernel (and so its noise) has the stated std."""
+    cfg = EvaluationConfig(episodes=1, noise=["gaussian"], stds=[], attack_kl=[0.01], attack_stds=[0.05],
+                           attack_frames=200, seed=7)
+    rows = evaluate(runs / "0_ppo", cfg, out=tmp_path, log=lambda _: None)["rows"]
+    assert [(r["condition"], r["std"], r["noise"]) for r in rows] == [("adversary_kl0.01_std0.05", "0.05", "adversary")]

@@ -31,7 +31,7 @@ from torchrl_tg.evaluation.evaluate import evaluate
 from torchrl_tg.evaluation.figures import write_figures
 
 _FLAGS = {"episodes": "episodes", "noise": "noise", "std": "stds", "mass": "mass_scales",
-          "friction": "friction_scales", "attack_kl": "attack_kl", "attack_frames": "attack_frames",
+          "friction": "friction_scales", "attack_kl": "attack_kl", "attack_std": "attack_stds", "attack_frames": "attack_frames",
           "attack_beta": "attack_beta", "selection": "selection", "threshold": "selection_threshold",
           "seed": "seed"}
 
@@ -68,6 +68,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--mass", type=float, nargs="*", help="mass scales of the shift grid")
     p.add_argument("--friction", type=float, nargs="*", help="friction scales of the shift grid")
     p.add_argument("--attack-kl", type=float, nargs="*", help="KL radii of the worst-case adversary")
+    p.add_argument("--attack-std", type=float, nargs="*",
+                   help="nominal noise stds the attackers' KL balls are centred on (default: the training std)")
     p.add_argument("--attack-frames", type=int, help="frames each attacker trains on (default 20000)")
     p.add_argument("--attack-beta", type=float, help="attacker's initial beta (default 0.05)")
     p.add_argument("--selection", choices=SELECTIONS, help="which checkpoint: final (default) or cartpole_rule")

@@ -76,15 +76,17 @@ class ShiftCondition:
 
 @dataclass(frozen=True)
 class AdversaryCondition:
-    """A transition adversary trained for ``frames`` frames against the policy at KL ``kl_radius``."""
+    """A transition adversary trained for ``frames`` frames against the policy at KL ``kl_radius``
+    around Gaussian velocity noise of std ``std`` (``None``: the run's training std)."""
 
     kl_radius: float
     frames: int
+    std: float | None = None
     kind = "adversary"
 
     @property
     def name(self) -> str:
-        return f"adversary_kl{_num(self.kl_radius)}"
+        return f"adversary_kl{_num(self.kl_radius)}" + ("" if self.std is None else f"_std{_num(self.std)}")
 
     def columns(self) -> dict[str, Any]:
         return {"kl_radius": self.kl_radius}
@@ -105,6 +107,10 @@ class EvaluationConfig:
             skipped with a note for others). Empty: no shift conditions.
         attack_kl: KL radii (nats per step, summed over velocity dims) of the worst-case adversary.
             Empty: no adversary conditions.
+        attack_stds: the nominal noise std each attacker's KL ball is centred on (one attacker per
+            radius and std); empty (default): the run's training std. A ball around the training
+            std is small next to a strong-noise condition (``docs/results/evaluation/README.md``);
+            centring it on that condition's std makes the two comparable.
         attack_frames: frames of nominal data each attacker trains on.
         attack_beta: the attacker's initial ``beta`` (adapted towards the radius).
         selection: ``final`` (``checkpoints/last.pt``) or ``cartpole_rule`` (the thesis's: the first
@@ -121,6 +127,7 @@ class EvaluationConfig:
     mass_scales: list[float] = field(default_factory=list)
     friction_scales: list[float] = field(default_factory=list)
     attack_kl: list[float] = field(default_factory=list)
+    attack_stds: list[float] = field(default_factory=list)
     attack_frames: int = 20_000
     attack_beta: float = 0.05
     selection: str = "final"
@@ -133,7 +140,7 @@ class EvaluationConfig:
         for d in self.noise:
             if d not in ("gaussian", "uniform"):
                 raise ValueError(f"noise: unknown distribution {d!r}; expected 'gaussian' or 'uniform'")
-        for name in ("stds", "mass_scales", "friction_scales", "attack_kl"):
+        for name in ("stds", "mass_scales", "friction_scales", "attack_kl", "attack_stds"):
             values = [float(v) for v in getattr(self, name)]
             low_ok = (lambda v: v >= 0) if name == "stds" else (lambda v: v > 0)
             bad = [v for v in values if not (math.isfinite(v) and low_ok(v))]
@@ -171,7 +178,8 @@ def make_conditions(cfg: EvaluationConfig) -> list[Condition]:
         for f in cfg.friction_scales:
             out.append(ShiftCondition(float(m), float(f)))
     for kl in cfg.attack_kl:
-        out.append(AdversaryCondition(float(kl), int(cfg.attack_frames)))
+        for std in cfg.attack_stds or [None]:
+            out.append(AdversaryCondition(float(kl), int(cfg.attack_frames), std))
     # std 0 is the same noiseless condition for both distributions: keep one
     seen, unique = set(), []
     for c in out:

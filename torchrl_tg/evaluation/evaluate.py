@@ -140,6 +140,8 @@ def _attack(run: LoadedRun, cond: AdversaryCondition, cfg: EvaluationConfig) -> 
 
     noise = run.cfg.env.noise
     std = float(noise.std) if noise.distribution != "none" and float(noise.std) > 0 else 0.01
+    if cond.std is not None:  # the ball's centre: a stated nominal std instead of the training one
+        std = float(cond.std)
     env_cfg = OmegaConf.merge(run.cfg.env, {"noise": {"distribution": "gaussian", "std": std}})
     seed = int(cfg.seed) + 7 * int(run.seed) + 1
 

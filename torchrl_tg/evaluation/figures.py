@@ -214,19 +214,24 @@ def noise_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
 
 
 def attack_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
-    def keep(r):
-        return (r["env"], r["algorithm"], float(r["kl_radius"])) if r["kind"] == "adversary" else None
+    def keep(r):  # one line per algorithm and ball centre (the attacker's nominal std)
+        if r["kind"] != "adversary":
+            return None
+        return (r["env"], r["algorithm"], float(r["kl_radius"]), str(r.get("std", "")))
 
     means, episodes = _agent_means(rows, keep), _episodes(rows, keep)
     written = []
     for env in sorted({k[0] for k in means}):
         fig, ax = _plt().subplots(figsize=(6, 4))
-        for i, alg in enumerate(sorted({k[1] for k in means if k[0] == env})):
-            keys = sorted((k for k in means if k[0] == env and k[1] == alg), key=lambda k: k[2])
+        lines = sorted({(k[1], k[3]) for k in means if k[0] == env})
+        several = len({c for _, c in lines}) > 1
+        for i, (alg, centre) in enumerate(lines):
+            keys = sorted((k for k in means if k[0] == env and (k[1], k[3]) == (alg, centre)), key=lambda k: k[2])
             st = [_point(means[k], episodes[k]) for k in keys]
             pooled = " (1 agent: SE over episodes)" if any(p for _, _, p in st) else ""
+            label = f"{alg}, around std {centre}" if several else alg
             ax.errorbar([k[2] for k in keys], [s[0] for s in st], yerr=[s[1] for s in st], **_marker(i),
-                        capsize=3, label=f"{alg}{pooled}")
+                        capsize=3, label=f"{label}{pooled}")
         ax.set_xscale("log")
         ax.set_xlabel("attacker KL radius (nats per step)")
         ax.set_ylabel("return under the attacker (mean +-1 SE)")
