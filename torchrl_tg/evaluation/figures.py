@@ -230,8 +230,15 @@ def attack_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
             st = [_point(means[k], episodes[k]) for k in keys]
             pooled = " (1 agent: SE over episodes)" if any(p for _, _, p in st) else ""
             label = f"{alg}, around std {centre}" if several else alg
-            ax.errorbar([k[2] for k in keys], [s[0] for s in st], yerr=[s[1] for s in st], **_marker(i),
-                        capsize=3, label=f"{label}{pooled}")
+            bars = ax.errorbar([k[2] for k in keys], [s[0] for s in st], yerr=[s[1] for s in st], **_marker(i),
+                               capsize=3, label=f"{label}{pooled}")
+            # the reference: the same policy under the nominal noise the attacker's ball is centred on
+            ref = [float(r["return"]) for r in rows if r["env"] == env and r["algorithm"] == alg
+                   and r["kind"] == "noise" and r.get("noise") == "gaussian" and centre
+                   and float(r["std"] or 0) == float(centre)]
+            if ref:
+                ax.axhline(sum(ref) / len(ref), color=bars[0].get_color(), ls="--", lw=1,
+                           label=f"{alg} under Gaussian noise std {centre} (no attacker)")
         ax.set_xscale("log")
         ax.set_xlabel("attacker KL radius (nats per step)")
         ax.set_ylabel("return under the attacker (mean +-1 SE)")

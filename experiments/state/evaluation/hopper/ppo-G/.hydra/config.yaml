@@ -38,12 +38,14 @@ adversary:
   steps_per_round: 1
   update_every: 1
   collection: nominal
+  clip_epsilon: null
   hidden_sizes:
   - 64
   - 64
   kl_target: null
   kl_per_dim: false
   kl_lr: 0.001
+  kl_stop_ratio: null
   beta_min: 0.001
   beta_max: 1000.0
   ess_warning: 0.05
@@ -66,6 +68,8 @@ logger:
   mode: offline
   log_interval: 1
   progress_bar: false
+  group: null
+  job_type: train
 eval:
   interval: 20480
   episodes: 5
@@ -74,7 +78,7 @@ seed: 0
 device: cpu
 torch_threads: 1
 checkpoint_interval: 20480
-resume: null
+resume: runs/hopper/ppo-G
 stop_after_frames: null
 run_name: null
 num_seeds: 3

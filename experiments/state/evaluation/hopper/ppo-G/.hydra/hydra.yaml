@@ -118,16 +118,17 @@ hydra:
     - eval.interval=20480
     - eval.episodes=5
     - checkpoint_interval=20480
-    - logger.progress_bar=false
-    - num_seeds=3
     - seed=0
+    - num_seeds=3
     - algo=ppo
     - env.noise.distribution=gaussian
     - env.noise.std=0.01
+    - resume=runs/hopper/ppo-G
+    - logger.progress_bar=false
   job:
     name: train
     chdir: false
-    override_dirname: algo=ppo,checkpoint_interval=20480,collector.total_frames=200704,env.noise.distribution=gaussian,env.noise.std=0.01,env=hopper,eval.episodes=5,eval.interval=20480,logger.progress_bar=false,num_seeds=3,seed=0
+    override_dirname: algo=ppo,checkpoint_interval=20480,collector.total_frames=200704,env.noise.distribution=gaussian,env.noise.std=0.01,env=hopper,eval.episodes=5,eval.interval=20480,logger.progress_bar=false,num_seeds=3,resume=runs/hopper/ppo-G,seed=0
     id: ???
     num: ???
     config_name: config

@@ -3,9 +3,10 @@
 - eval.interval=20480
 - eval.episodes=5
 - checkpoint_interval=20480
-- logger.progress_bar=false
-- num_seeds=3
 - seed=0
+- num_seeds=3
 - algo=ppo
 - env.noise.distribution=gaussian
 - env.noise.std=0.01
+- resume=runs/hopper/ppo-G
+- logger.progress_bar=false

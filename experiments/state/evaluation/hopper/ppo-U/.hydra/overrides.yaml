@@ -1,0 +1,11 @@
+- env=hopper
+- collector.total_frames=200704
+- eval.interval=20480
+- eval.episodes=5
+- checkpoint_interval=20480
+- seed=0
+- num_seeds=3
+- algo=ppo
+- env.noise.distribution=uniform
+- env.noise.std=0.01
+- logger.progress_bar=false

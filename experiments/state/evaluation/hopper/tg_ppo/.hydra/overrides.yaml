@@ -1,0 +1,14 @@
+- env=hopper
+- collector.total_frames=200704
+- eval.interval=20480
+- eval.episodes=5
+- checkpoint_interval=20480
+- seed=0
+- num_seeds=3
+- algo=tg_ppo
+- env.noise.distribution=gaussian
+- env.noise.std=0.01
+- adversary.kl_target=0.1
+- adversary.collection=adversarial
+- adversary.clip_epsilon=0.2
+- logger.progress_bar=false
