@@ -26,8 +26,8 @@ hidden_sizes: [64, 64]
 # KL budget (docs/method.md, "The adversary's size"): beta adapted by dual ascent on log beta after
 # each adversary turn, so the mean KL(p~ || p) per visited step tracks kl_target. Defaults chosen by
 # measurement (docs/results/kl_budget/, Hopper-v5, 2 seeds per budget, adversarial collection with
-# clip_epsilon 0.2): second-half mean KL 0.99-1.03x of 0.1 and 0.03 at 300k frames, 1.04-1.14x of
-# 0.01 and 0.003 at 180k, no burst; without the clip every budget burst by 120k-200k frames.
+# clip_epsilon 0.2, 300k frames): second-half mean KL 0.99-1.03x of 0.1 and 0.03 and 1.06-1.15x of
+# 0.01 and 0.003, no burst; without the clip every budget burst by 120k-200k frames.
 # beta above is then only the initial value.
 kl_target: 0.1           # nats per step, summed over velocity dims; null keeps the fixed beta above (the thesis)
 kl_per_dim: false        # true: kl_target is per velocity dimension (x D for the summed KL)

@@ -77,7 +77,7 @@ seed: 0
 device: cpu
 torch_threads: 1
 checkpoint_interval: 20480
-resume: null
+resume: runs/hopper/tg_ppo
 stop_after_frames: null
 run_name: null
 num_seeds: 3

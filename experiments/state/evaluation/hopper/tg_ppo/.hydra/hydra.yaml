@@ -126,11 +126,12 @@ hydra:
     - adversary.kl_target=0.1
     - adversary.collection=adversarial
     - adversary.clip_epsilon=0.2
+    - resume=runs/hopper/tg_ppo
     - logger.progress_bar=false
   job:
     name: train
     chdir: false
-    override_dirname: adversary.clip_epsilon=0.2,adversary.collection=adversarial,adversary.kl_target=0.1,algo=tg_ppo,checkpoint_interval=20480,collector.total_frames=200704,env.noise.distribution=gaussian,env.noise.std=0.01,env=hopper,eval.episodes=5,eval.interval=20480,logger.progress_bar=false,num_seeds=3,seed=0
+    override_dirname: adversary.clip_epsilon=0.2,adversary.collection=adversarial,adversary.kl_target=0.1,algo=tg_ppo,checkpoint_interval=20480,collector.total_frames=200704,env.noise.distribution=gaussian,env.noise.std=0.01,env=hopper,eval.episodes=5,eval.interval=20480,logger.progress_bar=false,num_seeds=3,resume=runs/hopper/tg_ppo,seed=0
     id: ???
     num: ???
     config_name: config

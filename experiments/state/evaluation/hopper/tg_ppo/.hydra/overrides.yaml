@@ -11,4 +11,5 @@
 - adversary.kl_target=0.1
 - adversary.collection=adversarial
 - adversary.clip_epsilon=0.2
+- resume=runs/hopper/tg_ppo
 - logger.progress_bar=false
