@@ -284,8 +284,6 @@ def test_fused_equals_tg_loss_with_the_adversary_clip(env, collection):
     the batch's p~ straddles the clip; both paths give the same loss and adversary gradient."""
     cfg, models, loss, flat = _perturbed_tg_setup(
         env, (f"adversary.collection={collection}", "adversary.clip_epsilon=0.1"))
-    if collection == "adversarial":  # the batch's kernel is the collecting adversary: its log-prob
-        flat.set("transition_log_prob", flat.get("transition_log_prob").clone())
     fused = _fused(loss, models)
     data = fused.gather(flat)
     with torch.no_grad():

@@ -145,9 +145,11 @@ class _StackedNetwork:
 
     @staticmethod
     def same_structure(layers: list[list[nn.Module]]) -> bool:
-        first = [(type(a), tuple(a.weight.shape) if isinstance(a, nn.Linear) else None) for a in layers[0]]
-        return all([(type(a), tuple(a.weight.shape) if isinstance(a, nn.Linear) else None) for a in x] == first
-                   for x in layers)
+        """Whether every seed's layers have the first seed's types and weight shapes."""
+        def signature(seed_layers):
+            return [(type(a), tuple(a.weight.shape) if isinstance(a, nn.Linear) else None) for a in seed_layers]
+
+        return all(signature(x) == signature(layers[0]) for x in layers)
 
     # ------------------------------------------------------------------ stacked, cached tensors
     def _stacked(self, name: Any, tensors: list[torch.Tensor], build: Callable[[], Any]) -> Any:
@@ -218,7 +220,7 @@ class _StackedNetwork:
                     torch.stack([sd for _, sd in stats]).reshape(shape))
 
         buffers = [t for n in normalizers for t in (n.mean, n.var)]
-        mean, std = self._stacked(("stats", id(normalizers[0]), shape, obs.dtype), buffers, stack_stats)
+        mean, std = self._stacked(("stats", shape, obs.dtype), buffers, stack_stats)
         h = (obs - mean) / std
         clip = normalizers[0].clip
         return h.clamp(-clip, clip) if math.isfinite(clip) else h

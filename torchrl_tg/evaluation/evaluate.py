@@ -88,18 +88,12 @@ def run_episodes(env_cfg: Any, policy: torch.nn.Module, seeds: Sequence[int], *,
     """
     from contextlib import ExitStack
 
-    from torchrl_tg.collectors import VectorCollector
-    from torchrl_tg.training.factories import gym_env_fn
+    from torchrl_tg.training.factories import vector_collector
 
     n = len(seeds)
     chunk = min(int(max_steps), 100)  # steps per rollout call
-    noise = env_cfg.noise
-    col = VectorCollector(
-        [gym_env_fn(env_cfg)] * n, policy, frames_per_batch=n * chunk, noise_std=float(noise.std),
-        noise_distribution=noise.distribution if float(noise.std) > 0 else "none",
-        velocity_indices=list(noise.velocity_indices) if noise.velocity_indices is not None else None,
-        seed=list(seeds), noise_source=noise_source, exploration_type="deterministic", track_traj_ids=False,
-    )
+    col = vector_collector(env_cfg, policy, num_envs=n, frames_per_batch=n * chunk, seed=list(seeds),
+                           noise_source=noise_source, exploration_type="deterministic", track_traj_ids=False)
     totals = np.zeros(n, np.float64)
     lengths = np.zeros(n, np.int64)
     open_ = np.ones(n, bool)

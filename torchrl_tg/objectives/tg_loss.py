@@ -595,27 +595,26 @@ class TGPPOLoss(ClipPPOLoss):
         done = tensordict.get(("next", keys.done), None)
         if done is not None:  # done steps carry no noise (docs/CONTRACTS.md): no score, no KL
             weight = self.adversary_weight(weight, done, log_prob)
+        def stored_log_prob(needed_by: str) -> torch.Tensor:
+            """The batch's ``transition_log_prob``: the adversary's when the batch was prepared."""
+            stored = tensordict.get(keys.transition_log_prob, None)
+            if stored is None:
+                raise KeyError(
+                    f"{needed_by} needs the batch's {keys.transition_log_prob!r} (the adversary's log-prob "
+                    "when the batch was collected or prepared; the value estimator writes it)."
+                )
+            return stored
+
         if self.collection == "nominal":
             behavior_log_prob = (log_prob - log_ratio).detach()  # log p
-        else:
-            behavior_log_prob = tensordict.get(keys.transition_log_prob, None)
-            if behavior_log_prob is None:
-                raise KeyError(
-                    f"collection='adversarial' needs the collecting adversary's {keys.transition_log_prob!r} "
-                    "in the data (the value estimator writes it when it runs the adversary)."
-                )
+        else:  # the collecting adversary's
+            behavior_log_prob = stored_log_prob("collection='adversarial'")
         psi = psi.view_as(log_prob)
         if weight is not None:
             weight = weight.view_as(log_prob)
         anchor = None
-        if self.adversary_clip_epsilon is not None:  # the adversary when the batch was prepared
-            anchor = tensordict.get(keys.transition_log_prob, None)
-            if anchor is None:
-                raise KeyError(
-                    f"adversary_clip_epsilon needs the batch's {keys.transition_log_prob!r} (the adversary's "
-                    "log-prob when the batch was prepared; the value estimator writes it)."
-                )
-            anchor = anchor.view_as(log_prob)
+        if self.adversary_clip_epsilon is not None:  # the clip's anchor
+            anchor = stored_log_prob("adversary_clip_epsilon").view_as(log_prob)
         per_sample = self.adversary_surrogate(log_prob, behavior_log_prob, psi, weight, kl, anchor)
         td_out = TensorDict(
             {"loss_adversary": self._reduce_loss(per_sample, tensordict).squeeze(-1)}

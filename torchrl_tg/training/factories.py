@@ -302,15 +302,27 @@ def make_models(
 
 
 # ----------------------------------------------------------------------------------- collector
-def gym_env_fn(env_cfg: Any) -> Callable[[], Any]:
-    """``() -> gymnasium.Env`` for ``env_cfg`` (its id and ``max_episode_steps``), what the vector
-    collector steps (the noise is the collector's, not a wrapper's)."""
+def vector_collector(env_cfg: Any, policy: nn.Module, *, num_envs: int, **kwargs: Any) -> Any:
+    """A :class:`~torchrl_tg.collectors.VectorCollector` over ``num_envs`` gymnasium envs of
+    ``env_cfg`` (its id and ``max_episode_steps``) with its velocity noise; ``kwargs`` go to the
+    collector (``frames_per_batch``, ``seed``, ``noise_source``, ...). Training's collector and the
+    evaluation's episodes are both built here."""
     import gymnasium as gym
 
-    kwargs = {}
+    from torchrl_tg.collectors import VectorCollector
+
+    make_kwargs = {}
     if env_cfg.max_episode_steps is not None:
-        kwargs["max_episode_steps"] = int(env_cfg.max_episode_steps)
-    return functools.partial(gym.make, env_cfg.id, **kwargs)
+        make_kwargs["max_episode_steps"] = int(env_cfg.max_episode_steps)
+    noise = env_cfg.noise
+    return VectorCollector(
+        [functools.partial(gym.make, env_cfg.id, **make_kwargs)] * num_envs,
+        policy,
+        noise_std=noise.std,
+        noise_distribution=noise.distribution,
+        velocity_indices=list(noise.velocity_indices) if noise.velocity_indices is not None else None,
+        **kwargs,
+    )
 
 
 def make_collector(
@@ -332,25 +344,14 @@ def make_collector(
     and random draws as ``single`` for a fixed seed, 2-3x faster.
     """
     if collector_cfg.backend == "vector":
-        from torchrl_tg.collectors import VectorCollector
-
         weights_from = None
         if torch.device(device).type != "cpu":
             weights_from, policy = policy, copy.deepcopy(policy).to("cpu")
         if collector_cfg.num_workers != 1:
             raise ValueError("collector.backend=vector is single-process: set collector.num_workers=1")
-        noise = env_cfg.noise
-        return VectorCollector(
-            [gym_env_fn(env_cfg)] * collector_cfg.num_envs,
-            policy,
-            frames_per_batch=collector_cfg.frames_per_batch,
-            total_frames=total_frames,
-            noise_std=noise.std,
-            noise_distribution=noise.distribution,
-            velocity_indices=list(noise.velocity_indices) if noise.velocity_indices is not None else None,
-            seed=seed,
-            noise_source=noise_source,
-            weights_from=weights_from,
+        return vector_collector(
+            env_cfg, policy, num_envs=collector_cfg.num_envs, frames_per_batch=collector_cfg.frames_per_batch,
+            total_frames=total_frames, seed=seed, noise_source=noise_source, weights_from=weights_from,
         )
     common = dict(
         frames_per_batch=collector_cfg.frames_per_batch,
