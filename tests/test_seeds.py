@@ -55,6 +55,8 @@ CASES = {
     "ppo-cartpole-2envs": ["env=cartpole", "algo=ppo", "collector.num_envs=2"],
     "tg_ppo-hopper-adversarial": ["env=hopper", "algo=tg_ppo", "adversary.collection=adversarial"],
     "ppo-hopper-2envs": ["env=hopper", "algo=ppo", "collector.num_envs=2"],
+    # the thesis's CartPole setting: one env per seed (unbatched policy input), nominal collection
+    "tg_pg-cartpole": ["env=cartpole", "algo=tg_pg", "adversary.collection=nominal"],
 }
 
 
@@ -62,8 +64,9 @@ CASES = {
 def test_each_seed_equals_its_single_run(tmp_path, case):
     cfg = compose_config([*CASES[case], *TINY, "seed=3", "num_seeds=2"])
     group, collected, prepared, losses = _group_first_batch(cfg, tmp_path / "group")
-    # continuous actors: one batched policy call per step; discrete: one call per seed
-    assert (group.collector.stacked_actor is not None) == (cfg.env.name == "hopper")
+    # Gaussian and Categorical actors alike: one batched policy call per step
+    assert group.collector.stacked_actor is not None
+    assert group.collector.stacked_actor.discrete == (cfg.env.name == "cartpole")
     # adversarial collection: one batched adversary call per step, each seed's draws its own
     adversarial = cfg.adversary.name == "tg" and cfg.adversary.collection == "adversarial"
     assert (group.collector.stacked_adversary is not None) == adversarial

@@ -232,23 +232,26 @@ class _StackedNetwork:
 
 
 class StackedActor(_StackedNetwork):
-    """One batched policy call for S seeds' Gaussian actors, with each seed's own random draws.
+    """One batched policy call for S seeds' actors, with each seed's own random draws.
 
-    Recognises the project's continuous actor (``make_models``): an
-    :class:`~torchrl_tg.modules.ObservationNormalizer`, a head ``nn.Sequential(MLP,
-    AddStateIndependentNormalScale)`` of ``nn.Linear`` layers and stateless activations, and an
-    ``IndependentNormal`` ``ProbabilisticActor`` sampled with ``return_log_prob``. Per step:
+    Recognises the project's two actors (``make_models``): an
+    :class:`~torchrl_tg.modules.ObservationNormalizer`, then either a head ``nn.Sequential(MLP,
+    AddStateIndependentNormalScale)`` under an ``IndependentNormal`` ``ProbabilisticActor``
+    (continuous actions) or an MLP head writing ``"logits"`` under a ``torch.distributions.Categorical``
+    one (discrete actions), of ``nn.Linear`` layers and stateless activations, sampled with
+    ``return_log_prob``. Per step:
 
-    - normalisation, activations, the ``exp`` scale mapping, ``loc + eps * scale`` and the
-      distribution's ``log_prob`` run once on ``[S, ...]`` tensors (elementwise: the same bits per
-      seed as on that seed's own tensor);
+    - normalisation, activations, the ``exp`` scale mapping, ``loc + eps * scale`` (or the logits'
+      normalisation and softmax) and the distribution's ``log_prob`` run once on ``[S, ...]`` tensors
+      (elementwise or row-wise: the same bits per seed as on that seed's own tensor);
     - each ``nn.Linear`` runs as one ``torch.baddbmm`` over the seeds' stacked weights where that
       gives the bits of the single run's ``F.linear`` (decided per layer and input shape by a probe,
       see :meth:`_linear`: on the machines measured the 64-wide hidden layers qualify, the 64 -> 3
       action head at one env per seed does not), else per seed with ``F.linear`` on that seed's rows;
       the stacked weights, scales and normaliser statistics are rebuilt only when they change;
-    - ``eps`` is drawn per seed, with the single run's shape, from that seed's generator
-      (:meth:`SeedRNG.generator`), into that seed's row.
+    - the draw is made per seed, with the single run's shape, from that seed's generator
+      (:meth:`SeedRNG.generator`), into that seed's row: ``eps`` of ``Normal.rsample``, or
+      ``Categorical.sample``'s ``torch.multinomial`` on that seed's probabilities.
 
     Neither TorchRL nor tensordict has a stacked actor that reproduces its members' draws and bits
     (tensordict's ``EnsembleModule`` vmaps one module over stacked parameters, with one random
@@ -266,6 +269,8 @@ class StackedActor(_StackedNetwork):
         self._interaction = interaction
         prob = lean._prob
         self._dist_cls = prob.distribution_class
+        #: Categorical actor (``scales`` is then empty)
+        self.discrete = self._dist_cls is torch.distributions.Categorical
         self._sample_key = prob.dist_sample_keys[0]
         self._log_prob_key = prob.log_prob_key
         self._norm_keys = (normalizers[0].in_keys[0], normalizers[0].out_keys[0])
@@ -282,42 +287,53 @@ class StackedActor(_StackedNetwork):
         if any(m._lean is None for m in members) or members[0]._interaction is not InteractionType.RANDOM:
             return None
         normalizers, layers, scales = [], [], []
+        dist_classes = set()
         for m in members:
             leaves = _leaves(m.policy)
             lean = m._lean
+            dist_cls = lean._prob.distribution_class
             if (leaves is None or len(leaves) != 3 or not isinstance(leaves[0], ObservationNormalizer)
                     or type(leaves[1]) is not TensorDictModule or lean._log_prob_key is None
-                    or lean._prob.distribution_class is not IndependentNormal or lean._dist_kwargs):
+                    or dist_cls not in (IndependentNormal, torch.distributions.Categorical) or lean._dist_kwargs):
                 return None
+            dist_classes.add(dist_cls)
             norm, head = leaves[0], leaves[1]
             if list(head.in_keys) != [norm.out_keys[0]] or list(head.out_keys) != list(lean._dist_in_keys):
                 return None
             mods = list(head.module) if isinstance(head.module, nn.Sequential) else [head.module]
-            if not mods or not isinstance(mods[-1], AddStateIndependentNormalScale):
-                return None
-            scale = mods[-1]
-            if scale.scale_mapping != "exp":
-                return None
-            flat = cls.flat_layers(nn.Sequential(*mods[:-1]))
+            if dist_cls is IndependentNormal:
+                if not mods or not isinstance(mods[-1], AddStateIndependentNormalScale):
+                    return None
+                scale = mods[-1]
+                if scale.scale_mapping != "exp":
+                    return None
+                scales.append(scale)
+                mods = mods[:-1]
+            flat = cls.flat_layers(nn.Sequential(*mods))
             if flat is None:
                 return None
             normalizers.append(norm)
             layers.append(flat)
-            scales.append(scale)
-        if not cls.same_structure(layers):
+        if len(dist_classes) != 1 or not cls.same_structure(layers):
             return None
-        if len({n.clip for n in normalizers}) != 1 or len({s.scale_lb for s in scales}) != 1:
+        if len({n.clip for n in normalizers}) != 1 or len({s.scale_lb for s in scales}) > 1:
             return None
         return cls(normalizers, layers, scales, members[0]._lean, rng, members[0]._interaction)
 
     def __call__(self, obs: torch.Tensor) -> dict[Any, torch.Tensor]:
         """``obs``: ``[S, D]`` (one env per seed: each row is a single run's unbatched input) or
         ``[S, n, D]``; returns the actor's outputs with the same leading dims."""
-        S = len(self.normalizers)
         h = self._normalize(obs, self.normalizers)
         out: dict[Any, torch.Tensor] = {self._norm_keys[1]: h}
         h = self._mlp(h)
-        loc = h
+        if self.discrete:
+            self._categorical(h, out)
+        else:
+            self._normal(h, out)
+        return out
+
+    def _normal(self, loc: torch.Tensor, out: dict[Any, torch.Tensor]) -> None:
+        S = len(self.normalizers)
         params = self._scale_params
         param = self._stacked("scale", params, lambda: torch.stack([p.detach() for p in params]))
         param = param.reshape((S,) + (1,) * (loc.ndim - param.ndim) + tuple(param.shape[1:]))
@@ -332,7 +348,25 @@ class StackedActor(_StackedNetwork):
         action = loc + eps * scale
         out[self._sample_key] = action
         out[self._log_prob_key] = self._dist_cls(loc, scale).log_prob(action)
-        return out
+
+    def _categorical(self, logits: torch.Tensor, out: dict[Any, torch.Tensor]) -> None:
+        out[self._lean._dist_in_keys[0]] = logits
+        if not bool(torch.isfinite(logits).all()):
+            raise ValueError("StackedActor: the actor's logits are not finite (a diverged policy?).")
+        # Categorical(logits=...): normalised logits and softmax probabilities (row-wise). Its
+        # sample() is torch.multinomial(probs_2d, 1, True), which for one sample per row is
+        # argmax(probs / q) with q ~ Exp(1) drawn over the [rows, K] probabilities from the
+        # generator (measured equal, values and generator state, on torch 2.13; the bitwise test
+        # of tests/test_seeds.py would show a change). Drawing q per seed into its row and taking
+        # one argmax costs ~3 us per seed instead of multinomial's ~30 us.
+        log_pmf = logits - logits.logsumexp(dim=-1, keepdim=True)
+        probs = F.softmax(log_pmf, dim=-1)
+        q = torch.empty(probs.shape, dtype=probs.dtype, device=probs.device)
+        for s in range(len(self.normalizers)):
+            q[s].exponential_(1, generator=self.rng.generator(s))
+        action = (probs / q).argmax(-1)
+        out[self._sample_key] = action
+        out[self._log_prob_key] = log_pmf.gather(-1, action.unsqueeze(-1)).squeeze(-1)
 
 
 class StackedAdversary(_StackedNetwork):

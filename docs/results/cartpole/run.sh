@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# CartPole at the thesis's scale (5.2, Figures 5.2-5.3): PG and AC, with and without the transition
+# gradient (the thesis's adversary: fixed beta, nominal collection, +experiment=thesis_cartpole_*),
+# 15 seeds per (algorithm, training noise std) trained as one seed group (num_seeds=15), 500k frames
+# per seed; then each noise level's groups evaluated (50 episodes per policy and condition, the
+# thesis's CartPole rule for the policy, Gaussian std grid 0 ... 0.02). Training evaluation only at
+# the end (eval.interval=500000): the thesis's rule selects on training returns.
+# Resumable: a complete group is skipped, a group with checkpoints resumes, episodes.csv rows done are
+# skipped. Run from the repository root:
+#   nohup nice -n 5 bash docs/results/cartpole/run.sh > logs/cartpole.log 2>&1 &
+# FAMILIES restricts it (e.g. FAMILIES=pg).
+set -uo pipefail
+PY=${PY:-.venv/bin/python}
+RUNS=${RUNS:-runs}
+export OMP_NUM_THREADS=1
+
+group() {  # group <dir> <overrides...>
+  local dir=$1; shift
+  if [ -f "$dir/seed_group.json" ] && ! grep -q '"running"\|"preempted"\|"stopped"' "$dir/seed_group.json"; then
+    echo "skip $dir (complete)"; return
+  fi
+  local resume=()
+  if ls "$dir"/s*/checkpoints/last.pt > /dev/null 2>&1; then resume=("resume=$dir"); fi
+  echo "$(date -u +%FT%TZ) start $dir ${resume[*]}"
+  $PY train.py "$@" "${resume[@]}" hydra.run.dir="$dir" logger.progress_bar=false > "$dir.log" 2>&1
+  echo "$(date -u +%FT%TZ) end $dir rc=$?"
+}
+
+declare -A STDS=([pg]="0.003 0.01" [ac]="0.001 0.01 0.015 0.02")
+for family in ${FAMILIES:-pg ac}; do
+  for std in ${STDS[$family]}; do
+    mkdir -p "$RUNS/cartpole/${family}_std$std"
+    for algo in $family tg_$family; do
+      group "$RUNS/cartpole/${family}_std$std/$algo" +experiment=thesis_cartpole_$family algo=$algo \
+        env.noise.std=$std seed=0 num_seeds=15 eval.interval=500000
+    done
+    echo "$(date -u +%FT%TZ) evaluate ${family}_std$std"
+    $PY -m torchrl_tg.evaluation.cli "$RUNS/cartpole/${family}_std$std" --out "docs/results/cartpole/${family}_std$std" \
+      --episodes 50 --noise gaussian --std 0 0.001 0.005 0.01 0.015 0.02 --selection cartpole_rule
+    echo "$(date -u +%FT%TZ) evaluated ${family}_std$std rc=$?"
+  done
+done
