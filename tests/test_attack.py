@@ -49,6 +49,23 @@ def test_adversary_lowers_return_of_fixed_policy(policy):
     assert history[-1]["kl"] > 0.05
 
 
+def test_cell_sum_attacker_lowers_return_of_fixed_policy(policy):
+    """The cell-sum estimator (tests/test_cell_sum.py) as the attacker's gradient, at a KL radius."""
+    mk = _make_env_fn(STD)
+    with pytest.raises(ValueError, match="estimator='cell_sum' needs collection='adversarial'"):
+        train_adversary(policy, mk, AttackConfig(std=STD, estimator="cell_sum", collection="nominal"))
+    with pytest.raises(ValueError, match="AttackConfig.estimator must be"):
+        train_adversary(policy, mk, AttackConfig(std=STD, estimator="exact"))
+    cfg = AttackConfig(std=STD, beta=0.5, kl_target=0.3, frames=3000, estimator="cell_sum")
+    adversary, history = train_adversary(policy, mk, cfg)
+    report = attack_report(policy, mk, adversary, episodes=3, max_steps=500)
+    nominal, attacked = report["nominal"]["return_mean"], report["attacked"]["return_mean"]
+    # measured: 500 -> 279-288 at KL 0.27 (the score-function attacker at target 0.03 reaches KL
+    # 0.085 and leaves 500; at target 0.3 it overshoots to 0.72 for 164)
+    assert attacked < 0.75 * nominal, report
+    assert 0.1 < history[-1]["kl"] < 1.0, history[-1]
+
+
 def test_large_beta_stays_nominal(policy):
     mk = _make_env_fn(STD)
     _, history = train_adversary(policy, mk, AttackConfig(std=STD, beta=50.0, frames=2000))  # KL ~0.002

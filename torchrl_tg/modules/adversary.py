@@ -211,6 +211,23 @@ class SigmaPointKernel(torch.distributions.Distribution):
         return tuple(torch.rand(tuple(shape), generator=generator, dtype=torch.float64, device=device)
                      for _ in range(n))
 
+    def cell_noise(self, uniform: torch.Tensor) -> torch.Tensor:
+        """One noise value in each cell, ``[*B, D, K]``, from one uniform per dimension ``[*B, D]``.
+
+        Exact mode: the nominal Gaussian truncated to cell ``k`` at quantile ``uniform`` (the same
+        quantile in every cell: with ``uniform ~ U(0, 1)`` entry ``k`` is a draw from ``p`` given
+        cell ``k``, which is also ``p~_theta`` given cell ``k``); thesis mode: the sigma points
+        (``uniform`` unused). What :mod:`torchrl_tg.objectives.cell_sum` evaluates the critic on.
+        """
+        k = self.num_sigma_points
+        shape = (*uniform.shape, k)
+        if self.ratio_mode == "exact":
+            cells = torch.arange(k, device=uniform.device).expand(shape)
+            return sample_truncated_normal_in_cell(cells, k, self.std, dtype=self.out_dtype,
+                                                   uniform=uniform.to(torch.float64).unsqueeze(-1).expand(shape))
+        points = _cell_tables(k, self.std, str(uniform.device)).points
+        return points.to(self.out_dtype).expand(shape).clone()
+
     def sample_from_uniforms(self, uniforms: Sequence[torch.Tensor],
                              shape: torch.Size | Sequence[int] | None = None) -> torch.Tensor:
         """:meth:`sample` from given uniforms (:meth:`draw_uniforms`); elementwise, so a batch of

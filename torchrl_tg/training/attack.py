@@ -14,6 +14,8 @@ Examples:
 
 from __future__ import annotations
 
+import copy
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -59,6 +61,11 @@ class AttackConfig:
     #: per step and more, ``docs/method.md``); ``"nominal"``: data from p corrected by the
     #: transition ratios (Theorem 4), as TG training does by default.
     collection: str = "adversarial"
+    #: the adversary's gradient: ``"score"``, the transition gradient's score-function estimator on
+    #: ratio-weighted GAE (:meth:`~torchrl_tg.objectives.TGPPOLoss.loss_adversary`, the estimator TG
+    #: training uses); ``"cell_sum"``, the one-step term summed over every sigma-point cell with the
+    #: critic (:mod:`torchrl_tg.objectives.cell_sum`; ``collection="adversarial"`` only).
+    estimator: str = "score"
 
 
 AttackConfig.__init__ = strict_kwargs()(AttackConfig.__init__)  # a misspelt field names itself
@@ -70,6 +77,8 @@ def train_adversary(
     cfg: AttackConfig,
     *,
     deterministic_policy: bool = True,
+    critic: nn.Module | None = None,
+    reward_scale: float = 1.0,
 ) -> tuple[nn.Module, list[dict[str, float]]]:
     """Trains a :class:`~torchrl_tg.modules.TransitionAdversary` against ``policy`` (frozen).
 
@@ -90,11 +99,26 @@ def train_adversary(
         make_env_fn: ``make_env_fn(noise_source=None | fn) -> EnvBase`` with NoisyVelocity inside.
         cfg: the attack's hyperparameters.
 
+    Keyword Args:
+        deterministic_policy (bool): run ``policy`` at its mean action (what evaluation runs).
+        critic (nn.Module, optional): a critic to start from instead of a fresh one, e.g. the
+            attacked run's own (a copy is trained; ``critic`` is not changed): a module reading
+            ``"observation"`` and writing ``"state_value"``.
+        reward_scale (float): rewards are multiplied by it before the value targets (a warm-started
+            critic's units: ``1 / sqrt(var + eps)`` of the run's reward scaler).
+
     Returns:
         ``(adversary, history)``: the trained adversary and per-batch diagnostics.
     """
     if cfg.collection not in ("nominal", "adversarial"):
         raise ValueError(f"AttackConfig.collection must be 'nominal' or 'adversarial', got {cfg.collection!r}")
+    if cfg.estimator not in ("score", "cell_sum"):
+        raise ValueError(f"AttackConfig.estimator must be 'score' or 'cell_sum', got {cfg.estimator!r}")
+    if cfg.estimator == "cell_sum" and cfg.collection != "adversarial":
+        raise ValueError("AttackConfig.estimator='cell_sum' needs collection='adversarial' (its one-step sums "
+                         "carry no transition-ratio weights for data from the nominal kernel).")
+    if not (math.isfinite(reward_scale) and reward_scale > 0):
+        raise ValueError(f"train_adversary: reward_scale must be finite and > 0, got {reward_scale}")
     torch.manual_seed(cfg.seed)
     env = make_env_fn(noise_source=None)
     obs_dim = env.observation_spec["observation"].shape[-1]
@@ -107,9 +131,17 @@ def train_adversary(
         obs_dim, act_dim, vel_dim, std=cfg.std, num_sigma_points=cfg.num_sigma_points,
         hidden_sizes=cfg.hidden_sizes, normalizer=normalizer,
     )
-    value_net = MLP(in_features=obs_dim, out_features=1, num_cells=list(cfg.hidden_sizes),
-                    activation_class=nn.Tanh)
-    critic = ValueOperator(_Normalized(normalizer, value_net), in_keys=["observation"])
+    if critic is None:
+        value_net = MLP(in_features=obs_dim, out_features=1, num_cells=list(cfg.hidden_sizes),
+                        activation_class=nn.Tanh)
+        critic = ValueOperator(_Normalized(normalizer, value_net), in_keys=["observation"])
+    else:
+        critic = copy.deepcopy(critic)
+        for p in critic.parameters():
+            p.requires_grad_(True)
+    cell_sum = None
+    if cfg.estimator == "cell_sum":
+        cell_sum = _CellSumObjective(env, critic, cfg.gamma)
     for p in policy.parameters():
         p.requires_grad_(False)
     # only the adversary's and the critic's parts of the loss are used: the policy is fixed
@@ -126,7 +158,7 @@ def train_adversary(
         controller = KLBudgetController(loss.beta, kl_target=cfg.kl_target, lr=cfg.kl_lr,
                                         beta_min=cfg.beta_min, beta_max=cfg.beta_max)
     adv_opt = torch.optim.Adam(adversary.parameters(), lr=cfg.lr)
-    critic_opt = torch.optim.Adam(value_net.parameters(), lr=cfg.critic_lr)
+    critic_opt = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr)
     if cfg.collection == "adversarial":  # the attacker's own kernel collects (read live, on policy)
         env.close()
         env = make_env_fn(noise_source=adversary.noise_source())
@@ -140,13 +172,15 @@ def train_adversary(
         if i == 0:
             normalizer.update(batch["observation"].reshape(-1, obs_dim))
         batch = batch.exclude("log_transition_ratio")
+        if reward_scale != 1.0:
+            batch.set(("next", "reward"), batch.get(("next", "reward")) * reward_scale)
         with torch.no_grad():
             estimator(batch)
         flat = batch.reshape(-1)
         for _ in range(cfg.epochs):
             for idx in torch.randperm(flat.numel()).split(cfg.minibatch):
                 mb = flat[idx]
-                adv_out = loss.loss_adversary(mb)
+                adv_out = loss.loss_adversary(mb) if cell_sum is None else cell_sum(adversary, mb, loss.beta)
                 loss_adv = adv_out["loss_adversary"]
                 loss_critic = loss.loss_critic(mb)[0].mean()
                 adv_opt.zero_grad()
@@ -168,6 +202,52 @@ def train_adversary(
         })
     collector.shutdown()
     return adversary, history
+
+
+class _CellSumObjective:
+    """The adversary's loss by the cell-sum estimator (:mod:`torchrl_tg.objectives.cell_sum`):
+    ``sum_{d,k} w_theta(k | s, a, d) * gamma * (1 - terminated) * V(s'_{d,k}) + beta * KL`` averaged
+    over the minibatch's live steps (done steps carry no noise)."""
+
+    def __init__(self, env, critic: nn.Module, gamma: float) -> None:
+        from torchrl_tg.envs.simulators import velocity_observation_indices
+
+        transform = _noisy_velocity(env)
+        self.indices = velocity_observation_indices(transform.adapter, transform.velocity_indices)
+        self.clip = getattr(transform.adapter, "observation_clip", None)
+        self.critic, self.gamma = critic, gamma
+
+    def __call__(self, adversary, mb, beta: torch.Tensor) -> dict[str, torch.Tensor]:
+        from tensordict import TensorDict
+
+        from torchrl_tg.objectives.cell_sum import cell_next_observations, cell_sum_surrogate
+
+        logits = adversary.logits(mb)
+        cell_lp = adversary.cell_log_probs(logits)
+        dist = adversary.dist_from_logits(logits.detach())
+        uniform = torch.rand(logits.shape[:-1], dtype=torch.float64)
+        obs = cell_next_observations(mb["next", "observation"], mb["next", "transition_noise"],
+                                     dist.cell_noise(uniform), self.indices, self.clip)
+        with torch.no_grad():
+            value = self.critic(TensorDict({"observation": obs}, batch_size=obs.shape[:-1]))["state_value"]
+        live = ~mb["next", "done"].reshape(-1, 1)
+        alive = (~mb["next", "terminated"].reshape(-1, 1, 1)).to(value.dtype)
+        surrogate = cell_sum_surrogate(cell_lp, self.gamma * alive * value.squeeze(-1))
+        kl = adversary.kl_from_cell_log_probs(cell_lp)
+        n = live.sum().clamp_min(1)
+        kl_mean = (kl * live).sum() / n
+        return {"loss_adversary": (surrogate * live).sum() / n + beta * kl_mean, "kl": kl_mean.detach()}
+
+
+def _noisy_velocity(env):
+    """The env's :class:`~torchrl_tg.envs.NoisyVelocity` transform."""
+    from torchrl_tg.envs import NoisyVelocity
+
+    transform = getattr(env, "transform", None)
+    for t in ([transform] if isinstance(transform, NoisyVelocity) else list(transform or [])):
+        if isinstance(t, NoisyVelocity):
+            return t
+    raise ValueError("train_adversary: estimator='cell_sum' needs an env with a NoisyVelocity transform.")
 
 
 class _Normalized(nn.Module):
