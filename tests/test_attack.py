@@ -66,6 +66,17 @@ def test_cell_sum_attacker_lowers_return_of_fixed_policy(policy):
     assert 0.1 < history[-1]["kl"] < 1.0, history[-1]
 
 
+def test_state_independent_attacker_has_one_kernel_for_every_state(policy):
+    mk = _make_env_fn(STD)
+    cfg = AttackConfig(std=STD, beta=0.5, kl_target=0.1, frames=2000, state_independent=True)
+    adversary, history = train_adversary(policy, mk, cfg)
+    from tensordict import TensorDict
+    td = TensorDict({"observation": torch.randn(5, 4), "action": torch.randint(0, 2, (5,))}, [5])
+    logits = adversary.logits(td)
+    assert torch.equal(logits, logits[:1].expand_as(logits))  # the same cells' weights everywhere
+    assert history[-1]["kl"] > 1e-4  # and it moved away from the nominal kernel (measured 9e-4)
+
+
 def test_large_beta_stays_nominal(policy):
     mk = _make_env_fn(STD)
     _, history = train_adversary(policy, mk, AttackConfig(std=STD, beta=50.0, frames=2000))  # KL ~0.002

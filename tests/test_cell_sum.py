@@ -107,4 +107,4 @@ def test_exact_mode_is_unbiased_with_lower_variance_than_the_score_function():
         mean, se = est.mean(0), est.std(0) / n**0.5
         assert ((mean - truth[0]).abs() <= 4.5 * se + 1e-9).all(), (mean - truth[0]) / se
     ratio = float(sf.var(0).sum() / cs.var(0).sum())
-    assert ratio > 5.0, ratio  # measured: ~30 here
+    assert ratio > 20.0, ratio  # measured: 249 here (torch.manual_seed(0), 4000 draws)

@@ -115,7 +115,12 @@ def test_conditions_grid_and_config_errors_name_the_field():
     # attackers centred on stated nominal stds: one per radius and std, named by both
     cfg = EvaluationConfig(stds=[0.1], noise=["gaussian"], attack_kl=[0.01, 0.1], attack_stds=[0.1])
     assert [c.name for c in make_conditions(cfg)][1:] == ["adversary_kl0.01_std0.1", "adversary_kl0.1_std0.1"]
+    # attacker settings other than the first attacker's are named (rows of two attackers never mix)
+    cfg = EvaluationConfig(stds=[], attack_kl=[0.03], attack_gamma=1, attack_lmbda=1, attack_estimator="cell_sum",
+                           attack_state_independent=True)
+    assert [c.name for c in make_conditions(cfg)] == ["adversary_kl0.03_g1_l1_cellsum_si"]
     for kwargs, field in [({"stds": [-0.1]}, "stds"), ({"episodes": 0}, "episodes"),
+                          ({"attack_gamma": 1.5}, "attack_gamma"), ({"attack_estimator": "exact"}, "attack_estimator"),
                           ({"attack_stds": [0.0]}, "attack_stds"),
                           ({"noise": ["laplace"]}, "noise"), ({"mass_scales": [1.0]}, "mass_scales"),
                           ({"selection": "best"}, "selection")]:
@@ -453,6 +458,26 @@ def test_batched_episodes_against_torchrl_rollouts_one_at_a_time(env_name, n):
             assert ret == pytest.approx(ref, rel=1e-12), s
         else:
             assert ret == pytest.approx(ref, rel=1e-4), s
+
+
+def test_attacker_settings_reach_the_attack_trainer(runs, tmp_path, monkeypatch):
+    """The CLI's attacker flags become the AttackConfig the attacker is trained with."""
+    import torchrl_tg.training.attack as attack
+    from torchrl_tg.evaluation.cli import main
+
+    seen = []
+    real = attack.train_adversary
+
+    def spy(policy, make_env_fn, cfg, **kwargs):
+        seen.append(cfg)
+        return real(policy, make_env_fn, cfg, **kwargs)
+
+    monkeypatch.setattr(attack, "train_adversary", spy)
+    assert main([str(runs / "0_ppo"), "--out", str(tmp_path), "--episodes", "1", "--noise", "gaussian", "--std",
+                 "--attack-kl", "0.01", "--attack-frames", "200", "--attack-gamma", "1", "--attack-lmbda", "1",
+                 "--attack-state-independent", "--no-figures", "--reps", "10"]) == 0
+    assert [(c.gamma, c.lmbda, c.estimator, c.state_independent, c.kl_target) for c in seen] == [
+        (1.0, 1.0, "score", True, 0.01)]
 
 
 def test_attacker_centred_on_a_stated_std(runs, tmp_path):

@@ -32,7 +32,9 @@ from torchrl_tg.evaluation.figures import write_figures
 
 _FLAGS = {"episodes": "episodes", "noise": "noise", "std": "stds", "mass": "mass_scales",
           "friction": "friction_scales", "attack_kl": "attack_kl", "attack_std": "attack_stds", "attack_frames": "attack_frames",
-          "attack_beta": "attack_beta", "selection": "selection", "threshold": "selection_threshold",
+          "attack_beta": "attack_beta", "attack_gamma": "attack_gamma", "attack_lmbda": "attack_lmbda",
+          "attack_estimator": "attack_estimator", "attack_state_independent": "attack_state_independent",
+          "selection": "selection", "threshold": "selection_threshold",
           "seed": "seed"}
 
 
@@ -72,6 +74,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="nominal noise stds the attackers' KL balls are centred on (default: the training std)")
     p.add_argument("--attack-frames", type=int, help="frames each attacker trains on (default 20000)")
     p.add_argument("--attack-beta", type=float, help="attacker's initial beta (default 0.05)")
+    p.add_argument("--attack-gamma", type=float, help="attacker's discount (default 0.99)")
+    p.add_argument("--attack-lmbda", type=float, help="attacker's GAE lambda (default 0.95)")
+    p.add_argument("--attack-estimator", choices=["score", "cell_sum"], help="attacker's gradient (default score)")
+    p.add_argument("--attack-state-independent", action="store_true", default=None,
+                   help="one attacker kernel for every state (only the cells' logits trained)")
     p.add_argument("--selection", choices=SELECTIONS, help="which checkpoint: final (default) or cartpole_rule")
     p.add_argument("--threshold", type=float, help="cartpole_rule threshold (default 500)")
     p.add_argument("--seed", type=int, help="base evaluation seed (default 12345)")

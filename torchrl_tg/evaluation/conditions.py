@@ -77,16 +77,40 @@ class ShiftCondition:
 @dataclass(frozen=True)
 class AdversaryCondition:
     """A transition adversary trained for ``frames`` frames against the policy at KL ``kl_radius``
-    around Gaussian velocity noise of std ``std`` (``None``: the run's training std)."""
+    around Gaussian velocity noise of std ``std`` (``None``: the run's training std), with the
+    attacker's discount ``gamma``, GAE ``lmbda``, ``estimator`` and ``state_independent`` option of
+    :class:`~torchrl_tg.training.attack.AttackConfig`.
+
+    The name carries every attacker setting that differs from the first attacker's (``gamma`` 0.99,
+    ``lmbda`` 0.95, score estimator, state-dependent), so rows of different attackers never mix in a
+    resumed ``episodes.csv``.
+
+    Examples:
+        >>> AdversaryCondition(0.1, 1000).name
+        'adversary_kl0.1'
+        >>> AdversaryCondition(0.1, 1000, gamma=1.0, lmbda=1.0, state_independent=True).name
+        'adversary_kl0.1_g1_l1_si'
+    """
 
     kl_radius: float
     frames: int
     std: float | None = None
+    gamma: float = 0.99
+    lmbda: float = 0.95
+    estimator: str = "score"
+    state_independent: bool = False
     kind = "adversary"
 
     @property
     def name(self) -> str:
-        return f"adversary_kl{_num(self.kl_radius)}" + ("" if self.std is None else f"_std{_num(self.std)}")
+        name = f"adversary_kl{_num(self.kl_radius)}" + ("" if self.std is None else f"_std{_num(self.std)}")
+        if self.gamma != 0.99:
+            name += f"_g{_num(self.gamma)}"
+        if self.lmbda != 0.95:
+            name += f"_l{_num(self.lmbda)}"
+        if self.estimator != "score":
+            name += "_" + self.estimator.replace("_", "")
+        return name + ("_si" if self.state_independent else "")
 
     def columns(self) -> dict[str, Any]:
         return {"kl_radius": self.kl_radius}
@@ -113,6 +137,12 @@ class EvaluationConfig:
             centring it on that condition's std makes the two comparable.
         attack_frames: frames of nominal data each attacker trains on.
         attack_beta: the attacker's initial ``beta`` (adapted towards the radius).
+        attack_gamma, attack_lmbda: the attacker's discount and GAE lambda. The attacker minimises
+            the return it is trained on; with ``gamma`` well below ``1 - 1/episode length`` it is
+            myopic (``docs/results/kl_budget/README.md``: on Hopper a 0.99 attacker slowed the
+            policy and so kept it alive longer, *raising* its episode return).
+        attack_estimator: ``score`` or ``cell_sum`` (:class:`~torchrl_tg.training.attack.AttackConfig`).
+        attack_state_independent: one kernel for every state (only the cells' logits trained).
         selection: ``final`` (``checkpoints/last.pt``) or ``cartpole_rule`` (the thesis's: the first
             kept checkpoint whose 100-episode training average reaches ``selection_threshold``,
             else the one with the best such average).
@@ -130,6 +160,10 @@ class EvaluationConfig:
     attack_stds: list[float] = field(default_factory=list)
     attack_frames: int = 20_000
     attack_beta: float = 0.05
+    attack_gamma: float = 0.99
+    attack_lmbda: float = 0.95
+    attack_estimator: str = "score"
+    attack_state_independent: bool = False
     selection: str = "final"
     selection_threshold: float = 500.0
     seed: int = 12345
@@ -152,6 +186,13 @@ class EvaluationConfig:
             raise ValueError("mass_scales and friction_scales: give both (their product is the grid) or neither")
         if self.attack_kl and self.attack_frames < 1:
             raise ValueError(f"attack_frames: must be >= 1, got {self.attack_frames}")
+        for name in ("attack_gamma", "attack_lmbda"):
+            v = float(getattr(self, name))
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name}: must be in [0, 1], got {v}")
+            setattr(self, name, v)
+        if self.attack_estimator not in ("score", "cell_sum"):
+            raise ValueError(f"attack_estimator: expected 'score' or 'cell_sum', got {self.attack_estimator!r}")
         if self.selection not in SELECTIONS:
             raise ValueError(f"selection: expected one of {SELECTIONS}, got {self.selection!r}")
 
@@ -179,7 +220,9 @@ def make_conditions(cfg: EvaluationConfig) -> list[Condition]:
             out.append(ShiftCondition(float(m), float(f)))
     for kl in cfg.attack_kl:
         for std in cfg.attack_stds or [None]:
-            out.append(AdversaryCondition(float(kl), int(cfg.attack_frames), std))
+            out.append(AdversaryCondition(float(kl), int(cfg.attack_frames), std, gamma=cfg.attack_gamma,
+                                          lmbda=cfg.attack_lmbda, estimator=cfg.attack_estimator,
+                                          state_independent=bool(cfg.attack_state_independent)))
     # std 0 is the same noiseless condition for both distributions: keep one
     seen, unique = set(), []
     for c in out:

@@ -144,7 +144,8 @@ def _attack(run: LoadedRun, cond: AdversaryCondition, cfg: EvaluationConfig) -> 
 
     attack_cfg = AttackConfig(std=std, beta=cfg.attack_beta, kl_target=cond.kl_radius,
                               frames=cond.frames, frames_per_batch=min(1_000, cond.frames),
-                              minibatch=min(100, cond.frames), seed=seed)
+                              minibatch=min(100, cond.frames), seed=seed, gamma=cond.gamma, lmbda=cond.lmbda,
+                              estimator=cond.estimator, state_independent=cond.state_independent)
     adversary, history = train_adversary(run.models.actor, make_env_fn, attack_cfg)
     last = history[-max(1, len(history) // 4):]  # the KL over the last quarter of the attack
     kls = [h["kl"] for h in last if math.isfinite(h["kl"])]

@@ -66,6 +66,10 @@ class AttackConfig:
     #: training uses); ``"cell_sum"``, the one-step term summed over every sigma-point cell with the
     #: critic (:mod:`torchrl_tg.objectives.cell_sum`; ``collection="adversarial"`` only).
     estimator: str = "score"
+    #: one kernel for every ``(s, a)``: the network's weights are zero and frozen, only the output
+    #: bias (the ``D x K`` cell logits) is trained (a subset of the same KL ball, with far fewer
+    #: parameters to estimate).
+    state_independent: bool = False
 
 
 AttackConfig.__init__ = strict_kwargs()(AttackConfig.__init__)  # a misspelt field names itself
@@ -131,6 +135,15 @@ def train_adversary(
         obs_dim, act_dim, vel_dim, std=cfg.std, num_sigma_points=cfg.num_sigma_points,
         hidden_sizes=cfg.hidden_sizes, normalizer=normalizer,
     )
+    if cfg.state_independent:
+        layers = [m for m in adversary.network.modules() if isinstance(m, nn.Linear)]
+        with torch.no_grad():
+            for m in layers:
+                m.weight.zero_()
+                m.weight.requires_grad_(False)
+                if m is not layers[-1]:
+                    m.bias.zero_()
+                    m.bias.requires_grad_(False)
     if critic is None:
         value_net = MLP(in_features=obs_dim, out_features=1, num_cells=list(cfg.hidden_sizes),
                         activation_class=nn.Tanh)
@@ -157,7 +170,7 @@ def train_adversary(
 
         controller = KLBudgetController(loss.beta, kl_target=cfg.kl_target, lr=cfg.kl_lr,
                                         beta_min=cfg.beta_min, beta_max=cfg.beta_max)
-    adv_opt = torch.optim.Adam(adversary.parameters(), lr=cfg.lr)
+    adv_opt = torch.optim.Adam([p for p in adversary.parameters() if p.requires_grad], lr=cfg.lr)
     critic_opt = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr)
     if cfg.collection == "adversarial":  # the attacker's own kernel collects (read live, on policy)
         env.close()
