@@ -77,6 +77,20 @@ def test_state_independent_attacker_has_one_kernel_for_every_state(policy):
     assert history[-1]["kl"] > 1e-4  # and it moved away from the nominal kernel (measured 9e-4)
 
 
+def test_vector_collector_path_trains_the_same_adversary(policy):
+    """``env_cfg`` (one env): the VectorCollector's batches are TorchRL Collector's, so is the attacker."""
+    cfg_env = OmegaConf.create({"id": "CartPole-v1", "max_episode_steps": None,
+                                "noise": {"distribution": "gaussian", "std": STD, "velocity_indices": None}})
+    cfg = AttackConfig(std=STD, beta=0.5, kl_target=0.1, frames=2000, seed=0)  # _make_env_fn seeds with 0
+    ref, h_ref = train_adversary(policy, _make_env_fn(STD), cfg)
+    fast, h_fast = train_adversary(policy, _make_env_fn(STD), cfg, env_cfg=cfg_env)
+    for (k, a), b in zip(ref.state_dict().items(), fast.state_dict().values()):
+        assert torch.equal(a, b), k
+    assert h_ref == h_fast
+    with pytest.raises(ValueError, match="multiple of num_envs=3"):
+        train_adversary(policy, _make_env_fn(STD), AttackConfig(std=STD, frames=1000, num_envs=3), env_cfg=cfg_env)
+
+
 def test_large_beta_stays_nominal(policy):
     mk = _make_env_fn(STD)
     _, history = train_adversary(policy, mk, AttackConfig(std=STD, beta=50.0, frames=2000))  # KL ~0.002

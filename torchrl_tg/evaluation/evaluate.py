@@ -146,7 +146,7 @@ def _attack(run: LoadedRun, cond: AdversaryCondition, cfg: EvaluationConfig) -> 
                               frames=cond.frames, frames_per_batch=min(1_000, cond.frames),
                               minibatch=min(100, cond.frames), seed=seed, gamma=cond.gamma, lmbda=cond.lmbda,
                               estimator=cond.estimator, state_independent=cond.state_independent)
-    adversary, history = train_adversary(run.models.actor, make_env_fn, attack_cfg)
+    adversary, history = train_adversary(run.models.actor, make_env_fn, attack_cfg, env_cfg=env_cfg)
     last = history[-max(1, len(history) // 4):]  # the KL over the last quarter of the attack
     kls = [h["kl"] for h in last if math.isfinite(h["kl"])]
     report = {"kl_reached": sum(kls) / len(kls) if kls else float("nan"), "attack_beta": history[-1]["beta"],

@@ -70,6 +70,13 @@ class AttackConfig:
     #: bias (the ``D x K`` cell logits) is trained (a subset of the same KL ball, with far fewer
     #: parameters to estimate).
     state_independent: bool = False
+    #: envs stepped together when :func:`train_adversary` gets ``env_cfg`` (the VectorCollector
+    #: path); ``frames_per_batch`` must be a multiple of it. One env (default) collects the batches
+    #: TorchRL's ``Collector`` does, bit for bit (``tests/test_attack.py``); several cut each env's
+    #: trajectory to ``frames_per_batch / num_envs`` steps, which shortens the horizon a
+    #: ``gamma=1, lmbda=1`` attacker sees (measured on Hopper: 10 envs x 100 steps left the policy's
+    #: return above the nominal, 1 env x 1,000 steps lowered it by 16%).
+    num_envs: int = 1
 
 
 AttackConfig.__init__ = strict_kwargs()(AttackConfig.__init__)  # a misspelt field names itself
@@ -83,6 +90,7 @@ def train_adversary(
     deterministic_policy: bool = True,
     critic: nn.Module | None = None,
     reward_scale: float = 1.0,
+    env_cfg: Any = None,
 ) -> tuple[nn.Module, list[dict[str, float]]]:
     """Trains a :class:`~torchrl_tg.modules.TransitionAdversary` against ``policy`` (frozen).
 
@@ -110,6 +118,11 @@ def train_adversary(
             ``"observation"`` and writing ``"state_value"``.
         reward_scale (float): rewards are multiplied by it before the value targets (a warm-started
             critic's units: ``1 / sqrt(var + eps)`` of the run's reward scaler).
+        env_cfg: the env config ``make_env_fn`` builds from (id, ``max_episode_steps``, noise):
+            collect with a :class:`~torchrl_tg.collectors.VectorCollector` over ``cfg.num_envs``
+            gymnasium envs (seeds ``cfg.seed + i``) instead of TorchRL's ``Collector`` on one
+            ``make_env_fn()`` env: ~2 ms less per frame (TorchRL's per-step TensorDict plumbing),
+            which is most of an attack's time. ``make_env_fn`` still gives the specs.
 
     Returns:
         ``(adversary, history)``: the trained adversary and per-batch diagnostics.
@@ -175,11 +188,24 @@ def train_adversary(
     if cfg.collection == "adversarial":  # the attacker's own kernel collects (read live, on policy)
         env.close()
         env = make_env_fn(noise_source=adversary.noise_source())
-    collector = Collector(
-        env, policy, frames_per_batch=cfg.frames_per_batch, total_frames=cfg.frames,
-        exploration_type=ExplorationType.DETERMINISTIC if deterministic_policy else ExplorationType.RANDOM,
-        auto_register_policy_transforms=False,
-    )
+    if env_cfg is None:
+        collector = Collector(
+            env, policy, frames_per_batch=cfg.frames_per_batch, total_frames=cfg.frames,
+            exploration_type=ExplorationType.DETERMINISTIC if deterministic_policy else ExplorationType.RANDOM,
+            auto_register_policy_transforms=False,
+        )
+    else:
+        from torchrl_tg.training.factories import vector_collector
+
+        if cfg.frames_per_batch % cfg.num_envs:
+            raise ValueError(f"AttackConfig: frames_per_batch={cfg.frames_per_batch} must be a multiple of "
+                             f"num_envs={cfg.num_envs}")
+        collector = vector_collector(
+            env_cfg, policy, num_envs=cfg.num_envs, frames_per_batch=cfg.frames_per_batch,
+            total_frames=cfg.frames, seed=cfg.seed,
+            noise_source=adversary.noise_source() if cfg.collection == "adversarial" else None,
+            exploration_type="deterministic" if deterministic_policy else "random",
+        )
     history: list[dict[str, float]] = []
     for i, batch in enumerate(collector):
         if i == 0:
@@ -214,6 +240,8 @@ def train_adversary(
             "episode_return": float(flat["next", "episode_reward"][done].mean()) if done.any() else float("nan"),
         })
     collector.shutdown()
+    if env_cfg is not None:
+        env.close()
     return adversary, history
 
 
