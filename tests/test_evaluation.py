@@ -111,14 +111,16 @@ def test_conditions_grid_and_config_errors_name_the_field():
     cfg = EvaluationConfig(noise=["gaussian", "uniform"], stds=[0, 0.1], mass_scales=[0.5], friction_scales=[1, 2],
                            attack_kl=[0.01])
     assert [c.name for c in make_conditions(cfg)] == [
-        "gaussian_std0", "gaussian_std0.1", "uniform_std0.1", "shift_m0.5_f1", "shift_m0.5_f2", "adversary_kl0.01"]
+        "gaussian_std0", "gaussian_std0.1", "uniform_std0.1", "shift_m0.5_f1", "shift_m0.5_f2",
+        "adversary_kl0.01_g1_l1_si"]
     # attackers centred on stated nominal stds: one per radius and std, named by both
     cfg = EvaluationConfig(stds=[0.1], noise=["gaussian"], attack_kl=[0.01, 0.1], attack_stds=[0.1])
-    assert [c.name for c in make_conditions(cfg)][1:] == ["adversary_kl0.01_std0.1", "adversary_kl0.1_std0.1"]
+    assert [c.name for c in make_conditions(cfg)][1:] == ["adversary_kl0.01_std0.1_g1_l1_si",
+                                                           "adversary_kl0.1_std0.1_g1_l1_si"]
     # attacker settings other than the first attacker's are named (rows of two attackers never mix)
-    cfg = EvaluationConfig(stds=[], attack_kl=[0.03], attack_gamma=1, attack_lmbda=1, attack_estimator="cell_sum",
-                           attack_state_independent=True)
-    assert [c.name for c in make_conditions(cfg)] == ["adversary_kl0.03_g1_l1_cellsum_si"]
+    cfg = EvaluationConfig(stds=[], attack_kl=[0.03], attack_gamma=0.99, attack_lmbda=0.95, attack_estimator="cell_sum",
+                           attack_state_independent=False)
+    assert [c.name for c in make_conditions(cfg)] == ["adversary_kl0.03_cellsum"]
     for kwargs, field in [({"stds": [-0.1]}, "stds"), ({"episodes": 0}, "episodes"),
                           ({"attack_gamma": 1.5}, "attack_gamma"), ({"attack_estimator": "exact"}, "attack_estimator"),
                           ({"attack_stds": [0.0]}, "attack_stds"),
@@ -474,10 +476,10 @@ def test_attacker_settings_reach_the_attack_trainer(runs, tmp_path, monkeypatch)
 
     monkeypatch.setattr(attack, "train_adversary", spy)
     assert main([str(runs / "0_ppo"), "--out", str(tmp_path), "--episodes", "1", "--noise", "gaussian", "--std",
-                 "--attack-kl", "0.01", "--attack-frames", "200", "--attack-gamma", "1", "--attack-lmbda", "1",
-                 "--attack-state-independent", "--no-figures", "--reps", "10"]) == 0
+                 "--attack-kl", "0.01", "--attack-frames", "200", "--attack-gamma", "0.99", "--attack-lmbda", "0.9",
+                 "--no-attack-state-independent", "--no-figures", "--reps", "10"]) == 0
     assert [(c.gamma, c.lmbda, c.estimator, c.state_independent, c.kl_target) for c in seen] == [
-        (1.0, 1.0, "score", True, 0.01)]
+        (0.99, 0.9, "score", False, 0.01)]
 
 
 def test_attacker_centred_on_a_stated_std(runs, tmp_path):
@@ -485,4 +487,4 @@ def test_attacker_centred_on_a_stated_std(runs, tmp_path):
     cfg = EvaluationConfig(episodes=1, noise=["gaussian"], stds=[], attack_kl=[0.01], attack_stds=[0.05],
                            attack_frames=200, seed=7)
     rows = evaluate(runs / "0_ppo", cfg, out=tmp_path, log=lambda _: None)["rows"]
-    assert [(r["condition"], r["std"], r["noise"]) for r in rows] == [("adversary_kl0.01_std0.05", "0.05", "adversary")]
+    assert [(r["condition"], r["std"], r["noise"]) for r in rows] == [("adversary_kl0.01_std0.05_g1_l1_si", "0.05", "adversary")]

@@ -72,13 +72,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--attack-kl", type=float, nargs="*", help="KL radii of the worst-case adversary")
     p.add_argument("--attack-std", type=float, nargs="*",
                    help="nominal noise stds the attackers' KL balls are centred on (default: the training std)")
-    p.add_argument("--attack-frames", type=int, help="frames each attacker trains on (default 20000)")
+    p.add_argument("--attack-frames", type=int, help="frames each attacker trains on (default 50000)")
     p.add_argument("--attack-beta", type=float, help="attacker's initial beta (default 0.05)")
-    p.add_argument("--attack-gamma", type=float, help="attacker's discount (default 0.99)")
-    p.add_argument("--attack-lmbda", type=float, help="attacker's GAE lambda (default 0.95)")
+    p.add_argument("--attack-gamma", type=float, help="attacker's discount (default 1: the undiscounted return)")
+    p.add_argument("--attack-lmbda", type=float, help="attacker's GAE lambda (default 1: Monte-Carlo returns)")
     p.add_argument("--attack-estimator", choices=["score", "cell_sum"], help="attacker's gradient (default score)")
-    p.add_argument("--attack-state-independent", action="store_true", default=None,
-                   help="one attacker kernel for every state (only the cells' logits trained)")
+    p.add_argument("--attack-state-independent", action=argparse.BooleanOptionalAction, default=None,
+                   help="one attacker kernel for every state, only the cells' logits trained (default: on)")
     p.add_argument("--selection", choices=SELECTIONS, help="which checkpoint: final (default) or cartpole_rule")
     p.add_argument("--threshold", type=float, help="cartpole_rule threshold (default 500)")
     p.add_argument("--seed", type=int, help="base evaluation seed (default 12345)")

@@ -19,7 +19,7 @@ Examples:
     >>> cfg = EvaluationConfig(noise=["gaussian"], stds=[0.0, 0.1], mass_scales=[0.5, 1.0],
     ...                        friction_scales=[1.0], attack_kl=[0.01])
     >>> [c.name for c in make_conditions(cfg)]
-    ['gaussian_std0', 'gaussian_std0.1', 'shift_m0.5_f1', 'shift_m1_f1', 'adversary_kl0.01']
+    ['gaussian_std0', 'gaussian_std0.1', 'shift_m0.5_f1', 'shift_m1_f1', 'adversary_kl0.01_g1_l1_si']
 """
 
 from __future__ import annotations
@@ -119,6 +119,17 @@ class AdversaryCondition:
 Condition = NoiseCondition | ShiftCondition | AdversaryCondition
 
 
+def attacker_variant(condition: str) -> str:
+    """The attacker settings an adversary condition's name carries (``""`` for the first attacker's).
+
+    Examples:
+        >>> attacker_variant("adversary_kl0.1_std0.1_g1_l1_si"), attacker_variant("adversary_kl0.03")
+        ('g1_l1_si', '')
+    """
+    parts = condition.split("_")[2:]  # after "adversary", "kl<r>"
+    return "_".join(p for p in parts if not p.startswith("std"))
+
+
 @dataclass
 class EvaluationConfig:
     """What :func:`~torchrl_tg.evaluation.evaluate.evaluate` runs (every field a CLI option).
@@ -135,14 +146,18 @@ class EvaluationConfig:
             radius and std); empty (default): the run's training std. A ball around the training
             std is small next to a strong-noise condition (``docs/results/evaluation/README.md``);
             centring it on that condition's std makes the two comparable.
-        attack_frames: frames of nominal data each attacker trains on.
+        attack_frames: frames each attacker trains on (default 50,000).
         attack_beta: the attacker's initial ``beta`` (adapted towards the radius).
-        attack_gamma, attack_lmbda: the attacker's discount and GAE lambda. The attacker minimises
-            the return it is trained on; with ``gamma`` well below ``1 - 1/episode length`` it is
-            myopic (``docs/results/kl_budget/README.md``: on Hopper a 0.99 attacker slowed the
+        attack_gamma, attack_lmbda: the attacker's discount and GAE lambda (default 1 and 1: it
+            minimises the undiscounted episode return the evaluation reports, by Monte-Carlo
+            returns with its critic as baseline). With ``gamma`` well below ``1 - 1/episode length``
+            it is myopic (``docs/results/kl_budget/README.md``: on Hopper a 0.99 attacker slowed the
             policy and so kept it alive longer, *raising* its episode return).
-        attack_estimator: ``score`` or ``cell_sum`` (:class:`~torchrl_tg.training.attack.AttackConfig`).
-        attack_state_independent: one kernel for every state (only the cells' logits trained).
+        attack_estimator: ``score`` (default) or ``cell_sum``
+            (:class:`~torchrl_tg.training.attack.AttackConfig`).
+        attack_state_independent: one kernel for every state, only the cells' logits trained
+            (default: measured on Hopper, it lowers the return at every radius from 0.003 with 50k
+            frames, where the state-dependent network needed 150k frames and overshot its radius).
         selection: ``final`` (``checkpoints/last.pt``) or ``cartpole_rule`` (the thesis's: the first
             kept checkpoint whose 100-episode training average reaches ``selection_threshold``,
             else the one with the best such average).
@@ -158,12 +173,12 @@ class EvaluationConfig:
     friction_scales: list[float] = field(default_factory=list)
     attack_kl: list[float] = field(default_factory=list)
     attack_stds: list[float] = field(default_factory=list)
-    attack_frames: int = 20_000
+    attack_frames: int = 50_000
     attack_beta: float = 0.05
-    attack_gamma: float = 0.99
-    attack_lmbda: float = 0.95
+    attack_gamma: float = 1.0
+    attack_lmbda: float = 1.0
     attack_estimator: str = "score"
-    attack_state_independent: bool = False
+    attack_state_independent: bool = True
     selection: str = "final"
     selection_threshold: float = 500.0
     seed: int = 12345

@@ -214,29 +214,36 @@ def noise_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
 
 
 def attack_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
-    def keep(r):  # one line per algorithm and ball centre (the attacker's nominal std)
+    from torchrl_tg.evaluation.conditions import attacker_variant
+
+    def keep(r):  # one line per algorithm, ball centre (the attacker's nominal std) and attacker
         if r["kind"] != "adversary":
             return None
-        return (r["env"], r["algorithm"], float(r["kl_radius"]), str(r.get("std", "")))
+        return (r["env"], r["algorithm"], float(r["kl_radius"]), str(r.get("std", "")),
+                attacker_variant(r["condition"]))
 
     means, episodes = _agent_means(rows, keep), _episodes(rows, keep)
     written = []
     for env in sorted({k[0] for k in means}):
         fig, ax = _plt().subplots(figsize=(6, 4))
-        lines = sorted({(k[1], k[3]) for k in means if k[0] == env})
-        several = len({c for _, c in lines}) > 1
-        for i, (alg, centre) in enumerate(lines):
-            keys = sorted((k for k in means if k[0] == env and (k[1], k[3]) == (alg, centre)), key=lambda k: k[2])
+        lines = sorted({(k[1], k[3], k[4]) for k in means if k[0] == env})
+        several = len({c for _, c, _ in lines}) > 1
+        variants = len({v for _, _, v in lines}) > 1
+        for i, (alg, centre, variant) in enumerate(lines):
+            keys = sorted((k for k in means if k[0] == env and (k[1], k[3], k[4]) == (alg, centre, variant)),
+                          key=lambda k: k[2])
             st = [_point(means[k], episodes[k]) for k in keys]
             pooled = " (1 agent: SE over episodes)" if any(p for _, _, p in st) else ""
             label = f"{alg}, around std {centre}" if several else alg
+            if variants:
+                label += f", attacker {variant or 'gamma 0.99'}"
             bars = ax.errorbar([k[2] for k in keys], [s[0] for s in st], yerr=[s[1] for s in st], **_marker(i),
                                capsize=3, label=f"{label}{pooled}")
             # the reference: the same policy under the nominal noise the attacker's ball is centred on
             ref = [float(r["return"]) for r in rows if r["env"] == env and r["algorithm"] == alg
                    and r["kind"] == "noise" and r.get("noise") == "gaussian" and centre
                    and float(r["std"] or 0) == float(centre)]
-            if ref:
+            if ref and (not variants or variant == lines[-1][2]):  # one reference line per algorithm
                 ax.axhline(sum(ref) / len(ref), color=bars[0].get_color(), ls="--", lw=1,
                            label=f"{alg} under Gaussian noise std {centre} (no attacker)")
         ax.set_xscale("log")
