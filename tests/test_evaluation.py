@@ -386,6 +386,39 @@ def test_keep_checkpoints_and_the_cartpole_rule(tmp_path):
         assert all(torch.equal(v, kept_last[part][k]) for k, v in last[part].items()), part
 
 
+def test_pruned_history_selects_what_the_full_history_selects(tmp_path):
+    """prune_history keeps the rule's pick, now and after later checkpoints (any threshold)."""
+    import shutil
+
+    from torchrl_tg.evaluation.prune import main
+    from torchrl_tg.evaluation.runs import prune_history, select_checkpoint
+    from torchrl_tg.training.trainer import run
+
+    torch.set_num_threads(1)
+    run(compose_config(TINY + ["keep_checkpoints=true", "checkpoint_interval=64", "collector.total_frames=256",
+                               "collector.frames_per_batch=64"]), tmp_path / "r")
+    history = sorted((tmp_path / "r" / "checkpoints" / "history").glob("*.pt"))
+    averages = [torch.load(p, weights_only=True)["extra"]["train_return_last100"] for p in history]
+    assert len(history) == 4
+    for threshold in sorted(set(averages)) + [1e9]:
+        for cut in range(1, 5):  # pruned after `cut` checkpoints, the rest added later
+            d = tmp_path / f"t{threshold}_{cut}"
+            shutil.copytree(tmp_path / "r", d)
+            later = sorted((d / "checkpoints" / "history").glob("*.pt"))[cut:]
+            stash = d / "stash"
+            stash.mkdir()
+            for p in later:
+                shutil.move(p, stash / p.name)
+            prune_history(d, threshold)
+            for p in stash.iterdir():
+                shutil.move(p, d / "checkpoints" / "history" / p.name)
+            got, _ = select_checkpoint(d, "cartpole_rule", threshold)
+            want, _ = select_checkpoint(tmp_path / "r", "cartpole_rule", threshold)
+            assert got.name == want.name, (threshold, cut)
+    assert main([str(tmp_path / "r"), "--threshold", "1e9"]) == 0
+    assert len(list((tmp_path / "r" / "checkpoints" / "history").glob("*.pt"))) == 1
+
+
 # ------------------------------------------------------------------------------ experiment configs
 @pytest.mark.parametrize("name,algos,envs,frames", [
     ("thesis_cartpole_pg", "pg,tg_pg", None, 500_000),

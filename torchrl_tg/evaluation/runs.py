@@ -185,6 +185,26 @@ def select_checkpoint(run: Path, selection: str, threshold: float = 500.0) -> tu
     return best[2], best[3]
 
 
+def prune_history(run: str | Path, threshold: float = 500.0) -> list[Path]:
+    """Deletes the kept checkpoints of ``run`` that ``cartpole_rule`` can no longer select; returns them.
+
+    The rule picks the first checkpoint whose 100-episode training average reaches ``threshold``,
+    else the earliest with the best average. Whatever training adds later, its pick is then either
+    today's pick or a later checkpoint, so every kept checkpoint but today's pick can go: 2 files per
+    seed (this one and ``last.pt``) instead of one per ``checkpoint_interval`` (CartPole at the
+    thesis's scale keeps 25 x 220 KB per seed otherwise). Prune with the threshold you will select
+    with. A run with no kept checkpoints is left alone.
+    """
+    run = Path(run)
+    if not sorted((run / "checkpoints" / "history").glob("*.pt")):
+        return []
+    keep, _ = select_checkpoint(run, "cartpole_rule", threshold)
+    gone = [p for p in sorted((run / "checkpoints" / "history").glob("*.pt")) if p != keep]
+    for p in gone:
+        p.unlink()
+    return gone
+
+
 def git_commit(run: Path, payload: dict[str, Any] | None = None) -> str | None:
     """The training commit: ``summary.json``'s ``commit``, else the checkpoint's, else ``None``."""
     summary = run / "summary.json"

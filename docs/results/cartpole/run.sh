@@ -24,6 +24,7 @@ group() {  # group <dir> <overrides...>
   echo "$(date -u +%FT%TZ) start $dir ${resume[*]}"
   $PY train.py "$@" "${resume[@]}" hydra.run.dir="$dir" logger.progress_bar=false > "$dir.log" 2>&1
   echo "$(date -u +%FT%TZ) end $dir rc=$?"
+  $PY -m torchrl_tg.evaluation.prune "$dir"   # keep only what the CartPole rule can still select
 }
 
 declare -A STDS=([pg]="0.003 0.01" [ac]="0.001 0.01 0.015 0.02")
