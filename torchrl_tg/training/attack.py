@@ -285,7 +285,7 @@ def _noisy_velocity(env):
     from torchrl_tg.envs import NoisyVelocity
 
     transform = getattr(env, "transform", None)
-    for t in ([transform] if isinstance(transform, NoisyVelocity) else list(transform or [])):
+    for t in getattr(transform, "transforms", [transform]):  # a Compose, or one transform
         if isinstance(t, NoisyVelocity):
             return t
     raise ValueError("train_adversary: estimator='cell_sum' needs an env with a NoisyVelocity transform.")
