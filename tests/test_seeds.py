@@ -57,6 +57,7 @@ CASES = {
     "ppo-hopper-2envs": ["env=hopper", "algo=ppo", "collector.num_envs=2"],
     # the thesis's CartPole setting: one env per seed (unbatched policy input), nominal collection
     "tg_pg-cartpole": ["env=cartpole", "algo=tg_pg", "adversary.collection=nominal"],
+    "tg_ppo-cartpole-adversarial": ["env=cartpole", "algo=tg_ppo", "adversary.collection=adversarial"],
 }
 
 

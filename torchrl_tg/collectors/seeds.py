@@ -374,8 +374,8 @@ class StackedAdversary(_StackedNetwork):
 
     Recognises members whose ``noise_source`` is the project's
     :class:`~torchrl_tg.modules.adversary.AdversaryNoiseSource` drawing from torch's global
-    generator, on :class:`~torchrl_tg.modules.TransitionAdversary` members with an MLP network and
-    continuous actions. Per step: the network input (normalised observation, action), the MLP
+    generator, on :class:`~torchrl_tg.modules.TransitionAdversary` members with an MLP network
+    (continuous actions, or index actions one-hot encoded as the adversary does). Per step: the network input (normalised observation, action), the MLP
     (:class:`_StackedNetwork`) and the kernel's sampling run once on all seeds' rows; the sampling's
     uniforms are drawn per seed, with the single run's shapes and order, from that seed's generator
     (:meth:`~torchrl_tg.modules.adversary.SigmaPointKernel.draw_uniforms`), so each seed's noise is
@@ -404,15 +404,13 @@ class StackedAdversary(_StackedNetwork):
             return None
         advs = [x.adversary for x in sources]
         first = advs[0]
-        if members[0].discrete:  # index actions are one-hot encoded by the adversary; not stacked
-            return None
         layers = [cls.flat_layers(a.network) for a in advs]
         if any(x is None for x in layers) or not cls.same_structure(layers):
             return None
         for a in advs:
             if ((a.normalizer is None) != (first.normalizer is None) or a.std != first.std
                     or a.ratio_mode != first.ratio_mode or a.velocity_dim != first.velocity_dim
-                    or a.num_sigma_points != first.num_sigma_points):
+                    or a.num_sigma_points != first.num_sigma_points or a.num_actions != first.num_actions):
                 return None
         if first.normalizer is not None and len({a.normalizer.clip for a in advs}) != 1:
             return None
@@ -429,7 +427,9 @@ class StackedAdversary(_StackedNetwork):
             obs = obs.to(torch.get_default_dtype())
         if self.normalizers[0] is not None:
             obs = self._normalize(obs, self.normalizers)
-        h = torch.cat([obs, action.reshape(S, n, action.shape[-1]).to(obs.dtype)], -1)
+        # the adversary's own action features (a cast, or the one-hot of index actions): elementwise
+        features = self.adversaries[0]._action_features(action.reshape(S, n, *action.shape[1:]), obs)
+        h = torch.cat([obs, features], -1)
         logits = self._mlp(h).unflatten(-1, self._dk)  # [S, n, D, K]
         dist = self.adversaries[0].dist_from_logits(logits)
         shape = (n, self._dk[0])
