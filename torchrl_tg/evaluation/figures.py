@@ -65,11 +65,14 @@ def _save(fig: Any, out: Path, stem: str) -> list[Path]:
     return paths
 
 
-def run_curve(run: str | Path) -> list[tuple[int, float]]:
-    """``(frames, eval/return_mean)`` points of a run's CSV log, else of its local wandb files
+def run_curve(run: str | Path, key: str = "eval/return_mean") -> list[tuple[int, float]]:
+    """``(frames, key)`` points of a run's CSV log (``eval/return_mean`` by default, or e.g.
+    ``train/episode_return``), else, for the evaluation return, of its local wandb files
     (``logger=wandb``), else empty."""
-    files = sorted(Path(run).glob("logs/*/scalars/eval/return_mean.csv"))
+    files = sorted(Path(run).glob(f"logs/*/scalars/{key}.csv"))
     if not files:
+        if key != "eval/return_mean":
+            return []
         from torchrl_tg.evaluation.wandb_results import wandb_history
 
         return wandb_history(run, "eval/return_mean", "eval/step")
@@ -86,6 +89,12 @@ def _mean_se(values: Sequence[float]) -> tuple[float, float]:
     return s.mean, (0.0 if math.isnan(s.sem) else s.sem)
 
 
+#: the curves' panels: the deterministic evaluations along training, and the training episodes'
+#: returns (sampled actions; what the thesis's CartPole figures and its selection rule read)
+CURVE_PANELS = (("eval/return_mean", "evaluation return (deterministic)"),
+                ("train/episode_return", "training episode return (sampled actions)"))
+
+
 def curves_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
     runs: dict[tuple[str, str], set[str]] = defaultdict(set)
     for r in rows:
@@ -93,33 +102,35 @@ def curves_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
             runs[(r["env"], r["algorithm"])].add(r["run"])
     written = []
     for env in sorted({e for e, _ in runs}):
-        fig, ax = _plt().subplots(figsize=(6, 4))
-        drawn = False
-        for (e, alg), dirs in sorted(runs.items()):
-            if e != env:
-                continue
-            curves = [dict(run_curve(d)) for d in sorted(dirs)]
-            curves = [c for c in curves if c]
-            if not curves:
-                continue
-            xs = sorted(set.intersection(*(set(c) for c in curves)))
-            if not xs:
-                continue
-            stats = [_mean_se([c[x] for c in curves]) for x in xs]
-            m = np.array([s[0] for s in stats])
-            se = np.array([s[1] for s in stats])
-            ax.plot(xs, m, label=f"{alg} ({len(curves)} seed{'' if len(curves) == 1 else 's'})")
-            ax.fill_between(xs, m - se, m + se, alpha=0.25)
-            drawn = True
-        if not drawn:
-            _plt().close(fig)
+        panels = []  # (ylabel, [(label, xs, mean, se)])
+        for key, ylabel in CURVE_PANELS:
+            lines = []
+            for (e, alg), dirs in sorted(runs.items()):
+                if e != env:
+                    continue
+                curves = [c for c in (dict(run_curve(d, key)) for d in sorted(dirs)) if c]
+                xs = sorted(set.intersection(*(set(c) for c in curves))) if curves else []
+                if not xs:
+                    continue
+                stats = [_mean_se([c[x] for c in curves]) for x in xs]
+                lines.append((f"{alg} ({len(curves)} seed{'' if len(curves) == 1 else 's'})", xs,
+                              np.array([m for m, _ in stats]), np.array([e for _, e in stats])))
+            if lines:
+                panels.append((ylabel, lines))
+        if not panels:
             continue
-        ax.xaxis.set_major_formatter(frames_formatter)
-        ax.xaxis.set_major_locator(_plt().MaxNLocator(6))
-        ax.set_xlabel("training frames")
-        ax.set_ylabel("evaluation return (deterministic)")
-        ax.set_title(f"{env}: mean across seeds, band +-1 SE")
-        ax.legend()
+        fig, axes = _plt().subplots(1, len(panels), figsize=(6 * len(panels), 4), squeeze=False)
+        for ax, (ylabel, lines) in zip(axes[0], panels):
+            for label, xs, m, se in lines:
+                # a curve of one or two points (an evaluation only at the end) is drawn as markers
+                ax.plot(xs, m, marker="o" if len(xs) < 3 else None, label=label)
+                ax.fill_between(xs, m - se, m + se, alpha=0.25)
+            ax.xaxis.set_major_formatter(frames_formatter)
+            ax.xaxis.set_major_locator(_plt().MaxNLocator(6))
+            ax.set_xlabel("training frames")
+            ax.set_ylabel(ylabel)
+            ax.legend()
+        fig.suptitle(f"{env}: mean across seeds, band +-1 SE")
         written += _save(fig, out, f"curves_{_slug(env)}")
     return written
 
@@ -225,8 +236,10 @@ def attack_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
     means, episodes = _agent_means(rows, keep), _episodes(rows, keep)
     written = []
     for env in sorted({k[0] for k in means}):
-        fig, ax = _plt().subplots(figsize=(6, 4))
+        fig, ax = _plt().subplots(figsize=(9, 4))
         lines = sorted({(k[1], k[3], k[4]) for k in means if k[0] == env})
+        # the lines' points side by side around each radius (log axis), so that none hides another
+        dodge = {line: 1.07 ** (i - (len(lines) - 1) / 2) for i, line in enumerate(lines)}
         several = len({c for _, c, _ in lines}) > 1
         variants = len({v for _, _, v in lines}) > 1
         for i, (alg, centre, variant) in enumerate(lines):
@@ -237,7 +250,7 @@ def attack_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
             label = f"{alg}, around std {centre}" if several else alg
             if variants:
                 label += f", attacker {variant or 'gamma 0.99'}"
-            bars = ax.errorbar([k[2] for k in keys], [s[0] for s in st], yerr=[s[1] for s in st], **_marker(i),
+            bars = ax.errorbar([k[2] * dodge[(alg, centre, variant)] for k in keys], [s[0] for s in st], yerr=[s[1] for s in st], **_marker(i),
                                capsize=3, label=f"{label}{pooled}")
             # the reference: the same policy under the nominal noise the attacker's ball is centred on
             ref = [float(r["return"]) for r in rows if r["env"] == env and r["algorithm"] == alg
@@ -247,10 +260,12 @@ def attack_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
                 ax.axhline(sum(ref) / len(ref), color=bars[0].get_color(), ls="--", lw=1,
                            label=f"{alg} under Gaussian noise std {centre} (no attacker)")
         ax.set_xscale("log")
-        ax.set_xlabel("attacker KL radius (nats per step)")
+        radii = [k[2] for k in means if k[0] == env]
+        ax.set_xlim(min(radii) / 2, max(radii) * 2)  # the dodge stays small next to a decade
+        ax.set_xlabel("attacker KL radius (nats per step; points side by side at each radius)")
         ax.set_ylabel("return under the attacker (mean +-1 SE)")
         ax.set_title(f"{env}: return vs worst-case adversary")
-        ax.legend()
+        ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
         written += _save(fig, out, f"attack_{_slug(env)}")
     return written
 
