@@ -196,10 +196,11 @@ def prune_history(run: str | Path, threshold: float = 500.0) -> list[Path]:
     with. A run with no kept checkpoints is left alone.
     """
     run = Path(run)
-    if not sorted((run / "checkpoints" / "history").glob("*.pt")):
+    history = sorted((run / "checkpoints" / "history").glob("*.pt"))
+    if not history:
         return []
     keep, _ = select_checkpoint(run, "cartpole_rule", threshold)
-    gone = [p for p in sorted((run / "checkpoints" / "history").glob("*.pt")) if p != keep]
+    gone = [p for p in history if p != keep]
     for p in gone:
         p.unlink()
     return gone

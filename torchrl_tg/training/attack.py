@@ -185,10 +185,10 @@ def train_adversary(
                                         beta_min=cfg.beta_min, beta_max=cfg.beta_max)
     adv_opt = torch.optim.Adam([p for p in adversary.parameters() if p.requires_grad], lr=cfg.lr)
     critic_opt = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr)
-    if cfg.collection == "adversarial":  # the attacker's own kernel collects (read live, on policy)
-        env.close()
-        env = make_env_fn(noise_source=adversary.noise_source())
     if env_cfg is None:
+        if cfg.collection == "adversarial":  # the attacker's own kernel collects (read live, on policy)
+            env.close()
+            env = make_env_fn(noise_source=adversary.noise_source())
         collector = Collector(
             env, policy, frames_per_batch=cfg.frames_per_batch, total_frames=cfg.frames,
             exploration_type=ExplorationType.DETERMINISTIC if deterministic_policy else ExplorationType.RANDOM,
@@ -196,6 +196,8 @@ def train_adversary(
         )
     else:
         from torchrl_tg.training.factories import vector_collector
+
+        env.close()  # the specs (and the cell-sum's observation indices) are read
 
         if cfg.frames_per_batch % cfg.num_envs:
             raise ValueError(f"AttackConfig: frames_per_batch={cfg.frames_per_batch} must be a multiple of "
@@ -240,8 +242,6 @@ def train_adversary(
             "episode_return": float(flat["next", "episode_reward"][done].mean()) if done.any() else float("nan"),
         })
     collector.shutdown()
-    if env_cfg is not None:
-        env.close()
     return adversary, history
 
 
@@ -251,9 +251,12 @@ class _CellSumObjective:
     over the minibatch's live steps (done steps carry no noise)."""
 
     def __init__(self, env, critic: nn.Module, gamma: float) -> None:
+        from torchrl_tg.configs.modules import find_noisy_velocity
         from torchrl_tg.envs.simulators import velocity_observation_indices
 
-        transform = _noisy_velocity(env)
+        transform = find_noisy_velocity(env)
+        if transform is None:
+            raise ValueError("train_adversary: estimator='cell_sum' needs an env with a NoisyVelocity transform.")
         self.indices = velocity_observation_indices(transform.adapter, transform.velocity_indices)
         self.clip = getattr(transform.adapter, "observation_clip", None)
         self.critic, self.gamma = critic, gamma
@@ -278,17 +281,6 @@ class _CellSumObjective:
         n = live.sum().clamp_min(1)
         kl_mean = (kl * live).sum() / n
         return {"loss_adversary": (surrogate * live).sum() / n + beta * kl_mean, "kl": kl_mean.detach()}
-
-
-def _noisy_velocity(env):
-    """The env's :class:`~torchrl_tg.envs.NoisyVelocity` transform."""
-    from torchrl_tg.envs import NoisyVelocity
-
-    transform = getattr(env, "transform", None)
-    for t in getattr(transform, "transforms", [transform]):  # a Compose, or one transform
-        if isinstance(t, NoisyVelocity):
-            return t
-    raise ValueError("train_adversary: estimator='cell_sum' needs an env with a NoisyVelocity transform.")
 
 
 class _Normalized(nn.Module):

@@ -14,18 +14,8 @@ PY=${PY:-.venv/bin/python}
 RUNS=${RUNS:-runs}
 export OMP_NUM_THREADS=1
 
-group() {  # group <dir> <overrides...>
-  local dir=$1; shift
-  if [ -f "$dir/seed_group.json" ] && ! grep -q '"running"\|"preempted"\|"stopped"' "$dir/seed_group.json"; then
-    echo "skip $dir (complete)"; return
-  fi
-  local resume=()
-  if ls "$dir"/s*/checkpoints/last.pt > /dev/null 2>&1; then resume=("resume=$dir"); fi
-  echo "$(date -u +%FT%TZ) start $dir ${resume[*]}"
-  $PY train.py "$@" "${resume[@]}" hydra.run.dir="$dir" logger.progress_bar=false > "$dir.log" 2>&1
-  echo "$(date -u +%FT%TZ) end $dir rc=$?"
-  $PY -m torchrl_tg.evaluation.prune "$dir"   # keep only what the CartPole rule can still select
-}
+GROUP_LOGS=1
+source docs/results/seed_group.sh   # group <dir> <overrides...>
 
 declare -A STDS=([pg]="0.003 0.01" [ac]="0.001 0.01 0.015 0.02")
 for family in ${FAMILIES:-pg ac}; do
@@ -34,6 +24,8 @@ for family in ${FAMILIES:-pg ac}; do
     for algo in $family tg_$family; do
       group "$RUNS/cartpole/${family}_std$std/$algo" +experiment=thesis_cartpole_$family algo=$algo \
         env.noise.std=$std seed=0 num_seeds=15 eval.interval=500000
+      # keep only the checkpoints the CartPole rule can still select
+      [ -d "$RUNS/cartpole/${family}_std$std/$algo" ] && $PY -m torchrl_tg.evaluation.prune "$RUNS/cartpole/${family}_std$std/$algo"
     done
     echo "$(date -u +%FT%TZ) evaluate ${family}_std$std"
     $PY -m torchrl_tg.evaluation.cli "$RUNS/cartpole/${family}_std$std" --out "docs/results/cartpole/${family}_std$std" \

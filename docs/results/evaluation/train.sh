@@ -14,18 +14,7 @@ PY=${PY:-.venv/bin/python}
 RUNS=${RUNS:-runs}
 export OMP_NUM_THREADS=1
 
-group() {  # group <dir> <overrides...>
-  local dir=$1; shift
-  if pgrep -f "hydra.run.dir=$dir( |$)" > /dev/null; then echo "skip $dir (being trained by another process)"; return; fi
-  if [ -f "$dir/seed_group.json" ] && ! grep -q '"running"\|"preempted"\|"stopped"' "$dir/seed_group.json"; then
-    echo "skip $dir (complete)"; return
-  fi
-  local resume=()
-  if ls "$dir"/s*/checkpoints/last.pt > /dev/null 2>&1; then resume=("resume=$dir"); fi
-  echo "$(date -u +%FT%TZ) start $dir ${resume[*]}"
-  $PY train.py "$@" "${resume[@]}" hydra.run.dir="$dir" logger.progress_bar=false > /dev/null 2>&1
-  echo "$(date -u +%FT%TZ) end $dir rc=$?"
-}
+source docs/results/seed_group.sh   # group <dir> <overrides...>
 
 methods=(
   "ppo:algo=ppo env.noise.distribution=none"
