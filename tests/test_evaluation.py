@@ -15,7 +15,12 @@ import numpy as np
 import pytest
 import torch
 
-from torchrl_tg.evaluation.aggregate import aggregate, markdown, probability_of_improvement
+from torchrl_tg.evaluation.aggregate import (
+    aggregate,
+    iqm_interval,
+    markdown,
+    probability_of_improvement,
+)
 from torchrl_tg.evaluation.cli import evaluate_and_report, main
 from torchrl_tg.evaluation.conditions import EvaluationConfig, make_conditions
 from torchrl_tg.evaluation.evaluate import COLUMNS, evaluate
@@ -521,3 +526,22 @@ def test_attacker_centred_on_a_stated_std(runs, tmp_path):
                            attack_frames=200, seed=7)
     rows = evaluate(runs / "0_ppo", cfg, out=tmp_path, log=lambda _: None)["rows"]
     assert [(r["condition"], r["std"], r["noise"]) for r in rows] == [("adversary_kl0.01_std0.05_g1_l1_si", "0.05", "adversary")]
+
+
+def test_bootstrap_intervals_are_reproducible_and_leave_numpy_alone():
+    # rliable resamples with numpy's global generator; the seed must fix the interval anyway
+    scores = [1.0, 4.0, 2.0, 8.0, 5.0, 7.0, 3.0, 9.0]
+    first = iqm_interval(scores, reps=200, seed=3)
+    np.random.rand()  # a caller's draws between aggregations
+    assert iqm_interval(scores, reps=200, seed=3) == first
+    assert iqm_interval(scores, reps=200, seed=4) != first
+    p = probability_of_improvement(scores, scores[:5], reps=200, seed=3)
+    np.random.rand()
+    assert probability_of_improvement(scores, scores[:5], reps=200, seed=3) == p
+    # the caller's stream goes on where it was, as if no bootstrap had run
+    np.random.seed(1)
+    expected = np.random.rand(2)
+    np.random.seed(1)
+    a = np.random.rand()
+    iqm_interval(scores, reps=50, seed=3)
+    assert [a, np.random.rand()] == list(expected)

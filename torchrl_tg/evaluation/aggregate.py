@@ -22,6 +22,7 @@ Examples:
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 import warnings
@@ -58,11 +59,27 @@ def _rliable():
     return rly, metrics
 
 
+@contextlib.contextmanager
+def _seeded_numpy(seed: int):
+    """Seed numpy's global generator for the block, then restore it.
+
+    rliable's stratified bootstraps (1.2.0) draw their resampling indices with ``np.random.choice``,
+    so the ``random_state`` they pass to ``arch`` does not make them reproducible: without this,
+    the same ``episodes.csv`` gave different confidence intervals on every aggregation.
+    """
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
 def iqm_interval(scores: Sequence[float], *, reps: int = 2000, seed: int = 0) -> tuple[float, float, float]:
     """``(iqm, low, high)`` of per-agent scores: rliable's IQM and stratified-bootstrap 95% CI."""
     rly, metrics = _rliable()
     x = np.asarray(scores, dtype=float).reshape(-1, 1)
-    with warnings.catch_warnings():  # arch's FutureWarning about RandomState
+    with warnings.catch_warnings(), _seeded_numpy(seed):  # arch's FutureWarning about RandomState
         warnings.simplefilter("ignore")
         point, interval = rly.get_interval_estimates(
             {"x": x}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=reps,
@@ -77,7 +94,7 @@ def probability_of_improvement(x: Sequence[float], y: Sequence[float], *, reps: 
     rly, metrics = _rliable()
     xs = np.asarray(x, dtype=float).reshape(-1, 1)
     ys = np.asarray(y, dtype=float).reshape(-1, 1)
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _seeded_numpy(seed):
         warnings.simplefilter("ignore")
         point, interval = rly.get_interval_estimates(
             {"xy": [xs, ys]}, metrics.probability_of_improvement, reps=reps,

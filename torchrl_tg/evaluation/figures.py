@@ -60,7 +60,8 @@ def _save(fig: Any, out: Path, stem: str) -> list[Path]:
     paths = [out / f"{stem}.png", out / f"{stem}.pdf"]
     fig.tight_layout()
     for p in paths:
-        fig.savefig(p, dpi=130)
+        # no creation date in the PDF: the same results redraw to the same bytes
+        fig.savefig(p, dpi=130, metadata={"CreationDate": None} if p.suffix == ".pdf" else None)
     _plt().close(fig)
     return paths
 

@@ -8,7 +8,8 @@
 # Resumable: a complete group is skipped, a group with checkpoints resumes, episodes.csv rows done are
 # skipped. Run from the repository root:
 #   nohup nice -n 5 bash docs/results/cartpole/run.sh > logs/cartpole.log 2>&1 &
-# FAMILIES restricts it (e.g. FAMILIES=pg).
+# FAMILIES restricts it (e.g. FAMILIES=pg), ONLY_STDS the training noise levels (e.g. ONLY_STDS="0.015 0.02"):
+# two processes with disjoint restrictions can share the work.
 set -uo pipefail
 PY=${PY:-.venv/bin/python}
 RUNS=${RUNS:-runs}
@@ -20,6 +21,7 @@ source docs/results/seed_group.sh   # group <dir> <overrides...>
 declare -A STDS=([pg]="0.003 0.01" [ac]="0.001 0.01 0.015 0.02")
 for family in ${FAMILIES:-pg ac}; do
   for std in ${STDS[$family]}; do
+    if [ -n "${ONLY_STDS:-}" ] && [[ " $ONLY_STDS " != *" $std "* ]]; then continue; fi
     mkdir -p "$RUNS/cartpole/${family}_std$std"
     for algo in $family tg_$family; do
       group "$RUNS/cartpole/${family}_std$std/$algo" +experiment=thesis_cartpole_$family algo=$algo \
