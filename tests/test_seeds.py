@@ -2,7 +2,7 @@
 
 - each seed's first collected batch (and its prepared advantages) is bitwise the single run's;
 - after one batch of updates its parameters equal the single run's to float32 rounding
-  (relative 1e-5 of each tensor's scale: the vmapped matmuls round differently);
+  (relative 1e-5 of each tensor's scale: the batched matmuls may round differently);
 - the group writes one single-run folder per seed, resumes exactly, and refuses what it does not
   implement by field name;
 - (slow) S=4 trained together vs 4 single runs: returns statistically indistinguishable.

@@ -38,6 +38,9 @@ from torch import nn
 
 from torchrl_tg.collectors.vector import VectorCollector
 from torchrl_tg.envs.noise import noise_from_source
+from torchrl_tg.modules.stacked import flat_layers
+
+_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # the constant of torch's Normal.log_prob
 
 __all__ = ["SeedGroupCollector", "SeedRNG", "StackedActor", "StackedAdversary"]
 
@@ -132,18 +135,6 @@ class _StackedNetwork:
                         for j, layer in enumerate(layers[0]) if isinstance(layer, nn.Linear)}
 
     @staticmethod
-    def flat_layers(module: nn.Module) -> list[nn.Module] | None:
-        """``module``'s layers as a flat list if it is a chain of ``nn.Linear`` (with bias) and
-        stateless activations (nested ``nn.Sequential`` allowed), else ``None``."""
-        mods = list(module) if isinstance(module, nn.Sequential) else [module]
-        flat = [x for mod in mods for x in (mod if isinstance(mod, nn.Sequential) else [mod])]
-        if not flat or not all(isinstance(x, (nn.Linear, nn.Tanh, nn.ReLU, nn.ELU)) for x in flat):
-            return None
-        if any(isinstance(x, nn.Linear) and x.bias is None for x in flat):
-            return None
-        return flat
-
-    @staticmethod
     def same_structure(layers: list[list[nn.Module]]) -> bool:
         """Whether every seed's layers have the first seed's types and weight shapes."""
         def signature(seed_layers):
@@ -173,11 +164,14 @@ class _StackedNetwork:
                              lambda: (torch.stack([w.detach() for w in ws]), torch.stack([b.detach() for b in bs])))
 
     def _per_seed_linear(self, j: int, h: torch.Tensor) -> torch.Tensor:
-        # h[s].clone(): a fresh (aligned) buffer, as the single run's input is. A row view at an
-        # odd offset can round differently: measured on an AMD EPYC, F.linear on seed 1's view of
-        # [2 seeds, 2 envs, 11] differed in the last bit from the same values in their own tensor.
-        return torch.stack([F.linear(h[s].clone(), self.layers[s][j].weight, self.layers[s][j].bias)
-                            for s in range(len(self.layers))])
+        # A fresh (64-byte aligned) buffer per seed, as the single run's input is: a row view at an
+        # odd offset can round differently (measured on an AMD EPYC: F.linear on seed 1's view of
+        # [2 seeds, 2 envs, 11] differed in the last bit from the same values in their own tensor).
+        # Rows that start 64-byte aligned (e.g. 64 float32 features) are used as they are.
+        h = h.contiguous()
+        aligned = h.data_ptr() % 64 == 0 and (h[0].numel() * h.element_size()) % 64 == 0
+        return torch.stack([F.linear(h[s] if aligned else h[s].clone(), self.layers[s][j].weight,
+                                     self.layers[s][j].bias) for s in range(len(self.layers))])
 
     def _batched_linear(self, j: int, h: torch.Tensor) -> torch.Tensor:
         w, b = self._weights(j)
@@ -271,6 +265,8 @@ class StackedActor(_StackedNetwork):
         self._dist_cls = prob.distribution_class
         #: Categorical actor (``scales`` is then empty)
         self.discrete = self._dist_cls is torch.distributions.Categorical
+        # what the single run's distribution would check (torch's validate_args default)
+        self._validate = bool(torch.distributions.Distribution._validate_args)
         self._sample_key = prob.dist_sample_keys[0]
         self._log_prob_key = prob.log_prob_key
         self._norm_keys = (normalizers[0].in_keys[0], normalizers[0].out_keys[0])
@@ -309,7 +305,7 @@ class StackedActor(_StackedNetwork):
                     return None
                 scales.append(scale)
                 mods = mods[:-1]
-            flat = cls.flat_layers(nn.Sequential(*mods))
+            flat = flat_layers(nn.Sequential(*mods))
             if flat is None:
                 return None
             normalizers.append(norm)
@@ -335,9 +331,16 @@ class StackedActor(_StackedNetwork):
     def _normal(self, loc: torch.Tensor, out: dict[Any, torch.Tensor]) -> None:
         S = len(self.normalizers)
         params = self._scale_params
-        param = self._stacked("scale", params, lambda: torch.stack([p.detach() for p in params]))
-        param = param.reshape((S,) + (1,) * (loc.ndim - param.ndim) + tuple(param.shape[1:]))
-        scale = torch.exp(param.expand_as(loc)).clamp_min(self.scales[0].scale_lb)
+
+        def scale_terms() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+            # the scale and log_prob's scale-only terms, as the single run computes them: they change
+            # when the scales do (once per batch), not per step
+            param = torch.stack([p.detach() for p in params])
+            param = param.reshape((S,) + (1,) * (loc.ndim - param.ndim) + tuple(param.shape[1:]))
+            scale = torch.exp(param.expand_as(loc)).clamp_min(self.scales[0].scale_lb)
+            return scale, 2 * scale**2, scale.log()
+
+        scale, two_var, log_scale = self._stacked(("scale", loc.shape, loc.dtype), params, scale_terms)
         keys = self._lean._dist_in_keys
         out[keys[0]], out[keys[1]] = loc, scale
         # Normal.rsample's draw (torch.empty(shape).normal_()) with the single run's shape, from
@@ -347,7 +350,13 @@ class StackedActor(_StackedNetwork):
             eps[s].normal_(generator=self.rng.generator(s))
         action = loc + eps * scale
         out[self._sample_key] = action
-        out[self._log_prob_key] = self._dist_cls(loc, scale).log_prob(action)
+        # IndependentNormal(loc, scale).log_prob(action), written out: torch's Normal.log_prob ops in
+        # its order, then Independent's sum over the last dim (the same bits; tests/test_seeds.py),
+        # without building two distribution objects per step
+        if self._validate and not bool(torch.isfinite(loc).all()):
+            raise ValueError("StackedActor: the actor's loc is not finite (a diverged policy?).")
+        log_prob = -((action - loc) ** 2) / two_var - log_scale - _LOG_SQRT_2PI
+        out[self._log_prob_key] = log_prob.sum(-1)
 
     def _categorical(self, logits: torch.Tensor, out: dict[Any, torch.Tensor]) -> None:
         out[self._lean._dist_in_keys[0]] = logits
@@ -404,7 +413,7 @@ class StackedAdversary(_StackedNetwork):
             return None
         advs = [x.adversary for x in sources]
         first = advs[0]
-        layers = [cls.flat_layers(a.network) for a in advs]
+        layers = [flat_layers(a.network) for a in advs]
         if any(x is None for x in layers) or not cls.same_structure(layers):
             return None
         for a in advs:

@@ -8,6 +8,7 @@
 - :class:`ObservationNormalizer`, :class:`RewardScaler`, :class:`RunningMeanStd`: running
   statistics updated from whole batches, kept in buffers.
 - :mod:`torchrl_tg.modules.sigma_points`: the cell and Gaussian maths.
+- :class:`StackedHead`: a head run on parameters stacked over seeds (the seed group's update).
 """
 
 from __future__ import annotations
@@ -19,12 +20,14 @@ from torchrl_tg.modules.adversary import (
     make_transition_adversary,
 )
 from torchrl_tg.modules.normalization import ObservationNormalizer, RewardScaler, RunningMeanStd
+from torchrl_tg.modules.stacked import StackedHead
 
 __all__ = [
     "ObservationNormalizer",
     "RewardScaler",
     "RunningMeanStd",
     "SigmaPointKernel",
+    "StackedHead",
     "TransitionAdversary",
     "make_transition_adversary",
     "sigma_points",

@@ -513,9 +513,13 @@ class TransitionAdversary(TensorDictModuleBase):
         """Runs the network: logits ``[*B, D, K]``."""
         return self.logits_from_input(self.network_input(tensordict))
 
-    def logits_from_input(self, network_input: torch.Tensor) -> torch.Tensor:
-        """Logits ``[*B, D, K]`` from a precomputed :meth:`network_input` ``[*B, F]``."""
-        out = self.network(network_input)
+    def logits_from_input(self, network_input: torch.Tensor, network=None) -> torch.Tensor:
+        """Logits ``[*B, D, K]`` from a precomputed :meth:`network_input` ``[*B, F]``.
+
+        ``network`` stands in for ``self.network`` (a seed group's update passes its
+        :class:`~torchrl_tg.modules.StackedHead`, on ``[S, B, F]``).
+        """
+        out = (self.network if network is None else network)(network_input)
         dk = self.velocity_dim * self.num_sigma_points
         if out.shape[-1] != dk:
             raise ValueError(

@@ -29,6 +29,8 @@ estimator; only the per-minibatch part is fused.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -44,7 +46,7 @@ from torchrl_tg._kwargs import strict_kwargs
 from torchrl_tg.objectives.functional import effective_sample_size
 from torchrl_tg.objectives.tg_loss import TGPPOLoss
 
-__all__ = ["FusedPPOObjective", "UnsupportedByFusedUpdate"]
+__all__ = ["FusedPPOObjective", "SeedHeads", "UnsupportedByFusedUpdate"]
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 _CRITIC_LOSSES = ("l2", "l1", "smooth_l1")
@@ -70,6 +72,31 @@ def _distance(target: torch.Tensor, value: torch.Tensor, kind: str) -> torch.Ten
     if kind == "l1":
         return F.l1_loss(target, value, reduction="none")
     return F.smooth_l1_loss(target, value, reduction="none")
+
+
+@dataclass
+class SeedHeads:
+    """S seeds' heads on stacked parameters: what :class:`FusedPPOObjective` calls with ``heads=``.
+
+    Each maps ``[S, B, in]`` to its head's output per seed (e.g. a
+    :class:`~torchrl_tg.modules.StackedHead`); ``adversary_network`` stands in for the adversary's
+    ``network``. Given them, the objective reads ``[S, B, ...]`` rows (per-batch entries ``[S, ...]``)
+    and reduces per seed: every output is ``[S]``.
+    """
+
+    policy_head: Callable[[torch.Tensor], Any]
+    value_head: Callable[[torch.Tensor], torch.Tensor]
+    adversary_network: Callable[[torch.Tensor], torch.Tensor] | None = None
+
+
+def _mean(x: torch.Tensor, seeded: bool) -> torch.Tensor:
+    """The mean over everything, or per seed (over all but the leading dimension) when ``seeded``."""
+    return x.flatten(1).mean(1) if seeded else x.mean()
+
+
+def _per_seed(v: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """``[S]`` values shaped to broadcast against ``like`` ``[S, ...]``."""
+    return v.reshape(v.shape[:1] + (1,) * (like.ndim - 1))
 
 
 def _rows(data: dict[str, torch.Tensor], idx: torch.Tensor | None):
@@ -365,18 +392,23 @@ class FusedPPOObjective(nn.Module):
         """
         return {k: v if k in self.per_batch_keys else v[idx] for k, v in data.items()}
 
-    def adversary_loss(self, data: dict[str, torch.Tensor], idx: torch.Tensor | None) -> dict[str, Any]:
+    def adversary_loss(self, data: dict[str, torch.Tensor], idx: torch.Tensor | None, *,
+                       heads: SeedHeads | None = None) -> dict[str, Any]:
         """``loss_adversary`` and its diagnostics on the minibatch ``idx`` (as ``TGPPOLoss``).
 
-        ``idx=None``: ``data`` already holds the minibatch's rows (:meth:`minibatch`).
+        ``idx=None``: ``data`` already holds the minibatch's rows (:meth:`minibatch`). ``heads``:
+        S seeds at once (see :meth:`forward`).
         """
         adv = self.adversary
         rows = _rows(data, idx)
-        log_w = adv.cell_log_probs(adv.logits_from_input(rows("adversary_input")))  # [n, D, K]
+        seeded = heads is not None
+        network = heads.adversary_network if seeded else None
+        log_w = adv.cell_log_probs(adv.logits_from_input(rows("adversary_input"), network))  # [(S,) n, D, K]
         log_ratio = adv.log_ratio_from_cell_log_probs(
             log_w, rows("cells"), rows("log_ratio_offset")
         )
-        kl = adv.kl_from_cell_log_probs(log_w, data["log_nominal_cell"])
+        nominal = data["log_nominal_cell"]  # [K], or [S, K]
+        kl = adv.kl_from_cell_log_probs(log_w, nominal.unsqueeze(1).unsqueeze(1) if seeded else nominal)
         # log p~ - log q: the nominal density cancels in both modes, leaving log-ratio differences
         per_sample = self.loss.adversary_surrogate(
             log_ratio, rows("behaviour_log_ratio"), rows("transition_advantage"),
@@ -385,56 +417,68 @@ class FusedPPOObjective(nn.Module):
         )
         with torch.no_grad():
             ratio = log_ratio.exp()
-            diag = {"ratio_mean": ratio.mean(), "ratio_max": ratio.max(), "kl": kl.mean(),
+            ratio_max = ratio.flatten(1).amax(1) if seeded else ratio.max()
+            diag = {"ratio_mean": _mean(ratio, seeded), "ratio_max": ratio_max, "kl": _mean(kl, seeded),
                     "ess": data["ess"]}
-        return {"loss_adversary": per_sample.mean(), **diag}
+        return {"loss_adversary": _mean(per_sample, seeded), **diag}
 
-    def log_prob_and_entropy(self, obs_n: torch.Tensor, action: torch.Tensor):
-        """Current log pi(a|s) ``[N]`` and entropy ``[N]`` from the policy head."""
+    def log_prob_and_entropy(self, obs_n: torch.Tensor, action: torch.Tensor, policy_head=None):
+        """Current log pi(a|s) ``[N]`` and entropy ``[N]`` from the policy head (or ``policy_head``)."""
+        head = self.policy_head if policy_head is None else policy_head
         if self.discrete:
-            logp_all = torch.log_softmax(self.policy_head(obs_n), -1)
-            logp = logp_all.gather(-1, action.long().reshape(-1, 1)).squeeze(-1)
+            logp_all = torch.log_softmax(head(obs_n), -1)
+            logp = logp_all.gather(-1, action.long().reshape(*logp_all.shape[:-1], 1)).squeeze(-1)
             entropy = -(logp_all.exp() * logp_all).sum(-1)
             return logp, entropy
-        loc, scale = self.policy_head(obs_n)
+        loc, scale = head(obs_n)
         log_scale = scale.log()
         logp = (-((action - loc) ** 2) / (2 * scale**2) - log_scale - _LOG_SQRT_2PI).sum(-1)
         entropy = (0.5 + _LOG_SQRT_2PI + log_scale).sum(-1).expand_as(logp)
         return logp, entropy
 
     def forward(
-        self, data: dict[str, torch.Tensor], idx: torch.Tensor | None, *, with_adversary: bool = True
+        self, data: dict[str, torch.Tensor], idx: torch.Tensor | None, *, with_adversary: bool = True,
+        heads: SeedHeads | None = None,
     ) -> dict[str, Any]:
         """Losses and detached diagnostics on the minibatch ``idx`` of gathered ``data``.
 
         ``idx=None``: ``data`` already holds the minibatch's rows (:meth:`minibatch`).
         ``with_adversary=False`` skips the adversary's term (a step where only the agent learns).
+        ``heads`` (:class:`SeedHeads`): S seeds at once, from ``[S, B, ...]`` rows (``idx=None``) and
+        stacked heads; every reduction (the means, the advantage standardisation) is then per seed
+        and every output ``[S]``. Each seed's numbers are its own objective's, to float rounding.
         """
         loss = self.loss
         rows = _rows(data, idx)
+        seeded = heads is not None
         obs_n = rows("observation_normalized")
         action = rows("action")
         old_logp = rows("action_log_prob")
         adv = rows("advantage")
         if "state_weight" in data:  # TG-PPO weights the advantage before standardising it
             adv = adv * rows("state_weight")
-        if loss.normalize_advantage and adv.numel() > 1:
-            adv = (adv - adv.mean()) / adv.std().clamp_min(torch.finfo(torch.float).resolution)
-        logp, entropy = self.log_prob_and_entropy(obs_n, action)
+        if loss.normalize_advantage and (adv[0] if seeded else adv).numel() > 1:
+            eps = torch.finfo(torch.float).resolution
+            if seeded:
+                flat = adv.flatten(1)
+                adv = (adv - _per_seed(flat.mean(1), adv)) / _per_seed(flat.std(1).clamp_min(eps), adv)
+            else:
+                adv = (adv - adv.mean()) / adv.std().clamp_min(eps)
+        logp, entropy = self.log_prob_and_entropy(obs_n, action, heads.policy_head if seeded else None)
         log_w = (logp - old_logp).unsqueeze(-1)
         gain1 = log_w.exp() * adv
         bounds = self._clip_bounds()
         if bounds is not None:
             log_w_clip = log_w.clamp(*bounds)
             gain = torch.minimum(gain1, log_w_clip.exp() * adv)
-            clip_fraction = (log_w_clip != log_w).float().mean()
+            clip_fraction = _mean((log_w_clip != log_w).float(), seeded)
         else:
             gain = gain1
-            clip_fraction = torch.zeros(())
-        out: dict[str, Any] = {"loss_objective": -gain.mean()}
+            clip_fraction = torch.zeros(adv.shape[:1] if seeded else ())
+        out: dict[str, Any] = {"loss_objective": -_mean(gain, seeded)}
         if self._has_critic:
             kind = loss.loss_critic_type
-            value = self.value_head(obs_n)
+            value = (heads.value_head if seeded else self.value_head)(obs_n)
             target = rows("value_target")
             loss_value = _distance(target, value, kind)
             clip_value = self._clip_value()
@@ -442,13 +486,13 @@ class FusedPPOObjective(nn.Module):
                 old_v = rows("state_value")
                 clipped = old_v + (value - old_v).clamp(-clip_value, clip_value)
                 loss_value = torch.maximum(loss_value, _distance(target, clipped, kind))
-            out["loss_critic"] = loss.critic_coeff * loss_value.mean()
+            out["loss_critic"] = loss.critic_coeff * _mean(loss_value, seeded)
         if loss.entropy_bonus:
-            out["loss_entropy"] = -loss.entropy_coeff * entropy.mean()
+            out["loss_entropy"] = -loss.entropy_coeff * _mean(entropy, seeded)
         with torch.no_grad():
             out["clip_fraction"] = clip_fraction
-            out["kl_approx"] = (old_logp - logp).mean()
-            out["entropy"] = entropy.mean()
+            out["kl_approx"] = _mean(old_logp - logp, seeded)
+            out["entropy"] = _mean(entropy, seeded)
         if self.adversary is not None and with_adversary:
-            out.update(self.adversary_loss(data, idx))
+            out.update(self.adversary_loss(data, idx, heads=heads))
         return out

@@ -1,4 +1,4 @@
-"""Seed-vectorised training: one process trains S independent seeds at once (``num_seeds=S``).
+r"""Seed-vectorised training: one process trains S independent seeds at once (``num_seeds=S``).
 
 ``python train.py seed=0 num_seeds=8`` trains the runs of seeds ``0..7`` (``seed + i``) together and
 writes what 8 single runs would have written, one folder per seed: ``<out>/s<seed>/`` with its
@@ -17,20 +17,26 @@ losses, value estimators, hooks, loggers), and only the two hot loops are shared
   generator states, :class:`~torchrl_tg.collectors.seeds.SeedRNG`);
 - the minibatch update: :class:`StackedUpdate` stacks the S agents' (and adversaries') parameters
   along a leading seed dimension and runs **the run's own**
-  :class:`~torchrl_tg.objectives.fused.FusedPPOObjective` on them with ``torch.func.vmap`` +
-  ``functional_call`` (the maths exists once). One Adam over the stacked tensors is S independent
-  Adams (Adam is elementwise); gradient-norm clipping is per seed; advantage standardisation is per
-  seed (the objective's reductions run per vmapped seed); each seed's adversary has its own ``beta``
-  (its loss's buffer, read at every call, so a KL-budget controller per seed keeps working).
+  :class:`~torchrl_tg.objectives.fused.FusedPPOObjective` once on all seeds' ``[S, B, ...]``
+  minibatch rows, its heads replaced by :class:`~torchrl_tg.modules.StackedHead`\ s (one
+  ``baddbmm`` per linear layer over the seeds) through ``heads=``
+  (:class:`~torchrl_tg.objectives.fused.SeedHeads`); the maths exists once, and with ``heads``
+  every reduction is per seed. One Adam over the stacked tensors is S independent Adams (Adam is
+  elementwise); gradient-norm clipping is per seed; advantage standardisation is per seed; each
+  seed's adversary has its own ``beta`` (its loss's buffer, read at every call and passed as
+  ``[S, 1, 1]``, so a KL-budget controller per seed keeps working). The first implementation
+  vmapped the objective (``torch.func.vmap``); the direct call is faster and gives the same bits on
+  the CPU measured (docs/results/seed_batching/README.md).
 
 Everything per batch that is not a minibatch step (reward scaling, the value estimator, the gather,
 observation-normaliser updates, hooks, evaluation, logging, checkpoints) is the seed's own Trainer
 code, run under that seed's generator state. ``num_seeds=1`` is the plain single run (this module is
 not used), so today's numbers are unchanged (``tests/test_golden.py``).
 
-Equivalence (``tests/test_seeds.py``): each seed's first batch is bitwise its single run's; after
-updates its parameters agree with the single run's to float32 rounding (the vmapped matmuls round
-differently from the unbatched ones, so they are compared to a tolerance, not bitwise).
+Equivalence (``tests/test_seeds.py``, ``tests/test_stacked.py``): each seed's first batch is bitwise
+its single run's; after updates its parameters agree with the single run's to float32 rounding
+(batched matmuls may round differently from the unbatched ones, so they are compared to a
+tolerance, not bitwise).
 """
 
 from __future__ import annotations
@@ -44,9 +50,10 @@ from typing import Any
 
 import torch
 from torch import nn
-from torch.func import functional_call, vmap
 
 from torchrl_tg.collectors.seeds import SeedGroupCollector, SeedRNG
+from torchrl_tg.modules.stacked import StackedHead
+from torchrl_tg.objectives.fused import SeedHeads
 
 __all__ = ["SeedGroupTrainer", "StackedUpdate", "run_seeds", "seed_config", "seed_dirname", "seed_list"]
 
@@ -107,7 +114,7 @@ def check_seed_group_config(cfg: Any) -> None:
 
     need(cfg.collector.backend == "vector", "collector.backend",
          f"must be 'vector', got {cfg.collector.backend!r}")
-    need(bool(cfg.algo.fused_update), "algo.fused_update", "must be true (the stacked update vmaps the fused objective)")
+    need(bool(cfg.algo.fused_update), "algo.fused_update", "must be true (the stacked update runs the fused objective)")
     need(str(cfg.device) == "cpu", "device", f"must be 'cpu', got {cfg.device!r}")
     if cfg.adversary.name == "tg":
         need(cfg.adversary.alternation == "simultaneous", "adversary.alternation",
@@ -118,7 +125,7 @@ def check_seed_group_config(cfg: Any) -> None:
 
 # ------------------------------------------------------------------------------ stacked update
 class _ObjectiveCall(nn.Module):
-    """The parameters a fused objective trains, as one module, and a forward that calls the objective."""
+    """The parameters a fused objective trains, as one module (their names key the stacked tensors)."""
 
     def __init__(self, objective: nn.Module) -> None:
         super().__init__()
@@ -126,12 +133,6 @@ class _ObjectiveCall(nn.Module):
         self.value_head = objective.value_head
         if objective.adversary is not None:
             self.adversary = objective.adversary
-        self.__dict__["objective"] = objective
-
-    def forward(self, data: dict, idx: torch.Tensor | None, mode: str) -> dict[str, torch.Tensor]:
-        if mode == "adversary":
-            return self.objective.adversary_loss(data, idx)
-        return self.objective(data, idx, with_adversary=mode == "joint")
 
 
 class StackedUpdate:
@@ -139,7 +140,7 @@ class StackedUpdate:
 
     Args:
         objectives (sequence of FusedPPOObjective): one per seed, built the same way (same
-            structure); the first is the template the vmapped calls run.
+            structure); the first runs the stacked call (its loss, its heads as templates).
         optimizers (sequence of dict): each seed's ``{"agent": Adam, "adversary": Adam}``; their
             hyper-parameters and (on resume) state are taken over, and :meth:`export_optimizer_state`
             writes the stacked state back into them (for checkpoints).
@@ -222,27 +223,15 @@ class StackedUpdate:
         self.seed_optimizers = optimizers
         self._import_optimizer_state()
         self._has_beta = "beta" in self.objectives[0].loss._buffers
-        in_dims = (0, 0 if self._has_beta else None, 0)
-        self._fns = {mode: vmap(self._per_seed(mode), in_dims=in_dims) for mode in ("agent", "joint", "adversary")}
+        o0 = objectives[0]
+        self.heads = SeedHeads(
+            policy_head=StackedHead(o0.policy_head, self.params, "policy_head."),
+            value_head=StackedHead(o0.value_head, self.params, "value_head."),
+            adversary_network=StackedHead(o0.adversary.network, self.params, "adversary.network.")
+            if self.has_adversary else None,
+        )
         self._seed_rows = torch.arange(self.num_seeds).unsqueeze(1)  # [S, 1], for the minibatch gather
-        self._per_batch_keys = objectives[0].per_batch_keys
-
-    # ---------------------------------------------------------------------------- vmapped call
-    def _per_seed(self, mode: str):
-        template, loss = self.template, self.objectives[0].loss
-
-        def fn(params: dict, beta: torch.Tensor | None, rows: dict) -> dict:
-            saved = loss._buffers.get("beta") if beta is not None else None
-            if beta is not None:
-                loss._buffers["beta"] = beta  # this seed's beta, for loss.adversary_surrogate
-            try:  # rows: this seed's minibatch already (FusedPPOObjective.minibatch), so idx=None
-                out = functional_call(template, params, (rows, None, mode))
-            finally:
-                if beta is not None:
-                    loss._buffers["beta"] = saved
-            return {k: v if torch.is_tensor(v) else torch.as_tensor(v) for k, v in out.items()}
-
-        return fn
+        self._per_batch_keys = o0.per_batch_keys
 
     def betas(self) -> torch.Tensor | None:
         """Each seed's current ``loss.beta`` (read at every call), ``[S]``; ``None`` without one."""
@@ -257,12 +246,24 @@ class StackedUpdate:
         (``loss_adversary`` and its diagnostics only).
 
         The minibatch rows of all seeds are gathered here, one indexing per entry over ``[S, n]``
-        (what :meth:`FusedPPOObjective.minibatch` does for one seed), so the vmapped objective
-        reads rows instead of indexing under ``vmap`` (measured: a sixth of the vmapped call).
+        (what :meth:`FusedPPOObjective.minibatch` does for one seed); the first seed's objective
+        then runs once on the ``[S, B, ...]`` rows with the stacked heads (:attr:`heads`),
+        reducing per seed, with each seed's ``beta`` (``[S, 1, 1]``) in its loss's buffer for the call.
         """
         per_batch, seed_rows = self._per_batch_keys, self._seed_rows
         rows = {k: v if k in per_batch else v[seed_rows, idx] for k, v in data.items()}
-        return self._fns[mode](self.params, self.betas(), rows)
+        objective, loss = self.objectives[0], self.objectives[0].loss
+        betas = self.betas()
+        saved = loss._buffers.get("beta")
+        if betas is not None:
+            loss._buffers["beta"] = betas.reshape(-1, 1, 1)  # for loss.adversary_surrogate
+        try:
+            if mode == "adversary":
+                return objective.adversary_loss(rows, None, heads=self.heads)
+            return objective(rows, None, with_adversary=mode == "joint", heads=self.heads)
+        finally:
+            if betas is not None:
+                loss._buffers["beta"] = saved
 
     # ----------------------------------------------------------------------------- gradients
     def clip_grad_norm_(self, player: str, max_norm: float) -> torch.Tensor:

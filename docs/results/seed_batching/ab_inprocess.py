@@ -5,7 +5,8 @@ The "before" is another checkout's ``torchrl_tg/collectors/seeds.py`` and ``trai
 separate modules; everything else (trainers, envs, losses, the fused objective) is this checkout's.
 Each repetition runs one batch of the old group, then one of the new, timed with
 ``time.process_time`` (CPU seconds of this process, which has one torch thread), after one
-warm-up batch each. On a loaded machine this keeps both versions under the same load.
+warm-up batch each; the collection and update phases are compared too (the wall times the
+trainer logs as ``time/collect`` and ``time/update``). On a loaded machine this keeps both versions under the same load.
 
     python docs/results/seed_batching/ab_inprocess.py BASE_DIR ALGO S FRAMES_PER_BATCH REPS [ENV]
 """
@@ -49,11 +50,13 @@ def main() -> None:
         old.step()
         new.step()
         times = {"old": [], "new": []}
+        phases = {"old": [], "new": []}  # (collect, update) wall seconds of each batch, as the trainer logs them
         for _ in range(reps):
             for name, group in (("old", old), ("new", new)):
                 c = time.process_time()
-                group.step()
+                metrics = group.step()[0]
                 times[name].append(time.process_time() - c)
+                phases[name].append((metrics["time/collect"], metrics["time/update"]))
         same = all(torch.equal(a, b) for ta, tb in zip(old.trainers, new.trainers)
                    for a, b in zip(ta._all_params, tb._all_params))
     frames = S * fpb
@@ -62,6 +65,11 @@ def main() -> None:
                       "old_fps_per_core": [frames / t for t in times["old"]],
                       "new_fps_per_core": [frames / t for t in times["new"]],
                       "new_over_old_median": statistics.median(ratios),
+                      "update_old_over_new_median": statistics.median(
+                          o[1] / n[1] for o, n in zip(phases["old"], phases["new"])),
+                      "collect_old_over_new_median": statistics.median(
+                          o[0] / n[0] for o, n in zip(phases["old"], phases["new"])),
+                      "update_share_new_median": statistics.median(u / (c + u) for c, u in phases["new"]),
                       "parameters_bitwise_equal_after": same}))
 
 
