@@ -239,19 +239,25 @@ class StackedUpdate:
             return None
         return torch.stack([o.loss.beta.reshape(()) for o in self.objectives])
 
-    def losses(self, data: dict[str, torch.Tensor], idx: torch.Tensor, mode: str) -> dict[str, torch.Tensor]:
+    def rows(self, data: dict[str, torch.Tensor], idx: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Rows ``idx`` ``[S, B]`` of every seed's per-sample entries of ``data`` ``[S, n, ...]``
+        (per-batch entries as they are): :meth:`FusedPPOObjective.minibatch` for all seeds, one
+        indexing per entry."""
+        per_batch, seed_rows = self._per_batch_keys, self._seed_rows
+        return {k: v if k in per_batch else v[seed_rows, idx] for k, v in data.items()}
+
+    def losses(self, data: dict[str, torch.Tensor], idx: torch.Tensor | None, mode: str) -> dict[str, torch.Tensor]:
         """The objective's outputs per seed (each ``[S]``) on minibatch rows ``idx`` ``[S, B]``.
 
         ``mode``: ``"agent"`` (no adversary term), ``"joint"`` (both players) or ``"adversary"``
-        (``loss_adversary`` and its diagnostics only).
+        (``loss_adversary`` and its diagnostics only). ``idx=None``: ``data`` holds the rows
+        already (:meth:`rows`).
 
-        The minibatch rows of all seeds are gathered here, one indexing per entry over ``[S, n]``
-        (what :meth:`FusedPPOObjective.minibatch` does for one seed); the first seed's objective
-        then runs once on the ``[S, B, ...]`` rows with the stacked heads (:attr:`heads`),
-        reducing per seed, with each seed's ``beta`` (``[S, 1, 1]``) in its loss's buffer for the call.
+        The first seed's objective runs once on the ``[S, B, ...]`` rows with the stacked heads
+        (:attr:`heads`), reducing per seed, with each seed's ``beta`` (``[S, 1, 1]``) in its
+        loss's buffer for the call.
         """
-        per_batch, seed_rows = self._per_batch_keys, self._seed_rows
-        rows = {k: v if k in per_batch else v[seed_rows, idx] for k, v in data.items()}
+        rows = data if idx is None else self.rows(data, idx)
         objective, loss = self.objectives[0], self.objectives[0].loss
         betas = self.betas()
         saved = loss._buffers.get("beta")
@@ -438,11 +444,16 @@ class SeedGroupTrainer:
         counts: dict[str, int] = {}
         grad_norm_sum = None
         n_updates = 0
+        per_batch = stacked._per_batch_keys
         for epoch in range(t0.num_epochs):
+            # the epoch's permutation applied once; its minibatches are then slices (the single
+            # run's rows perm[start:end], without a gather per minibatch)
+            shuffled = stacked.rows(data, perms[:, epoch])
             for start in range(0, n, t0.minibatch_size):
-                idx = perms[:, epoch, start : start + t0.minibatch_size]
+                rows = {k: v if k in per_batch else v[:, start : start + t0.minibatch_size]
+                        for k, v in shuffled.items()}
                 turn = schedule.adversary_turn(n_updates)
-                out = stacked.losses(data, idx, "joint" if turn else "agent")
+                out = stacked.losses(rows, None, "joint" if turn else "agent")
                 for opt in opts.values():
                     opt.zero_grad(set_to_none=True)
                 sum(v for k, v in out.items() if k.startswith("loss_")).sum().backward()
@@ -454,7 +465,7 @@ class SeedGroupTrainer:
                     opts["adversary"].step()
                     for _extra in range(extra_steps):
                         opts["adversary"].zero_grad(set_to_none=True)
-                        stacked.losses(data, idx, "adversary")["loss_adversary"].sum().backward()
+                        stacked.losses(rows, None, "adversary")["loss_adversary"].sum().backward()
                         opts["adversary"].step()
                 n_updates += 1
                 for k, v in out.items():
