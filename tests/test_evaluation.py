@@ -427,7 +427,7 @@ def test_pruned_history_selects_what_the_full_history_selects(tmp_path):
 # ------------------------------------------------------------------------------ experiment configs
 @pytest.mark.parametrize("name,algos,envs,frames", [
     ("thesis_cartpole_pg", "pg,tg_pg", None, 500_000),
-    ("thesis_cartpole_ac", "ac,tg_ac", None, 500_000),
+    ("thesis_cartpole_ac", "ac,tg_ac", None, 200_000),
     ("thesis_mujoco_dr", None, "walker2d,hopper,halfcheetah,ant,reacher,inverted_pendulum", 3_000_000),
     ("thesis_mujoco_tg", None, "walker2d,hopper,halfcheetah,ant,reacher,inverted_pendulum", 3_000_000),
 ])
@@ -440,6 +440,8 @@ def test_experiment_configs_compose(name, algos, envs, frames):
         assert cfg.env.id == "CartPole-v1" and params.algo == algos and cfg.keep_checkpoints
     else:
         assert params.env == envs and cfg.env.noise.std == 0.01
+    if name == "thesis_cartpole_ac":  # the thesis's per-step AC, as near as a batch update gets
+        assert (cfg.collector.frames_per_batch, cfg.optim.lr) == (64, 0.001)
     if name == "thesis_mujoco_tg":
         assert cfg.adversary.name == "tg"
     if name == "thesis_mujoco_dr":
