@@ -24,6 +24,11 @@ gradients against the loss module.
 
 The advantage (plain or ratio-weighted GAE) is still computed per batch by the loss's value
 estimator; only the per-minibatch part is fused.
+
+**Seed groups.** With ``heads=`` (:class:`SeedHeads`: the heads on parameters stacked over S seeds,
+:class:`~torchrl_tg.modules.StackedHead`) the same :meth:`FusedPPOObjective.forward` runs S seeds'
+minibatches at once on ``[S, B, ...]`` rows, every reduction per seed
+(:class:`~torchrl_tg.training.seeds.StackedUpdate`); without it, the single-run path is unchanged.
 """
 
 from __future__ import annotations
