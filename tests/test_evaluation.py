@@ -547,3 +547,29 @@ def test_bootstrap_intervals_are_reproducible_and_leave_numpy_alone():
     a = np.random.rand()
     iqm_interval(scores, reps=50, seed=3)
     assert [a, np.random.rand()] == list(expected)
+
+
+def test_box_panels_are_the_stds_that_were_evaluated(tmp_path, monkeypatch):
+    from torchrl_tg.evaluation import figures
+
+    titles = []
+    real = figures._save
+
+    def save(fig, out, stem):
+        titles.extend(ax.get_title() for ax in fig.axes)
+        return real(fig, out, stem)
+
+    monkeypatch.setattr(figures, "_save", save)
+
+    def rows(stds):
+        return [{"env": "E", "kind": "noise", "noise": "gaussian", "std": str(s), "algorithm": a,
+                 "return": str(r)} for s in stds for a in ("A", "B") for r in (1.0, 2.0, 3.0)]
+
+    figures.boxes_figure(rows([0.01, 0.1]), tmp_path, 0.01, 0.1)
+    assert titles == ["weak Gaussian noise\nstd 0.01", "strong Gaussian noise\nstd 0.1"]
+    titles.clear()  # CartPole's grid ends at 0.02: no empty strong panel, the largest std stands in
+    figures.boxes_figure(rows([0, 0.01, 0.015, 0.02]), tmp_path, 0.01, 0.1)
+    assert titles == ["weak Gaussian noise\nstd 0.01", "strongest evaluated Gaussian noise\nstd 0.02"]
+    titles.clear()
+    assert figures.boxes_figure(rows([0.05]), tmp_path, 0.01, 0.1)  # no weak std: one panel
+    assert titles == ["strongest evaluated Gaussian noise\nstd 0.05"]

@@ -164,25 +164,31 @@ def _point(agent_means: Sequence[float], episodes: Sequence[float]) -> tuple[flo
 
 
 def boxes_figure(rows: Sequence[Mapping[str, Any]], out: Path, weak: float, strong: float) -> list[Path]:
+    """Box plots under the weak and the strong Gaussian std; where the strong std was not evaluated
+    (CartPole's grid ends at 0.02), the largest evaluated std above the weak one stands in, named so."""
     written = []
     for env in sorted({r["env"] for r in rows}):
-        data: dict[float, dict[str, list[float]]] = {weak: defaultdict(list), strong: defaultdict(list)}
+        data: dict[float, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
         for r in rows:
-            if r["env"] == env and r["kind"] == "noise" and r["noise"] == "gaussian" and float(r["std"]) in data:
+            if r["env"] == env and r["kind"] == "noise" and r["noise"] == "gaussian":
                 data[float(r["std"])][r["algorithm"]].append(float(r["return"]))
-        if not any(data[weak].values()) and not any(data[strong].values()):
+        panels = [(weak, "weak")] if weak in data else []
+        if strong in data:
+            panels.append((strong, "strong"))
+        elif any(s > weak for s in data):
+            panels.append((max(data), "strongest evaluated"))
+        if not panels:
             continue
-        algs = sorted(set(data[weak]) | set(data[strong]))
-        fig, axes = _plt().subplots(1, 2, figsize=(max(6, 1.6 * len(algs) * 2), 4), sharey=True)
-        for ax, std, title in ((axes[0], weak, "weak"), (axes[1], strong, "strong")):
-            vals = [data[std].get(a, []) for a in algs]
-            present = [(a, v) for a, v in zip(algs, vals) if v]
-            if present:
-                ax.boxplot([v for _, v in present], tick_labels=[a for a, _ in present])
-            ax.set_title(f"{title} Gaussian noise, std {std:g}")
+        algs = sorted({a for std, _ in panels for a in data[std]})
+        fig, axes = _plt().subplots(1, len(panels), figsize=(max(6, 1.6 * len(algs) * len(panels)), 4),
+                                    sharey=True, squeeze=False)
+        for ax, (std, title) in zip(axes[0], panels):
+            present = [(a, data[std][a]) for a in algs if data[std].get(a)]
+            ax.boxplot([v for _, v in present], tick_labels=[a for a, _ in present])
+            ax.set_title(f"{title} Gaussian noise\nstd {std:g}")
             ax.set_xlabel("algorithm")
             ax.tick_params(axis="x", rotation=20)
-        axes[0].set_ylabel("episode return")
+        axes[0][0].set_ylabel("episode return")
         fig.suptitle(env)
         written += _save(fig, out, f"boxes_{_slug(env)}")
     return written
