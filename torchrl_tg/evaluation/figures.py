@@ -96,6 +96,41 @@ CURVE_PANELS = (("eval/return_mean", "evaluation return (deterministic)"),
                 ("train/episode_return", "training episode return (sampled actions)"))
 
 
+def common_grid(curves: Sequence[Mapping[float, float]], points: int = 200) -> tuple[list[float], list[tuple]]:
+    """Frames and each seed's values there, for a mean across seeds.
+
+    Where every seed logged at the same frames (evaluations; training returns of runs whose every
+    batch ends an episode) those frames are used. Otherwise (e.g. CartPole AC on 64-frame batches:
+    a batch logs a training return only when an episode ends in it, at different frames per seed)
+    each seed's latest value at or before each of ``points`` frames spanning the seeds' common
+    range is used.
+
+    Examples:
+        >>> from torchrl_tg.evaluation.figures import common_grid
+        >>> common_grid([{0: 1.0, 10: 2.0}, {0: 3.0, 10: 4.0}])
+        ([0, 10], [(1.0, 3.0), (2.0, 4.0)])
+        >>> xs, v = common_grid([{0: 1.0, 4: 2.0, 10: 3.0}, {2: 5.0, 8: 6.0}], points=3)
+        >>> xs, v
+        ([2.0, 5.0, 8.0], [(1.0, 5.0), (2.0, 5.0), (2.0, 6.0)])
+    """
+    if not curves:
+        return [], []
+    sets = [set(c) for c in curves]
+    common = sorted(set.intersection(*sets))
+    if all(len(x) == len(common) for x in sets):
+        return common, [tuple(c[x] for c in curves) for x in common]
+    lo, hi = max(min(c) for c in curves), min(max(c) for c in curves)
+    if hi < lo:
+        return [], []
+    grid = np.linspace(lo, hi, points)
+    held = []
+    for c in curves:
+        xs = np.array(sorted(c), dtype=float)
+        ys = np.array([c[x] for x in sorted(c)], dtype=float)
+        held.append(ys[np.searchsorted(xs, grid, side="right") - 1])
+    return [float(x) for x in grid], [tuple(float(h[i]) for h in held) for i in range(len(grid))]
+
+
 def curves_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
     runs: dict[tuple[str, str], set[str]] = defaultdict(set)
     for r in rows:
@@ -110,10 +145,10 @@ def curves_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
                 if e != env:
                     continue
                 curves = [c for c in (dict(run_curve(d, key)) for d in sorted(dirs)) if c]
-                xs = sorted(set.intersection(*(set(c) for c in curves))) if curves else []
+                xs, values = common_grid(curves)
                 if not xs:
                     continue
-                stats = [_mean_se([c[x] for c in curves]) for x in xs]
+                stats = [_mean_se(list(v)) for v in values]
                 lines.append((f"{alg} ({len(curves)} seed{'' if len(curves) == 1 else 's'})", xs,
                               np.array([m for m, _ in stats]), np.array([e for _, e in stats])))
             if lines:

@@ -1,7 +1,0 @@
-- +experiment=thesis_cartpole_pg
-- algo=pg
-- env.noise.std=0.01
-- seed=0
-- num_seeds=15
-- eval.interval=500000
-- logger.progress_bar=false
