@@ -13,20 +13,13 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import sys
 from pathlib import Path
 
 from torchrl_tg.evaluation.runs import RunError, select_checkpoint
+from torchrl_tg.stats import sample_stats
 
 HERE = Path(__file__).resolve().parent
-
-
-def _mean_se(xs: list[float]) -> tuple[float, float]:
-    m = sum(xs) / len(xs)
-    if len(xs) < 2:
-        return m, math.nan
-    return m, math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1) / len(xs))
 
 
 def training_table(root: Path) -> str:
@@ -45,7 +38,8 @@ def training_table(root: Path) -> str:
                 continue
             known += 1
             solved += float((payload.get("extra") or {}).get("train_return_last100") or 0) >= 500
-        m, se = _mean_se(last)
+        stats = sample_stats(last)
+        m, se = stats.mean, stats.sem
         frames = sorted({s.get("frames") for s in summaries})
         std = group.parent.name.split("_std")[1]
         lines.append(f"| {std} | {group.name} | {len(summaries)} | {', '.join(map(str, frames))} | "
