@@ -10,7 +10,12 @@ thread), after one warm-up batch each, so both see the same machine.
     python benchmarks/seed_ratio_inprocess.py ALGO ENV S [S ...] --reps 5 --frames-per-batch 2048
 
 Prints one JSON line per S: the per-repetition rates, the median of the per-repetition ratios and
-the group's collection share (its ``time/collect`` over ``time/collect + time/update``).
+the group's collection share (its ``time/collect`` over ``time/collect + time/update``). Each
+repetition also times raw stepping: the same number of bare gymnasium envs (``S x num_envs``,
+the env id of the config) stepped ``frames_per_batch`` times with fixed random actions, no policy,
+no noise, no buffers. From it come the group collection's fraction of the raw rate and two bounds
+on the ratio: ``bound_raw_only`` (a group that cost only raw stepping) and ``bound_raw_plus_update``
+(collection at the raw rate, the update as measured): no collection loop can beat the second.
 """
 
 from __future__ import annotations
@@ -50,10 +55,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         single, _ = from_config(cfg(1, a.reps * len(a.seeds) + 2), f"{tmp}/single")
         single.step()
+        env_id = cfg(1, 1).env.id
         for S in a.seeds:
             group, _, _ = build_group(cfg(S, a.reps + 2), f"{tmp}/group{S}")
             group.step()
-            t_single, t_group, shares = [], [], []
+            raw = RawStepping(env_id, len(group.collector.envs), fpb // group.collector.per_seed_envs)
+            t_single, t_group, t_raw, shares, t_collect, t_update = [], [], [], [], [], []
             for _ in range(a.reps):
                 c = time.process_time()
                 single.step()
@@ -61,17 +68,62 @@ def main() -> None:
                 c = time.process_time()
                 m = group.step()[0]
                 t_group.append(time.process_time() - c)
+                t_raw.append(raw.time())
                 shares.append(m["time/collect"] / (m["time/collect"] + m["time/update"]))
+                # the phases' wall times, scaled to the batch's CPU time (one thread: nearly equal)
+                wall = m["time/collect"] + m["time/update"]
+                t_collect.append(t_group[-1] * m["time/collect"] / wall)
+                t_update.append(t_group[-1] * m["time/update"] / wall)
             group.close()
+            raw.close()
+            frames = S * fpb
             single_fps = [fpb / t for t in t_single]
-            group_fps = [S * fpb / t for t in t_group]
+            group_fps = [frames / t for t in t_group]
+            raw_fps = [frames / t for t in t_raw]
             print(json.dumps({
                 "env": a.env, "algo": a.algo, "S": S, "frames_per_batch": fpb, "reps": a.reps,
                 "single_fps_per_core": [round(x, 1) for x in single_fps],
                 "group_fps_per_core": [round(x, 1) for x in group_fps],
+                "raw_stepping_fps_per_core": [round(x, 1) for x in raw_fps],
                 "group_over_single_median": statistics.median(g / s for g, s in zip(group_fps, single_fps)),
                 "group_collection_share_median": statistics.median(shares),
+                "collection_over_raw_median": statistics.median(r / c for r, c in zip(t_raw, t_collect)),
+                "bound_raw_only_median": statistics.median(
+                    (ts / fpb) / (tr / frames) for ts, tr in zip(t_single, t_raw)),
+                "bound_raw_plus_update_median": statistics.median(
+                    (ts / fpb) / ((tr + tu) / frames) for ts, tr, tu in zip(t_single, t_raw, t_update)),
             }), flush=True)
+
+
+class RawStepping:
+    """``num_envs`` bare gymnasium envs stepped ``steps`` times each with fixed random actions."""
+
+    def __init__(self, env_id: str, num_envs: int, steps: int) -> None:
+        import gymnasium as gym
+
+        self.envs = [gym.make(env_id) for _ in range(num_envs)]
+        for i, env in enumerate(self.envs):
+            env.reset(seed=i)
+        space = self.envs[0].action_space
+        space.seed(0)
+        self.actions = [[space.sample() for _ in range(num_envs)] for _ in range(min(steps, 64))]
+        self.steps = steps
+
+    def time(self) -> float:
+        """CPU seconds of one pass: ``steps`` steps of every env (resets included)."""
+        envs, actions = self.envs, self.actions
+        c = time.process_time()
+        for t in range(self.steps):
+            acts = actions[t % len(actions)]
+            for env, act in zip(envs, acts):
+                _, _, term, trunc, _ = env.step(act)
+                if term or trunc:
+                    env.reset()
+        return time.process_time() - c
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
 
 
 if __name__ == "__main__":

@@ -100,22 +100,24 @@ def test_each_seed_equals_its_single_run(tmp_path, case):
 
 
 def test_stacked_actor_batches_only_layers_whose_bits_it_checked(tmp_path):
-    """The batched policy's per-layer choice (one ``baddbmm`` over the seeds, or ``F.linear`` per
-    seed) holds on inputs the probe did not see, and the first batch is the per-seed reference's."""
+    """The batched policy's per-layer choice (one ``baddbmm`` over the seeds, per-seed products into
+    aligned rows, or the per-seed reference) holds on inputs the probe did not see, and the first
+    batch is the per-seed reference's."""
     cfg = compose_config(["env=hopper", "algo=ppo", *TINY, "seed=0", "num_seeds=3"])
     group, _, _ = build_group(cfg, tmp_path / "g")
     try:
         actor = group.collector.stacked_actor
         group.collector.rollout()
-        assert actor.batched_layers, "the probe ran"
+        assert actor.linear_paths, "the probe ran"
+        assert set(actor.linear_paths.values()) <= set(actor._LINEAR_PATHS)
         g = torch.Generator().manual_seed(7)
-        for (j, shape), batched in actor.batched_layers.items():
+        for (j, shape), path in actor.linear_paths.items():
             for _ in range(5):
                 x = torch.randn(shape, generator=g) * 3
-                ref = actor._per_seed_linear(j, x)
-                if batched:
-                    assert torch.equal(actor._batched_linear(j, x), ref), (j, shape)
+                ref = actor._reference_linear(j, x)
+                assert torch.equal(actor._linear_by(path, j, x), ref), (j, shape, path)
                 assert torch.equal(actor._linear(j, x), ref), (j, shape)
+                assert torch.equal(actor._row_linear(j, x), ref) or path == "reference", (j, shape)
     finally:
         group.close()
 

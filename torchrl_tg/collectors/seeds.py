@@ -26,6 +26,7 @@ for actors it does not recognise, once per seed on that seed's rows. Everything 
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from typing import Any
@@ -115,6 +116,22 @@ class SeedRNG:
             g.set_state(torch.get_rng_state())
 
 
+def _aligned_rows(num: int, shape: tuple[int, ...], dtype: torch.dtype,
+                  device: torch.device | str = "cpu") -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """A ``[num, *shape]`` view whose ``num`` blocks each start 64-byte aligned, and the blocks.
+
+    What a fresh tensor per block would be (the allocator aligns to 64 bytes), in one buffer.
+    """
+    item = torch.empty((), dtype=dtype).element_size()
+    numel = math.prod(shape)
+    block = -(-numel * item // 64) * 64 // item  # elements per block, rounded up to 64 bytes
+    flat = torch.empty(num * block + 64 // item, dtype=dtype, device=device)
+    offset = (-flat.data_ptr() % 64) // item
+    blocks = flat[offset : offset + num * block].view(num, block)[:, :numel]
+    stacked = blocks.view(num, *shape) if shape else blocks.view(num)
+    return stacked, list(stacked.unbind(0))
+
+
 class _StackedNetwork:
     """S seeds' MLPs (``nn.Linear`` and stateless activations) and observation normalisers, run as one.
 
@@ -127,9 +144,11 @@ class _StackedNetwork:
 
     def __init__(self, layers: list[list[nn.Module]]) -> None:
         self.layers = layers
-        self._cache: dict[Any, tuple[list[torch.Tensor], tuple, Any]] = {}
-        #: (layer index, input shape) -> whether the batched matmul gives the per-seed bits
-        self.batched_layers: dict[tuple[int, tuple[int, ...]], bool] = {}
+        self._cache: dict[Any, tuple[list[torch.Tensor], list[int], Any]] = {}
+        #: (layer index, input shape) -> the path of :meth:`_linear` that gives the per-seed bits
+        self.linear_paths: dict[tuple[int, tuple[int, ...]], str] = {}
+        self._row_buffers: dict[Any, tuple] = {}
+        self._stat_dicts: dict[int, tuple] = {}
         # the parameter objects (updates write into them in place), looked up once
         self._params = {j: ([x[j].weight for x in layers], [x[j].bias for x in layers])
                         for j, layer in enumerate(layers[0]) if isinstance(layer, nn.Linear)}
@@ -150,10 +169,10 @@ class _StackedNetwork:
         write-back, a normaliser update, a checkpoint load), not per step: stacking them once per
         change instead of once per step saves ~10 stacks per step.
         """
-        key = tuple((id(t), t._version) for t in tensors)
+        versions = [t._version for t in tensors]
         hit = self._cache.get(name)
-        if hit is None or hit[1] != key:
-            hit = (list(tensors), key, build())  # the references keep the ids from being reused
+        if hit is None or hit[1] != versions or not all(map(operator.is_, hit[0], tensors)):
+            hit = (list(tensors), versions, build())
             self._cache[name] = hit
         return hit[2]
 
@@ -163,15 +182,16 @@ class _StackedNetwork:
         return self._stacked(("linear", j), ws + bs,
                              lambda: (torch.stack([w.detach() for w in ws]), torch.stack([b.detach() for b in bs])))
 
-    def _per_seed_linear(self, j: int, h: torch.Tensor) -> torch.Tensor:
-        # A fresh (64-byte aligned) buffer per seed, as the single run's input is: a row view at an
-        # odd offset can round differently (measured on an AMD EPYC: F.linear on seed 1's view of
-        # [2 seeds, 2 envs, 11] differed in the last bit from the same values in their own tensor).
-        # Rows that start 64-byte aligned (e.g. 64 float32 features) are used as they are.
-        h = h.contiguous()
-        aligned = h.data_ptr() % 64 == 0 and (h[0].numel() * h.element_size()) % 64 == 0
-        return torch.stack([F.linear(h[s] if aligned else h[s].clone(), self.layers[s][j].weight,
-                                     self.layers[s][j].bias) for s in range(len(self.layers))])
+    def _reference_linear(self, j: int, h: torch.Tensor) -> torch.Tensor:
+        """Layer ``j`` as the single runs compute it: ``F.linear`` on each seed's rows, in a fresh tensor.
+
+        The ground truth of the probe in :meth:`_linear`. A fresh (64-byte aligned) buffer per
+        seed, as the single run's input is: a row view at an odd offset can round differently
+        (measured on an AMD EPYC: ``F.linear`` on seed 1's view of ``[2 seeds, 2 envs, 11]``
+        differed in the last bit from the same values in their own tensor).
+        """
+        ws, bs = self._params[j]
+        return torch.stack([F.linear(h[s].clone(), ws[s], bs[s]) for s in range(len(ws))])
 
     def _batched_linear(self, j: int, h: torch.Tensor) -> torch.Tensor:
         w, b = self._weights(j)
@@ -179,29 +199,73 @@ class _StackedNetwork:
         y = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
         return y if h.ndim == 3 else y.squeeze(1)
 
-    def _linear(self, j: int, h: torch.Tensor) -> torch.Tensor:
-        """Layer ``j`` for every seed: one ``baddbmm`` where it gives the per-seed bits, else per seed.
+    def _row_linear(self, j: int, h: torch.Tensor) -> torch.Tensor:
+        """Layer ``j`` per seed with the single run's BLAS call, into reusable 64-byte aligned rows.
 
-        Whether a batched GEMM over the seeds rounds like the single run's ``F.linear`` (``addmv``
+        ``F.linear`` on one seed's input is ``mm`` then ``+ bias`` for a 1-D input (one env per
+        seed) and ``addmm(bias, x, W^T)`` for a 2-D one. Here ``h`` is copied into a buffer whose
+        seed blocks start 64-byte aligned (as a fresh tensor does), each seed's product is written
+        with ``out=`` into its block of an aligned output buffer, and for 1-D inputs the bias is
+        added once for all seeds (elementwise). The row views are made once per shape: per step,
+        slicing ``S`` inputs and stacking ``S`` outputs cost more than the ``S`` products.
+        """
+        ws, bs = self._params[j]
+        S, shape = len(ws), tuple(h.shape)
+        bufs = self._row_buffers.get((j, shape, h.dtype))
+        if bufs is None:
+            # a 1-D input per seed is run as the [1, in] matrix F.linear makes of it
+            rows_in = shape[1:] if h.ndim == 3 else (1, shape[1])
+            x_all, x_rows = _aligned_rows(S, rows_in, h.dtype, h.device)
+            y_all, y_rows = _aligned_rows(S, rows_in[:-1] + (ws[0].shape[0],), h.dtype, h.device)
+            if h.ndim == 2:
+                x_all, y_all = x_all[:, 0], y_all[:, 0]
+            bufs = (x_all, x_rows, y_all, y_rows)
+            self._row_buffers[(j, shape, h.dtype)] = bufs
+        x_all, x_rows, y_all, y_rows = bufs
+        w_t, b, b_rows = self._stacked(("rows", j), ws + bs, lambda: (
+            [w.detach().t() for w in ws], torch.stack([v.detach() for v in bs]), [v.detach() for v in bs]))
+        x_all.copy_(h)
+        if h.ndim == 2:  # each seed's row is a single run's 1-D input: mm, then the bias
+            for x, w, y in zip(x_rows, w_t, y_rows):
+                torch.mm(x, w, out=y)
+            return y_all + b
+        for x, w, bias, y in zip(x_rows, w_t, b_rows, y_rows):
+            torch.addmm(bias, x, w, out=y)
+        return y_all.clone()
+
+    #: the paths :meth:`_linear` chooses from, cheapest first; the probe compares them with the reference
+    _LINEAR_PATHS = ("batched", "rows", "reference")
+
+    def _linear_by(self, path: str, j: int, h: torch.Tensor) -> torch.Tensor:
+        if path == "batched":
+            return self._batched_linear(j, h)
+        if path == "rows":
+            return self._row_linear(j, h)
+        return self._reference_linear(j, h)
+
+    def _linear(self, j: int, h: torch.Tensor) -> torch.Tensor:
+        """Layer ``j`` for every seed, by the cheapest path that gives the single runs' bits.
+
+        Whether a batched GEMM over the seeds rounds like the single run's ``F.linear`` (``mm``
         for one env, ``addmm`` for several) depends on the BLAS kernels chosen for the shapes, not
         on the values: on the machines measured, 64-wide layers agree and the small output layers
-        (64 -> 3 at one env per seed) do not. So it is decided per (layer, input shape) by a probe:
-        three random inputs (from a private generator: the seeds' streams are not touched) through
-        both paths, batched only if every output is bitwise equal. A different reduction order
-        would show in the last bits of some of the ``3 x S x n x out`` outputs.
+        (64 -> 3 at one env per seed) do not; those are run per seed (:meth:`_row_linear`), and
+        only if that too differs, by the reference (:meth:`_reference_linear`). So the path is
+        decided per (layer, input shape) by a probe: three random inputs (from a private
+        generator: the seeds' streams are not touched) through each candidate, the first whose
+        every output is bitwise the reference's is kept (:attr:`linear_paths`). A different
+        reduction order would show in the last bits of some of the ``3 x S x n x out`` outputs.
         """
         key = (j, tuple(h.shape))
-        ok = self.batched_layers.get(key)
-        if ok is None:
+        path = self.linear_paths.get(key)
+        if path is None:
             g = torch.Generator().manual_seed(12345)
-            ok = True
-            for _ in range(3):
-                x = torch.randn(h.shape, generator=g, dtype=h.dtype)
-                if not torch.equal(self._batched_linear(j, x), self._per_seed_linear(j, x)):
-                    ok = False
-                    break
-            self.batched_layers[key] = ok
-        return self._batched_linear(j, h) if ok else self._per_seed_linear(j, h)
+            probes = [torch.randn(h.shape, generator=g, dtype=h.dtype) for _ in range(3)]
+            refs = [self._reference_linear(j, x) for x in probes]
+            path = next(p for p in self._LINEAR_PATHS
+                        if all(torch.equal(self._linear_by(p, j, x), r) for x, r in zip(probes, refs)))
+            self.linear_paths[key] = path
+        return self._linear_by(path, j, h)
 
     def _normalize(self, obs: torch.Tensor, normalizers: list[Any]) -> torch.Tensor:
         """Each seed's ``normalizer.normalize`` of its rows of ``obs`` (``[S, ...]``), as one op."""
@@ -213,7 +277,13 @@ class _StackedNetwork:
             return (torch.stack([m for m, _ in stats]).reshape(shape),
                     torch.stack([sd for _, sd in stats]).reshape(shape))
 
-        buffers = [t for n in normalizers for t in (n.mean, n.var)]
+        # the statistics' buffer dicts, looked up once (updates and checkpoint loads write the
+        # buffers in place; an assigned new buffer lands in the same dict)
+        dicts = self._stat_dicts.get(id(normalizers))
+        if dicts is None or dicts[0] is not normalizers:
+            dicts = (normalizers, [n.rms._buffers for n in normalizers])
+            self._stat_dicts[id(normalizers)] = dicts
+        buffers = [d[k] for d in dicts[1] for k in ("mean", "var")]
         mean, std = self._stacked(("stats", shape, obs.dtype), buffers, stack_stats)
         h = (obs - mean) / std
         clip = normalizers[0].clip
@@ -241,10 +311,11 @@ class StackedActor(_StackedNetwork):
     - each ``nn.Linear`` runs as one ``torch.baddbmm`` over the seeds' stacked weights where that
       gives the bits of the single run's ``F.linear`` (decided per layer and input shape by a probe,
       see :meth:`_linear`: on the machines measured the 64-wide hidden layers qualify, the 64 -> 3
-      action head at one env per seed does not), else per seed with ``F.linear`` on that seed's rows;
+      action head at one env per seed does not), else per seed with the single run's BLAS call
+      (``mm`` or ``addmm``) into reusable 64-byte aligned rows (:meth:`_row_linear`);
       the stacked weights, scales and normaliser statistics are rebuilt only when they change;
     - the draw is made per seed, with the single run's shape, from that seed's generator
-      (:meth:`SeedRNG.generator`), into that seed's row: ``eps`` of ``Normal.rsample``, or
+      (:meth:`SeedRNG.generator`), into that seed's (aligned, reused) row: ``eps`` of ``Normal.rsample``, or
       ``Categorical.sample``'s ``torch.multinomial`` on that seed's probabilities.
 
     Neither TorchRL nor tensordict has a stacked actor that reproduces its members' draws and bits
@@ -271,6 +342,17 @@ class StackedActor(_StackedNetwork):
         self._log_prob_key = prob.log_prob_key
         self._norm_keys = (normalizers[0].in_keys[0], normalizers[0].out_keys[0])
         self._scale_params = [sc.state_independent_scale for sc in scales]
+        self._generators = [rng.generator(s) for s in range(len(rng))]
+
+    def _draw_buffer(self, name: str, like: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """A reusable ``like``-shaped buffer for a per-seed draw, and its seed rows (each 64-byte
+        aligned, the single run's draw shape), made once per shape: the draws fill it in place
+        and only new tensors computed from it leave the call."""
+        key = (name, tuple(like.shape), like.dtype)
+        hit = self._row_buffers.get(key)
+        if hit is None:
+            hit = self._row_buffers[key] = _aligned_rows(like.shape[0], tuple(like.shape[1:]), like.dtype, like.device)
+        return hit
 
     @classmethod
     def from_actors(cls, members: Sequence[VectorCollector], rng: SeedRNG) -> StackedActor | None:
@@ -345,9 +427,9 @@ class StackedActor(_StackedNetwork):
         out[keys[0]], out[keys[1]] = loc, scale
         # Normal.rsample's draw (torch.empty(shape).normal_()) with the single run's shape, from
         # each seed's generator, into that seed's (contiguous) row
-        eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device)
-        for s in range(S):
-            eps[s].normal_(generator=self.rng.generator(s))
+        eps, rows = self._draw_buffer("eps", loc)
+        for row, g in zip(rows, self._generators):
+            row.normal_(generator=g)
         action = loc + eps * scale
         out[self._sample_key] = action
         # IndependentNormal(loc, scale).log_prob(action), written out: torch's Normal.log_prob ops in
@@ -370,9 +452,9 @@ class StackedActor(_StackedNetwork):
         # one argmax costs ~3 us per seed instead of multinomial's ~30 us.
         log_pmf = logits - logits.logsumexp(dim=-1, keepdim=True)
         probs = F.softmax(log_pmf, dim=-1)
-        q = torch.empty(probs.shape, dtype=probs.dtype, device=probs.device)
-        for s in range(len(self.normalizers)):
-            q[s].exponential_(1, generator=self.rng.generator(s))
+        q, rows = self._draw_buffer("q", probs)
+        for row, g in zip(rows, self._generators):
+            row.exponential_(1, generator=g)
         action = (probs / q).argmax(-1)
         out[self._sample_key] = action
         out[self._log_prob_key] = log_pmf.gather(-1, action.unsqueeze(-1)).squeeze(-1)
@@ -522,6 +604,7 @@ class SeedGroupCollector(VectorCollector):
         self.discrete, self._low, self._high = first.discrete, first._low, first._high
         self.obs_dim = first.obs_dim
         self._generators = [g for m in members for g in m._generators]
+        self._make_draw_buffer()
         self._seed = None
         self._frames = sum(m._frames for m in members)
         #: one batched policy call per step when the actors allow it (else one call per seed)

@@ -63,7 +63,7 @@ from torchrl_tg.envs.noise import (
     NoiseSource,
     check_noise_config,
     check_noise_source,
-    draw_velocity_noise,
+    draw_velocity_noise_rows,
     noise_from_source,
     noise_scales,
     noise_source_assignment_error,
@@ -224,6 +224,7 @@ class VectorCollector:
         self.obs_dim = int(np.prod(self.envs[0].observation_space.shape))
 
         self._generators = [torch.Generator() for _ in range(n)]
+        self._make_draw_buffer()
         self._seed = seed
         self._frames = 0
         self._next_traj = 0
@@ -294,10 +295,19 @@ class VectorCollector:
             ).numpy()
         if self.noise_distribution == "none":
             return None
-        return torch.stack(
-            [draw_velocity_noise(self.noise_distribution, self._std, self._half_width, (d,), g)
-             for g in self._generators]
-        ).numpy()
+        draw_velocity_noise_rows(self.noise_distribution, self._std, self._half_width, self._draw_rows,
+                                 self._generators, self._draw_buffer)
+        return self._draw_array
+
+    def _make_draw_buffer(self) -> None:
+        """The reusable ``[num_envs, D]`` buffer of the nominal draw, its row views and numpy view.
+
+        :meth:`_draw_noise` returns the numpy view: valid until the next step's draw (the step
+        loop copies what it keeps).
+        """
+        self._draw_buffer = torch.empty((self.num_envs, self.noise_dim), dtype=torch.float32)
+        self._draw_rows = list(self._draw_buffer.unbind(0))
+        self._draw_array = self._draw_buffer.numpy()
 
     # ------------------------------------------------------------------ collection
     @torch.no_grad()
@@ -321,6 +331,7 @@ class VectorCollector:
         cur_steps, cur_ret, cur_traj = self._steps, self._returns, self._traj
         single = n == 1
         discrete, low, high = self.discrete, self._low, self._high
+        rewards, terms, truncs = [0.0] * n, [False] * n, [False] * n
         for t in range(T):
             obs_b[t] = cur_obs
             nom_b[t] = cur_nom
@@ -353,35 +364,38 @@ class VectorCollector:
                 )
 
             noise = self._draw_noise(step_td)
+            # step every env, then do the bookkeeping on [n] arrays (elementwise: the same bits
+            # as per env; the envs are independent, so stepping one before another's reset or
+            # perturbation changes nothing)
+            nnom_t, nobs_t = nnom_b[t], nobs_b[t]
             for i in range(n):
-                env = envs[i]
-                o, r, term, trunc, _ = env.step(act_np[i])
-                done = term or trunc
-                if noise is not None and not done:
-                    nobs_b[t, i] = perturb_velocity(adapters[i], idx, noise[i])
-                    nnom_b[t, i] = o
-                    nnoise_b[t, i] = noise[i]
-                else:
-                    nobs_b[t, i] = o
-                    nnom_b[t, i] = o
-                r32 = f32(r)
-                rew_b[t, i] = r32
-                nret_b[t, i] = cur_ret[i] + r32
-                term_b[t, i] = term
-                trunc_b[t, i] = trunc
-                if done:
-                    cur_obs[i] = env.reset()[0]
-                    cur_nom[i] = cur_obs[i]
-                    cur_noise[i] = 0.0
-                    cur_steps[i] = 0
-                    cur_ret[i] = 0.0
-                    cur_traj[i] = self._new_traj_id(i)
-                else:
-                    cur_obs[i] = nobs_b[t, i]
-                    cur_nom[i] = nnom_b[t, i]
-                    cur_noise[i] = nnoise_b[t, i]
-                    cur_steps[i] += 1
-                    cur_ret[i] = nret_b[t, i]
+                o, r, term, trunc, _ = envs[i].step(act_np[i])
+                nnom_t[i] = o
+                rewards[i], terms[i], truncs[i] = r, term, trunc
+            rew_b[t] = rewards  # float64 -> float32, as f32(r)
+            term_b[t] = terms
+            trunc_b[t] = truncs
+            done = term_b[t] | trunc_b[t]
+            nobs_t[:] = nnom_t
+            if noise is not None:
+                live = np.flatnonzero(~done)
+                for i in live:  # the noise moves the simulator of envs whose episode goes on
+                    nobs_t[i] = perturb_velocity(adapters[i], idx, noise[i])
+                nnoise_b[t, live] = noise[live]
+            np.add(cur_ret, rew_b[t], out=nret_b[t])
+            # the carried state (in place: a seed group's members hold views of it)
+            cur_obs[:] = nobs_t
+            cur_nom[:] = nnom_t
+            cur_noise[:] = nnoise_b[t]
+            cur_steps += 1
+            cur_ret[:] = nret_b[t]
+            for i in np.flatnonzero(done):
+                cur_obs[i] = envs[i].reset()[0]
+                cur_nom[i] = cur_obs[i]
+                cur_noise[i] = 0.0
+                cur_steps[i] = 0
+                cur_ret[i] = 0.0
+                cur_traj[i] = self._new_traj_id(i)
         self._frames += n * T
         return self._assemble(
             n, T, obs_b, nom_b, noise_b, steps_b, ret_b, traj_b, nobs_b, nnom_b, nnoise_b,

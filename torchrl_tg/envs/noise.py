@@ -11,7 +11,8 @@ simulator exist once:
 - :func:`noise_scales` turns ``std`` into the float32 constants the draw multiplies by;
 - :func:`draw_velocity_noise` draws ``[*B, D]`` values from one ``torch.Generator``: DR-G
   (``randn * std``), DR-U (``rand * 2a - a`` with ``a = sqrt(3) std``, so the standard deviation is
-  ``std``), or nothing (``"none"``);
+  ``std``), or nothing (``"none"``); :func:`draw_velocity_noise_rows` makes one such draw per
+  env and generator into a reusable buffer;
 - :func:`noise_from_source` calls a ``noise_source(tensordict) -> Tensor`` in place of the draw
   and checks what it returns;
 - :func:`velocity_index` and :func:`perturb_velocity` add the noise to the simulator's velocity
@@ -57,6 +58,7 @@ __all__ = [
     "check_noise_config",
     "check_noise_source",
     "draw_velocity_noise",
+    "draw_velocity_noise_rows",
     "noise_from_source",
     "noise_scales",
     "noise_source_assignment_error",
@@ -175,7 +177,8 @@ def draw_velocity_noise(
     """One nominal noise draw of ``shape`` from ``generator``; ``None`` for ``"none"``.
 
     The draw is ``randn(shape) * std`` (gaussian) or ``rand(shape) * 2a - a`` (uniform), in
-    float32 on the CPU; callers that need one stream per env call this once per generator.
+    float32 on the CPU; callers that need one stream per env call this once per generator, or
+    :func:`draw_velocity_noise_rows` once for all.
 
     Args:
         distribution: ``"gaussian"``, ``"uniform"`` or ``"none"``.
@@ -183,12 +186,55 @@ def draw_velocity_noise(
         shape: ``[*B, D]``.
         generator: the ``torch.Generator`` drawn from.
     """
+    if distribution not in ("gaussian", "uniform"):
+        return None
+    out = torch.empty(tuple(shape), dtype=NOISE_DTYPE)  # torch.randn / torch.rand: empty, then fill
+    _unit_draw(distribution, out, generator)
+    return _scale_draw(distribution, out, std, half_width)
+
+
+def draw_velocity_noise_rows(
+    distribution: str,
+    std: torch.Tensor,
+    half_width: torch.Tensor,
+    rows: Sequence[torch.Tensor],
+    generators: Sequence[torch.Generator],
+    out: torch.Tensor,
+) -> torch.Tensor:
+    """One draw per row of ``out`` (``[N, D]``), row ``i`` from ``generators[i]``, in place.
+
+    Row ``i`` holds the bits of ``draw_velocity_noise(distribution, std, half_width, (D,),
+    generators[i])``: the unit draw is made per row (the same fill from the same generator), the
+    scaling once for all rows (elementwise). ``rows`` are ``out``'s row views, made once by the
+    caller (``list(out.unbind(0))``): for the collectors' per-step draw over ``N`` envs, slicing
+    and stacking ``N`` tensors per step cost more than the draws.
+
+    Examples:
+        >>> import torch
+        >>> std, a = noise_scales(0.1)
+        >>> out = torch.empty(2, 3)
+        >>> gens = [torch.Generator().manual_seed(s) for s in (0, 1)]
+        >>> _ = draw_velocity_noise_rows("gaussian", std, a, list(out.unbind(0)), gens, out)
+        >>> ref = draw_velocity_noise("gaussian", std, a, (3,), torch.Generator().manual_seed(1))
+        >>> bool(torch.equal(out[1], ref))
+        True
+    """
+    for row, g in zip(rows, generators):
+        _unit_draw(distribution, row, g)
+    return _scale_draw(distribution, out, std, half_width)
+
+
+def _unit_draw(distribution: str, out: torch.Tensor, generator: torch.Generator) -> None:
     if distribution == "gaussian":
-        return torch.randn(tuple(shape), generator=generator, dtype=NOISE_DTYPE).mul_(std)
-    if distribution == "uniform":
-        a = half_width
-        return torch.rand(tuple(shape), generator=generator, dtype=NOISE_DTYPE).mul_(2 * a).sub_(a)
-    return None
+        out.normal_(generator=generator)
+    else:
+        out.uniform_(generator=generator)
+
+
+def _scale_draw(distribution: str, x: torch.Tensor, std: torch.Tensor, half_width: torch.Tensor) -> torch.Tensor:
+    if distribution == "gaussian":
+        return x.mul_(std)
+    return x.mul_(2 * half_width).sub_(half_width)
 
 
 def noise_from_source(

@@ -1,6 +1,7 @@
 """Before/after of one seed-group batch, both versions in one process, interleaved.
 
-The "before" is another checkout's ``torchrl_tg/collectors/seeds.py`` and ``training/seeds.py``
+The "before" is another checkout's ``torchrl_tg/collectors/vector.py``, ``collectors/seeds.py`` and
+``training/seeds.py``
 (e.g. ``mkdir -p /tmp/base && git archive 09b0321~1 torchrl_tg | tar -x -C /tmp/base``), loaded as
 separate modules; everything else (trainers, envs, losses, the fused objective) is this checkout's.
 Each repetition runs one batch of the old group, then one of the new, timed with
@@ -36,7 +37,15 @@ def load(name: str, path: str):
 def main() -> None:
     base, algo, S, fpb, reps = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
     env = sys.argv[6] if len(sys.argv) > 6 else "hopper"
-    old_col = load("old_collectors_seeds", f"{base}/torchrl_tg/collectors/seeds.py")
+    # the old group collector subclasses the old VectorCollector (its step loop): load that first
+    # and let the old seeds.py import it
+    old_vec = load("old_collectors_vector", f"{base}/torchrl_tg/collectors/vector.py")
+    current_vec = sys.modules["torchrl_tg.collectors.vector"]
+    sys.modules["torchrl_tg.collectors.vector"] = old_vec
+    try:
+        old_col = load("old_collectors_seeds", f"{base}/torchrl_tg/collectors/seeds.py")
+    finally:
+        sys.modules["torchrl_tg.collectors.vector"] = current_vec
     old_train = load("old_training_seeds", f"{base}/torchrl_tg/training/seeds.py")
     old_train.SeedGroupCollector, old_train.SeedRNG = old_col.SeedGroupCollector, old_col.SeedRNG
     cfg = compose_config([f"env={env}", f"algo={algo}", f"collector.frames_per_batch={fpb}",
