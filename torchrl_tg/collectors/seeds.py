@@ -27,14 +27,14 @@ from __future__ import annotations
 
 import math
 import operator
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
 from torchrl_tg.collectors.vector import VectorCollector
@@ -175,6 +175,17 @@ class _StackedNetwork:
             hit = (list(tensors), versions, build())
             self._cache[name] = hit
         return hit[2]
+
+    def _reusable_rows(self, name: Any, shape: Sequence[int], dtype: torch.dtype,
+                       device: torch.device | str = "cpu") -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """A reusable ``[S, ...]`` buffer with 64-byte aligned seed rows (:func:`_aligned_rows`), made
+        once per (name, shape): per-seed draws fill the rows in place, and only new tensors computed
+        from the buffer leave the call that filled it."""
+        key = (name, tuple(shape), dtype)
+        hit = self._row_buffers.get(key)
+        if hit is None:
+            hit = self._row_buffers[key] = _aligned_rows(shape[0], tuple(shape[1:]), dtype, device)
+        return hit
 
     def _weights(self, j: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Layer ``j``'s weights ``[S, out, in]`` and biases ``[S, out]`` over the seeds."""
@@ -344,16 +355,6 @@ class StackedActor(_StackedNetwork):
         self._scale_params = [sc.state_independent_scale for sc in scales]
         self._generators = [rng.generator(s) for s in range(len(rng))]
 
-    def _draw_buffer(self, name: str, like: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """A reusable ``like``-shaped buffer for a per-seed draw, and its seed rows (each 64-byte
-        aligned, the single run's draw shape), made once per shape: the draws fill it in place
-        and only new tensors computed from it leave the call."""
-        key = (name, tuple(like.shape), like.dtype)
-        hit = self._row_buffers.get(key)
-        if hit is None:
-            hit = self._row_buffers[key] = _aligned_rows(like.shape[0], tuple(like.shape[1:]), like.dtype, like.device)
-        return hit
-
     @classmethod
     def from_actors(cls, members: Sequence[VectorCollector], rng: SeedRNG) -> StackedActor | None:
         from tensordict.nn import AddStateIndependentNormalScale, InteractionType, TensorDictModule
@@ -427,7 +428,7 @@ class StackedActor(_StackedNetwork):
         out[keys[0]], out[keys[1]] = loc, scale
         # Normal.rsample's draw (torch.empty(shape).normal_()) with the single run's shape, from
         # each seed's generator, into that seed's (contiguous) row
-        eps, rows = self._draw_buffer("eps", loc)
+        eps, rows = self._reusable_rows("eps", loc.shape, loc.dtype, loc.device)
         for row, g in zip(rows, self._generators):
             row.normal_(generator=g)
         action = loc + eps * scale
@@ -452,7 +453,7 @@ class StackedActor(_StackedNetwork):
         # one argmax costs ~3 us per seed instead of multinomial's ~30 us.
         log_pmf = logits - logits.logsumexp(dim=-1, keepdim=True)
         probs = F.softmax(log_pmf, dim=-1)
-        q, rows = self._draw_buffer("q", probs)
+        q, rows = self._reusable_rows("q", probs.shape, probs.dtype, probs.device)
         for row, g in zip(rows, self._generators):
             row.exponential_(1, generator=g)
         action = (probs / q).argmax(-1)
@@ -482,6 +483,7 @@ class StackedAdversary(_StackedNetwork):
         super().__init__(layers)
         self.adversaries, self.rng, self.per_seed_envs = adversaries, rng, per_seed_envs
         self.normalizers = [a.normalizer for a in adversaries]
+        self._generators = [rng.generator(s) for s in range(len(rng))]
         first = adversaries[0]
         self._keys = first._tensor_keys
         self._dk = (first.velocity_dim, first.num_sigma_points)
@@ -507,8 +509,9 @@ class StackedAdversary(_StackedNetwork):
             return None
         return cls(advs, layers, rng, members[0].num_envs)
 
-    def __call__(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """Noise ``[S x n, D]`` for the group's ``[S x n]`` step TensorDict (seed-major rows)."""
+    def __call__(self, tensordict: TensorDictBase | Mapping[Any, torch.Tensor]) -> torch.Tensor:
+        """Noise ``[S x n, D]`` for the group's ``[S x n]`` step inputs (seed-major rows), given as a
+        TensorDict or a dict with the adversary's observation and action keys."""
         S, n = len(self.adversaries), self.per_seed_envs
         keys = self._keys
         obs = tensordict.get(keys.observation)
@@ -523,10 +526,12 @@ class StackedAdversary(_StackedNetwork):
         h = torch.cat([obs, features], -1)
         logits = self._mlp(h).unflatten(-1, self._dk)  # [S, n, D, K]
         dist = self.adversaries[0].dist_from_logits(logits)
-        shape = (n, self._dk[0])
-        draws = [dist.draw_uniforms(shape, self.rng.generator(s)) for s in range(S)]
-        uniforms = [torch.stack([d[i] for d in draws]) for i in range(len(draws[0]))]
-        return dist.sample_from_uniforms(uniforms).reshape(S * n, self._dk[0])
+        # each seed's uniforms, with the single run's shape and order, into its rows of reusable buffers
+        buffers = [self._reusable_rows(("uniform", i), (S, n, self._dk[0]), torch.float64)
+                   for i in range(dist.num_uniforms)]
+        for s, g in enumerate(self._generators):
+            dist.draw_uniforms((n, self._dk[0]), g, out=[rows[s] for _, rows in buffers])
+        return dist.sample_from_uniforms([u for u, _ in buffers]).reshape(S * n, self._dk[0])
 
 
 class SeedGroupCollector(VectorCollector):
@@ -652,20 +657,21 @@ class SeedGroupCollector(VectorCollector):
         join = torch.stack if n == 1 else torch.cat
         return {k: join([o[k] for o in outs]) for k in outs[0] if k != "observation"}
 
-    def _draw_noise(self, td_fn: Callable[[], TensorDictBase]) -> np.ndarray | None:
+    def _draw_noise(self, inputs_fn: Callable[[], Mapping[Any, torch.Tensor]]) -> np.ndarray | None:
         if all(m._noise_source is None for m in self.members):
-            # nominal noise: one draw per env from its own generator, all envs in one stack
+            # nominal noise: one draw per env from its own generator, all envs in one buffer
             # (VectorCollector's draw over the members' generators, in the members' env order)
-            return super()._draw_noise(td_fn)
+            return super()._draw_noise(inputs_fn)
         if self.stacked_adversary is not None:
-            return noise_from_source(self.stacked_adversary, td_fn(), (self.num_envs, self.noise_dim),
+            # the step's inputs as a plain dict: building a TensorDict per step cost more than the draw
+            return noise_from_source(self.stacked_adversary, inputs_fn(), (self.num_envs, self.noise_dim),
                                      owner="SeedGroupCollector", batch="S x num_envs").numpy()
         n = self.per_seed_envs
         cache: list[TensorDictBase] = []
 
         def seed_td(s: int) -> TensorDictBase:
             if not cache:
-                cache.append(td_fn())
+                cache.append(TensorDict(inputs_fn(), batch_size=[self.num_envs]))
             return cache[0][s * n : (s + 1) * n]
 
         outs = []

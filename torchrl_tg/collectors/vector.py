@@ -49,7 +49,7 @@ and the trajectory counter; everything is a tensor, number, list or dict, so it 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any, Literal
 
 import numpy as np
@@ -286,12 +286,19 @@ class VectorCollector:
             td = self.policy(td)
         return {k: td.get(k) for k in td.keys(True, True) if k != "observation"}
 
-    def _draw_noise(self, td_fn: Callable[[], TensorDictBase]) -> np.ndarray | None:
-        """``[N, D]`` noise for this step: one draw per env from its generator, or the source's."""
+    def _draw_noise(self, inputs_fn: Callable[[], Mapping[Any, torch.Tensor] | TensorDictBase]) -> np.ndarray | None:
+        """``[N, D]`` noise for this step: one draw per env from its generator, or the source's.
+
+        ``inputs_fn()`` gives the step's ``[N]`` inputs (``observation``, ``nominal_observation``,
+        the policy's outputs), as a dict or a TensorDict; it is called only for a noise source,
+        which gets them as a TensorDict.
+        """
         n, d = self.num_envs, self.noise_dim
         if self._noise_source is not None:
+            inputs = inputs_fn()
+            td = inputs if isinstance(inputs, TensorDictBase) else TensorDict(inputs, batch_size=[n])
             return noise_from_source(
-                self._noise_source, td_fn(), (n, d), owner="VectorCollector", batch="num_envs"
+                self._noise_source, td, (n, d), owner="VectorCollector", batch="num_envs"
             ).numpy()
         if self.noise_distribution == "none":
             return None
@@ -355,15 +362,12 @@ class VectorCollector:
                 sim_action = action if low is None else action.clamp(low, high)
                 act_np = sim_action.reshape(n, -1).numpy()
 
-            def step_td(t=t) -> TensorDictBase:
-                return TensorDict(
-                    {"observation": torch.from_numpy(obs_b[t]),
-                     "nominal_observation": torch.from_numpy(nom_b[t]),
-                     **{k: b[t] for k, b in pol_b.items()}},
-                    batch_size=[n],
-                )
+            def step_inputs(t=t) -> dict[Any, torch.Tensor]:
+                return {"observation": torch.from_numpy(obs_b[t]),
+                        "nominal_observation": torch.from_numpy(nom_b[t]),
+                        **{k: b[t] for k, b in pol_b.items()}}
 
-            noise = self._draw_noise(step_td)
+            noise = self._draw_noise(step_inputs)
             # step every env, then do the bookkeeping on [n] arrays (elementwise: the same bits
             # as per env; the envs are independent, so stepping one before another's reset or
             # perturbation changes nothing)

@@ -201,15 +201,25 @@ class SigmaPointKernel(torch.distributions.Distribution):
         shape = torch.Size(sample_shape) + self.batch_shape
         return self.sample_from_uniforms(self.draw_uniforms(shape, generator), shape)
 
-    def draw_uniforms(self, shape: torch.Size | Sequence[int], generator: torch.Generator | None = None
-                      ) -> tuple[torch.Tensor, ...]:
+    @property
+    def num_uniforms(self) -> int:
+        """How many uniform tensors :meth:`draw_uniforms` draws: the cells', and (exact mode) the
+        inverse CDF's inside the cells."""
+        return 2 if self.ratio_mode == "exact" else 1
+
+    def draw_uniforms(self, shape: torch.Size | Sequence[int], generator: torch.Generator | None = None,
+                      out: Sequence[torch.Tensor] | None = None) -> tuple[torch.Tensor, ...]:
         """The ``float64`` uniforms :meth:`sample` consumes for ``shape``, in its order: the cells',
         then (exact mode) the inverse CDF's inside the cells. A seed group draws them per seed
-        from that seed's generator and samples all seeds at once (:meth:`sample_from_uniforms`)."""
-        device = self.logits.device
-        n = 2 if self.ratio_mode == "exact" else 1
-        return tuple(torch.rand(tuple(shape), generator=generator, dtype=torch.float64, device=device)
-                     for _ in range(n))
+        from that seed's generator and samples all seeds at once (:meth:`sample_from_uniforms`);
+        with ``out`` (:attr:`num_uniforms` float64 tensors of ``shape``, e.g. a seed's rows of
+        reusable buffers) they are filled in place, with the same bits as ``torch.rand``."""
+        if out is None:
+            device = self.logits.device
+            out = [torch.empty(tuple(shape), dtype=torch.float64, device=device) for _ in range(self.num_uniforms)]
+        for u in out:  # torch.rand is empty(...).uniform_(0, 1)
+            u.uniform_(generator=generator)
+        return tuple(out)
 
     def cell_noise(self, uniform: torch.Tensor) -> torch.Tensor:
         """One noise value in each cell, ``[*B, D, K]``, from one uniform per dimension ``[*B, D]``.
