@@ -7,6 +7,7 @@ steps), then 256 calls of the group's policy on the carried observations, then 2
 ``S x num_envs`` envs with those actions (the gymnasium ``env.step`` calls alone, resets on episode
 ends); "rest" is the step minus the two (noise draw, perturbation, buffers, bookkeeping). The
 parts are timed apart from the loop, so caches are warmer than inside it: read them as shares.
+With ``collection=adversarial`` the stacked adversary's call is also timed alone (part of "rest").
 """
 
 import sys
@@ -46,6 +47,13 @@ def main() -> None:
                 for _ in range(256):
                     out = col._policy_outputs(obs)
                 policy = (clock() - c) / 256
+                adversary = ""
+                if col.stacked_adversary is not None:  # collection=adversarial: the noise source's call
+                    inputs = {"observation": obs, "nominal_observation": obs, **out}
+                    c = clock()
+                    for _ in range(256):
+                        col.stacked_adversary(inputs)
+                    adversary = f"; the stacked adversary's call alone {(clock() - c) / 256 * 1e3:.3f} ms"
             action = out["action"]
             if col.discrete:
                 actions = action.reshape(-1).tolist()
@@ -60,7 +68,7 @@ def main() -> None:
             envs = (clock() - c) / 256
             print(f"{env} {algo} S={S}: step {step * 1e3:.3f} ms = policy {policy * 1e3:.3f} ({policy / step:.0%}) "
                   f"+ env.step x{len(col.envs)} {envs * 1e3:.3f} ({envs / step:.0%}) + rest {(step - policy - envs) * 1e3:.3f} "
-                  f"({(step - policy - envs) / step:.0%})", flush=True)
+                  f"({(step - policy - envs) / step:.0%}){adversary}", flush=True)
         group.close()
 
 
