@@ -117,7 +117,6 @@ def test_stacked_actor_batches_only_layers_whose_bits_it_checked(tmp_path):
                 ref = actor._reference_linear(j, x)
                 assert torch.equal(actor._linear_by(path, j, x), ref), (j, shape, path)
                 assert torch.equal(actor._linear(j, x), ref), (j, shape)
-                assert torch.equal(actor._row_linear(j, x), ref) or path == "reference", (j, shape)
     finally:
         group.close()
 

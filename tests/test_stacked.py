@@ -113,3 +113,26 @@ def test_seed_dimension_objective_equals_each_seeds_objective(tmp_path, case):
     if stacked.has_adversary:  # the template's own beta is left as it was
         assert float(objectives[0].loss.beta) == pytest.approx(0.5)
     group.close()
+
+
+@pytest.mark.parametrize("shape", [(3, 11), (3, 2, 11)], ids=["one env per seed", "two envs per seed"])
+def test_collection_network_gives_each_seeds_bits_and_fresh_outputs(shape):
+    """The collection's stacked MLP (``_StackedNetwork``: batched, row-wise or reference layers,
+    chosen by its probe) gives each seed's own ``nn.Sequential`` bits, for 1-D and 2-D per-seed
+    inputs; its outputs are not views of the reusable row buffers (a later call leaves them as they were)."""
+    from torchrl_tg.collectors.seeds import _StackedNetwork
+
+    torch.manual_seed(0)
+    nets = [nn.Sequential(nn.Linear(11, 64), nn.Tanh(), nn.Linear(64, 64), nn.Tanh(), nn.Linear(64, 3))
+            for _ in range(shape[0])]
+    stacked = _StackedNetwork([list(n) for n in nets])
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        x = torch.randn(shape, generator=g)
+        y = stacked._mlp(x)
+        kept = y.clone()
+        for s, net in enumerate(nets):
+            assert torch.equal(y[s], net(x[s].clone())), s
+        stacked._mlp(torch.randn(shape, generator=g))
+    assert torch.equal(y, kept)
+    assert set(stacked.linear_paths.values()) <= set(stacked._LINEAR_PATHS)
