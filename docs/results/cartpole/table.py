@@ -1,8 +1,12 @@
 """The CartPole sweep's two tables, from what run.sh wrote.
 
 1. Training: each group's final 100-episode training average (``summary.json``'s
-   ``train_return_last100``), mean +- SE across its seeds, and how many seeds "solved" it (the
-   thesis's rule: a 100-episode average of 500 at some checkpoint), from the group folders.
+   ``train_return_last100``), mean +- SE across its seeds; how many seeds "solved" it (the
+   thesis's rule: a 100-episode average of 500 at some checkpoint); the early-training return
+   (each seed's mean logged ``train/episode_return`` over frames 20k-60k, then mean +- SE across
+   seeds); and for TG groups the adversary's KL to the nominal kernel per step (each seed's mean
+   logged ``adversary/kl`` over the second half of training, then the median and range across
+   seeds), from the group folders (or ``experiments/state/cartpole``, which keeps those logs).
 2. Test: each noise level's evaluation (``<family>_std<s>/summary.csv``), mean +- SE across agents
    per test std, the algorithms side by side.
 
@@ -13,8 +17,11 @@ from __future__ import annotations
 
 import csv
 import json
+import statistics
 import sys
 from pathlib import Path
+
+import numpy as np
 
 from torchrl_tg.evaluation.runs import RunError, select_checkpoint
 from torchrl_tg.stats import sample_stats
@@ -24,7 +31,8 @@ HERE = Path(__file__).resolve().parent
 
 def training_table(root: Path) -> str:
     lines = ["| training std | algorithm | seeds | frames per seed | last-100 training average, mean +- SE | "
-             "seeds that solved (100-episode average 500) |", "|---|---|---|---|---|---|"]
+             "seeds that solved (100-episode average 500) | training return over frames 20k-60k, mean +- SE | "
+             "adversary KL per step, second half, median [range] |", "|---|---|---|---|---|---|---|---|"]
     for group in sorted(p for p in root.glob("*_std*/*") if p.is_dir()):
         summaries = [json.loads(s.read_text()) for s in sorted(group.glob("s*/summary.json"))]
         if not summaries:
@@ -42,9 +50,24 @@ def training_table(root: Path) -> str:
         m, se = stats.mean, stats.sem
         frames = sorted({s.get("frames") for s in summaries})
         std = group.parent.name.split("_std")[1]
+        early = [v[(f >= 20_000) & (f <= 60_000)].mean() for f, v in _logs(group, "train/episode_return")]
+        early_stats = sample_stats(early)
+        kl = sorted(v[f >= f.max() / 2].mean() for f, v in _logs(group, "adversary/kl"))
+        kl_text = (f"{statistics.median(kl):.2g} [{kl[0]:.2g}, {kl[-1]:.2g}]" if kl
+                   else "not kept" if group.name.startswith("tg_") else "-")
         lines.append(f"| {std} | {group.name} | {len(summaries)} | {', '.join(map(str, frames))} | "
-                     f"{m:.0f} +- {se:.0f} | {f'{solved} of {known}' if known else 'n/a (no checkpoints kept)'} |")
+                     f"{m:.0f} +- {se:.0f} | {f'{solved} of {known}' if known else 'n/a (no checkpoints kept)'} | "
+                     f"{early_stats.mean:.0f} +- {early_stats.sem:.0f} | {kl_text} |")
     return "\n".join(lines)
+
+
+def _logs(group: Path, name: str) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each seed's logged scalar ``name`` (CSV logger: ``frame,value`` rows) as (frames, values)."""
+    out = []
+    for f in sorted(group.glob(f"s*/logs/*/scalars/{name}.csv")):
+        a = np.loadtxt(f, delimiter=",", ndmin=2)
+        out.append((a[:, 0], a[:, 1]))
+    return out
 
 
 def test_table() -> str:
