@@ -120,12 +120,12 @@ def test_collection_network_gives_each_seeds_bits_and_fresh_outputs(shape):
     """The collection's stacked MLP (``_StackedNetwork``: batched, row-wise or reference layers,
     chosen by its probe) gives each seed's own ``nn.Sequential`` bits, for 1-D and 2-D per-seed
     inputs; its outputs are not views of the reusable row buffers (a later call leaves them as they were)."""
-    from torchrl_tg.collectors.seeds import _StackedNetwork
+    from torchrl_tg.collectors.seeds import SeedRNG, _StackedNetwork
 
     torch.manual_seed(0)
     nets = [nn.Sequential(nn.Linear(11, 64), nn.Tanh(), nn.Linear(64, 64), nn.Tanh(), nn.Linear(64, 3))
             for _ in range(shape[0])]
-    stacked = _StackedNetwork([list(n) for n in nets])
+    stacked = _StackedNetwork([list(n) for n in nets], [], SeedRNG.from_seeds(range(shape[0])))
     g = torch.Generator().manual_seed(1)
     with torch.no_grad():
         x = torch.randn(shape, generator=g)

@@ -142,13 +142,17 @@ class _StackedNetwork:
     the per-seed bits (:meth:`_linear`), else per seed.
     """
 
-    def __init__(self, layers: list[list[nn.Module]]) -> None:
-        self.layers = layers
+    def __init__(self, layers: list[list[nn.Module]], normalizers: list[Any], rng: SeedRNG) -> None:
+        self.layers, self.normalizers, self.rng = layers, normalizers, rng
+        #: each seed's generator, for the per-seed draws (:meth:`SeedRNG.generator`)
+        self._generators = [rng.generator(s) for s in range(len(rng))]
+        # the normalisers' statistics buffer dicts, looked up once (updates and checkpoint loads
+        # write the buffers in place; an assigned new buffer lands in the same dict)
+        self._stat_dicts = [n.rms._buffers for n in normalizers if n is not None]
         self._cache: dict[Any, tuple[list[torch.Tensor], list[int], Any]] = {}
         #: (layer index, input shape) -> the path of :meth:`_linear` that gives the per-seed bits
         self.linear_paths: dict[tuple[int, tuple[int, ...]], str] = {}
         self._row_buffers: dict[Any, tuple] = {}
-        self._stat_dicts: dict[int, tuple] = {}
         # the parameter objects (updates write into them in place), looked up once
         self._params = {j: ([x[j].weight for x in layers], [x[j].bias for x in layers])
                         for j, layer in enumerate(layers[0]) if isinstance(layer, nn.Linear)}
@@ -221,18 +225,13 @@ class _StackedNetwork:
         slicing ``S`` inputs and stacking ``S`` outputs cost more than the ``S`` products.
         """
         ws, bs = self._params[j]
-        S, shape = len(ws), tuple(h.shape)
-        bufs = self._row_buffers.get((j, shape, h.dtype))
-        if bufs is None:
-            # a 1-D input per seed is run as the [1, in] matrix F.linear makes of it
-            rows_in = shape[1:] if h.ndim == 3 else (1, shape[1])
-            x_all, x_rows = _aligned_rows(S, rows_in, h.dtype, h.device)
-            y_all, y_rows = _aligned_rows(S, rows_in[:-1] + (ws[0].shape[0],), h.dtype, h.device)
-            if h.ndim == 2:
-                x_all, y_all = x_all[:, 0], y_all[:, 0]
-            bufs = (x_all, x_rows, y_all, y_rows)
-            self._row_buffers[(j, shape, h.dtype)] = bufs
-        x_all, x_rows, y_all, y_rows = bufs
+        S = len(ws)
+        # a 1-D input per seed is run as the [1, in] matrix F.linear makes of it
+        rows_in = tuple(h.shape[1:]) if h.ndim == 3 else (1, h.shape[1])
+        x_all, x_rows = self._reusable_rows(("linear in", j), (S, *rows_in), h.dtype, h.device)
+        y_all, y_rows = self._reusable_rows(("linear out", j), (S, *rows_in[:-1], ws[0].shape[0]), h.dtype, h.device)
+        if h.ndim == 2:
+            x_all, y_all = x_all[:, 0], y_all[:, 0]
         w_t, b, b_rows = self._stacked(("rows", j), ws + bs, lambda: (
             [w.detach().t() for w in ws], torch.stack([v.detach() for v in bs]), [v.detach() for v in bs]))
         x_all.copy_(h)
@@ -278,8 +277,9 @@ class _StackedNetwork:
             self.linear_paths[key] = path
         return self._linear_by(path, j, h)
 
-    def _normalize(self, obs: torch.Tensor, normalizers: list[Any]) -> torch.Tensor:
+    def _normalize(self, obs: torch.Tensor) -> torch.Tensor:
         """Each seed's ``normalizer.normalize`` of its rows of ``obs`` (``[S, ...]``), as one op."""
+        normalizers = self.normalizers
         S = len(normalizers)
         shape = (S,) + (1,) * (obs.ndim - 2) + (obs.shape[-1],)
 
@@ -288,13 +288,7 @@ class _StackedNetwork:
             return (torch.stack([m for m, _ in stats]).reshape(shape),
                     torch.stack([sd for _, sd in stats]).reshape(shape))
 
-        # the statistics' buffer dicts, looked up once (updates and checkpoint loads write the
-        # buffers in place; an assigned new buffer lands in the same dict)
-        dicts = self._stat_dicts.get(id(normalizers))
-        if dicts is None or dicts[0] is not normalizers:
-            dicts = (normalizers, [n.rms._buffers for n in normalizers])
-            self._stat_dicts[id(normalizers)] = dicts
-        buffers = [d[k] for d in dicts[1] for k in ("mean", "var")]
+        buffers = [d[k] for d in self._stat_dicts for k in ("mean", "var")]
         mean, std = self._stacked(("stats", shape, obs.dtype), buffers, stack_stats)
         h = (obs - mean) / std
         clip = normalizers[0].clip
@@ -339,8 +333,8 @@ class StackedActor(_StackedNetwork):
     """
 
     def __init__(self, normalizers, layers, scales, lean, rng: SeedRNG, interaction) -> None:
-        super().__init__(layers)
-        self.normalizers, self.scales, self.rng = normalizers, scales, rng
+        super().__init__(layers, normalizers, rng)
+        self.scales = scales
         self._lean = lean
         self._interaction = interaction
         prob = lean._prob
@@ -353,7 +347,6 @@ class StackedActor(_StackedNetwork):
         self._log_prob_key = prob.log_prob_key
         self._norm_keys = (normalizers[0].in_keys[0], normalizers[0].out_keys[0])
         self._scale_params = [sc.state_independent_scale for sc in scales]
-        self._generators = [rng.generator(s) for s in range(len(rng))]
 
     @classmethod
     def from_actors(cls, members: Sequence[VectorCollector], rng: SeedRNG) -> StackedActor | None:
@@ -402,7 +395,7 @@ class StackedActor(_StackedNetwork):
     def __call__(self, obs: torch.Tensor) -> dict[Any, torch.Tensor]:
         """``obs``: ``[S, D]`` (one env per seed: each row is a single run's unbatched input) or
         ``[S, n, D]``; returns the actor's outputs with the same leading dims."""
-        h = self._normalize(obs, self.normalizers)
+        h = self._normalize(obs)
         out: dict[Any, torch.Tensor] = {self._norm_keys[1]: h}
         h = self._mlp(h)
         if self.discrete:
@@ -480,10 +473,8 @@ class StackedAdversary(_StackedNetwork):
     """
 
     def __init__(self, adversaries, layers, rng: SeedRNG, per_seed_envs: int) -> None:
-        super().__init__(layers)
-        self.adversaries, self.rng, self.per_seed_envs = adversaries, rng, per_seed_envs
-        self.normalizers = [a.normalizer for a in adversaries]
-        self._generators = [rng.generator(s) for s in range(len(rng))]
+        super().__init__(layers, [a.normalizer for a in adversaries], rng)
+        self.adversaries, self.per_seed_envs = adversaries, per_seed_envs
         first = adversaries[0]
         self._keys = first._tensor_keys
         self._dk = (first.velocity_dim, first.num_sigma_points)
@@ -520,7 +511,7 @@ class StackedAdversary(_StackedNetwork):
         if not obs.is_floating_point():
             obs = obs.to(torch.get_default_dtype())
         if self.normalizers[0] is not None:
-            obs = self._normalize(obs, self.normalizers)
+            obs = self._normalize(obs)
         # the adversary's own action features (a cast, or the one-hot of index actions): elementwise
         features = self.adversaries[0]._action_features(action.reshape(S, n, *action.shape[1:]), obs)
         h = torch.cat([obs, features], -1)
