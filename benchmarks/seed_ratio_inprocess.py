@@ -15,7 +15,10 @@ repetition also times raw stepping: the same number of bare gymnasium envs (``S 
 the env id of the config) stepped ``frames_per_batch`` times with fixed random actions, no policy,
 no noise, no buffers. From it come the group collection's fraction of the raw rate and two bounds
 on the ratio: ``bound_raw_only`` (a group that cost only raw stepping) and ``bound_raw_plus_update``
-(collection at the raw rate, the update as measured): no collection loop can beat the second.
+(collection at the raw rate, the update as measured). Raw stepping is timed twice: one
+``env.step`` per env (gymnasium's own loop), and, where it applies, through
+:class:`~torchrl_tg.envs.batched_step.BatchedMujocoStep` (what the collector itself now uses for
+Hopper, Walker2d and HalfCheetah): ``bound_batched_plus_update`` is the limit for that collector.
 """
 
 from __future__ import annotations
@@ -60,7 +63,7 @@ def main() -> None:
             group, _, _ = build_group(cfg(S, a.reps + 2), f"{tmp}/group{S}")
             group.step()
             raw = RawStepping(env_id, len(group.collector.envs), fpb // group.collector.per_seed_envs)
-            t_single, t_group, t_raw, shares, t_collect, t_update = [], [], [], [], [], []
+            t_single, t_group, t_raw, t_batched, shares, t_collect, t_update = [], [], [], [], [], [], []
             for _ in range(a.reps):
                 c = time.process_time()
                 single.step()
@@ -69,6 +72,7 @@ def main() -> None:
                 m = group.step()[0]
                 t_group.append(time.process_time() - c)
                 t_raw.append(raw.time())
+                t_batched.append(raw.time_batched())
                 shares.append(m["time/collect"] / (m["time/collect"] + m["time/update"]))
                 # the phases' wall times, scaled to the batch's CPU time (one thread: nearly equal)
                 wall = m["time/collect"] + m["time/update"]
@@ -92,6 +96,13 @@ def main() -> None:
                     (ts / fpb) / (tr / frames) for ts, tr in zip(t_single, t_raw)),
                 "bound_raw_plus_update_median": statistics.median(
                     (ts / fpb) / ((tr + tu) / frames) for ts, tr, tu in zip(t_single, t_raw, t_update)),
+                **({} if None in t_batched else {
+                    "batched_stepping_fps_per_core": [round(frames / t, 1) for t in t_batched],
+                    "collection_over_batched_stepping_median": statistics.median(
+                        r / c for r, c in zip(t_batched, t_collect)),
+                    "bound_batched_plus_update_median": statistics.median(
+                        (ts / fpb) / ((tb + tu) / frames) for ts, tb, tu in zip(t_single, t_batched, t_update)),
+                }),
             }), flush=True)
 
 
@@ -119,6 +130,25 @@ class RawStepping:
                 _, _, term, trunc, _ = env.step(act)
                 if term or trunc:
                     env.reset()
+        return time.process_time() - c
+
+    def time_batched(self) -> float | None:
+        """The same pass through :class:`BatchedMujocoStep` (``None`` where it does not apply)."""
+        import numpy as np
+
+        from torchrl_tg.envs.batched_step import BatchedMujocoStep
+
+        stepper = BatchedMujocoStep.for_envs(self.envs)
+        if stepper is None:
+            return None
+        envs = self.envs
+        actions = [np.stack(a) for a in self.actions]
+        obs = np.empty((len(envs), envs[0].observation_space.shape[0]), np.float32)
+        c = time.process_time()
+        for t in range(self.steps):
+            _, term, trunc = stepper.step(actions[t % len(actions)], obs)
+            for i in np.flatnonzero(term | trunc):
+                envs[i].reset()
         return time.process_time() - c
 
     def close(self) -> None:

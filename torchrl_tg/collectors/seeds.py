@@ -589,6 +589,8 @@ class SeedGroupCollector(VectorCollector):
         self.noise_distribution = first.noise_distribution
         self._noise_source = None
         self.track_traj_ids = first.track_traj_ids
+        self.batched_step = first.batched_step
+        self._stepper = False  # looked for on the first rollout, over all members' envs
         self._interaction = first._interaction
         self._std, self._half_width = first._std, first._half_width
         self._lean = None

@@ -59,6 +59,7 @@ from tensordict.nn import InteractionType
 from torch import nn
 
 from torchrl_tg.collectors.policy import LeanPolicy
+from torchrl_tg.envs.batched_step import BatchedMujocoStep
 from torchrl_tg.envs.noise import (
     NoiseSource,
     check_noise_config,
@@ -70,7 +71,7 @@ from torchrl_tg.envs.noise import (
     perturb_velocity,
     velocity_index,
 )
-from torchrl_tg.envs.simulators import find_simulator
+from torchrl_tg.envs.simulators import MujocoAdapter, find_simulator
 from torchrl_tg.envs.snapshot import gym_env_state, set_gym_env_state
 from torchrl_tg.errors import CheckpointError
 
@@ -136,6 +137,11 @@ class VectorCollector:
         weights_from (nn.Module, optional): a module with ``policy``'s structure (e.g. the trainer's
             copy on an accelerator) whose weights :meth:`update_policy_weights_` copies into
             ``policy``; ``None`` (default): ``policy`` *is* the trainer's module.
+        batched_step (bool): step the envs through
+            :class:`~torchrl_tg.envs.batched_step.BatchedMujocoStep` (the env's Python once for
+            all envs, bitwise ``env.step``) where it applies: ``Hopper-v5``, ``Walker2d-v5``,
+            ``HalfCheetah-v5`` as ``gym.make`` returns them. ``False``, or any other env: one
+            ``env.step`` per env. Defaults to ``True``.
 
     Examples:
         >>> import gymnasium as gym
@@ -172,6 +178,7 @@ class VectorCollector:
         exploration_type: Literal["random", "deterministic", "mode", "mean"] = "random",
         track_traj_ids: bool = True,
         weights_from: nn.Module | None = None,
+        batched_step: bool = True,
     ) -> None:
         n = len(env_fns)
         if n < 1:
@@ -196,6 +203,8 @@ class VectorCollector:
         self._noise_source = None
         self.set_noise_source(noise_source)
         self.track_traj_ids = track_traj_ids
+        self.batched_step = batched_step
+        self._stepper: BatchedMujocoStep | None | bool = False  # False: not looked for yet
         self._interaction = _INTERACTIONS[exploration_type]
         # NoisyVelocity's constants, as float32 tensors (same rounding as the transform)
         self._std, self._half_width = noise_scales(noise_std)
@@ -316,6 +325,18 @@ class VectorCollector:
         self._draw_rows = list(self._draw_buffer.unbind(0))
         self._draw_array = self._draw_buffer.numpy()
 
+    def _batched_stepper(self) -> tuple[BatchedMujocoStep | None, bool]:
+        """The envs' :class:`BatchedMujocoStep` (or ``None``), and whether it also applies the noise.
+
+        The noise goes through it only when every adapter is the built-in :class:`MujocoAdapter`
+        without ``forward`` (a write of ``data.qvel``, then ``_get_obs()``); any other adapter
+        keeps its own ``set_velocity`` / ``observe``.
+        """
+        if self._stepper is False:
+            self._stepper = BatchedMujocoStep.for_envs(self.envs) if self.batched_step else None
+        plain = all(type(a) is MujocoAdapter and not a.forward for a in self._adapters)
+        return self._stepper, plain
+
     # ------------------------------------------------------------------ collection
     @torch.no_grad()
     def rollout(self) -> TensorDictBase:
@@ -339,6 +360,8 @@ class VectorCollector:
         single = n == 1
         discrete, low, high = self.discrete, self._low, self._high
         rewards, terms, truncs = [0.0] * n, [False] * n, [False] * n
+        stepper, batched_perturb = self._batched_stepper()
+        fast = False
         for t in range(T):
             obs_b[t] = cur_obs
             nom_b[t] = cur_nom
@@ -372,19 +395,27 @@ class VectorCollector:
             # as per env; the envs are independent, so stepping one before another's reset or
             # perturbation changes nothing)
             nnom_t, nobs_t = nnom_b[t], nobs_b[t]
-            for i in range(n):
-                o, r, term, trunc, _ = envs[i].step(act_np[i])
-                nnom_t[i] = o
-                rewards[i], terms[i], truncs[i] = r, term, trunc
-            rew_b[t] = rewards  # float64 -> float32, as f32(r)
-            term_b[t] = terms
-            trunc_b[t] = truncs
+            if stepper is not None and not fast:
+                fast = stepper.ready()  # after each env's first, checked, env.step
+            if fast:
+                rew_b[t], term_b[t], trunc_b[t] = stepper.step(act_np, nnom_t)
+            else:
+                for i in range(n):
+                    o, r, term, trunc, _ = envs[i].step(act_np[i])
+                    nnom_t[i] = o
+                    rewards[i], terms[i], truncs[i] = r, term, trunc
+                rew_b[t] = rewards  # float64 -> float32, as f32(r)
+                term_b[t] = terms
+                trunc_b[t] = truncs
             done = term_b[t] | trunc_b[t]
             nobs_t[:] = nnom_t
             if noise is not None:
                 live = np.flatnonzero(~done)
-                for i in live:  # the noise moves the simulator of envs whose episode goes on
-                    nobs_t[i] = perturb_velocity(adapters[i], idx, noise[i])
+                if fast and batched_perturb:
+                    stepper.perturb(live, idx, noise[live], nobs_t)
+                else:
+                    for i in live:  # the noise moves the simulator of envs whose episode goes on
+                        nobs_t[i] = perturb_velocity(adapters[i], idx, noise[i])
                 nnoise_b[t, live] = noise[live]
             np.add(cur_ret, rew_b[t], out=nret_b[t])
             # the carried state (in place: a seed group's members hold views of it)

@@ -1,0 +1,172 @@
+"""BatchedMujocoStep against gymnasium's own ``env.step``, bit for bit, and when it must decline.
+
+The oracle is a second set of envs, made and seeded the same way, stepped one ``env.step`` at a
+time with the per-env :func:`perturb_velocity`. Actions are large enough that Hopper and Walker2d
+fall (``terminated``) and the time limit is short (``truncated``), so resets land mid-batch.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+
+import numpy as np
+import pytest
+import torch
+
+pytestmark = pytest.mark.skipif(
+    importlib.util.find_spec("gymnasium") is None or importlib.util.find_spec("mujoco") is None,
+    reason="needs gymnasium and mujoco",
+)
+
+import gymnasium as gym  # noqa: E402
+import mujoco  # noqa: E402
+from gymnasium.envs.mujoco.hopper_v5 import HopperEnv  # noqa: E402
+
+from torchrl_tg.collectors import VectorCollector  # noqa: E402
+from torchrl_tg.envs import find_simulator  # noqa: E402
+from torchrl_tg.envs.batched_step import BatchedMujocoStep  # noqa: E402
+from torchrl_tg.envs.noise import perturb_velocity, velocity_index  # noqa: E402
+from torchrl_tg.training.config import compose_config  # noqa: E402
+from torchrl_tg.training.factories import make_env, make_models  # noqa: E402
+
+ENVS = ["Hopper-v5", "Walker2d-v5", "HalfCheetah-v5"]
+
+
+def _make(env_id, n, **kw):
+    envs = [gym.make(env_id, max_episode_steps=23, **kw) for _ in range(n)]
+    for i, e in enumerate(envs):
+        e.reset(seed=10 + i)
+    return envs
+
+
+def _physics(env):
+    u = env.unwrapped
+    size = mujoco.mj_stateSize(u.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    state = np.empty(size)
+    mujoco.mj_getState(u.model, u.data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    return state
+
+
+@pytest.mark.parametrize("env_id", ENVS)
+def test_steps_and_perturbations_match_env_step_bitwise(env_id):
+    n = 3
+    fast, ref = _make(env_id, n), _make(env_id, n)
+    nu = fast[0].action_space.shape[0]
+    obs_dim = fast[0].observation_space.shape[0]
+    rng = np.random.default_rng(0)
+    for e in fast + ref:  # the passive checker's first step goes through the wrappers
+        e.step(np.zeros(nu, np.float32))
+    stepper = BatchedMujocoStep.for_envs(fast)
+    assert stepper is not None and stepper.ready()
+    adapter, indices = find_simulator(ref[0])
+    idx = velocity_index(adapter, indices)
+    adapters = [find_simulator(e)[0] for e in ref]
+    obs = np.empty((n, obs_dim), np.float32)
+    dones = {"terminated": 0, "truncated": 0}
+    for _ in range(120):
+        actions = rng.uniform(-3, 3, (n, nu)).astype(np.float32)
+        reward, terminated, truncated = stepper.step(actions, obs)
+        for i, e in enumerate(ref):
+            o, r, te, tr, _ = e.step(actions[i])
+            assert np.array_equal(obs[i], o.astype(np.float32))
+            assert reward[i] == r and type(r)(reward[i]) == r  # float64, same bits
+            assert (bool(terminated[i]), bool(truncated[i])) == (te, tr)
+        live = np.flatnonzero(~(terminated | truncated))
+        noise = rng.normal(0, 0.3, (len(live), len(indices))).astype(np.float32)
+        stepper.perturb(live, idx, noise, obs)
+        for j, i in enumerate(live):
+            assert np.array_equal(obs[i], perturb_velocity(adapters[i], idx, noise[j]).astype(np.float32))
+        for i in np.flatnonzero(terminated | truncated):
+            assert np.array_equal(fast[i].reset()[0], ref[i].reset()[0])
+        dones["terminated"] += int(terminated.sum())
+        dones["truncated"] += int(truncated.sum())
+        for a, b in zip(fast, ref):
+            assert np.array_equal(_physics(a), _physics(b))
+            assert np.array_equal(a.unwrapped.data.cfrc_ext, b.unwrapped.data.cfrc_ext)  # rnePostConstraint's
+            assert a._elapsed_steps == b._elapsed_steps  # TimeLimit's counter, as the wrapper keeps it
+    assert dones["truncated"] > 0
+    if env_id != "HalfCheetah-v5":
+        assert dones["terminated"] > 0
+
+
+def test_not_ready_before_the_first_checked_step():
+    envs = _make("Hopper-v5", 2)
+    stepper = BatchedMujocoStep.for_envs(envs)
+    assert not stepper.ready()
+    for e in envs:
+        e.step(np.zeros(3, np.float32))
+    assert stepper.ready()
+
+
+class _SubHopper(HopperEnv):
+    """A subclass may override ``step``: the batched step must not stand in for it."""
+
+
+@pytest.mark.parametrize("case", ["extra_wrapper", "subclass", "mixed_settings", "mixed_classes",
+                                  "cartpole", "many_actuators"])
+def test_declines_what_it_does_not_reproduce(case):
+    if case == "extra_wrapper":
+        envs = [gym.wrappers.ClipAction(gym.make("Hopper-v5"))]
+    elif case == "subclass":
+        envs = [gym.wrappers.TimeLimit(_SubHopper(), 1000)]
+    elif case == "mixed_settings":
+        envs = [gym.make("Hopper-v5"), gym.make("Hopper-v5", forward_reward_weight=2.0)]
+    elif case == "mixed_classes":
+        envs = [gym.make("Hopper-v5"), gym.make("Walker2d-v5")]
+    elif case == "cartpole":
+        envs = [gym.make("CartPole-v1")]
+    else:
+        envs = [gym.make("Ant-v5")]  # 8 actuators, and not a supported class either
+    assert BatchedMujocoStep.for_envs(envs) is None
+
+
+def test_settings_other_than_the_defaults_are_read_from_the_env():
+    kw = {"forward_reward_weight": 2.5, "ctrl_cost_weight": 0.3, "healthy_reward": 0.7,
+          "terminate_when_unhealthy": False, "exclude_current_positions_from_observation": False}
+    fast, ref = _make("Hopper-v5", 2, **kw), _make("Hopper-v5", 2, **kw)
+    for e in fast + ref:
+        e.step(np.zeros(3, np.float32))
+    stepper = BatchedMujocoStep.for_envs(fast)
+    obs = np.empty((2, 12), np.float32)
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        actions = rng.uniform(-3, 3, (2, 3)).astype(np.float32)
+        reward, terminated, _ = stepper.step(actions, obs)
+        assert not terminated.any()
+        for i, e in enumerate(ref):
+            o, r, te, _, _ = e.step(actions[i])
+            assert np.array_equal(obs[i], o.astype(np.float32)) and reward[i] == r and not te
+
+
+@pytest.mark.parametrize("env", ["hopper", "halfcheetah"])
+def test_vector_collector_batches_and_resume_match_the_env_step_loop(env):
+    """The collector's batches are the same with and without the batched step, across a resume."""
+    cfg = compose_config([f"env={env}"])
+    torch.manual_seed(0)
+    proof = make_env(cfg.env, seed=0)
+    models = make_models(cfg.algo, cfg.adversary, cfg.env, proof)
+    proof.close()
+
+    def collector(batched):
+        return VectorCollector([functools.partial(gym.make, cfg.env.id, max_episode_steps=40)] * 2,
+                               models.actor, frames_per_batch=128, noise_std=0.3, seed=5,
+                               batched_step=batched)
+
+    def batches(col, k):
+        torch.manual_seed(7)
+        return [col.rollout() for _ in range(k)]
+
+    fast, loop = collector(True), collector(False)
+    a, b = batches(fast, 2), batches(loop, 2)
+    assert isinstance(fast._stepper, BatchedMujocoStep) and loop._stepper is None
+    # resume the fast collector's state in a loop collector and the other way round
+    fast2, loop2 = collector(False), collector(True)
+    fast2.load_state_dict(fast.state_dict())
+    loop2.load_state_dict(loop.state_dict())
+    a += batches(fast2, 1)
+    b += batches(loop2, 1)
+    assert sum(int(x["next", "done"].sum()) for x in a) > 0
+    for x, y in zip(a, b):
+        for k in x.keys(True, True):
+            assert torch.equal(x[k], y[k]), k
