@@ -4,8 +4,9 @@
 
 Per repetition: one whole ``rollout()`` of the group (per step: its wall time over the batch's
 steps), then 256 calls of the group's policy on the carried observations, then 256 steps of its
-``S x num_envs`` envs with those actions (the gymnasium ``env.step`` calls alone, resets on episode
-ends); "rest" is the step minus the two (noise draw, perturbation, buffers, bookkeeping). The
+``S x num_envs`` envs with those actions (what the loop steps with alone: the
+:class:`~torchrl_tg.envs.batched_step.BatchedMujocoStep` where it applies, else the gymnasium
+``env.step`` calls; resets on episode ends); "rest" is the step minus the two (noise draw, perturbation, buffers, bookkeeping). The
 parts are timed apart from the loop, so caches are warmer than inside it: read them as shares.
 With ``collection=adversarial`` the stacked adversary's call is also timed alone (part of "rest").
 """
@@ -15,6 +16,7 @@ import tempfile
 import time
 import warnings
 
+import numpy as np
 import torch
 
 from torchrl_tg.training.config import compose_config
@@ -59,15 +61,24 @@ def main() -> None:
                 actions = action.reshape(-1).tolist()
             else:
                 actions = (action if col._low is None else action.clamp(col._low, col._high)).reshape(len(col.envs), -1).numpy()
+            stepper, _ = col._batched_stepper()
             c = clock()
-            for _ in range(256):
-                for e, a in zip(col.envs, actions):
-                    _, _, term, trunc, _ = e.step(a)
-                    if term or trunc:
-                        e.reset()
+            if stepper is not None:  # what the loop steps with: BatchedMujocoStep
+                buf = np.empty((len(col.envs), col.obs_dim), np.float32)
+                for _ in range(256):
+                    _, term, trunc = stepper.step(actions, buf)
+                    for i in np.flatnonzero(term | trunc):
+                        col.envs[i].reset()
+            else:
+                for _ in range(256):
+                    for e, a in zip(col.envs, actions):
+                        _, _, term, trunc, _ = e.step(a)
+                        if term or trunc:
+                            e.reset()
             envs = (clock() - c) / 256
+            what = "batched step" if stepper is not None else "env.step"
             print(f"{env} {algo} S={S}: step {step * 1e3:.3f} ms = policy {policy * 1e3:.3f} ({policy / step:.0%}) "
-                  f"+ env.step x{len(col.envs)} {envs * 1e3:.3f} ({envs / step:.0%}) + rest {(step - policy - envs) * 1e3:.3f} "
+                  f"+ {what} x{len(col.envs)} {envs * 1e3:.3f} ({envs / step:.0%}) + rest {(step - policy - envs) * 1e3:.3f} "
                   f"({(step - policy - envs) / step:.0%}){adversary}", flush=True)
         group.close()
 
