@@ -172,6 +172,27 @@ class TestRewardScaler:
         fresh.load_state_dict(scaler.state_dict())
         assert torch.equal(fresh.returns, scaler.returns)
 
+    @pytest.mark.parametrize("batch", [(), (2,)])
+    def test_scale_together_is_each_scalers_own_scale_bitwise(self, batch):
+        """A seed group's one recursion over its scalers: each scaler's outputs and state are its own
+        ``scale``'s, bit for bit, over batches that carry returns across."""
+        g = torch.Generator().manual_seed(3)
+        together = [RewardScaler(batch, gamma=0.97) for _ in range(3)]
+        alone = [RewardScaler(batch, gamma=0.97) for _ in range(3)]
+        for _ in range(3):
+            rewards = [torch.randn(*batch, 40, 1, generator=g) * (s + 1) for s in range(3)]
+            dones = [torch.rand(*batch, 40, 1, generator=g) < 0.1 for _ in range(3)]
+            outs = RewardScaler.scale_together(together, rewards, dones)
+            for sc, ref_sc, out, r, d in zip(together, alone, outs, rewards, dones):
+                assert torch.equal(out, ref_sc.scale(r, d))
+                for (k, v), (_, w) in zip(sc.state_dict().items(), ref_sc.state_dict().items()):
+                    assert torch.equal(v, w), k
+        assert not torch.equal(together[0].var, together[1].var)
+        with pytest.raises(ValueError, match="gamma"):
+            RewardScaler.scale_together([RewardScaler(batch, gamma=0.9), RewardScaler(batch)], rewards[:2], dones[:2])
+        with pytest.raises(ValueError, match="batch_shape"):
+            RewardScaler.scale_together(together[:1], [torch.zeros(5, 7, 1)], [torch.zeros(5, 7, 1, dtype=torch.bool)])
+
     def test_bad_input(self):
         with pytest.raises(ValueError, match="gamma"):
             RewardScaler((), gamma=1.5)

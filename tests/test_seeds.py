@@ -1,6 +1,7 @@
 """Seed-vectorised training (``num_seeds=S``) against S single runs.
 
-- each seed's first collected batch (and its prepared advantages) is bitwise the single run's;
+- each seed's first collected batch (and its prepared advantages, one GAE recursion for all seeds
+  where :class:`GroupAdvantage` applies) is bitwise the single run's;
 - after one batch of updates its parameters equal the single run's to float32 rounding
   (relative 1e-5 of each tensor's scale: the batched matmuls may round differently);
 - the group writes one single-run folder per seed, resumes exactly, and refuses what it does not
@@ -18,7 +19,13 @@ import torch
 
 from torchrl_tg.training.checkpoint import config_for_resume
 from torchrl_tg.training.config import ConfigError, compose_config
-from torchrl_tg.training.seeds import build_group, run_seeds, seed_config, seed_dirname
+from torchrl_tg.training.seeds import (
+    GroupAdvantage,
+    build_group,
+    run_seeds,
+    seed_config,
+    seed_dirname,
+)
 from torchrl_tg.training.trainer import from_config, run
 
 TINY = ["collector.frames_per_batch=64", "collector.total_frames=128", "algo.num_epochs=2",
@@ -39,7 +46,7 @@ def _group_first_batch(cfg, out):
         t._data_iter = iter([p])
         with group.rng.use(s):
             batches.append(t.collect())
-            t.prepare(batches[-1])
+    group.prepare(batches)
     losses = group.update(batches)
     return group, collected, batches, losses
 
@@ -55,6 +62,7 @@ CASES = {
     "ppo-cartpole-2envs": ["env=cartpole", "algo=ppo", "collector.num_envs=2"],
     "tg_ppo-hopper-adversarial": ["env=hopper", "algo=tg_ppo", "adversary.collection=adversarial"],
     "ppo-hopper-2envs": ["env=hopper", "algo=ppo", "collector.num_envs=2"],
+    "ppo-hopper": ["env=hopper", "algo=ppo"],
     # the thesis's CartPole setting: one env per seed (unbatched policy input), nominal collection
     "tg_pg-cartpole": ["env=cartpole", "algo=tg_pg", "adversary.collection=nominal"],
     "tg_ppo-cartpole-adversarial": ["env=cartpole", "algo=tg_ppo", "adversary.collection=adversarial"],
@@ -71,6 +79,8 @@ def test_each_seed_equals_its_single_run(tmp_path, case):
     # adversarial collection: one batched adversary call per step, each seed's draws its own
     adversarial = cfg.adversary.name == "tg" and cfg.adversary.collection == "adversarial"
     assert (group.collector.stacked_adversary is not None) == adversarial
+    # TorchRL's GAE (the baselines' estimator): one recursion for all seeds; TG's own per seed
+    assert (group.advantage is not None) == (cfg.adversary.name != "tg")
     try:
         for s, seed in enumerate((3, 4)):
             single, _ = from_config(seed_config(cfg, seed), tmp_path / f"single{seed}")
@@ -97,6 +107,53 @@ def test_each_seed_equals_its_single_run(tmp_path, case):
         assert not torch.equal(collected[0]["action"], collected[1]["action"])
     finally:
         group.close()
+
+
+def _gae(gamma=0.99, seed=0, **kw):
+    from tensordict.nn import TensorDictModule
+    from torchrl.objectives.value import GAE
+
+    torch.manual_seed(seed)
+    net = TensorDictModule(torch.nn.Sequential(torch.nn.Linear(3, 8), torch.nn.Tanh(), torch.nn.Linear(8, 1)),
+                           ["observation"], ["state_value"])
+    return GAE(gamma=gamma, lmbda=0.95, value_network=net, **kw)
+
+
+def _gae_batch(shape, seed):
+    from tensordict import TensorDict
+
+    g = torch.Generator().manual_seed(seed)
+    done = torch.rand(*shape, 1, generator=g) < 0.1
+    terminated = done & (torch.rand(*shape, 1, generator=g) < 0.5)
+    return TensorDict({"observation": torch.randn(*shape, 3, generator=g),
+                       "next": {"observation": torch.randn(*shape, 3, generator=g),
+                                "reward": torch.randn(*shape, 1, generator=g), "done": done,
+                                "terminated": terminated, "truncated": done & ~terminated}},
+                      batch_size=shape)
+
+
+@pytest.mark.parametrize("shape", [(50,), (2, 50)])
+def test_group_advantage_is_each_seeds_own_gae_bitwise(shape):
+    """One GAE recursion over the seeds' stacked batches against each seed's own estimator call."""
+    estimators = [_gae(seed=s) for s in range(3)]
+    joint = GroupAdvantage.from_estimators(estimators)
+    assert joint is not None
+    batches = [_gae_batch(shape, s) for s in range(3)]
+    refs = [b.clone() for b in batches]
+    joint(batches)
+    with torch.no_grad():
+        for ve, r in zip(estimators, refs):
+            ve(r)
+    for s, (b, r) in enumerate(zip(batches, refs)):
+        _assert_td_equal(b, r, f"seed index {s}")
+    assert not torch.equal(batches[0]["advantage"], batches[1]["advantage"])
+
+
+def test_group_advantage_declines_what_would_mix_or_differ():
+    assert GroupAdvantage.from_estimators([_gae(), _gae(gamma=0.9)]) is None  # different gamma
+    assert GroupAdvantage.from_estimators([_gae(average_gae=True), _gae(average_gae=True)]) is None
+    assert GroupAdvantage.from_estimators([_gae(shifted=True), _gae(shifted=True)]) is None
+    assert GroupAdvantage.from_estimators([_gae(), _gae()]) is not None
 
 
 def test_stacked_actor_batches_only_layers_whose_bits_it_checked(tmp_path):

@@ -22,7 +22,10 @@ This collector computes exactly what that pipeline computes, step for step and b
 against TorchRL's ``Collector`` for a fixed seed, with noise and a stochastic policy):
 
 - it steps the gymnasium envs directly (numpy) and writes into preallocated time-major numpy and
-  torch buffers, building one TensorDict per batch instead of ~10 per step;
+  torch buffers, building one TensorDict per batch instead of ~10 per step; ``Hopper-v5``,
+  ``Walker2d-v5`` and ``HalfCheetah-v5`` go through
+  :class:`~torchrl_tg.envs.batched_step.BatchedMujocoStep` (their ``env.step``'s Python once for
+  all envs, same bits; ~1.7x cheaper per Hopper step), other envs one ``env.step`` each;
 - it applies the velocity noise through the same simulator adapters
   (:func:`torchrl_tg.envs.simulators.find_simulator`) and the same draw and write
   (:mod:`torchrl_tg.envs.noise`) as :class:`~torchrl_tg.envs.NoisyVelocity`: one draw of ``D`` values per env and step from the env's own ``torch.Generator``

@@ -1,10 +1,12 @@
 """Environments and transforms: :class:`NoisyVelocity` and the simulator adapter registry.
 
-See :mod:`torchrl_tg.envs.simulators` for the built-in simulators and how to add one.
+See :mod:`torchrl_tg.envs.simulators` for the built-in simulators and how to add one, and
+:mod:`torchrl_tg.envs.batched_step` for the batched step of the MuJoCo locomotion envs.
 """
 
 from __future__ import annotations
 
+from torchrl_tg.envs.batched_step import BatchedMujocoStep
 from torchrl_tg.envs.noisy_velocity import NoiseSource, NoisyVelocity
 from torchrl_tg.envs.simulators import (
     CartPoleAdapter,
@@ -19,6 +21,7 @@ from torchrl_tg.envs.simulators import (
 )
 
 __all__ = [
+    "BatchedMujocoStep",
     "CartPoleAdapter",
     "MujocoAdapter",
     "NoiseSource",

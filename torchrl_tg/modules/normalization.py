@@ -191,6 +191,30 @@ class ObservationNormalizer(TensorDictModuleBase):
         return tensordict
 
 
+def _f64(x: torch.Tensor) -> np.ndarray:
+    return x.detach().to(device="cpu", dtype=torch.float64).numpy()
+
+
+def _bool(x: torch.Tensor) -> np.ndarray:
+    return x.detach().to(device="cpu", dtype=torch.bool).numpy()
+
+
+def _discounted_returns(r: np.ndarray, d: np.ndarray, ret: np.ndarray, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """``R_t = r_t + gamma * R_{t-1}``, restarting after ``done`` (time at ``-2``), and the last ``R``.
+
+    Sequential in time; it runs on numpy views of float64 CPU copies: the same IEEE double
+    operations in the same order as torch ops (bitwise equal), at a sixth of the per-step
+    dispatch cost. Elementwise across the leading dims, so rows stacked together keep their bits.
+    """
+    ret = ret.copy()
+    steps = np.empty_like(r)
+    for t in range(r.shape[-2]):
+        ret = r[..., t, :] + gamma * ret
+        steps[..., t, :] = ret
+        ret = np.where(d[..., t, :], 0.0, ret)
+    return steps, ret
+
+
 class RewardScaler(TensorDictModuleBase):
     """Scales rewards by the running std of the discounted return (gym's ``NormalizeReward``).
 
@@ -263,15 +287,7 @@ class RewardScaler(TensorDictModuleBase):
         """Zeroes the carried discounted returns (e.g. after resetting all envs)."""
         self.returns.zero_()
 
-    @torch.no_grad()
-    def scale(
-        self, reward: torch.Tensor, done: torch.Tensor, *, update: bool = True
-    ) -> torch.Tensor:
-        """Scales a batch of rewards ``[*B, T, 1]`` given episode ends ``done`` (same shape).
-
-        With ``update=True`` (default) the carried returns and the running variance are advanced
-        by this batch first; with ``update=False`` the current variance is used and nothing changes.
-        """
+    def _check(self, reward: torch.Tensor, done: torch.Tensor) -> None:
         if reward.ndim < 2 or reward.shape[-1] != 1:
             raise ValueError(f"reward must be shaped [*B, T, 1], got {tuple(reward.shape)}.")
         if tuple(reward.shape[:-2]) != tuple(self.batch_shape):
@@ -283,20 +299,54 @@ class RewardScaler(TensorDictModuleBase):
             raise ValueError(
                 f"done must have reward's shape {tuple(reward.shape)}, got {tuple(done.shape)}."
             )
+
+    @torch.no_grad()
+    def scale(
+        self, reward: torch.Tensor, done: torch.Tensor, *, update: bool = True
+    ) -> torch.Tensor:
+        """Scales a batch of rewards ``[*B, T, 1]`` given episode ends ``done`` (same shape).
+
+        With ``update=True`` (default) the carried returns and the running variance are advanced
+        by this batch first; with ``update=False`` the current variance is used and nothing changes.
+        """
+        self._check(reward, done)
         if update:
-            # The discounted-return recursion is sequential in time. It runs on numpy views of
-            # float64 CPU copies: the same IEEE double operations in the same order as torch ops
-            # (bitwise equal), at a sixth of the per-step dispatch cost.
-            r = reward.detach().to(device="cpu", dtype=torch.float64).numpy()
-            d = done.detach().to(device="cpu", dtype=torch.bool).numpy()
-            ret = self.returns.detach().cpu().numpy().copy()
-            steps = np.empty_like(r)
-            for t in range(r.shape[-2]):
-                ret = r[..., t, :] + self.gamma * ret
-                steps[..., t, :] = ret
-                ret = np.where(d[..., t, :], 0.0, ret)
-            self.rms.update(torch.from_numpy(steps).to(self.returns.device).reshape(-1, 1))
-            self.returns.copy_(torch.from_numpy(ret))
+            steps, ret = _discounted_returns(_f64(reward), _bool(done), self.returns.detach().cpu().numpy(), self.gamma)
+            self._merge(steps, ret)
+        return self._scaled(reward)
+
+    def _merge(self, steps: np.ndarray, ret: np.ndarray) -> None:
+        """Merges a batch's discounted returns into the running variance; carries the last ones."""
+        self.rms.update(torch.from_numpy(steps).to(self.returns.device).reshape(-1, 1))
+        self.returns.copy_(torch.from_numpy(ret))
+
+    @staticmethod
+    @torch.no_grad()
+    def scale_together(scalers: Sequence[RewardScaler], rewards: Sequence[torch.Tensor],
+                       dones: Sequence[torch.Tensor]) -> list[torch.Tensor]:
+        """``[sc.scale(r, d) for ...]`` with one time recursion for all (a seed group's scalers).
+
+        The recursion is elementwise across its rows, so one loop over the stacked ``[S, *B, T, 1]``
+        batch gives each scaler the bits of its own; the variance updates stay per scaler. Why: the
+        loop over ``T`` costs the same whatever its width (~9 ms for 2,048 steps), once per seed
+        before. The scalers must share ``gamma`` and ``batch_shape``, the rewards their shape.
+        """
+        first = scalers[0]
+        if (len({(sc.gamma, tuple(sc.batch_shape)) for sc in scalers}) != 1
+                or len({tuple(r.shape) for r in rewards}) != 1):
+            raise ValueError("RewardScaler.scale_together: the scalers differ in gamma or batch shape, "
+                             "or the rewards in shape.")
+        for r, d in zip(rewards, dones):
+            first._check(r, d)
+        steps, ret = _discounted_returns(np.stack([_f64(r) for r in rewards]), np.stack([_bool(d) for d in dones]),
+                                         np.stack([sc.returns.detach().cpu().numpy() for sc in scalers]),
+                                         first.gamma)
+        for s, sc in enumerate(scalers):
+            sc._merge(np.ascontiguousarray(steps[s]), ret[s])
+        return [sc._scaled(r) for sc, r in zip(scalers, rewards)]
+
+    def _scaled(self, reward: torch.Tensor) -> torch.Tensor:
+        """``clip(reward / sqrt(var + epsilon))`` with the current variance."""
         dtype = reward.dtype if reward.is_floating_point() else torch.get_default_dtype()
         scale = torch.sqrt(self.rms.var + self.epsilon).to(device=reward.device, dtype=dtype)
         out = reward.to(dtype) / scale

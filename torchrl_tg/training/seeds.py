@@ -52,6 +52,7 @@ import torch
 from torch import nn
 
 from torchrl_tg.collectors.seeds import SeedGroupCollector, SeedRNG
+from torchrl_tg.modules.normalization import RewardScaler
 from torchrl_tg.modules.stacked import StackedHead
 from torchrl_tg.objectives.fused import SeedHeads
 
@@ -363,6 +364,83 @@ class _SeedRow(Mapping):
         return len(self._out)
 
 
+class GroupAdvantage:
+    """TorchRL's GAE for all seeds of a group at once: one recursion over the seeds' stacked batches.
+
+    Why: the single run's estimator is TorchRL's ``GAE`` (``vectorized=None``: the loop form of
+    ``generalized_advantage_estimate``), a Python loop over the batch's ``T`` steps whose cost
+    hardly depends on the batch's width: ~28 ms for 2,048 frames. Per seed, the group's value
+    estimation was ~8 % of an S = 8 Hopper PPO batch. The recursion is elementwise across rows,
+    so one call on ``[S, *B, T]`` gives each seed the bits of its own call. The values still
+    come from each seed's own critic, through the estimator's own value-network call
+    (``_call_value_nets``, as ``GAE.forward`` makes it). ``tests/test_seeds.py`` checks every key
+    of every seed's prepared batch against the seed's own ``value_estimator(batch)``, bitwise.
+
+    :meth:`from_estimators` returns ``None`` for anything else (the seeds then run their own
+    estimators): another estimator class (TG's ratio-weighted GAE), shifted or chunked value
+    calls, ``average_gae`` (a normalisation over the whole batch would mix the seeds), or seeds
+    whose ``gamma``, ``lmbda``, keys or flags differ.
+    """
+
+    def __init__(self, estimators: list[Any], joint: Any) -> None:
+        self.estimators, self.joint = estimators, joint
+        self.keys = estimators[0].tensor_keys
+
+    @staticmethod
+    def _signature(ve: Any) -> tuple:
+        return (float(ve.gamma), float(ve.lmbda), ve.vectorized, ve.auto_reset_env, ve.vmap_randomness,
+                tuple(sorted(ve.tensor_keys.__dict__.items())), tuple(ve.value_network.in_keys))
+
+    @classmethod
+    def from_estimators(cls, estimators: list[Any]) -> GroupAdvantage | None:
+        """The group's estimator for the seeds' value estimators (``loss.value_estimator``), or ``None``."""
+        from torchrl.objectives.value import GAE
+
+        for ve in estimators:
+            if (type(ve) is not GAE or ve.value_network is None or ve.shifted or ve.average_gae
+                    or ve.deactivate_vmap or ve.value_chunk_size is not None or ve.num_chunks is not None
+                    or ve.time_dim is not None or ve.skip_existing):
+                return None
+        sig = cls._signature(estimators[0])
+        if any(cls._signature(ve) != sig for ve in estimators[1:]):
+            return None
+        ve = estimators[0]
+        # the same recursion on values already in the data (value_network=None: GAE.forward reads them)
+        joint = GAE(gamma=ve.gamma.clone(), lmbda=ve.lmbda.clone(), value_network=None, differentiable=False,
+                    vectorized=ve.vectorized, auto_reset_env=ve.auto_reset_env)
+        joint.set_keys(**ve.tensor_keys.__dict__)
+        return cls(estimators, joint)
+
+    @torch.no_grad()
+    def __call__(self, batches: list[Any]) -> None:
+        """Writes each seed's values, advantages and value targets into its batch (in place)."""
+        from tensordict import TensorDict
+
+        k = self.keys
+        if any(b.names[-1] == "time" or k.steps_to_next_obs in b.keys() or "is_init" in b.keys()
+               for b in batches):
+            for ve, b in zip(self.estimators, batches):  # what the joint call does not cover
+                ve(b)
+            return
+        values, next_values = [], []
+        for ve, b in zip(self.estimators, batches):
+            value, next_value, _ = ve._call_value_nets(
+                data=b, params=None, next_params=None, single_call=False, value_key=k.value,
+                detach_next=True, vmap_randomness=ve.vmap_randomness)
+            values.append(value)
+            next_values.append(next_value)
+        nxt = {key: torch.stack([b.get(("next", key)) for b in batches])
+               for key in (k.reward, k.done, k.terminated, *(("truncated",) if self.joint.auto_reset_env else ()))}
+        nxt[k.value] = torch.stack(next_values)
+        joint = TensorDict({k.value: torch.stack(values), "next": nxt},
+                           batch_size=[len(batches), *batches[0].batch_size])
+        self.joint(joint)
+        advantage, target = joint.get(k.advantage), joint.get(k.value_target)
+        for s, b in enumerate(batches):
+            b.set(k.advantage, advantage[s])
+            b.set(k.value_target, target[s])
+
+
 class SeedGroupTrainer:
     """Trains S single-seed :class:`~torchrl_tg.training.trainer.Trainer`\\ s in lockstep.
 
@@ -396,6 +474,8 @@ class SeedGroupTrainer:
         self.num_seeds = len(trainers)
         self.collector = SeedGroupCollector([t.collector for t in trainers], rng)
         self.stacked = StackedUpdate([t.updater.objective for t in trainers], [t.optimizers for t in trainers])
+        #: one advantage recursion for all seeds where the estimators allow it (else per seed)
+        self.advantage = GroupAdvantage.from_estimators([t.loss.value_estimator for t in trainers])
         self.stop_signal: int | None = None
         for s, t in enumerate(trainers):
             save = t.save_fn
@@ -493,6 +573,23 @@ class SeedGroupTrainer:
         return results
 
     # ---------------------------------------------------------------------------------- step
+    def prepare(self, batches: list[Any]) -> None:
+        """Each seed's ``Trainer.prepare``, with one reward-scaling recursion for all seeds
+        (``RewardScaler.scale_together``) and one advantage recursion where :class:`GroupAdvantage`
+        applies: each seed's bits are those of its own ``prepare``."""
+        scalers = [t.reward_scaler for t in self.trainers]
+        joint_scaling = all(sc is not None for sc in scalers)
+        if joint_scaling:
+            rewards = RewardScaler.scale_together(scalers, [b.get(("next", "reward")) for b in batches],
+                                                  [b.get(("next", "done")) for b in batches])
+            for b, r in zip(batches, rewards):
+                b.set(("next", "reward"), r)
+        for s, (t, b) in enumerate(zip(self.trainers, batches)):
+            with self.rng.use(s):
+                t.prepare(b, scale_rewards=not joint_scaling, estimate=self.advantage is None)
+        if self.advantage is not None:
+            self.advantage(batches)
+
     def step(self) -> list[dict[str, float]]:
         """One batch for every seed; returns each seed's metrics."""
         trainers, rng = self.trainers, self.rng
@@ -505,9 +602,7 @@ class SeedGroupTrainer:
                 batches.append(t.collect())
         collect_s = time.perf_counter() - tic
         tic = time.perf_counter()
-        for s, (t, b) in enumerate(zip(trainers, batches)):
-            with rng.use(s):
-                t.prepare(b)
+        self.prepare(batches)
         losses = self.update(batches)
         update_s = time.perf_counter() - tic
         out = []

@@ -318,16 +318,22 @@ class Trainer:
             op(batch)
         return batch
 
-    def prepare(self, batch: TensorDictBase) -> TensorDictBase:
-        """Sets the agent's learning rate, scales rewards, and writes advantages and value targets."""
+    def prepare(self, batch: TensorDictBase, *, scale_rewards: bool = True, estimate: bool = True) -> TensorDictBase:
+        """Sets the agent's learning rate, scales rewards, and writes advantages and value targets.
+
+        ``scale_rewards=False`` and ``estimate=False`` leave out the reward scaler and the value
+        estimator: a seed group runs them for all its seeds at once
+        (:meth:`~torchrl_tg.training.seeds.SeedGroupTrainer.prepare`).
+        """
         if self.lr_schedule is not None:
             lr = self.lr_schedule(self.iteration)
             for g in self.optimizers["agent"].param_groups:
                 g["lr"] = lr
-        if self.reward_scaler is not None:
+        if self.reward_scaler is not None and scale_rewards:
             batch["next", "reward"] = self.reward_scaler.scale(batch["next", "reward"], batch["next", "done"])
-        with torch.no_grad():
-            self.loss.value_estimator(batch)
+        if estimate:
+            with torch.no_grad():
+                self.loss.value_estimator(batch)
         return batch
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
