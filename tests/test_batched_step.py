@@ -103,11 +103,13 @@ class _SubHopper(HopperEnv):
     """A subclass may override ``step``: the batched step must not stand in for it."""
 
 
-@pytest.mark.parametrize("case", ["extra_wrapper", "subclass", "mixed_settings", "mixed_classes",
-                                  "cartpole", "many_actuators"])
+@pytest.mark.parametrize("case", ["extra_wrapper", "two_time_limits", "subclass", "mixed_settings",
+                                  "mixed_classes", "cartpole", "many_actuators"])
 def test_declines_what_it_does_not_reproduce(case):
     if case == "extra_wrapper":
         envs = [gym.wrappers.ClipAction(gym.make("Hopper-v5"))]
+    elif case == "two_time_limits":
+        envs = [gym.wrappers.TimeLimit(gym.make("Hopper-v5"), 50)]
     elif case == "subclass":
         envs = [gym.wrappers.TimeLimit(_SubHopper(), 1000)]
     elif case == "mixed_settings":

@@ -23,7 +23,8 @@ otherwise (the caller then loops over ``env.step``):
 
 - the env classes of ``Hopper-v5``, ``Walker2d-v5`` and ``HalfCheetah-v5`` themselves (not
   subclasses, which may override ``step``), all ``n`` the same class with equal settings;
-- wrapped only by ``gym.make``'s ``TimeLimit``, ``OrderEnforcing`` and ``PassiveEnvChecker``;
+- wrapped only by ``gym.make``'s ``TimeLimit`` (at most one), ``OrderEnforcing`` and
+  ``PassiveEnvChecker``;
 - ``render_mode=None`` and fewer than 8 actuators (numpy sums fewer than 8 numbers in order, so a
   row sum over ``[n, nu]`` is the 1-D sum of each row).
 
@@ -149,6 +150,8 @@ class BatchedMujocoStep:
             if found is None:
                 return None
             chain, base = found
+            if sum(type(w).__name__ == "TimeLimit" for w in chain) > 1:
+                return None  # one counter per env is what step() advances
             r = specs.get(type(base))
             if r is None or (rule is not None and r != rule) or base.render_mode is not None:
                 return None
