@@ -165,11 +165,18 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--baseline-seeds", default="1,8", help="the S values measured with --baseline-root")
     p.add_argument("--from-partial", action="store_true",
                    help="write results.json/.md from <out>/partial.json (an interrupted run) and exit")
+    p.add_argument("--rerender", action="store_true",
+                   help="recompute results.json's rows and results.md from its samples (same machine record) and exit")
     args = p.parse_args(argv)
     if args.from_partial:
         part = json.loads((Path(args.out) / "partial.json").read_text())
         saved = argparse.Namespace(**{**part["args"], "out": args.out})
         return _finish(saved, part["machine_before"], part["samples"], any(k.startswith("sb3/") for k in part["samples"]))
+    if args.rerender:
+        done = json.loads((Path(args.out) / "results.json").read_text())
+        saved = argparse.Namespace(**{**done["args"], "out": args.out})
+        return _finish(saved, done["machine_before"], done["samples"], done["sb3"],
+                       after=done["machine_after"], finished=done.get("finished"))
     envs, algos = args.envs.split(","), args.algos.split(",")
     seeds = [int(s) for s in args.seeds.split(",")]
     base_seeds = [int(s) for s in args.baseline_seeds.split(",")]
@@ -213,11 +220,12 @@ def main(argv: list[str] | None = None) -> dict:
     return _finish(args, before, samples, sb3)
 
 
-def _finish(args: argparse.Namespace, before: dict, samples: dict, sb3: bool) -> dict:
+def _finish(args: argparse.Namespace, before: dict, samples: dict, sb3: bool, *,
+            after: dict | None = None, finished: str | None = None) -> dict:
     """Medians, rows, JSON and Markdown from the samples (also used by ``--from-partial``)."""
     envs, algos = args.envs.split(","), args.algos.split(",")
     seeds = [int(s) for s in args.seeds.split(",")]
-    after = _machine()
+    after = _machine() if after is None else after
     med = {k: {f: statistics.median(x[f] for x in v) for f in v[0] if f != "code"} for k, v in samples.items()}
     rows = []
     for env in envs:
@@ -230,8 +238,12 @@ def _finish(args: argparse.Namespace, before: dict, samples: dict, sb3: bool) ->
                     continue  # an interrupted run
                 g = med[f"group/{env}/{algo}/S={S}"]
                 raw = med[f"raw/{env}/-/S={S}"]
+                # the same ratio per repetition (S=1 and S measured minutes apart, not a run apart)
+                per_rep = [a["fps"] / b["fps"] for a, b in zip(samples[f"group/{env}/{algo}/S={S}"],
+                                                               samples[f"group/{env}/{algo}/S=1"])]
                 rows.append({
                     "env": env, "algo": algo, "S": S, "fps_per_core": g["fps"], "speedup_vs_separate": g["fps"] / one["fps"],
+                    "speedup_per_repetition": per_rep, "speedup_per_repetition_median": statistics.median(per_rep),
                     "wall_fps": g["wall_fps"],
                     "collect_share": g["collect_s"] / (g["collect_s"] + g["update_s"]),
                     "collect_fps": g["frames"] / g["collect_s"] * g["seconds"] / g["cpu_seconds"],
@@ -247,7 +259,8 @@ def _finish(args: argparse.Namespace, before: dict, samples: dict, sb3: bool) ->
                     rows[-1]["x_baseline"] = statistics.median(a["fps"] / b["fps"] for a, b in pairs)
     partial = Path(args.out) / "partial.json" if args.out else None
     result = {"args": vars(args), "machine_before": before, "machine_after": after, "rows": rows,
-              "samples": samples, "sb3": sb3, "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())}
+              "samples": samples, "sb3": sb3,
+              "finished": finished or time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())}
     md = _markdown(result)
     print(md)
     if args.out:
@@ -272,16 +285,20 @@ def _markdown(result: dict) -> str:
         "thread); 'wall' is frames per wall-clock second on the shared machine. 'collection frames/s' is",
         "the collection phase alone (CPU-time corrected), 'raw stepping' the gymnasium envs alone.",
         "",
-        "| env | algo | S | aggregate frames/s per core | x separate processes | wall frames/s | collection share | "
-        "collection frames/s | raw stepping frames/s | RSS MB per seed | marginal MB per seed | SB3 PPO frames/s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "'x separate processes' is the ratio of the medians; 'per repetition' the median of each repetition's",
+        "ratio (S=1 and S measured minutes apart, in the same repetition).",
+        "",
+        "| env | algo | S | aggregate frames/s per core | x separate processes | per repetition | wall frames/s | "
+        "collection share | collection frames/s | raw stepping frames/s | RSS MB per seed | marginal MB per seed | "
+        "SB3 PPO frames/s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result["rows"]:
         marg = f"{r['marginal_mb_per_seed']:.0f}" if r["marginal_mb_per_seed"] is not None else "-"
         sb3 = f"{r['sb3_fps']:.0f}" if r["sb3_fps"] is not None else "-"
         lines.append(
             f"| {r['env']} | {r['algo']} | {r['S']} | {r['fps_per_core']:.0f} | {r['speedup_vs_separate']:.2f} | "
-            f"{r['wall_fps']:.0f} | "
+            f"{r['speedup_per_repetition_median']:.2f} | {r['wall_fps']:.0f} | "
             f"{r['collect_share']:.0%} | {r['collect_fps']:.0f} | {r['raw_step_fps']:.0f} | "
             f"{r['rss_mb_per_seed']:.0f} | {marg} | {sb3} |"
         )

@@ -16,19 +16,22 @@ from torchrl_tg.training.config import compose_config
 from torchrl_tg.training.seeds import build_group
 
 PARTS = {
-    "collection (rollout)": ("seeds.py", "rollout"),
-    "  batched policy call": ("seeds.py", "_policy_outputs"),
-    "  noise draw (nominal, or the stacked adversary)": ("seeds.py", "_draw_noise"),
-    "  perturb_velocity (write noise, observe)": ("noise.py", "perturb_velocity"),
+    "collection (rollout)": ("collectors/vector.py", "rollout"),
+    "  batched policy call": ("collectors/seeds.py", "_policy_outputs"),
+    "  noise draw (nominal, or the stacked adversary)": ("collectors/seeds.py", "_draw_noise"),
+    "  the envs' batched step (BatchedMujocoStep.step)": ("envs/batched_step.py", "step"),
     "    mj_step": ("~", "<built-in method mujoco._functions.mj_step>"),
-    "prepare (reward scaling, value estimator; per seed)": ("trainer.py", "prepare"),
-    "  reward scaler": ("normalization.py", "scale"),
-    "update (minibatch steps)": ("seeds.py", "update"),
-    "  stacked objective forward": ("seeds.py", "losses"),
-    "  backward": ("_tensor.py", "backward"),
-    "  Adam steps": ("optimizer.py", "wrapper"),
-    "  per-seed gradient clipping": ("seeds.py", "clip_grad_norm_"),
-    "  post_optim hooks (KL budget)": ("kl_budget.py", "__call__"),
+    "  the noise written into the simulators (BatchedMujocoStep.perturb)": ("envs/batched_step.py", "perturb"),
+    "  resets": ("mujoco/mujoco_env.py", "reset"),
+    "prepare (all seeds)": ("training/seeds.py", "prepare"),
+    "  reward scaling (one recursion)": ("modules/normalization.py", "scale_together"),
+    "  advantages (one GAE recursion, per-seed values)": ("training/seeds.py", "__call__"),
+    "update (minibatch steps)": ("training/seeds.py", "update"),
+    "  stacked objective forward": ("training/seeds.py", "losses"),
+    "  backward": ("torch/_tensor.py", "backward"),
+    "  Adam steps": ("optim/optimizer.py", "wrapper"),
+    "  per-seed gradient clipping": ("training/seeds.py", "clip_grad_norm_"),
+    "  post_optim hooks (KL budget)": ("objectives/kl_budget.py", "__call__"),
 }
 
 
@@ -48,13 +51,13 @@ def main() -> None:
         prof.disable()
     cum: dict[tuple[str, str], float] = {}
     for (fname, _line, func), stat in pstats.Stats(prof).stats.items():
-        key = (fname.split("/")[-1], func)
+        key = ("/".join(fname.split("/")[-2:]), func)
         cum[key] = cum.get(key, 0.0) + stat[3]
-    total = cum[("seeds.py", "step")]
+    total = cum[("training/seeds.py", "step")]
     shares = {"total": 1.0}
     shares.update({name: round(cum.get(key, 0.0) / total, 3) for name, key in PARTS.items()})
     env_step = sum(v for (f, fn), v in cum.items() if f.endswith("_v5.py") and fn == "step")
-    shares["  gymnasium env.step (all wrappers)"] = round(env_step / total, 3)
+    shares["  gymnasium env.step (envs without a batched step)"] = round(env_step / total, 3)
     print(json.dumps({"algo": algo, "S": S, "fpb": fpb, "env": env, "parts": shares}, indent=1))
 
 
