@@ -65,7 +65,8 @@ def _specs() -> dict[type, str]:
 
 
 def _wrappers(env: Any) -> tuple[list[Any], Any] | None:
-    """``env``'s wrappers (outermost first) and the base env, or ``None`` for other wrappers."""
+    """``env``'s wrappers (outermost first) and the base env, or ``None`` for other wrappers or a
+    second ``TimeLimit`` (one counter per env is what :meth:`BatchedMujocoStep.step` advances)."""
     from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
 
     chain = []
@@ -74,6 +75,8 @@ def _wrappers(env: Any) -> tuple[list[Any], Any] | None:
             return None
         chain.append(env)
         env = env.env
+    if sum(type(w) is TimeLimit for w in chain) > 1:
+        return None
     return chain, env
 
 
@@ -98,21 +101,17 @@ class BatchedMujocoStep:
     :meth:`ready` says whether that is so.
     """
 
-    def __init__(self, envs: Sequence[Any], bases: Sequence[Any], chains: Sequence[list[Any]],
-                 rule: str) -> None:
+    def __init__(self, bases: Sequence[Any], chains: Sequence[list[Any]], rule: str) -> None:
         import mujoco
         from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
 
         self._mj_step, self._mj_rne_post = mujoco.mj_step, mujoco.mj_rnePostConstraint
         b0 = bases[0]
-        self.num_envs = n = len(envs)
+        self.num_envs = n = len(bases)
         self._rule = rule
-        self._models = [b.model for b in bases]
-        self._datas = [b.data for b in bases]
-        self._qvels = [d.qvel for d in self._datas]
-        # the views of each env's buffers, looked up once (MjData's arrays never move)
-        self._per_env = list(zip(self._models, self._datas, [d.ctrl for d in self._datas],
-                                 [d.qpos for d in self._datas], self._qvels))
+        self._qvels = [b.data.qvel for b in bases]
+        # each env's model, data and buffer views, looked up once (MjData's arrays never move)
+        self._per_env = [(b.model, b.data, b.data.ctrl, b.data.qpos, b.data.qvel) for b in bases]
         self._frame_skip = int(b0.frame_skip)
         self._dt = b0.dt
         self._start = 1 if b0._exclude_current_positions_from_observation else 0
@@ -133,6 +132,8 @@ class BatchedMujocoStep:
         self._qvel = np.empty((n, int(b0.model.nv)), np.float64)
         self._x_before = np.empty(n, np.float64)
         self._elapsed = np.zeros(n, np.int64)
+        self._never = np.zeros(n, bool)  # HalfCheetah's terminated (read only)
+        self._never.flags.writeable = False
         self._limits = np.array([np.iinfo(np.int64).max if w is None else w._max_episode_steps
                                  for w in self._time_limits], np.int64)
 
@@ -150,8 +151,6 @@ class BatchedMujocoStep:
             if found is None:
                 return None
             chain, base = found
-            if sum(type(w).__name__ == "TimeLimit" for w in chain) > 1:
-                return None  # one counter per env is what step() advances
             r = specs.get(type(base))
             if r is None or (rule is not None and r != rule) or base.render_mode is not None:
                 return None
@@ -165,7 +164,7 @@ class BatchedMujocoStep:
             chains.append(chain)
         if not bases:
             return None
-        return cls(envs, bases, chains, rule)
+        return cls(bases, chains, rule)
 
     def ready(self) -> bool:
         """Whether every env has been reset and has had its checked first step."""
@@ -187,7 +186,8 @@ class BatchedMujocoStep:
             obs_out: ``[n, obs_dim]`` array the observations are written into.
 
         Returns:
-            ``reward`` (float64), ``terminated`` and ``truncated`` (bool), each ``[n]``.
+            ``reward`` (float64), ``terminated`` and ``truncated`` (bool), each ``[n]``; copy
+            ``terminated`` before writing to it (HalfCheetah's is one shared read-only array).
         """
         qpos, qvel, xb = self._qpos, self._qvel, self._x_before
         mj_step, rne, fs = self._mj_step, self._mj_rne_post, self._frame_skip
@@ -209,7 +209,7 @@ class BatchedMujocoStep:
         forward = self._forward_weight * ((qpos[:, 0] - xb) / self._dt)
         ctrl_cost = self._ctrl_weight * np.sum(np.square(actions), axis=1)
         if self._rule == "none":
-            return forward - ctrl_cost, np.zeros(self.num_envs, bool), truncated
+            return forward - ctrl_cost, self._never, truncated
         z, angle = qpos[:, 1], qpos[:, 2]
         healthy = ((self._z_range[0] < z) & (z < self._z_range[1])
                    & (self._angle_range[0] < angle) & (angle < self._angle_range[1]))
