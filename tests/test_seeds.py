@@ -178,6 +178,33 @@ def test_stacked_actor_batches_only_layers_whose_bits_it_checked(tmp_path):
         group.close()
 
 
+
+def test_stacked_actor_checks_its_cached_weights_once_per_rollout(tmp_path):
+    """Inside ``frozen()`` (one rollout) each cached stack is checked once, on its first use: a
+    change made before entering is seen, one made inside is not (rollouts change no weight), and
+    after leaving the next call sees it again."""
+    cfg = compose_config(["env=hopper", "algo=ppo", *TINY, "seed=0", "num_seeds=2"])
+    group, _, _ = build_group(cfg, tmp_path / "g")
+    try:
+        actor = group.collector.stacked_actor
+        obs = torch.randn(2, 11)
+        first = actor.layers[0][0].weight
+        original = first.detach().clone()
+        with torch.no_grad():
+            before = actor(obs)["loc"]
+            first.add_(1.0)  # before the rollout: must be seen
+            with actor.frozen():
+                changed = actor(obs)["loc"]
+                first.copy_(original)  # inside: not re-checked
+                stale = actor(obs)["loc"]
+            fresh = actor(obs)["loc"]
+        assert not torch.equal(changed, before)
+        assert torch.equal(stale, changed)
+        assert torch.equal(fresh, before)
+        assert actor._checked is None
+    finally:
+        group.close()
+
 def _params(path):
     return torch.load(path / "checkpoints" / "last.pt", weights_only=True)
 

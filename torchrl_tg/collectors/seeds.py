@@ -25,10 +25,10 @@ for actors it does not recognise, once per seed on that seed's rows. Everything 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import operator
 from collections.abc import Callable, Mapping, Sequence
-from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -105,7 +105,7 @@ class SeedRNG:
         """Seed ``s``'s generator, for draws made outside :meth:`use` (``generator=`` argument)."""
         return self._generators[s]
 
-    @contextmanager
+    @contextlib.contextmanager
     def use(self, s: int):
         """Runs the block with seed ``s``'s state as torch's global generator state (then saves it)."""
         g = self._generators[s]
@@ -150,6 +150,8 @@ class _StackedNetwork:
         # write the buffers in place; an assigned new buffer lands in the same dict)
         self._stat_dicts = [n.rms._buffers for n in normalizers if n is not None]
         self._cache: dict[Any, tuple[list[torch.Tensor], list[int], Any]] = {}
+        #: inside :meth:`frozen`: the names whose cached stack was checked since it was entered
+        self._checked: set | None = None
         #: (layer index, input shape) -> the path of :meth:`_linear` that gives the per-seed bits
         self.linear_paths: dict[tuple[int, tuple[int, ...]], str] = {}
         self._row_buffers: dict[Any, tuple] = {}
@@ -173,12 +175,31 @@ class _StackedNetwork:
         write-back, a normaliser update, a checkpoint load), not per step: stacking them once per
         change instead of once per step saves ~10 stacks per step.
         """
+        checked = self._checked
+        if checked is not None and name in checked:
+            return self._cache[name][2]
         versions = [t._version for t in tensors]
         hit = self._cache.get(name)
         if hit is None or hit[1] != versions or not all(map(operator.is_, hit[0], tensors)):
             hit = (list(tensors), versions, build())
             self._cache[name] = hit
+        if checked is not None:
+            checked.add(name)
         return hit[2]
+
+    @contextlib.contextmanager
+    def frozen(self):
+        """Within it, each cached stack is checked against its tensors once, not at every call.
+
+        A rollout changes no weight, scale or normaliser statistic (they change in the update, a
+        normaliser update or a checkpoint load, between rollouts), so the collector checks them
+        once per rollout: the per-call checks were ~15% of an S = 8 policy call.
+        """
+        self._checked = set()
+        try:
+            yield self
+        finally:
+            self._checked = None
 
     def _reusable_rows(self, name: Any, shape: Sequence[int], dtype: torch.dtype,
                        device: torch.device | str = "cpu") -> tuple[torch.Tensor, list[torch.Tensor]]:
@@ -681,7 +702,11 @@ class SeedGroupCollector(VectorCollector):
     # ------------------------------------------------------------------ collection
     def rollout(self) -> TensorDictBase:
         """Collects one ``[S x num_envs, T]`` batch (``T = member.frames_per_batch / num_envs``)."""
-        batch = super().rollout()
+        with contextlib.ExitStack() as stack:
+            for net in (self.stacked_actor, self.stacked_adversary):
+                if net is not None:
+                    stack.enter_context(net.frozen())
+            batch = super().rollout()
         per = self.members[0].frames_per_batch
         for m in self.members:
             m._frames += per
