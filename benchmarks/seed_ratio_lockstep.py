@@ -15,8 +15,9 @@ placement) beyond the machine's drift.
     python benchmarks/seed_ratio_lockstep.py ALGO ENV S [S ...] --pairs 3 --reps 6 --frames-per-batch 2048
 
 Prints one JSON line per process pair (each repetition's single and group frames per CPU-second
-and their ratio), then one summary line per S (the median of all repetitions' ratios, the range of
-the pairs' medians); ``--out FILE`` appends the same lines to a JSON-lines file.
+and their ratio), then one summary line per S (the median of all repetitions' ratios with a 95%
+bootstrap interval, the ratio of aggregate rates, the pairs' medians); ``--out FILE`` appends the
+same lines to a JSON-lines file, and ``--summarize FILE`` prints its summaries again.
 """
 
 from __future__ import annotations
@@ -112,6 +113,31 @@ def measure_pair(spec: dict, S: int, reps: int) -> dict:
             "ratios": [round(x, 3) for x in ratios], "median_ratio": round(statistics.median(ratios), 3)}
 
 
+def summarize(pairs: list[dict], S: int, *, boot: int = 2000) -> dict:
+    """The median of all repetitions' ratios with a 95% hierarchical bootstrap interval (pairs
+    resampled, then each chosen pair's repetitions: repetitions of one process pair are not
+    independent), and the ratio of aggregate rates (all frames over all CPU seconds)."""
+    import random
+
+    ratios = [r for pr in pairs for r in pr["ratios"]]
+    rng = random.Random(0)
+    medians = []
+    for _ in range(boot):
+        sample = []
+        for pr in rng.choices(pairs, k=len(pairs)):
+            sample += rng.choices(pr["ratios"], k=len(pr["ratios"]))
+        medians.append(statistics.median(sample))
+    medians.sort()
+    # frames over CPU seconds, summed over every repetition (each rep: 1 or S batches of equal frames)
+    single_s = sum(1 / f for pr in pairs for f in pr["single_fps_per_core"])
+    group_s = sum(S / f for pr in pairs for f in pr["group_fps_per_core"])
+    return {"median_ratio": round(statistics.median(ratios), 3),
+            "median_ratio_ci95": [round(medians[int(0.025 * boot)], 3), round(medians[int(0.975 * boot) - 1], 3)],
+            "aggregate_ratio": round(S * single_s / group_s, 3),
+            "pair_medians": [pr["median_ratio"] for pr in pairs],
+            "min_ratio": min(ratios), "max_ratio": max(ratios)}
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("algo")
@@ -122,7 +148,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--frames-per-batch", type=int, default=2048)
     p.add_argument("--root", default=str(ROOT), help="the checkout whose torchrl_tg the children import")
     p.add_argument("--out", default=None, help="append the JSON lines to this file")
+    p.add_argument("--summarize", metavar="FILE", default=None,
+                   help="only print the summaries of an earlier run's JSON-lines file")
     a = p.parse_args(argv)
+    if a.summarize:
+        resummarize(a.summarize)
+        return
     if any(S < 2 for S in a.seeds):
         p.error("group sizes S must be > 1")
     spec = {"root": str(Path(a.root).resolve()), "env": a.env, "algo": a.algo,
@@ -141,11 +172,20 @@ def main(argv: list[str] | None = None) -> None:
             pair = measure_pair(spec, S, a.reps)
             pairs.append(pair)
             emit({"env": a.env, "algo": a.algo, "S": S, "pair": i, **pair})
-        all_ratios = [r for pr in pairs for r in pr["ratios"]]
         emit({"env": a.env, "algo": a.algo, "S": S, "summary": True, "pairs": a.pairs, "reps": a.reps,
-              "median_ratio": round(statistics.median(all_ratios), 3),
-              "pair_medians": [pr["median_ratio"] for pr in pairs],
-              "min_ratio": min(all_ratios), "max_ratio": max(all_ratios)})
+              **summarize(pairs, S)})
+
+
+def resummarize(path: str) -> None:
+    """Prints the summary lines of a JSON-lines file again, from its pair lines (``--summarize``)."""
+    groups: dict[tuple, list[dict]] = {}
+    for line in Path(path).read_text().splitlines():
+        d = json.loads(line)
+        if not d.get("summary"):
+            groups.setdefault((d["env"], d["algo"], d["S"]), []).append(d)
+    for (env, algo, S), pairs in groups.items():
+        print(json.dumps({"env": env, "algo": algo, "S": S, "summary": True, "pairs": len(pairs),
+                          "reps": len(pairs[0]["ratios"]), **summarize(pairs, S)}))
 
 
 if __name__ == "__main__":
