@@ -109,7 +109,6 @@ class BatchedMujocoStep:
         b0 = bases[0]
         self.num_envs = n = len(bases)
         self._rule = rule
-        self._qvels = [b.data.qvel for b in bases]
         # each env's model, data and buffer views, looked up once (MjData's arrays never move)
         self._per_env = [(b.model, b.data, b.data.ctrl, b.data.qpos, b.data.qvel) for b in bases]
         self._frame_skip = int(b0.frame_skip)
@@ -239,7 +238,7 @@ class BatchedMujocoStep:
         else:
             qvel[np.ix_(rows, index)] += noise
         for i in rows.tolist():
-            self._qvels[i][:] = qvel[i]
+            self._per_env[i][4][:] = qvel[i]  # data.qvel
         obs = np.empty((len(rows), obs_out.shape[1]), obs_out.dtype)
         self._observe(rows, obs)
         obs_out[rows] = obs
