@@ -36,6 +36,8 @@ import sys
 import time
 from pathlib import Path
 
+from seed_configs import group_overrides
+
 ROOT = Path(__file__).resolve().parents[1]
 ENV_IDS = {"hopper": "Hopper-v5", "halfcheetah": "HalfCheetah-v5", "cartpole": "CartPole-v1"}
 
@@ -49,11 +51,7 @@ from torchrl_tg.training.config import compose_config
 from torchrl_tg.training.seeds import build_group
 from torchrl_tg.training.trainer import from_config
 S, batches, fpb = spec["S"], spec["batches"], spec["frames_per_batch"]
-overrides = [f"env={spec['env']}", f"algo={spec['algo']}", f"collector.frames_per_batch={fpb}",
-             f"collector.total_frames={fpb * (batches + 1)}", "logger=none", "logger.progress_bar=false",
-             "eval.episodes=1", "eval.max_steps=10", "eval.interval=1000000000",
-             "checkpoint_interval=1000000000", f"num_seeds={S}"]
-cfg = compose_config(overrides)
+cfg = compose_config(spec["overrides"])  # seed_configs.group_overrides
 with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stderr(io.StringIO()):
     if S == 1:
         trainer, _ = from_config(cfg, tmp)
@@ -200,8 +198,9 @@ def main(argv: list[str] | None = None) -> dict:
             key = f"{kind}/{env}/{algo}/S={S}"
             if kind in ("group", "base"):
                 root = ROOT if kind == "group" else Path(args.baseline_root).resolve()
-                spec = {"root": str(root), "env": env, "algo": algo, "S": S, "batches": args.batches,
-                        "frames_per_batch": args.frames_per_batch}
+                spec = {"root": str(root), "S": S, "batches": args.batches, "frames_per_batch": args.frames_per_batch,
+                        "overrides": group_overrides(env, algo, args.frames_per_batch, batches=args.batches + 1,
+                                                     num_seeds=S)}
                 r = _child(_CHILD_TRAIN, spec, args.timeout)
             elif kind == "sb3":
                 r = _child(_CHILD_SB3, {"env_id": ENV_IDS[env], "frames_per_batch": args.frames_per_batch,

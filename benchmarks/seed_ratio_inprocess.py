@@ -30,6 +30,8 @@ import tempfile
 import time
 import warnings
 
+from seed_configs import group_overrides
+
 
 def main() -> None:
     p = argparse.ArgumentParser()
@@ -50,10 +52,7 @@ def main() -> None:
     fpb = a.frames_per_batch
 
     def cfg(S: int, batches: int):
-        return compose_config([f"env={a.env}", f"algo={a.algo}", f"collector.frames_per_batch={fpb}",
-                               f"collector.total_frames={fpb * batches}", "logger=none",
-                               "logger.progress_bar=false", "eval.episodes=1", "eval.max_steps=10",
-                               "eval.interval=1000000000", "checkpoint_interval=1000000000", f"num_seeds={S}"])
+        return compose_config(group_overrides(a.env, a.algo, fpb, batches=batches, num_seeds=S))
 
     with tempfile.TemporaryDirectory() as tmp:
         single, _ = from_config(cfg(1, a.reps * len(a.seeds) + 2), f"{tmp}/single")

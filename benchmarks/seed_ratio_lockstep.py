@@ -29,6 +29,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from seed_configs import group_overrides
+
 ROOT = Path(__file__).resolve().parents[1]
 
 #: the child: builds the run as train.py does (from_config / build_group), trains one warm-up batch,
@@ -43,11 +45,8 @@ torch.set_num_threads(1)
 from torchrl_tg.training.config import compose_config
 from torchrl_tg.training.seeds import build_group
 from torchrl_tg.training.trainer import from_config
-S, fpb = spec["S"], spec["frames_per_batch"]
-cfg = compose_config([f"env={spec['env']}", f"algo={spec['algo']}", f"collector.frames_per_batch={fpb}",
-                      f"collector.total_frames={fpb * (spec['reps'] + 2)}", "logger=none",
-                      "logger.progress_bar=false", "eval.episodes=1", "eval.max_steps=10",
-                      "eval.interval=1000000000", "checkpoint_interval=1000000000", f"num_seeds={S}"])
+S = spec["S"]
+cfg = compose_config(spec["overrides"])  # seed_configs.group_overrides
 with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stderr(io.StringIO()):
     if S == 1:
         trainer, _ = from_config(cfg, tmp)
@@ -93,7 +92,11 @@ class _Child:
 
 def measure_pair(spec: dict, S: int, reps: int) -> dict:
     """One fresh single-seed process and one fresh S-seed process, ``reps`` turns each."""
-    single, group = _Child({**spec, "S": 1}), _Child({**spec, "S": S})
+    def child(n: int) -> _Child:
+        return _Child({**spec, "S": n, "overrides": group_overrides(
+            spec["env"], spec["algo"], spec["frames_per_batch"], batches=reps + 2, num_seeds=n)})
+
+    single, group = child(1), child(S)
     try:
         single.wait_ready()
         group.wait_ready()
@@ -157,7 +160,7 @@ def main(argv: list[str] | None = None) -> None:
     if any(S < 2 for S in a.seeds):
         p.error("group sizes S must be > 1")
     spec = {"root": str(Path(a.root).resolve()), "env": a.env, "algo": a.algo,
-            "frames_per_batch": a.frames_per_batch, "reps": a.reps}
+            "frames_per_batch": a.frames_per_batch}
 
     def emit(d: dict) -> None:
         line = json.dumps(d)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _module():
+    sys.path.insert(0, str(ROOT / "benchmarks"))  # its sibling seed_configs, as when run as a script
     spec = importlib.util.spec_from_file_location("seed_ratio_lockstep", ROOT / "benchmarks" / "seed_ratio_lockstep.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
