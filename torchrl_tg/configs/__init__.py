@@ -31,7 +31,6 @@ from hydra.core.config_store import ConfigStore
 
 from torchrl_tg.configs.modules import (
     TransitionAdversaryConfig,
-    find_noisy_velocity,
     make_transition_adversary_from_env,
 )
 from torchrl_tg.configs.objectives import (
@@ -54,7 +53,6 @@ __all__ = [
     "TGPPOTrainerConfig",
     "TGValueEstimatorHookConfig",
     "TransitionAdversaryConfig",
-    "find_noisy_velocity",
     "make_noisy_velocity",
     "make_ratio_weighted_gae",
     "make_tg_ppo_loss",

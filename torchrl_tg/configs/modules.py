@@ -12,11 +12,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs import EnvBase
 from torchrl.envs.batched_envs import BatchedEnvBase
 from torchrl.trainers.algorithms.configs.modules import ModelConfig
 
-__all__ = ["TransitionAdversaryConfig", "find_noisy_velocity", "make_transition_adversary_from_env"]
+from torchrl_tg.envs import find_noisy_velocity
+
+__all__ = ["TransitionAdversaryConfig", "make_transition_adversary_from_env"]
 
 
 @dataclass
@@ -45,20 +47,6 @@ class TransitionAdversaryConfig(ModelConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-
-
-def find_noisy_velocity(env: EnvBase):
-    """The :class:`~torchrl_tg.envs.NoisyVelocity` transform of ``env`` (``None`` if absent)."""
-    from torchrl_tg.envs import NoisyVelocity
-
-    while isinstance(env, TransformedEnv):
-        transform = env.transform
-        parts = list(transform) if hasattr(transform, "__iter__") else [transform]
-        for t in parts:
-            if isinstance(t, NoisyVelocity):
-                return t
-        env = env.base_env
-    return None
 
 
 def make_transition_adversary_from_env(

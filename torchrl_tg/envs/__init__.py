@@ -7,7 +7,7 @@ See :mod:`torchrl_tg.envs.simulators` for the built-in simulators and how to add
 from __future__ import annotations
 
 from torchrl_tg.envs.batched_step import BatchedMujocoStep
-from torchrl_tg.envs.noisy_velocity import NoiseSource, NoisyVelocity
+from torchrl_tg.envs.noisy_velocity import NoiseSource, NoisyVelocity, find_noisy_velocity
 from torchrl_tg.envs.simulators import (
     CartPoleAdapter,
     MujocoAdapter,
@@ -28,6 +28,7 @@ __all__ = [
     "NoisyVelocity",
     "SimulatorAdapter",
     "SimulatorProtocol",
+    "find_noisy_velocity",
     "find_simulator",
     "register_simulator",
     "registered_simulators",

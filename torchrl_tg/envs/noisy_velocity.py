@@ -62,7 +62,7 @@ from torchrl_tg.envs.noise import (
 )
 from torchrl_tg.envs.simulators import SimulatorProtocol, find_simulator
 
-__all__ = ["NoisyVelocity", "NoiseSource"]
+__all__ = ["NoisyVelocity", "NoiseSource", "find_noisy_velocity"]
 
 _F32 = NOISE_DTYPE  # transition_noise dtype, whatever torch's default dtype is
 
@@ -452,3 +452,24 @@ class NoisyVelocity(Transform):
             f"{type(self).__name__}(std={float(self.std):.6g}, distribution={self.distribution!r}, "
             f"velocity_indices={self._indices}, noise_source={self.noise_source is not None})"
         )
+
+
+def find_noisy_velocity(env: EnvBase) -> NoisyVelocity | None:
+    """The :class:`NoisyVelocity` transform of ``env`` (``None`` if absent).
+
+    Looks through every ``TransformedEnv`` layer of ``env`` and each ``Compose`` of transforms.
+
+    Examples:
+        >>> from torchrl.envs import Compose, GymEnv, StepCounter, TransformedEnv
+        >>> env = TransformedEnv(GymEnv("CartPole-v1"), Compose(StepCounter(), NoisyVelocity(0.01)))
+        >>> float(find_noisy_velocity(env).std), find_noisy_velocity(GymEnv("CartPole-v1"))
+        (0.009999999776482582, None)
+    """
+    while isinstance(env, TransformedEnv):
+        transform = env.transform
+        parts = list(transform) if hasattr(transform, "__iter__") else [transform]
+        for t in parts:
+            if isinstance(t, NoisyVelocity):
+                return t
+        env = env.base_env
+    return None

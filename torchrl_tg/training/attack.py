@@ -251,8 +251,7 @@ class _CellSumObjective:
     over the minibatch's live steps (done steps carry no noise)."""
 
     def __init__(self, env, critic: nn.Module, gamma: float) -> None:
-        from torchrl_tg.configs.modules import find_noisy_velocity
-        from torchrl_tg.envs.simulators import velocity_observation_indices
+        from torchrl_tg.envs import find_noisy_velocity, velocity_observation_indices
 
         transform = find_noisy_velocity(env)
         if transform is None:
