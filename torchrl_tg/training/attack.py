@@ -28,7 +28,7 @@ from torchrl.modules import MLP, ValueOperator
 from torchrl_tg._kwargs import strict_kwargs
 from torchrl_tg.modules import ObservationNormalizer, make_transition_adversary
 from torchrl_tg.objectives import TGPPOLoss
-from torchrl_tg.training.evaluation import evaluate_policy
+from torchrl_tg.training.episodes import evaluate_policy
 
 
 @dataclass

@@ -42,7 +42,7 @@ from omegaconf import OmegaConf
 from torchrl_tg.stats import sample_stats
 from torchrl_tg.training.checkpoint import CheckpointError, resolve_checkpoint_path
 from torchrl_tg.training.config import has_adversary, method_label
-from torchrl_tg.training.evaluation import evaluate_policy
+from torchrl_tg.training.episodes import evaluate_policy
 from torchrl_tg.training.factories import make_env, make_models
 from torchrl_tg.training.reports import pyplot, save_figure, write_tables
 

@@ -588,7 +588,7 @@ class EvaluationHook:
     def __call__(self, trainer: Trainer) -> dict[str, float] | None:
         from torchrl import timeit
 
-        from torchrl_tg.training.evaluation import evaluate_policy
+        from torchrl_tg.training.episodes import evaluate_policy
 
         if trainer.frames < self.next_at and trainer.frames < trainer.limit:
             return None

@@ -3,7 +3,7 @@ from omegaconf import OmegaConf
 from torchrl_tg.evaluation.runs import load_run
 from torchrl_tg.training.attack import AttackConfig, train_adversary
 from torchrl_tg.training.factories import make_env
-from torchrl_tg.training.evaluation import evaluate_policy
+from torchrl_tg.training.episodes import evaluate_policy
 from torchrl_tg.evaluation.evaluate import run_episodes
 torch.set_num_threads(1)
 run = load_run("runs/hopper/ppo-G/s0", selection="final")

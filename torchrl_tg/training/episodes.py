@@ -1,4 +1,8 @@
-"""Deterministic evaluation episodes, optionally under an attacking noise source."""
+"""Deterministic evaluation episodes, optionally under an attacking noise source.
+
+:func:`evaluate_policy` runs the training loop's periodic evaluation and an attack's report (one
+``env.rollout`` per episode); the robustness evaluation of trained runs is :mod:`torchrl_tg.evaluation`.
+"""
 
 from __future__ import annotations
 
