@@ -16,13 +16,6 @@ from __future__ import annotations
 
 from .bounds import max_tv_in_kl_ball, performance_gap_bound, thesis_performance_gap_bound
 from .dual import kl_dual_objective, kl_penalized_backup, kl_robust_backup
-from .evaluation import (
-    penalized_adversary,
-    penalized_policy_evaluation,
-    policy_evaluation,
-    robust_policy_evaluation,
-    worst_case_kernel,
-)
 from .frozenlake import MAPS, TabularMDP, make_frozenlake, time_augment
 from .gradient import (
     discounted_occupancy,
@@ -35,6 +28,13 @@ from .gradient import (
     transition_objective,
 )
 from .policy_iteration import robust_policy_iteration
+from .robust_values import (
+    penalized_adversary,
+    penalized_policy_evaluation,
+    policy_evaluation,
+    robust_policy_evaluation,
+    worst_case_kernel,
+)
 
 __all__ = [
     "MAPS",

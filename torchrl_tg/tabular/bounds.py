@@ -39,7 +39,7 @@ from typing import Any, Literal
 
 import torch
 
-from .evaluation import _prepare
+from .robust_values import _prepare
 from .validation import as_tensor, check_radius, like
 
 __all__ = ["max_tv_in_kl_ball", "performance_gap_bound", "thesis_performance_gap_bound"]

@@ -37,7 +37,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from .evaluation import penalized_adversary, penalized_policy_evaluation, policy_evaluation
 from .frozenlake import make_frozenlake
 from .gradient import (
     discounted_occupancy,
@@ -50,6 +49,7 @@ from .gradient import (
     transition_objective,
 )
 from .policy_iteration import robust_policy_iteration
+from .robust_values import penalized_adversary, penalized_policy_evaluation, policy_evaluation
 
 LEFT, DOWN, RIGHT, UP = range(4)
 THESIS_DESCENT = {"rows": [[0.21, 0.24, 0.55, 0.0], [0.26, 0.0, 0.21, 0.52]], "Q": [0.476, 0.815]}

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .evaluation import _evaluate_v, _q_from_v
+from .robust_values import _evaluate_v, _q_from_v
 from .validation import (
     as_tensor,
     check_gamma,

@@ -19,7 +19,7 @@ from typing import Any
 
 import torch
 
-from .evaluation import _penalized_backup, _prepare, _robust_backup, _solve_fixed_point
+from .robust_values import _penalized_backup, _prepare, _robust_backup, _solve_fixed_point
 from .validation import check_beta, check_radius, like
 
 __all__ = ["robust_policy_iteration"]

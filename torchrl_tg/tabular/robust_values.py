@@ -1,4 +1,4 @@
-"""Exact nominal, KL-robust and KL-penalised policy evaluation on tabular MDPs.
+"""Exact values of a tabular policy: nominal, KL-robust and KL-penalised policy evaluation.
 
 Conventions: kernel ``P[s, a, s']``, reward ``R[s, a, s']`` (or ``R[s, a]``), policy ``pi[s, a]``,
 discount ``gamma`` in ``[0, 1]`` (``gamma = 1`` needs every evaluated kernel to reach a terminal
