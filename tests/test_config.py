@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import pytest
-from omegaconf import OmegaConf
+from omegaconf import MISSING, OmegaConf
 
+from torchrl_tg.training.config import _GROUPS as _SCHEMAS
 from torchrl_tg.training.config import (
     CONF_DIR,
     ConfigError,
+    TrainConfig,
     compose_config,
     has_adversary,
     method_label,
@@ -34,6 +36,46 @@ def test_every_option_composes_and_validates(group, option):
     cfg = _compose([f"{group}={option}"])
     validate_config(cfg)
     assert OmegaConf.select(cfg, group) is not None
+
+
+def _fields_with_defaults(schema: type, prefix: str = "") -> list[str]:
+    """The fields of a schema (and of its nested schemas) that carry a default of their own."""
+    import dataclasses
+
+    found = []
+    for f in dataclasses.fields(schema):
+        if f.default_factory is not dataclasses.MISSING and dataclasses.is_dataclass(f.default_factory):
+            found += _fields_with_defaults(f.default_factory, f"{prefix}{f.name}.")  # a nested schema
+        elif f.default is dataclasses.MISSING or f.default != MISSING:
+            found.append(prefix + f.name)
+    return found
+
+
+@pytest.mark.parametrize("group", ["train", *sorted(_SCHEMAS)])
+def test_schemas_have_no_defaults(group):
+    """The YAML files are the one source of defaults: every schema field is ``MISSING``."""
+    schema = TrainConfig if group == "train" else _SCHEMAS[group]
+    assert _fields_with_defaults(schema) == []
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [[]] + [[f"+experiment={p.stem}"] if g == "experiment" else [f"{g}={p.stem}"]
+            for g in GROUPS for p in sorted((CONF / g).glob("*.yaml"))],
+)
+def test_every_option_sets_every_field(overrides):
+    """Composing any option leaves no schema field unset (so its YAML sets all of them)."""
+    assert OmegaConf.missing_keys(_compose(overrides)) == set()
+
+
+def test_a_field_left_out_of_its_yaml_is_missing(tmp_path):
+    import shutil
+
+    conf = shutil.copytree(CONF, tmp_path / "conf")
+    path = conf / "eval" / "default.yaml"
+    path.write_text("".join(ln for ln in path.read_text().splitlines(keepends=True)
+                            if not ln.startswith("episodes:")))
+    assert OmegaConf.missing_keys(compose_config([], config_dir=conf)) == {"eval.episodes"}
 
 
 def test_typo_fails_at_composition():

@@ -8,3 +8,5 @@ project: torchrl_tg
 mode: offline
 log_interval: 1      # batches between log writes
 progress_bar: true
+group: null         # wandb's (wandb.yaml); unused by CSV
+job_type: train

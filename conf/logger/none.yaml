@@ -7,3 +7,5 @@ project: torchrl_tg
 mode: disabled
 log_interval: 1
 progress_bar: false
+group: null
+job_type: train

@@ -7,6 +7,10 @@ misspelt key or a value of the wrong type fails when the config is composed, bef
 environment is built. :func:`validate_config` then checks the values (ranges, cross-field
 consistency) and raises a :class:`ConfigError` that names the offending field.
 
+The schemas give types only: every field is ``MISSING`` (as BenchMARL's), so the YAML files in
+``conf/`` are the one source of defaults, and an option file that leaves a field out fails when
+composed (``tests/test_config.py`` composes every option and checks that nothing is missing).
+
 Examples:
     >>> from torchrl_tg.training.config import register_configs
     >>> register_configs()  # idempotent; ``train.py`` calls it before ``@hydra.main``
@@ -43,9 +47,9 @@ class ConfigError(ValueError):
 class NoiseConfig:
     """Transition noise added to the simulator velocities after every step (thesis 4.2)."""
 
-    distribution: str = "gaussian"
-    std: float = 0.01
-    velocity_indices: list[int] | None = None
+    distribution: str = MISSING
+    std: float = MISSING
+    velocity_indices: list[int] | None = MISSING
 
 
 @dataclass
@@ -55,58 +59,61 @@ class EnvConfig:
     name: str = MISSING
     id: str = MISSING
     noise: NoiseConfig = field(default_factory=NoiseConfig)
-    max_episode_steps: int | None = None
+    max_episode_steps: int | None = MISSING
 
 
 @dataclass
 class AlgoConfig:
-    """Agent hyperparameters (defaults: CleanRL ``ppo_continuous_action``)."""
+    """Agent hyperparameters (``conf/algo/*.yaml``; ``ppo.yaml`` holds CleanRL's ``ppo_continuous_action``)."""
 
-    name: str = "ppo"  # the agent's algorithm: ppo | ac | pg (TG variants: adversary=tg)
-    gamma: float = 0.99
-    lmbda: float = 0.95
-    clip_epsilon: float | None = 0.2
-    clip_value: float | None = 0.2
-    num_epochs: int = 10
-    num_minibatches: int = 32
-    entropy_coeff: float = 0.0
-    critic_coeff: float = 0.25
-    normalize_advantage: bool = True
-    loss_critic_type: str = "l2"
-    hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
-    activation: str = "tanh"
-    normalize_observations: bool = True
-    normalize_rewards: bool = True
-    fused_update: bool = True
+    name: str = MISSING  # the agent's algorithm: ppo | ac | pg (TG variants: adversary=tg)
+    gamma: float = MISSING
+    lmbda: float = MISSING
+    clip_epsilon: float | None = MISSING
+    clip_value: float | None = MISSING
+    num_epochs: int = MISSING
+    num_minibatches: int = MISSING
+    entropy_coeff: float = MISSING
+    critic_coeff: float = MISSING
+    normalize_advantage: bool = MISSING
+    loss_critic_type: str = MISSING
+    hidden_sizes: list[int] = MISSING
+    activation: str = MISSING
+    normalize_observations: bool = MISSING
+    normalize_rewards: bool = MISSING
+    fused_update: bool = MISSING
 
 
 @dataclass
 class AdversaryConfig:
-    """The transition adversary p~_theta: ``name=tg`` trains it, ``name=none`` has no adversary."""
+    """The transition adversary p~_theta: ``name=tg`` trains it, ``name=none`` has no adversary.
 
-    name: str = "none"
-    num_sigma_points: int = 9
-    std: float | None = None  # None: the env's noise std; another value must equal it
-    beta: float = 1.0
-    ratio_mode: str = "exact"
-    ratio_clip: float | None = None
-    state_correction: bool = False
-    state_ratio_clip: float | None = 10.0
-    lr: float = 3.0e-4
-    steps_per_round: int = 1
-    update_every: int = 1  # adversary steps on every n-th agent minibatch step (1: Algorithm 3)
-    collection: str = "nominal"
-    clip_epsilon: float | None = None  # PPO's clipped surrogate for the adversary, around the batch's p~; null: none
-    hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
+    ``conf/adversary/tg.yaml`` explains each field.
+    """
+
+    name: str = MISSING
+    num_sigma_points: int = MISSING
+    std: float | None = MISSING  # null: the env's noise std; another value must equal it
+    beta: float = MISSING
+    ratio_mode: str = MISSING
+    ratio_clip: float | None = MISSING
+    state_correction: bool = MISSING
+    state_ratio_clip: float | None = MISSING
+    lr: float = MISSING
+    steps_per_round: int = MISSING
+    update_every: int = MISSING  # adversary steps on every n-th agent minibatch step (1: Algorithm 3)
+    collection: str = MISSING  # nominal | adversarial
+    clip_epsilon: float | None = MISSING  # PPO's clipped surrogate for the adversary; null: none
+    hidden_sizes: list[int] = MISSING
     # KL budget (torchrl_tg.objectives.kl_budget): null keeps the fixed beta above
-    kl_target: float | None = None  # nats per visited step, summed over velocity dims
-    kl_per_dim: bool = False  # kl_target is per velocity dimension
-    kl_lr: float = 1.0e-3  # dual step on log beta per unit of log(KL / target), per adversary turn
-    beta_min: float = 1.0e-3
-    beta_max: float = 1.0e3
-    ess_warning: float | None = 0.05  # warn when the horizon ESS falls below this; null: never
-    estimate_refresh: str = "batch"  # batch | epoch: when the ratio-weighted estimates are recomputed
-    alternation: str = "simultaneous"  # simultaneous | strict (adversary phase, then agent phase)
+    kl_target: float | None = MISSING  # nats per visited step, summed over velocity dims
+    kl_per_dim: bool = MISSING  # kl_target is per velocity dimension
+    kl_lr: float = MISSING  # dual step on log beta per unit of log(KL / target), per adversary turn
+    beta_min: float = MISSING
+    beta_max: float = MISSING
+    ess_warning: float | None = MISSING  # warn when the horizon ESS falls below this; null: never
+    estimate_refresh: str = MISSING  # batch | epoch: when the ratio-weighted estimates are recomputed
+    alternation: str = MISSING  # simultaneous | strict (adversary phase, then agent phase)
 
 
 @dataclass
@@ -114,26 +121,27 @@ class CollectorConfig:
     """Data collection: TorchRL ``Collector`` (``single``), ``MultiSyncCollector`` (``multisync``) or
     torchrl_tg's lean in-process ``VectorCollector`` (``vector``: same data, 2-3x faster)."""
 
-    backend: str = "single"
-    num_envs: int = 1
-    num_workers: int = 1
-    frames_per_batch: int = 2048
-    total_frames: int = 1_000_000
+    backend: str = MISSING
+    num_envs: int = MISSING
+    num_workers: int = MISSING
+    frames_per_batch: int = MISSING
+    total_frames: int = MISSING
 
 
 @dataclass
 class OptimConfig:
     """Adam for the agent; the adversary's learning rate lives in ``adversary.lr``."""
 
-    lr: float = 3.0e-4
-    eps: float = 1.0e-5
-    anneal_lr: bool = True
-    max_grad_norm: float | None = 0.5
+    lr: float = MISSING
+    eps: float = MISSING
+    anneal_lr: bool = MISSING
+    max_grad_norm: float | None = MISSING
 
 
 @dataclass
 class LoggerConfig:
-    """Metrics backend: CSV (default, no account), wandb (offline unless ``mode=online``) or none.
+    """Metrics backend: CSV (``conf/config.yaml``'s choice, no account), wandb (offline unless
+    ``mode=online``) or none.
 
     ``group`` and ``job_type`` are wandb's (the other backends ignore them). ``conf/logger/wandb.yaml``
     sets ``group: ${tg_wandb_group:}`` (:func:`default_wandb_group`): the sweep's folder in a Hydra
@@ -141,22 +149,22 @@ class LoggerConfig:
     so its seeds share one; else none. Any string on the command line wins (``logger.group=null``: none).
     """
 
-    backend: str = "csv"
-    project: str = "torchrl_tg"
-    mode: str = "offline"
-    log_interval: int = 1
-    progress_bar: bool = True
-    group: str | None = None
-    job_type: str = "train"
+    backend: str = MISSING
+    project: str = MISSING
+    mode: str = MISSING
+    log_interval: int = MISSING
+    progress_bar: bool = MISSING
+    group: str | None = MISSING
+    job_type: str = MISSING
 
 
 @dataclass
 class EvalConfig:
     """Periodic deterministic evaluation under the training noise."""
 
-    interval: int = 50_000
-    episodes: int = 5
-    max_steps: int = 1000
+    interval: int = MISSING
+    episodes: int = MISSING
+    max_steps: int = MISSING
 
 
 @dataclass
@@ -170,15 +178,15 @@ class TrainConfig:
     optim: OptimConfig = MISSING
     logger: LoggerConfig = MISSING
     eval: EvalConfig = MISSING
-    seed: int = 0
-    device: str = "cpu"
-    torch_threads: int = 1
-    checkpoint_interval: int = 100_000
-    resume: str | None = None
-    stop_after_frames: int | None = None  # end early (for tests / pre-emption), checkpointing first
-    run_name: str | None = None
-    num_seeds: int = 1  # S > 1: seeds seed..seed+S-1 trained in one process (torchrl_tg.training.seeds)
-    keep_checkpoints: bool = False  # also keep the policy at every checkpoint (checkpoints/history/)
+    seed: int = MISSING
+    device: str = MISSING
+    torch_threads: int = MISSING
+    checkpoint_interval: int = MISSING
+    resume: str | None = MISSING
+    stop_after_frames: int | None = MISSING  # end early (for tests / pre-emption), checkpointing first
+    run_name: str | None = MISSING
+    num_seeds: int = MISSING  # S > 1: seeds seed..seed+S-1 trained in one process (torchrl_tg.training.seeds)
+    keep_checkpoints: bool = MISSING  # also keep the policy at every checkpoint (checkpoints/history/)
 
 
 _GROUPS: dict[str, type] = {
