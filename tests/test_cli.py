@@ -27,9 +27,7 @@ from torchrl_tg.tabular.experiments import run_experiment
 from torchrl_tg.training.config import compose_config
 from torchrl_tg.training.robustness import (
     evaluate_robustness,
-    load_policy,
     run_label,
-    upgrade_config,
 )
 from torchrl_tg.training.summarize import summarize_runs
 
@@ -290,20 +288,12 @@ def _train_fn():
 
 @pytest.fixture(scope="module")
 def trained_runs(tmp_path_factory):
-    """A DR-G PPO run and a TG-PPO run on CartPole (256 frames each), and a legacy copy of the latter."""
+    """A DR-G PPO run and a TG-PPO run on CartPole (256 frames each)."""
     root = tmp_path_factory.mktemp("runs")
     run = _train_fn()
     torch.manual_seed(0)
     for name, algo in (("ppo", "ppo"), ("tg_ppo", "tg_ppo")):
         run(compose_config([f"algo={algo}", *TINY]), root / name)
-    # the TG-PPO checkpoint with its config in the layout written before the adversary group existed
-    payload = torch.load(root / "tg_ppo" / "checkpoints" / "last.pt", weights_only=True)
-    legacy = json.loads(json.dumps(payload["config"]))
-    legacy["algo"]["name"] = "tg_ppo"
-    legacy["adversary"].pop("name")
-    payload["config"] = legacy
-    (root / "legacy" / "checkpoints").mkdir(parents=True)
-    torch.save(payload, root / "legacy" / "checkpoints" / "last.pt")
     return root
 
 
@@ -333,20 +323,6 @@ def test_robustness_python_m_matches_the_library(trained_runs, tmp_path):
     assert _nan_equal(json.loads((out / "robustness.json").read_text()), _json(lib["summary"]))
     assert _nan_equal(json.loads(res.stdout), _json(lib["summary"]))
     _same_rows(_read_csv(out / "robustness.csv"), lib["rows"])
-
-
-def test_legacy_run_folder_is_evaluated_as_tg(trained_runs):
-    cfg, models, _ = load_policy(trained_runs / "legacy")
-    assert (cfg.algo.name, cfg.adversary.name) == ("ppo", "tg") and models.adversary is not None
-    new, old = (evaluate_robustness([trained_runs / d], stds=[0.1], episodes=1)["rows"][0]
-                for d in ("tg_ppo", "legacy"))
-    assert old["label"] == new["label"] == "tg_ppo"
-    assert old["return_mean"] == new["return_mean"]
-
-
-def test_upgrade_config_leaves_new_layouts_alone():
-    cfg = {"algo": {"name": "ppo"}, "adversary": {"name": "tg", "beta": 0.5}}
-    assert upgrade_config(cfg) == cfg and upgrade_config(cfg) is not cfg
 
 
 def test_robustness_refuses_clearly(tmp_path, capsys):

@@ -48,45 +48,12 @@ from torchrl_tg.training.reports import pyplot, save_figure, write_tables
 
 #: Suffix of a baseline's label per training-noise distribution (DR-G, DR-U; none is vanilla).
 NOISE_SUFFIX = {"none": "", "gaussian": "-G", "uniform": "-U"}
-#: ``algo.name`` of run folders written before the adversary was a config group of its own.
-_LEGACY_TG_PRESETS = {"tg_ppo": "ppo", "tg_ac": "ac", "tg_pg": "pg"}
-
-
-def upgrade_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
-    """A stored run config in today's layout (plain dict): ``adversary.name`` is always set.
-
-    Run folders written before the agent algorithm and the adversary were separate choices store
-    ``algo.name: tg_ppo`` (or ``tg_ac``, ``tg_pg``) and no ``adversary.name``; they become
-    ``algo.name: ppo`` + ``adversary.name: tg``, and every other old config gets
-    ``adversary.name: none``. A config that already names its adversary is returned unchanged.
-
-    Examples:
-        >>> from torchrl_tg.training.robustness import upgrade_config
-        >>> c = upgrade_config({"algo": {"name": "tg_ppo"}, "adversary": {"beta": 1.0}})
-        >>> c["algo"]["name"], c["adversary"]["name"], c["adversary"]["beta"]
-        ('ppo', 'tg', 1.0)
-        >>> upgrade_config({"algo": {"name": "ppo"}, "adversary": {}})["adversary"]["name"]
-        'none'
-    """
-    out = OmegaConf.to_container(cfg, resolve=False) if OmegaConf.is_config(cfg) else dict(cfg)
-    out = json.loads(json.dumps(out))  # a deep copy of plain data
-    algo = out.get("algo") or {}
-    adversary = out.setdefault("adversary", {}) or {}
-    out["adversary"] = adversary
-    if adversary.get("name") is None:
-        name = algo.get("name")
-        if name in _LEGACY_TG_PRESETS:
-            algo["name"] = _LEGACY_TG_PRESETS[name]
-            adversary["name"] = "tg"
-        else:
-            adversary["name"] = "none"
-    return out
 
 
 def run_label(cfg: Any) -> str:
     """``tg_ppo``, ``ppo`` (vanilla), ``ppo-G`` (DR-G) or ``ppo-U`` (DR-U), and so on.
 
-    ``cfg`` is a run's stored config (DictConfig or plain dict, old or new layout).
+    ``cfg`` is a run's stored config (DictConfig or plain dict).
 
     Examples:
         >>> from torchrl_tg.training.robustness import run_label
@@ -97,7 +64,6 @@ def run_label(cfg: Any) -> str:
         ...            "env": {"noise": {"distribution": "uniform"}}})
         'ppo-U'
     """
-    cfg = upgrade_config(cfg)
     label = method_label(cfg)
     if not has_adversary(cfg):
         dist = cfg["env"]["noise"]["distribution"]
@@ -109,7 +75,7 @@ def run_label(cfg: Any) -> str:
 
 
 def load_policy(run_dir: str | Path) -> tuple[Any, Any, int]:
-    """``(cfg, models, frames)`` of a finished or checkpointed run (config in today's layout).
+    """``(cfg, models, frames)`` of a finished or checkpointed run.
 
     Raises:
         ValueError: no readable checkpoint in ``run_dir``.
@@ -128,10 +94,10 @@ def load_policy(run_dir: str | Path) -> tuple[Any, Any, int]:
 
 
 def rebuild_models(config: Mapping[str, Any], state: Mapping[str, Any]) -> tuple[Any, Any]:
-    """``(cfg, models)`` of a checkpoint: its ``config`` in today's layout (:func:`upgrade_config`)
+    """``(cfg, models)`` of a checkpoint: its ``config`` (a DictConfig)
     and the run's networks (:func:`~torchrl_tg.training.factories.make_models`) holding ``state``
     (the payload's ``"models"``)."""
-    cfg = OmegaConf.create(upgrade_config(config))
+    cfg = OmegaConf.create(config)
     proof = make_env(cfg.env, seed=0)
     n_envs = cfg.collector.num_envs * cfg.collector.num_workers
     models = make_models(cfg.algo, cfg.adversary, cfg.env, proof,
