@@ -111,11 +111,6 @@ class SigmaPointKernel(torch.distributions.Distribution):
         return torch.log_softmax(self.logits.to(torch.float64), -1)
 
     @property
-    def log_nominal_weights(self) -> torch.Tensor:
-        """``log P_nom``: ``[K]`` log nominal cell probabilities (float64)."""
-        return torch.log_softmax(self.nominal_logits.to(torch.float64), -1)
-
-    @property
     def log_cell_ratios(self) -> torch.Tensor:
         """``log w_theta(k) - log P_nom(k)`` for every cell, ``[*B, D, K]`` (float64).
 

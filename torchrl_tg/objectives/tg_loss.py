@@ -71,7 +71,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torchrl.objectives import ClipPPOLoss, PPOLoss
-from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator
+from torchrl.objectives.utils import dispatch_value_estimator
 
 from torchrl_tg._kwargs import strict_kwargs
 from torchrl_tg.objectives.functional import effective_sample_size, transition_gradient_surrogate
@@ -750,7 +750,3 @@ class TGPGLoss(_UnclippedTGLoss):
     """
 
     _default_estimator_kwargs = {"lmbda": 1.0, "monte_carlo": True}
-
-
-# ValueEstimators is re-exported for users configuring TorchRL estimators on these losses
-_ = ValueEstimators
