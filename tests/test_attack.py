@@ -7,7 +7,7 @@ import torch
 from omegaconf import OmegaConf
 from tensordict.nn import TensorDictModule
 
-from torchrl_tg.training.attack import AttackConfig, attack_report, train_adversary
+from torchrl_tg.evaluation.attack import AttackConfig, attack_report, train_adversary
 from torchrl_tg.training.factories import make_single_env
 
 

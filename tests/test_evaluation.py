@@ -46,7 +46,7 @@ TINY = [
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """Two short InvertedPendulum runs (PPO seed 0, TG-PPO seed 1), a corrupt and a crashed one."""
-    from torchrl_tg.training.trainer import run
+    from torchrl_tg.training.job import run
 
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("runs")
@@ -339,7 +339,7 @@ def test_python_m_entry(runs, tmp_path):
 
 
 def test_attack_kl_target_adapts_beta():
-    from torchrl_tg.training.attack import AttackConfig, train_adversary
+    from torchrl_tg.evaluation.attack import AttackConfig, train_adversary
     from torchrl_tg.training.factories import make_models
 
     cfg = compose_config(TINY)
@@ -362,7 +362,7 @@ def test_attack_kl_target_adapts_beta():
 # ------------------------------------------------------------------------------ policy selection
 def test_keep_checkpoints_and_the_cartpole_rule(tmp_path):
     from torchrl_tg.evaluation.runs import load_run, select_checkpoint
-    from torchrl_tg.training.trainer import run
+    from torchrl_tg.training.job import run
 
     torch.set_num_threads(1)
     summary = run(compose_config(TINY + ["keep_checkpoints=true", "checkpoint_interval=128"]), tmp_path / "r")
@@ -397,7 +397,7 @@ def test_pruned_history_selects_what_the_full_history_selects(tmp_path):
 
     from torchrl_tg.evaluation.prune import main
     from torchrl_tg.evaluation.runs import prune_history, select_checkpoint
-    from torchrl_tg.training.trainer import run
+    from torchrl_tg.training.job import run
 
     torch.set_num_threads(1)
     run(compose_config(TINY + ["keep_checkpoints=true", "checkpoint_interval=64", "collector.total_frames=256",
@@ -504,7 +504,7 @@ def test_batched_episodes_against_torchrl_rollouts_one_at_a_time(env_name, n):
 
 def test_attacker_settings_reach_the_attack_trainer(runs, tmp_path, monkeypatch):
     """The CLI's attacker flags become the AttackConfig the attacker is trained with."""
-    import torchrl_tg.training.attack as attack
+    import torchrl_tg.evaluation.attack as attack
     from torchrl_tg.evaluation.cli import main
 
     seen = []

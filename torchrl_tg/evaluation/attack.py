@@ -7,7 +7,7 @@ trained adversary then *attacks* the policy: ``NoisyVelocity(noise_source=advers
 draws the simulator's velocity noise from p~ instead of p.
 
 Examples:
-    >>> from torchrl_tg.training.attack import AttackConfig
+    >>> from torchrl_tg.evaluation.attack import AttackConfig
     >>> AttackConfig(std=0.1, beta=0.05).num_sigma_points
     9
 """

@@ -12,7 +12,7 @@ A condition is one cell of the robustness grid. Each has a stable :attr:`name` (
   (:mod:`torchrl_tg.evaluation.parameter_shift`), under the run's own training noise.
 - :class:`AdversaryCondition`: a fresh transition adversary trained against the frozen policy for
   ``frames`` frames with its KL per step held at ``kl_radius`` by dual ascent on ``beta``
-  (:func:`torchrl_tg.training.attack.train_adversary`), then the policy evaluated under it.
+  (:func:`torchrl_tg.evaluation.attack.train_adversary`), then the policy evaluated under it.
 
 Examples:
     >>> from torchrl_tg.evaluation.conditions import EvaluationConfig, make_conditions
@@ -79,7 +79,7 @@ class AdversaryCondition:
     """A transition adversary trained for ``frames`` frames against the policy at KL ``kl_radius``
     around Gaussian velocity noise of std ``std`` (``None``: the run's training std), with the
     attacker's discount ``gamma``, GAE ``lmbda``, ``estimator`` and ``state_independent`` option of
-    :class:`~torchrl_tg.training.attack.AttackConfig`.
+    :class:`~torchrl_tg.evaluation.attack.AttackConfig`.
 
     The name carries every attacker setting that differs from the first attacker's (``gamma`` 0.99,
     ``lmbda`` 0.95, score estimator, state-dependent), so rows of different attackers never mix in a
@@ -154,7 +154,7 @@ class EvaluationConfig:
             it is myopic (``docs/results/kl_budget/README.md``: on Hopper a 0.99 attacker slowed the
             policy and so kept it alive longer, *raising* its episode return).
         attack_estimator: ``score`` (default) or ``cell_sum``
-            (:class:`~torchrl_tg.training.attack.AttackConfig`).
+            (:class:`~torchrl_tg.evaluation.attack.AttackConfig`).
         attack_state_independent: one kernel for every state, only the cells' logits trained
             (default: measured on Hopper, it lowers the return at every radius from 0.003 with 50k
             frames, where the state-dependent network needed 150k frames and overshot its radius).

@@ -130,7 +130,7 @@ def _noise_env_cfg(run: LoadedRun, distribution: str, std: float) -> Any:
 def _attack(run: LoadedRun, cond: AdversaryCondition, cfg: EvaluationConfig) -> tuple[Any, Callable, dict[str, Any]]:
     """Trains a fresh adversary against ``run``'s frozen policy; ``(env config, its noise source,
     report columns)``."""
-    from torchrl_tg.training.attack import AttackConfig, train_adversary
+    from torchrl_tg.evaluation.attack import AttackConfig, train_adversary
 
     noise = run.cfg.env.noise
     std = float(noise.std) if noise.distribution != "none" and float(noise.std) > 0 else 0.01

@@ -20,7 +20,7 @@ This replaces the score function's sampled-cell factor by the critic's value at 
 variance carries none of the noise draw's ``log p~`` score (measured against the score-function
 estimator in ``tests/test_cell_sum.py``); it is biased exactly as far as the critic is wrong. It is the
 gradient of the one-step robust Bellman backup ``min_{p~} E_{p~}[V(s')] + beta KL`` that the learned
-adversary of a frozen policy (:mod:`torchrl_tg.training.attack`) descends. Neither TorchRL nor the
+adversary of a frozen policy (:mod:`torchrl_tg.evaluation.attack`) descends. Neither TorchRL nor the
 thesis has it (issue 9, item 4).
 
 Examples:

@@ -2,7 +2,7 @@
 # The attack of issue 9: one fixed, trained PPO policy (DR-G PPO, Hopper-v5, Gaussian velocity noise
 # std 0.01, seed 0; the checkpoint of runs/hopper/ppo-G/s0 at 81,920 frames, deterministic evaluation
 # return 1117 in training) attacked by a fresh TransitionAdversary per KL radius, trained against the
-# frozen policy for 20,000 frames with adversarial collection (torchrl_tg.training.attack,
+# frozen policy for 20,000 frames with adversarial collection (torchrl_tg.evaluation.attack,
 # AttackConfig.collection="adversarial", beta adapted by dual ascent toward the radius), then the
 # policy evaluated deterministically under the nominal noise and under each attacker.
 # Resumable (episodes.csv rows are skipped when rerun). Run from the repository root:

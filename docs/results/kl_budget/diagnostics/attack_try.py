@@ -1,7 +1,7 @@
 import sys, time, torch, math
 from omegaconf import OmegaConf
 from torchrl_tg.evaluation.runs import load_run
-from torchrl_tg.training.attack import AttackConfig, train_adversary
+from torchrl_tg.evaluation.attack import AttackConfig, train_adversary
 from torchrl_tg.training.factories import make_env
 from torchrl_tg.evaluation.evaluate import run_episodes
 torch.set_num_threads(1)
