@@ -6,11 +6,14 @@
    (each seed's mean logged ``train/episode_return`` over frames 20k-60k, then mean +- SE across
    seeds); and for TG groups the adversary's KL to the nominal kernel per step (each seed's mean
    logged ``adversary/kl`` over the second half of training, then the median and range across
-   seeds), from the group folders (or ``experiments/state/cartpole``, which keeps those logs).
+   seeds). Read from the group folders (``RUNS_ROOT``), or from ``training.csv`` beside this file:
+   those per-seed numbers, saved from the group folders with ``--save`` (the folders themselves are
+   not kept, ``experiments/state/README.md``).
 2. Test: each noise level's evaluation (``<family>_std<s>/summary.csv``), mean +- SE across agents
    per test std, the algorithms side by side.
 
-    python docs/results/cartpole/table.py [RUNS_ROOT]     # default runs/cartpole
+    python docs/results/cartpole/table.py                     # from training.csv
+    python docs/results/cartpole/table.py RUNS_ROOT [--save]  # from runs/cartpole (--save: training.csv)
 """
 
 from __future__ import annotations
@@ -27,47 +30,78 @@ from torchrl_tg.evaluation.runs import RunError, select_checkpoint
 from torchrl_tg.stats import sample_stats
 
 HERE = Path(__file__).resolve().parent
+TRAINING_CSV = HERE / "training.csv"
+FIELDS = ["group", "algorithm", "seed", "frames", "train_return_last100", "early_return", "adversary_kl", "solved"]
 
 
-def training_table(root: Path) -> str:
+def seed_rows(root: Path) -> list[dict]:
+    """One row per seed of every group folder ``root/<family>_std<s>/<algorithm>/s<seed>/``;
+    ``None`` where a seed lacks the log or the checkpoints (``solved``)."""
+    rows = []
+    for group in sorted(p for p in root.glob("*_std*/*") if p.is_dir()):
+        for seed_dir in sorted(p for p in group.glob("s*") if (p / "summary.json").is_file()):
+            summary = json.loads((seed_dir / "summary.json").read_text())
+            try:
+                _, payload = select_checkpoint(seed_dir, "cartpole_rule")
+                solved = int(float((payload.get("extra") or {}).get("train_return_last100") or 0) >= 500)
+            except RunError:  # kept without checkpoints
+                solved = None
+            early = _log_mean(seed_dir, "train/episode_return", lambda f: (f >= 20_000) & (f <= 60_000))
+            kl = _log_mean(seed_dir, "adversary/kl", lambda f: f >= f.max() / 2)
+            rows.append({"group": group.parent.name, "algorithm": group.name, "seed": int(seed_dir.name[1:]),
+                         "frames": summary.get("frames"), "train_return_last100": summary.get("train_return_last100"),
+                         "early_return": early, "adversary_kl": kl, "solved": solved})
+    return rows
+
+
+def _log_mean(seed_dir: Path, name: str, where) -> float | None:
+    """Mean of a seed's logged scalar ``name`` (CSV logger: ``frame,value`` rows) over ``where(frames)``."""
+    files = sorted(seed_dir.glob(f"logs/*/scalars/{name}.csv"))
+    if not files:
+        return None
+    a = np.loadtxt(files[0], delimiter=",", ndmin=2)
+    return float(a[:, 1][where(a[:, 0])].mean())
+
+
+def write_rows(rows: list[dict], path: Path) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, FIELDS)
+        w.writeheader()
+        w.writerows({k: ("" if r[k] is None else repr(r[k]) if isinstance(r[k], float) else r[k]) for k in FIELDS}
+                    for r in rows)
+
+
+def read_rows(path: Path) -> list[dict]:
+    def num(v: str, kind=float):
+        return None if v == "" else kind(v)
+
+    return [{"group": r["group"], "algorithm": r["algorithm"], "seed": int(r["seed"]), "frames": num(r["frames"], int),
+             "train_return_last100": num(r["train_return_last100"]), "early_return": num(r["early_return"]),
+             "adversary_kl": num(r["adversary_kl"]), "solved": num(r["solved"], int)}
+            for r in csv.DictReader(path.open())]
+
+
+def training_table(rows: list[dict]) -> str:
     lines = ["| training std | algorithm | seeds | frames per seed | last-100 training average, mean +- SE | "
              "seeds that solved (100-episode average 500) | training return over frames 20k-60k, mean +- SE | "
              "adversary KL per step, second half, median [range] |", "|---|---|---|---|---|---|---|---|"]
-    for group in sorted(p for p in root.glob("*_std*/*") if p.is_dir()):
-        summaries = [json.loads(s.read_text()) for s in sorted(group.glob("s*/summary.json"))]
-        if not summaries:
-            continue
-        last = [s["train_return_last100"] for s in summaries if s.get("train_return_last100") is not None]
-        solved, known = 0, 0
-        for seed_dir in sorted(p for p in group.glob("s*") if p.is_dir()):
-            try:
-                _, payload = select_checkpoint(seed_dir, "cartpole_rule")
-            except RunError:  # kept without checkpoints
-                continue
-            known += 1
-            solved += float((payload.get("extra") or {}).get("train_return_last100") or 0) >= 500
+    groups = sorted({(r["group"], r["algorithm"]) for r in rows})
+    for family_std, algorithm in groups:
+        seeds = [r for r in rows if (r["group"], r["algorithm"]) == (family_std, algorithm)]
+        last = [r["train_return_last100"] for r in seeds if r["train_return_last100"] is not None]
+        known = [r["solved"] for r in seeds if r["solved"] is not None]
         stats = sample_stats(last)
-        m, se = stats.mean, stats.sem
-        frames = sorted({s.get("frames") for s in summaries})
-        std = group.parent.name.split("_std")[1]
-        early = [v[(f >= 20_000) & (f <= 60_000)].mean() for f, v in _logs(group, "train/episode_return")]
-        early_stats = sample_stats(early)
-        kl = sorted(v[f >= f.max() / 2].mean() for f, v in _logs(group, "adversary/kl"))
+        frames = sorted({r["frames"] for r in seeds})
+        std = family_std.split("_std")[1]
+        early_stats = sample_stats([r["early_return"] for r in seeds if r["early_return"] is not None])
+        kl = sorted(r["adversary_kl"] for r in seeds if r["adversary_kl"] is not None)
         kl_text = (f"{statistics.median(kl):.2g} [{kl[0]:.2g}, {kl[-1]:.2g}]" if kl
-                   else "not kept" if group.name.startswith("tg_") else "-")
-        lines.append(f"| {std} | {group.name} | {len(summaries)} | {', '.join(map(str, frames))} | "
-                     f"{m:.0f} +- {se:.0f} | {f'{solved} of {known}' if known else 'n/a (no checkpoints kept)'} | "
+                   else "not kept" if algorithm.startswith("tg_") else "-")
+        lines.append(f"| {std} | {algorithm} | {len(seeds)} | {', '.join(map(str, frames))} | "
+                     f"{stats.mean:.0f} +- {stats.sem:.0f} | "
+                     f"{f'{sum(known)} of {len(known)}' if known else 'n/a (no checkpoints kept)'} | "
                      f"{early_stats.mean:.0f} +- {early_stats.sem:.0f} | {kl_text} |")
     return "\n".join(lines)
-
-
-def _logs(group: Path, name: str) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Each seed's logged scalar ``name`` (CSV logger: ``frame,value`` rows) as (frames, values)."""
-    out = []
-    for f in sorted(group.glob(f"s*/logs/*/scalars/{name}.csv")):
-        a = np.loadtxt(f, delimiter=",", ndmin=2)
-        out.append((a[:, 0], a[:, 1]))
-    return out
 
 
 def test_table() -> str:
@@ -89,7 +123,10 @@ def test_table() -> str:
 
 
 if __name__ == "__main__":
-    root = Path(sys.argv[1]) if len(sys.argv) > 1 else Path("runs/cartpole")
-    print(training_table(root))
+    args = [a for a in sys.argv[1:] if a != "--save"]
+    rows = seed_rows(Path(args[0])) if args else read_rows(TRAINING_CSV)
+    if "--save" in sys.argv[1:]:
+        write_rows(rows, TRAINING_CSV)
+    print(training_table(rows))
     print()
     print(test_table())

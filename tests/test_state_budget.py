@@ -1,0 +1,48 @@
+"""``experiments/state/`` keeps to its retention rule (``experiments/state/README.md``): 5 MB in all,
+and a finished training's checkpoint holds its policy, not its optimiser or collector state."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+import torch
+
+STATE = Path(__file__).resolve().parents[1] / "experiments" / "state"
+BUDGET_BYTES = 5 * 2**20
+#: what :func:`torchrl_tg.evaluation.runs.load_run` reads from a checkpoint
+POLICY_KEYS = {"format_version", "config", "models", "frames", "extra"}
+
+
+def _checkpoints() -> list[Path]:
+    return sorted(STATE.glob("**/checkpoints/**/*.pt"))
+
+
+def _finished(pt: Path) -> bool:
+    """A seed that trained to its budget (``summary.json`` written at the end); unfinished runs keep
+    what resumes them."""
+    run = pt.parent.parent if pt.parent.name == "checkpoints" else pt.parent.parent.parent
+    return (run / "summary.json").is_file() and not (run / "PREEMPTED").exists()
+
+
+def test_state_fits_its_budget():
+    total = sum(p.stat().st_size for p in STATE.rglob("*") if p.is_file())
+    assert total <= BUDGET_BYTES, f"experiments/state holds {total / 2**20:.1f} MB (budget 5 MB): prune or delete"
+
+
+@pytest.mark.parametrize("pt", _checkpoints(), ids=lambda p: str(p.relative_to(STATE)))
+def test_finished_checkpoints_hold_the_policy_only(pt):
+    if not _finished(pt):
+        pytest.skip("an unfinished run keeps its optimiser and collector state")
+    payload = torch.load(pt, weights_only=True, map_location="cpu")
+    assert set(payload) <= POLICY_KEYS, f"{sorted(set(payload) - POLICY_KEYS)}: prune to {sorted(POLICY_KEYS)}"
+    assert {"config", "models", "frames"} <= set(payload)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("mujoco") is None, reason="needs MuJoCo")
+def test_a_kept_policy_loads():
+    from torchrl_tg.evaluation.runs import load_run
+
+    run = load_run(STATE / "evaluation" / "hopper" / "tg_ppo" / "s0")
+    assert (run.algorithm, run.env, run.frames) == ("tg_ppo", "Hopper-v5", 200_704)
