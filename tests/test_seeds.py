@@ -1,9 +1,19 @@
 """Seed-vectorised training (``num_seeds=S``) against S single runs.
 
-- each seed's first collected batch (and its prepared advantages, one GAE recursion for all seeds
-  where :class:`GroupAdvantage` applies) is bitwise the single run's;
-- after one batch of updates its parameters equal the single run's to float32 rounding
-  (relative 1e-5 of each tensor's scale: the batched matmuls may round differently);
+The group runs its seeds' networks as stacked batched matrix products
+(:mod:`torchrl_tg.modules.stacked`), which round differently from each single run's ``F.linear`` in
+the last bits; the references here are the per-seed ones (each seed's own policy, noise source and
+single run), compared within tolerances measured on this CPU (torch 2.13, MKL;
+docs/results/seed_batching/README.md, "Equivalence"):
+
+- the stacked policy and adversary calls against each seed's own call on the same inputs: draws
+  from the seed's own generator (its generator state afterwards bitwise the single run's, integer
+  actions equal), values to float32 rounding;
+- each seed's first collected batch and its prepared advantages (one GAE recursion for all seeds
+  where :class:`GroupAdvantage` applies) against the single run's: integer and boolean entries
+  equal, float entries to float32 rounding of each tensor's scale (the simulators' states drift
+  apart from the last bits of an action on);
+- after one batch of updates its parameters equal the single run's to float32 rounding;
 - the group writes one single-run folder per seed, resumes exactly, and refuses what it does not
   implement by field name;
 - (slow) S=4 trained together vs 4 single runs: returns statistically indistinguishable.
@@ -32,8 +42,18 @@ TINY = ["collector.frames_per_batch=64", "collector.total_frames=128", "algo.num
         "algo.num_minibatches=4", "eval.episodes=1", "eval.max_steps=10", "eval.interval=100000",
         "logger=none", "logger.progress_bar=false"]
 
-#: parameters after one batch of updates: |group - single| <= PARAM_RTOL * max |single| per tensor
+#: first batch (64 frames, S = 2, the cases below): |group - single| <= BATCH_RTOL * max |single| per
+#: float entry (collected and prepared). Measured: at most 7.7e-7 (CartPole logits; Hopper: 3.6e-7,
+#: locs and value targets), 4.8e-7 absolute; the first 5 steps at most 4.8e-7. Tolerance 1e-5.
+BATCH_RTOL = 1e-5
+#: parameters after one batch of updates: |group - single| <= PARAM_RTOL * max |single| per tensor.
+#: Measured: at most 3.0e-6 (TG-PPO Hopper; 3.4e-7 while collection was bitwise). Tolerance 1e-5.
 PARAM_RTOL = 1e-5
+#: the stacked policy / adversary call against each seed's own call on the same inputs, per float
+#: output: |group - reference| <= CALL_RTOL * max |reference|. Measured (S = 4-8, 1-8 envs per seed,
+#: Hopper, HalfCheetah, CartPole, 3 seeds each): at most 3.5e-7 (locs; 1.2e-7 absolute on actions),
+#: normalised observations, scales, log-probabilities and the adversary's noise equal. Tolerance 1e-5.
+CALL_RTOL = 1e-5
 
 
 def _group_first_batch(cfg, out):
@@ -46,15 +66,34 @@ def _group_first_batch(cfg, out):
         t._data_iter = iter([p])
         with group.rng.use(s):
             batches.append(t.collect())
+    rng_states = [st.clone() for st in group.collector.rng.states]  # after collection
     group.prepare(batches)
     losses = group.update(batches)
-    return group, collected, batches, losses
+    return group, collected, batches, losses, rng_states
 
 
 def _assert_td_equal(a, b, what):
     assert set(a.keys(True, True)) == set(b.keys(True, True)), what
     for k in a.keys(True, True):
         assert torch.equal(a.get(k), b.get(k)), f"{what}: {k} differs"
+
+
+def _assert_close(x, ref, rtol, what):
+    """Integer and boolean tensors equal; float ones within ``rtol`` of the reference's scale
+    (``max |ref|``, 1 for an all-zero reference)."""
+    assert x.shape == ref.shape and x.dtype == ref.dtype, what
+    if not ref.is_floating_point():
+        assert torch.equal(x, ref), f"{what} differs"
+        return
+    scale = float(ref.abs().max()) if ref.numel() else 0.0
+    err = float((x - ref).abs().max()) if ref.numel() else 0.0
+    assert err <= rtol * (scale or 1.0), f"{what} differs by {err:.3g} (scale {scale:.3g})"
+
+
+def _assert_td_close(a, b, what, rtol=BATCH_RTOL):
+    assert set(a.keys(True, True)) == set(b.keys(True, True)), what
+    for k in a.keys(True, True):
+        _assert_close(a.get(k), b.get(k), rtol, f"{what}: {k}")
 
 
 CASES = {
@@ -72,7 +111,7 @@ CASES = {
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_each_seed_equals_its_single_run(tmp_path, case):
     cfg = compose_config([*CASES[case], *TINY, "seed=3", "num_seeds=2"])
-    group, collected, prepared, losses = _group_first_batch(cfg, tmp_path / "group")
+    group, collected, prepared, losses, rng_states = _group_first_batch(cfg, tmp_path / "group")
     # Gaussian and Categorical actors alike: one batched policy call per step
     assert group.collector.stacked_actor is not None
     assert group.collector.stacked_actor.discrete == (cfg.env.name == "cartpole")
@@ -86,9 +125,11 @@ def test_each_seed_equals_its_single_run(tmp_path, case):
             single, _ = from_config(seed_config(cfg, seed), tmp_path / f"single{seed}")
             try:
                 batch = single.collect()
-                _assert_td_equal(batch, collected[s], f"seed {seed}: collected batch")
+                # the seed's draws are its single run's, draw for draw
+                assert torch.equal(torch.get_rng_state(), rng_states[s]), f"seed {seed}: generator state"
+                _assert_td_close(collected[s], batch, f"seed {seed}: collected batch")
                 single.prepare(batch)
-                _assert_td_equal(batch, prepared[s], f"seed {seed}: prepared batch")
+                _assert_td_close(prepared[s], batch, f"seed {seed}: prepared batch")
                 ref_losses = single.update(batch)
                 mine = group.trainers[s]
                 assert len(single._all_params) == len(mine._all_params)
@@ -156,27 +197,82 @@ def test_group_advantage_declines_what_would_mix_or_differ():
     assert GroupAdvantage.from_estimators([_gae(), _gae()]) is not None
 
 
-def test_stacked_actor_batches_only_layers_whose_bits_it_checked(tmp_path):
-    """The batched policy's per-layer choice (one ``baddbmm`` over the seeds, per-seed products into
-    aligned rows, or the per-seed reference) holds on inputs the probe did not see, and the first
-    batch is the per-seed reference's."""
-    cfg = compose_config(["env=hopper", "algo=ppo", *TINY, "seed=0", "num_seeds=3"])
+def _reference_calls(members, rng, call):
+    """The per-seed reference: ``call(s, member)`` for each seed under a copy of its generator state
+    (the group's own states are left as they were); returns the outputs and the states after."""
+    from torchrl_tg.collectors.seeds import SeedRNG
+
+    ref_rng = SeedRNG(rng.states)
+    outs = []
+    for s, m in enumerate(members):
+        with ref_rng.use(s), torch.no_grad():
+            outs.append(call(s, m))
+    return outs, ref_rng.states
+
+
+@pytest.mark.parametrize("case", ["hopper-1env", "hopper-2envs", "cartpole-2envs"])
+def test_stacked_actor_equals_each_seeds_own_policy(tmp_path, case):
+    """One batched policy call against each seed's own policy call on the same observations (the
+    per-seed reference): each seed's generator state afterwards is bitwise the reference's (its
+    draws are its own, with the single run's shapes), Categorical actions are equal, and every
+    float output (normalised observation, loc/scale or logits, action, log-probability, and the
+    Gaussian noise ``action - loc``) agrees within ``CALL_RTOL``."""
+    env, n = {"hopper-1env": ("hopper", 1), "hopper-2envs": ("hopper", 2), "cartpole-2envs": ("cartpole", 2)}[case]
+    cfg = compose_config([f"env={env}", "algo=ppo", *TINY, "seed=0", "num_seeds=3", f"collector.num_envs={n}"])
     group, _, _ = build_group(cfg, tmp_path / "g")
     try:
-        actor = group.collector.stacked_actor
-        group.collector.rollout()
-        assert actor.linear_paths, "the probe ran"
-        assert set(actor.linear_paths.values()) <= set(actor._LINEAR_PATHS)
-        g = torch.Generator().manual_seed(7)
-        for (j, shape), path in actor.linear_paths.items():
-            for _ in range(5):
-                x = torch.randn(shape, generator=g) * 3
-                ref = actor._reference_linear(j, x)
-                assert torch.equal(actor._linear_by(path, j, x), ref), (j, shape, path)
-                assert torch.equal(actor._linear(j, x), ref), (j, shape)
+        col, actor = group.collector, group.collector.stacked_actor
+        assert actor is not None
+        for norm in actor.normalizer.normalizers:  # the seeds' own normalisers, given distinct statistics
+            norm.update(torch.randn(64, col.obs_dim) * (1 + torch.rand(col.obs_dim)))
+        obs = torch.randn(3, n, col.obs_dim) * 2
+        obs = obs[:, 0] if n == 1 else obs
+        refs, ref_states = _reference_calls(col.members, col.rng, lambda s, m: m._policy_outputs(obs[s].clone()))
+        with torch.no_grad():
+            out = actor(obs)
+        for s, ref in enumerate(refs):
+            assert torch.equal(col.rng.states[s], ref_states[s]), s
+            ref = {k: v for k, v in ref.items() if k != "observation"}  # the input, passed through
+            assert set(ref) == set(out)
+            for k, v in ref.items():
+                _assert_close(out[k][s], v, CALL_RTOL, f"seed {s}: {k}")
+            if not actor.discrete:
+                _assert_close(out["action"][s] - out["loc"][s], ref["action"] - ref["loc"], CALL_RTOL,
+                              f"seed {s}: noise")
+        # a second call leaves the first call's outputs as they were (no views of reused buffers)
+        kept = {k: v.clone() for k, v in out.items()}
+        with torch.no_grad():
+            actor(obs)
+        assert all(torch.equal(out[k], kept[k]) for k in out)
     finally:
         group.close()
 
+
+def test_stacked_adversary_equals_each_seeds_noise_source(tmp_path):
+    """One batched noise-source call (``collection=adversarial``) against each seed's own noise
+    source on its rows: generator states bitwise the reference's, noise within ``CALL_RTOL``."""
+    from tensordict import TensorDict
+
+    cfg = compose_config(["env=hopper", "algo=tg_ppo", "adversary.collection=adversarial", *TINY, "seed=0",
+                          "num_seeds=3", "collector.num_envs=2"])
+    group, _, _ = build_group(cfg, tmp_path / "g")
+    try:
+        col, adv = group.collector, group.collector.stacked_adversary
+        assert adv is not None
+        keys = adv._keys
+        n = col.per_seed_envs
+        g = torch.Generator().manual_seed(3)
+        inputs = {keys.observation: torch.randn(3 * n, col.obs_dim, generator=g),
+                  keys.action: torch.rand(3 * n, 3, generator=g) * 2 - 1}
+        refs, ref_states = _reference_calls(col.members, col.rng, lambda s, m: m._noise_source(
+            TensorDict({k: v[s * n : (s + 1) * n] for k, v in inputs.items()}, batch_size=[n])))
+        with torch.no_grad():
+            noise = adv(inputs)
+        for s, ref in enumerate(refs):
+            assert torch.equal(col.rng.states[s], ref_states[s]), s
+            _assert_close(noise[s * n : (s + 1) * n], ref, CALL_RTOL, f"seed {s}: noise")
+    finally:
+        group.close()
 
 
 def test_stacked_actor_checks_its_cached_weights_once_per_rollout(tmp_path):
@@ -188,7 +284,7 @@ def test_stacked_actor_checks_its_cached_weights_once_per_rollout(tmp_path):
     try:
         actor = group.collector.stacked_actor
         obs = torch.randn(2, 11)
-        first = actor.layers[0][0].weight
+        first = actor.networks[0][0].weight
         original = first.detach().clone()
         with torch.no_grad():
             before = actor(obs)["loc"]
@@ -201,9 +297,10 @@ def test_stacked_actor_checks_its_cached_weights_once_per_rollout(tmp_path):
         assert not torch.equal(changed, before)
         assert torch.equal(stale, changed)
         assert torch.equal(fresh, before)
-        assert actor._checked is None
+        assert actor.cache._checked is None
     finally:
         group.close()
+
 
 def _params(path):
     return torch.load(path / "checkpoints" / "last.pt", weights_only=True)

@@ -1,7 +1,10 @@
-"""The seed-dimension update: stacked heads and the fused objective run once on ``[S, B, ...]`` rows.
+"""The seed dimension: stacked networks and the fused objective run once on ``[S, ...]`` rows.
 
 - :class:`StackedHead` equals each seed's own module (values and gradients), batched for the
-  project's heads and through vmap for any other module;
+  project's heads and through vmap for any other module; on :class:`SeedParams` (collection's use)
+  it equals each seed's own ``nn.Sequential`` (the per-seed reference) for 1-D and 2-D per-seed
+  inputs, and sees the seeds' weight changes;
+- :class:`StackedNormalizer` equals each seed's ``normalize``;
 - ``FusedPPOObjective(..., heads=SeedHeads(...))`` on S seeds' rows gives each seed's own
   objective outputs (PPO, TG-PPO with its adversary and per-seed beta, Categorical and Gaussian
   actors), to float32 rounding.
@@ -15,7 +18,8 @@ from tensordict.nn import AddStateIndependentNormalScale
 from torch import nn
 
 from tests.test_seeds import TINY
-from torchrl_tg.modules import StackedHead
+from torchrl_tg.modules import ObservationNormalizer, StackedHead
+from torchrl_tg.modules.stacked import SeedParams, StackedNormalizer
 from torchrl_tg.training.config import compose_config
 from torchrl_tg.training.seeds import build_group
 
@@ -115,24 +119,48 @@ def test_seed_dimension_objective_equals_each_seeds_objective(tmp_path, case):
     group.close()
 
 
-@pytest.mark.parametrize("shape", [(3, 11), (3, 2, 11)], ids=["one env per seed", "two envs per seed"])
-def test_collection_network_gives_each_seeds_bits_and_fresh_outputs(shape):
-    """The collection's stacked MLP (``_StackedNetwork``: batched, row-wise or reference layers,
-    chosen by its probe) gives each seed's own ``nn.Sequential`` bits, for 1-D and 2-D per-seed
-    inputs; its outputs are not views of the reusable row buffers (a later call leaves them as they were)."""
-    from torchrl_tg.collectors.seeds import SeedRNG, _StackedNetwork
+@pytest.mark.parametrize("shape", [(8, 11), (8, 2, 11), (8, 64, 17)],
+                         ids=["one env per seed", "two envs per seed", "64 rows per seed"])
+@pytest.mark.parametrize("out", [3, 1])
+def test_stacked_head_on_seed_params_equals_each_seeds_network(shape, out):
+    """Collection's stacked MLP (:class:`StackedHead` on the stacks of the seeds' own modules)
+    against each seed's own ``nn.Sequential`` on its rows (the per-seed reference), with the
+    project's layer shapes: the 64 -> 3 action head and 64 -> 1 value head are where one batched
+    product over the seeds rounds differently from ``F.linear``.
 
+    Measured (5 draws each of these shapes, 64 -> 1/3/6 output layers, inputs ``3 * randn``):
+    at most 2.4e-7 absolute on outputs of order 1 (4 ulp). Tolerance: atol 2e-6, rtol 1e-5. An
+    in-place weight change is seen by the next call (the stacks are rebuilt)."""
     torch.manual_seed(0)
-    nets = [nn.Sequential(nn.Linear(11, 64), nn.Tanh(), nn.Linear(64, 64), nn.Tanh(), nn.Linear(64, 3))
-            for _ in range(shape[0])]
-    stacked = _StackedNetwork([list(n) for n in nets], [], SeedRNG.from_seeds(range(shape[0])))
+    S, i = shape[0], shape[-1]
+    nets = [nn.Sequential(nn.Linear(i, 64), nn.Tanh(), nn.Linear(64, 64), nn.Tanh(), nn.Linear(64, out))
+            for _ in range(S)]
+    head = StackedHead(nets[0], SeedParams(nets))
+    assert head.batched
     g = torch.Generator().manual_seed(1)
     with torch.no_grad():
-        x = torch.randn(shape, generator=g)
-        y = stacked._mlp(x)
-        kept = y.clone()
+        x = torch.randn(shape, generator=g) * 3
+        y = head(x)
+        assert y.shape == (*shape[:-1], out)
         for s, net in enumerate(nets):
-            assert torch.equal(y[s], net(x[s].clone())), s
-        stacked._mlp(torch.randn(shape, generator=g))
-    assert torch.equal(y, kept)
-    assert set(stacked.linear_paths.values()) <= set(stacked._LINEAR_PATHS)
+            torch.testing.assert_close(y[s], net(x[s].clone()), atol=2e-6, rtol=1e-5)
+        nets[1][0].weight.add_(0.5)
+        y2 = head(x)
+        torch.testing.assert_close(y2[1], nets[1](x[1].clone()), atol=2e-6, rtol=1e-5)
+        assert not torch.allclose(y2[1], y[1])
+        assert torch.equal(y2[0], y[0])
+
+
+def test_stacked_normalizer_equals_each_seeds_normalize():
+    norms = [ObservationNormalizer(4, clip=3.0) for _ in range(3)]
+    for s, n in enumerate(norms):
+        n.update(torch.randn(100, 4) * (s + 1) + s)
+    stacked = StackedNormalizer(norms)
+    x = torch.randn(3, 5, 4) * 4
+    y = stacked(x)
+    for s, n in enumerate(norms):
+        assert torch.equal(y[s], n.normalize(x[s])), s  # elementwise: the same ops per element
+    norms[2].update(torch.randn(10, 4) + 7)  # a statistics update is seen
+    assert torch.equal(stacked(x)[2], norms[2].normalize(x[2]))
+    with pytest.raises(ValueError, match="clip"):
+        StackedNormalizer([ObservationNormalizer(4, clip=3.0), ObservationNormalizer(4)])

@@ -3,31 +3,33 @@
 :class:`SeedGroupCollector` is built from S :class:`~torchrl_tg.collectors.VectorCollector`\\ s, one
 per seed, each configured exactly as a single run with that seed builds it (simulator seeds, noise
 generators, noise source, policy). It steps all ``S x num_envs`` simulators in one loop and writes
-one ``[S x num_envs, T]`` batch, which :meth:`SeedGroupCollector.split` cuts into the S batches the
-single runs would have collected, bit for bit:
+one ``[S x num_envs, T]`` batch, which :meth:`SeedGroupCollector.split` cuts into the S batches of
+the single runs:
 
 - the envs, their adapters and noise generators are the members' own objects;
 - each seed's policy draws (actions) and noise-source draws (``collection=adversarial``) come from
   that seed's own torch generator state (:class:`SeedRNG`): the state is swapped into torch's global
   generator around the seed's calls, so the single-run code path, which draws from the global
-  generator, is unchanged;
+  generator, is unchanged, and each seed draws the numbers its single run draws;
 - trajectory ids are counted per seed;
 - the members' carried step state is a view of the group's, so each member's ``state_dict()`` is
   the checkpoint a single run would write (a seed's checkpoint resumes as a single run, and S
   single-run checkpoints resume as a group).
 
-The policy runs as one batched call per step (:class:`StackedActor`: elementwise work on
-``[S, ...]`` tensors, one ``baddbmm`` per layer where a probe shows it gives the single run's bits
-and per-seed matrix products elsewhere, per-seed draws; bitwise equal to the single runs), or,
-for actors it does not recognise, once per seed on that seed's rows. Everything else of the step
-(env stepping, buffers, the nominal noise draw, noise bookkeeping) is shared.
+The policy runs as one batched call per step (:class:`StackedActor`: the seeds' normalisers and
+MLPs as :mod:`torchrl_tg.modules.stacked`'s stacked networks, one ``baddbmm`` per layer, the
+update's implementation too; per-seed draws), or, for actors it does not recognise, once per seed
+on that seed's rows. Everything else of the step (env stepping, buffers, the nominal noise draw,
+noise bookkeeping) is shared. The batched matrix products round differently from a single run's
+``F.linear`` in the last bits, so a seed's batch equals its single run's to float32 rounding (and
+its trajectories drift apart slowly from there), not bit for bit; ``tests/test_seeds.py`` states
+the measured tolerances.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
-import operator
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -39,7 +41,13 @@ from torch import nn
 
 from torchrl_tg.collectors.vector import VectorCollector
 from torchrl_tg.envs.noise import noise_from_source
-from torchrl_tg.modules.stacked import flat_layers
+from torchrl_tg.modules.stacked import (
+    SeedParams,
+    StackCache,
+    StackedHead,
+    StackedNormalizer,
+    flat_layers,
+)
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # the constant of torch's Normal.log_prob
 
@@ -116,212 +124,48 @@ class SeedRNG:
             g.set_state(torch.get_rng_state())
 
 
-def _aligned_rows(num: int, shape: tuple[int, ...], dtype: torch.dtype,
-                  device: torch.device | str = "cpu") -> tuple[torch.Tensor, list[torch.Tensor]]:
-    """A ``[num, *shape]`` view whose ``num`` blocks each start 64-byte aligned, and the blocks.
+def _same_structure(layers: list[list[nn.Module]]) -> bool:
+    """Whether every seed's layers have the first seed's types and weight shapes."""
+    def signature(seed_layers):
+        return [(type(a), tuple(a.weight.shape) if isinstance(a, nn.Linear) else None) for a in seed_layers]
 
-    What a fresh tensor per block would be (the allocator aligns to 64 bytes), in one buffer.
-    """
-    item = torch.empty((), dtype=dtype).element_size()
-    numel = math.prod(shape)
-    block = -(-numel * item // 64) * 64 // item  # elements per block, rounded up to 64 bytes
-    flat = torch.empty(num * block + 64 // item, dtype=dtype, device=device)
-    offset = (-flat.data_ptr() % 64) // item
-    blocks = flat[offset : offset + num * block].view(num, block)[:, :numel]
-    stacked = blocks.view(num, *shape) if shape else blocks.view(num)
-    return stacked, list(stacked.unbind(0))
+    return all(signature(x) == signature(layers[0]) for x in layers)
 
 
-class _StackedNetwork:
-    """S seeds' MLPs (``nn.Linear`` and stateless activations) and observation normalisers, run as one.
+class _SeedCall:
+    """What :class:`StackedActor` and :class:`StackedAdversary` share around their stacked network.
 
-    The shared machinery of :class:`StackedActor` and :class:`StackedAdversary`: the seeds' weights
-    and normaliser statistics stacked along a leading seed dimension (cached until they change),
-    normalisation and activations on ``[S, ...]`` tensors (elementwise: each seed's bits are those
-    of its own tensor), and each ``nn.Linear`` as one ``torch.baddbmm`` where a probe shows it gives
-    the per-seed bits (:meth:`_linear`), else per seed.
+    The seeds' generators (for the per-seed draws, :meth:`SeedRNG.generator`), one
+    :class:`~torchrl_tg.modules.stacked.StackCache` for every stacked weight, scale and normaliser
+    statistic of the call (checked once per rollout inside :meth:`frozen`), and reusable ``[S, ...]``
+    buffers whose seed rows the per-seed draws fill in place (:meth:`_rows`).
     """
 
-    def __init__(self, layers: list[list[nn.Module]], normalizers: list[Any], rng: SeedRNG) -> None:
-        self.layers, self.normalizers, self.rng = layers, normalizers, rng
-        #: each seed's generator, for the per-seed draws (:meth:`SeedRNG.generator`)
+    def __init__(self, rng: SeedRNG) -> None:
+        self.rng = rng
         self._generators = [rng.generator(s) for s in range(len(rng))]
-        # the normalisers' statistics buffer dicts, looked up once (updates and checkpoint loads
-        # write the buffers in place; an assigned new buffer lands in the same dict)
-        self._stat_dicts = [n.rms._buffers for n in normalizers if n is not None]
-        self._cache: dict[Any, tuple[list[torch.Tensor], list[int], Any]] = {}
-        #: inside :meth:`frozen`: the names whose cached stack was checked since it was entered
-        self._checked: set | None = None
-        #: (layer index, input shape) -> the path of :meth:`_linear` that gives the per-seed bits
-        self.linear_paths: dict[tuple[int, tuple[int, ...]], str] = {}
-        self._row_buffers: dict[Any, tuple] = {}
-        # the parameter objects (updates write into them in place), looked up once
-        self._params = {j: ([x[j].weight for x in layers], [x[j].bias for x in layers])
-                        for j, layer in enumerate(layers[0]) if isinstance(layer, nn.Linear)}
+        self.cache = StackCache()
+        self._row_buffers: dict[Any, tuple[torch.Tensor, list[torch.Tensor]]] = {}
 
-    @staticmethod
-    def same_structure(layers: list[list[nn.Module]]) -> bool:
-        """Whether every seed's layers have the first seed's types and weight shapes."""
-        def signature(seed_layers):
-            return [(type(a), tuple(a.weight.shape) if isinstance(a, nn.Linear) else None) for a in seed_layers]
-
-        return all(signature(x) == signature(layers[0]) for x in layers)
-
-    # ------------------------------------------------------------------ stacked, cached tensors
-    def _stacked(self, name: Any, tensors: list[torch.Tensor], build: Callable[[], Any]) -> Any:
-        """``build()``, cached until one of ``tensors`` is replaced or written in place.
-
-        The seeds' weights, scales and normaliser statistics change once per batch (the update's
-        write-back, a normaliser update, a checkpoint load), not per step: stacking them once per
-        change instead of once per step saves ~10 stacks per step.
-        """
-        checked = self._checked
-        if checked is not None and name in checked:
-            return self._cache[name][2]
-        versions = [t._version for t in tensors]
-        hit = self._cache.get(name)
-        if hit is None or hit[1] != versions or not all(map(operator.is_, hit[0], tensors)):
-            hit = (list(tensors), versions, build())
-            self._cache[name] = hit
-        if checked is not None:
-            checked.add(name)
-        return hit[2]
-
-    @contextlib.contextmanager
     def frozen(self):
-        """Within it, each cached stack is checked against its tensors once, not at every call.
+        """Within it (one rollout, which changes no weight, scale or statistic), each cached stack
+        is checked against its tensors once, not at every call (:meth:`StackCache.frozen`)."""
+        return self.cache.frozen()
 
-        A rollout changes no weight, scale or normaliser statistic (they change in the update, a
-        normaliser update or a checkpoint load, between rollouts), so the collector checks them
-        once per rollout: the per-call checks were ~15% of an S = 8 policy call.
-        """
-        self._checked = set()
-        try:
-            yield self
-        finally:
-            self._checked = None
-
-    def _reusable_rows(self, name: Any, shape: Sequence[int], dtype: torch.dtype,
-                       device: torch.device | str = "cpu") -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """A reusable ``[S, ...]`` buffer with 64-byte aligned seed rows (:func:`_aligned_rows`), made
-        once per (name, shape): per-seed draws fill the rows in place, and only new tensors computed
-        from the buffer leave the call that filled it."""
+    def _rows(self, name: Any, shape: Sequence[int], dtype: torch.dtype,
+              device: torch.device | str = "cpu") -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """A reusable ``[S, ...]`` buffer and its seed rows, made once per (name, shape, dtype): the
+        per-seed draws fill the rows in place, and only new tensors computed from the buffer leave
+        the call that filled it."""
         key = (name, tuple(shape), dtype)
         hit = self._row_buffers.get(key)
         if hit is None:
-            hit = self._row_buffers[key] = _aligned_rows(shape[0], tuple(shape[1:]), dtype, device)
+            buf = torch.empty(tuple(shape), dtype=dtype, device=device)
+            hit = self._row_buffers[key] = (buf, list(buf.unbind(0)))
         return hit
 
-    def _weights(self, j: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """Layer ``j``'s weights ``[S, out, in]`` and biases ``[S, out]`` over the seeds."""
-        ws, bs = self._params[j]
-        return self._stacked(("linear", j), ws + bs,
-                             lambda: (torch.stack([w.detach() for w in ws]), torch.stack([b.detach() for b in bs])))
 
-    def _reference_linear(self, j: int, h: torch.Tensor) -> torch.Tensor:
-        """Layer ``j`` as the single runs compute it: ``F.linear`` on each seed's rows, in a fresh tensor.
-
-        The ground truth of the probe in :meth:`_linear`. A fresh (64-byte aligned) buffer per
-        seed, as the single run's input is: a row view at an odd offset can round differently
-        (measured on an AMD EPYC: ``F.linear`` on seed 1's view of ``[2 seeds, 2 envs, 11]``
-        differed in the last bit from the same values in their own tensor).
-        """
-        ws, bs = self._params[j]
-        return torch.stack([F.linear(h[s].clone(), ws[s], bs[s]) for s in range(len(ws))])
-
-    def _batched_linear(self, j: int, h: torch.Tensor) -> torch.Tensor:
-        w, b = self._weights(j)
-        x = h if h.ndim == 3 else h.unsqueeze(1)  # [S, n, in]
-        y = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
-        return y if h.ndim == 3 else y.squeeze(1)
-
-    def _row_linear(self, j: int, h: torch.Tensor) -> torch.Tensor:
-        """Layer ``j`` per seed with the single run's BLAS call, into reusable 64-byte aligned rows.
-
-        ``F.linear`` on one seed's input is ``mm`` then ``+ bias`` for a 1-D input (one env per
-        seed) and ``addmm(bias, x, W^T)`` for a 2-D one. Here ``h`` is copied into a buffer whose
-        seed blocks start 64-byte aligned (as a fresh tensor does), each seed's product is written
-        with ``out=`` into its block of an aligned output buffer, and for 1-D inputs the bias is
-        added once for all seeds (elementwise). The row views are made once per shape: per step,
-        slicing ``S`` inputs and stacking ``S`` outputs cost more than the ``S`` products.
-        """
-        ws, bs = self._params[j]
-        S = len(ws)
-        # a 1-D input per seed is run as the [1, in] matrix F.linear makes of it
-        rows_in = tuple(h.shape[1:]) if h.ndim == 3 else (1, h.shape[1])
-        x_all, x_rows = self._reusable_rows(("linear in", j), (S, *rows_in), h.dtype, h.device)
-        y_all, y_rows = self._reusable_rows(("linear out", j), (S, *rows_in[:-1], ws[0].shape[0]), h.dtype, h.device)
-        if h.ndim == 2:
-            x_all, y_all = x_all[:, 0], y_all[:, 0]
-        w_t, b, b_rows = self._stacked(("rows", j), ws + bs, lambda: (
-            [w.detach().t() for w in ws], torch.stack([v.detach() for v in bs]), [v.detach() for v in bs]))
-        x_all.copy_(h)
-        if h.ndim == 2:  # each seed's row is a single run's 1-D input: mm, then the bias
-            for x, w, y in zip(x_rows, w_t, y_rows):
-                torch.mm(x, w, out=y)
-            return y_all + b
-        for x, w, bias, y in zip(x_rows, w_t, b_rows, y_rows):
-            torch.addmm(bias, x, w, out=y)
-        return y_all.clone()
-
-    #: the paths :meth:`_linear` chooses from, cheapest first; the probe compares them with the reference
-    _LINEAR_PATHS = ("batched", "rows", "reference")
-
-    def _linear_by(self, path: str, j: int, h: torch.Tensor) -> torch.Tensor:
-        if path == "batched":
-            return self._batched_linear(j, h)
-        if path == "rows":
-            return self._row_linear(j, h)
-        return self._reference_linear(j, h)
-
-    def _linear(self, j: int, h: torch.Tensor) -> torch.Tensor:
-        """Layer ``j`` for every seed, by the cheapest path that gives the single runs' bits.
-
-        Whether a batched GEMM over the seeds rounds like the single run's ``F.linear`` (``mm``
-        for one env, ``addmm`` for several) depends on the BLAS kernels chosen for the shapes, not
-        on the values: on the machines measured, 64-wide layers agree and the small output layers
-        (64 -> 3 at one env per seed) do not; those are run per seed (:meth:`_row_linear`), and
-        only if that too differs, by the reference (:meth:`_reference_linear`). So the path is
-        decided per (layer, input shape) by a probe: three random inputs (from a private
-        generator: the seeds' streams are not touched) through each candidate, the first whose
-        every output is bitwise the reference's is kept (:attr:`linear_paths`). A different
-        reduction order would show in the last bits of some of the ``3 x S x n x out`` outputs.
-        """
-        key = (j, tuple(h.shape))
-        path = self.linear_paths.get(key)
-        if path is None:
-            g = torch.Generator().manual_seed(12345)
-            probes = [torch.randn(h.shape, generator=g, dtype=h.dtype) for _ in range(3)]
-            refs = [self._reference_linear(j, x) for x in probes]
-            path = next(p for p in self._LINEAR_PATHS
-                        if all(torch.equal(self._linear_by(p, j, x), r) for x, r in zip(probes, refs)))
-            self.linear_paths[key] = path
-        return self._linear_by(path, j, h)
-
-    def _normalize(self, obs: torch.Tensor) -> torch.Tensor:
-        """Each seed's ``normalizer.normalize`` of its rows of ``obs`` (``[S, ...]``), as one op."""
-        normalizers = self.normalizers
-        S = len(normalizers)
-        shape = (S,) + (1,) * (obs.ndim - 2) + (obs.shape[-1],)
-
-        def stack_stats() -> tuple[torch.Tensor, torch.Tensor]:
-            stats = [n._cast_stats(obs.dtype, obs.device) for n in normalizers]  # what normalize uses
-            return (torch.stack([m for m, _ in stats]).reshape(shape),
-                    torch.stack([sd for _, sd in stats]).reshape(shape))
-
-        buffers = [d[k] for d in self._stat_dicts for k in ("mean", "var")]
-        mean, std = self._stacked(("stats", shape, obs.dtype), buffers, stack_stats)
-        h = (obs - mean) / std
-        clip = normalizers[0].clip
-        return h.clamp(-clip, clip) if math.isfinite(clip) else h
-
-    def _mlp(self, h: torch.Tensor) -> torch.Tensor:
-        for j, layer in enumerate(self.layers[0]):
-            h = self._linear(j, h) if isinstance(layer, nn.Linear) else layer(h)
-        return h
-
-
-class StackedActor(_StackedNetwork):
+class StackedActor(_SeedCall):
     """One batched policy call for S seeds' actors, with each seed's own random draws.
 
     Recognises the project's two actors (``make_models``): an
@@ -331,30 +175,32 @@ class StackedActor(_StackedNetwork):
     one (discrete actions), of ``nn.Linear`` layers and stateless activations, sampled with
     ``return_log_prob``. Per step:
 
-    - normalisation, activations, the ``exp`` scale mapping, ``loc + eps * scale`` (or the logits'
-      normalisation and softmax) and the distribution's ``log_prob`` run once on ``[S, ...]`` tensors
-      (elementwise or row-wise: the same bits per seed as on that seed's own tensor);
-    - each ``nn.Linear`` runs as one ``torch.baddbmm`` over the seeds' stacked weights where that
-      gives the bits of the single run's ``F.linear`` (decided per layer and input shape by a probe,
-      see :meth:`_linear`: on the machines measured the 64-wide hidden layers qualify, the 64 -> 3
-      action head at one env per seed does not), else per seed with the single run's BLAS call
-      (``mm`` or ``addmm``) into reusable 64-byte aligned rows (:meth:`_row_linear`);
-      the stacked weights, scales and normaliser statistics are rebuilt only when they change;
+    - the seeds' normalisers and MLPs run as one
+      :class:`~torchrl_tg.modules.stacked.StackedNormalizer` and one
+      :class:`~torchrl_tg.modules.stacked.StackedHead` (one ``torch.baddbmm`` per layer over the
+      seeds' stacked weights, the update's implementation too);
+    - the ``exp`` scale mapping, ``loc + eps * scale`` (or the logits' normalisation and softmax) and
+      the distribution's ``log_prob`` run once on ``[S, ...]`` tensors; the stacked weights, scales
+      and normaliser statistics are rebuilt only when they change;
     - the draw is made per seed, with the single run's shape, from that seed's generator
-      (:meth:`SeedRNG.generator`), into that seed's (aligned, reused) row: ``eps`` of ``Normal.rsample``, or
-      ``Categorical.sample``'s ``torch.multinomial`` on that seed's probabilities.
+      (:meth:`SeedRNG.generator`), into that seed's (reused) row: ``eps`` of ``Normal.rsample``, or
+      ``Categorical.sample``'s ``torch.multinomial`` on that seed's probabilities. So each seed's
+      random stream is its single run's, draw for draw.
 
-    Neither TorchRL nor tensordict has a stacked actor that reproduces its members' draws and bits
-    (tensordict's ``EnsembleModule`` vmaps one module over stacked parameters, with one random
-    stream, and vmapped small matmuls round differently); this class exists for the bitwise
-    contract of ``tests/test_seeds.py``.
+    Each seed's outputs equal its own actor's to float32 rounding (the batched matrix products
+    round differently from the single run's ``F.linear``); ``tests/test_seeds.py`` compares them
+    with the per-seed reference within measured tolerances.
 
     :meth:`from_actors` returns ``None`` for any other structure (the collector then calls each
     seed's policy on its own rows).
     """
 
-    def __init__(self, normalizers, layers, scales, lean, rng: SeedRNG, interaction) -> None:
-        super().__init__(layers, normalizers, rng)
+    def __init__(self, normalizers, networks, scales, lean, rng: SeedRNG, interaction) -> None:
+        super().__init__(rng)
+        #: each seed's own MLP (an ``nn.Sequential`` of its actor's layers, parameters shared)
+        self.networks = networks
+        self.normalizer = StackedNormalizer(normalizers, self.cache)
+        self.network = StackedHead(networks[0], SeedParams(networks, self.cache))
         self.scales = scales
         self._lean = lean
         self._interaction = interaction
@@ -407,18 +253,19 @@ class StackedActor(_StackedNetwork):
                 return None
             normalizers.append(norm)
             layers.append(flat)
-        if len(dist_classes) != 1 or not cls.same_structure(layers):
+        if len(dist_classes) != 1 or not _same_structure(layers):
             return None
         if len({n.clip for n in normalizers}) != 1 or len({s.scale_lb for s in scales}) > 1:
             return None
-        return cls(normalizers, layers, scales, members[0]._lean, rng, members[0]._interaction)
+        networks = [nn.Sequential(*flat) for flat in layers]
+        return cls(normalizers, networks, scales, members[0]._lean, rng, members[0]._interaction)
 
     def __call__(self, obs: torch.Tensor) -> dict[Any, torch.Tensor]:
         """``obs``: ``[S, D]`` (one env per seed: each row is a single run's unbatched input) or
         ``[S, n, D]``; returns the actor's outputs with the same leading dims."""
-        h = self._normalize(obs)
+        h = self.normalizer(obs)
         out: dict[Any, torch.Tensor] = {self._norm_keys[1]: h}
-        h = self._mlp(h)
+        h = self.network(h)
         if self.discrete:
             self._categorical(h, out)
         else:
@@ -426,30 +273,29 @@ class StackedActor(_StackedNetwork):
         return out
 
     def _normal(self, loc: torch.Tensor, out: dict[Any, torch.Tensor]) -> None:
-        S = len(self.normalizers)
+        S = len(self._generators)
         params = self._scale_params
 
         def scale_terms() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-            # the scale and log_prob's scale-only terms, as the single run computes them: they change
-            # when the scales do (once per batch), not per step
+            # the scale and log_prob's scale-only terms: they change when the scales do (once per
+            # batch), not per step
             param = torch.stack([p.detach() for p in params])
             param = param.reshape((S,) + (1,) * (loc.ndim - param.ndim) + tuple(param.shape[1:]))
             scale = torch.exp(param.expand_as(loc)).clamp_min(self.scales[0].scale_lb)
             return scale, 2 * scale**2, scale.log()
 
-        scale, two_var, log_scale = self._stacked(("scale", loc.shape, loc.dtype), params, scale_terms)
+        scale, two_var, log_scale = self.cache.get(("scale", loc.shape, loc.dtype), params, scale_terms)
         keys = self._lean._dist_in_keys
         out[keys[0]], out[keys[1]] = loc, scale
         # Normal.rsample's draw (torch.empty(shape).normal_()) with the single run's shape, from
         # each seed's generator, into that seed's (contiguous) row
-        eps, rows = self._reusable_rows("eps", loc.shape, loc.dtype, loc.device)
+        eps, rows = self._rows("eps", loc.shape, loc.dtype, loc.device)
         for row, g in zip(rows, self._generators):
             row.normal_(generator=g)
         action = loc + eps * scale
         out[self._sample_key] = action
-        # IndependentNormal(loc, scale).log_prob(action), written out: torch's Normal.log_prob ops in
-        # its order, then Independent's sum over the last dim (the same bits; tests/test_seeds.py),
-        # without building two distribution objects per step
+        # IndependentNormal(loc, scale).log_prob(action), written out (torch's Normal.log_prob, then
+        # Independent's sum over the last dim) without building two distribution objects per step
         if self._validate and not bool(torch.isfinite(loc).all()):
             raise ValueError("StackedActor: the actor's loc is not finite (a diverged policy?).")
         log_prob = -((action - loc) ** 2) / two_var - log_scale - _LOG_SQRT_2PI
@@ -462,12 +308,12 @@ class StackedActor(_StackedNetwork):
         # Categorical(logits=...): normalised logits and softmax probabilities (row-wise). Its
         # sample() is torch.multinomial(probs_2d, 1, True), which for one sample per row is
         # argmax(probs / q) with q ~ Exp(1) drawn over the [rows, K] probabilities from the
-        # generator (measured equal, values and generator state, on torch 2.13; the bitwise test
-        # of tests/test_seeds.py would show a change). Drawing q per seed into its row and taking
-        # one argmax costs ~3 us per seed instead of multinomial's ~30 us.
+        # generator (the same draws and generator state on torch 2.13: tests/test_seeds.py
+        # compares the generator states with the single runs'). Drawing q per seed into its row
+        # and taking one argmax replaces S multinomial calls.
         log_pmf = logits - logits.logsumexp(dim=-1, keepdim=True)
         probs = F.softmax(log_pmf, dim=-1)
-        q, rows = self._reusable_rows("q", probs.shape, probs.dtype, probs.device)
+        q, rows = self._rows("q", probs.shape, probs.dtype, probs.device)
         for row, g in zip(rows, self._generators):
             row.exponential_(1, generator=g)
         action = (probs / q).argmax(-1)
@@ -475,28 +321,32 @@ class StackedActor(_StackedNetwork):
         out[self._log_prob_key] = log_pmf.gather(-1, action.unsqueeze(-1)).squeeze(-1)
 
 
-class StackedAdversary(_StackedNetwork):
+class StackedAdversary(_SeedCall):
     """One batched noise-source call for S seeds' transition adversaries (``collection=adversarial``).
 
     Recognises members whose ``noise_source`` is the project's
     :class:`~torchrl_tg.modules.adversary.AdversaryNoiseSource` drawing from torch's global
     generator, on :class:`~torchrl_tg.modules.TransitionAdversary` members with an MLP network
-    (continuous actions, or index actions one-hot encoded as the adversary does). Per step: the network input (normalised observation, action), the MLP
-    (:class:`_StackedNetwork`) and the kernel's sampling run once on all seeds' rows; the sampling's
-    uniforms are drawn per seed, with the single run's shapes and order, from that seed's generator
-    (:meth:`~torchrl_tg.modules.adversary.SigmaPointKernel.draw_uniforms`), so each seed's noise is
-    the single run's, bit for bit (``tests/test_seeds.py``). Measured before it existed: the per-seed
-    adversary calls were ~40% of an S=8 Hopper TG-PPO group's batch (cProfile,
-    ``docs/results/seed_batching/where.py``).
+    (continuous actions, or index actions one-hot encoded as the adversary does). Per step: the
+    network input (normalised observation, action), the MLP (one
+    :class:`~torchrl_tg.modules.stacked.StackedHead`) and the kernel's sampling run once on all
+    seeds' rows; the sampling's uniforms are drawn per seed, with the single run's shapes and order,
+    from that seed's generator
+    (:meth:`~torchrl_tg.modules.adversary.SigmaPointKernel.draw_uniforms`), so each seed's random
+    stream is the single run's, and its noise equals the single run's to float32 rounding of the
+    network (``tests/test_seeds.py``).
 
     :meth:`from_members` returns ``None`` for anything else (the group then calls each seed's noise
     source on its own rows, under that seed's generator).
     """
 
-    def __init__(self, adversaries, layers, rng: SeedRNG, per_seed_envs: int) -> None:
-        super().__init__(layers, [a.normalizer for a in adversaries], rng)
+    def __init__(self, adversaries, rng: SeedRNG, per_seed_envs: int) -> None:
+        super().__init__(rng)
         self.adversaries, self.per_seed_envs = adversaries, per_seed_envs
         first = adversaries[0]
+        self.normalizer = (StackedNormalizer([a.normalizer for a in adversaries], self.cache)
+                           if first.normalizer is not None else None)
+        self.network = StackedHead(first.network, SeedParams([a.network for a in adversaries], self.cache))
         self._keys = first._tensor_keys
         self._dk = (first.velocity_dim, first.num_sigma_points)
 
@@ -510,7 +360,7 @@ class StackedAdversary(_StackedNetwork):
         advs = [x.adversary for x in sources]
         first = advs[0]
         layers = [flat_layers(a.network) for a in advs]
-        if any(x is None for x in layers) or not cls.same_structure(layers):
+        if any(x is None for x in layers) or not _same_structure(layers):
             return None
         for a in advs:
             if ((a.normalizer is None) != (first.normalizer is None) or a.std != first.std
@@ -519,7 +369,7 @@ class StackedAdversary(_StackedNetwork):
                 return None
         if first.normalizer is not None and len({a.normalizer.clip for a in advs}) != 1:
             return None
-        return cls(advs, layers, rng, members[0].num_envs)
+        return cls(advs, rng, members[0].num_envs)
 
     def __call__(self, tensordict: TensorDictBase | Mapping[Any, torch.Tensor]) -> torch.Tensor:
         """Noise ``[S x n, D]`` for the group's ``[S x n]`` step inputs (seed-major rows), given as a
@@ -531,15 +381,15 @@ class StackedAdversary(_StackedNetwork):
         obs = obs.reshape(S, n, obs.shape[-1])
         if not obs.is_floating_point():
             obs = obs.to(torch.get_default_dtype())
-        if self.normalizers[0] is not None:
-            obs = self._normalize(obs)
+        if self.normalizer is not None:
+            obs = self.normalizer(obs)
         # the adversary's own action features (a cast, or the one-hot of index actions): elementwise
         features = self.adversaries[0]._action_features(action.reshape(S, n, *action.shape[1:]), obs)
         h = torch.cat([obs, features], -1)
-        logits = self._mlp(h).unflatten(-1, self._dk)  # [S, n, D, K]
+        logits = self.network(h).unflatten(-1, self._dk)  # [S, n, D, K]
         dist = self.adversaries[0].dist_from_logits(logits)
         # each seed's uniforms, with the single run's shape and order, into its rows of reusable buffers
-        buffers = [self._reusable_rows(("uniform", i), (S, n, self._dk[0]), torch.float64)
+        buffers = [self._rows(("uniform", i), (S, n, self._dk[0]), torch.float64)
                    for i in range(dist.num_uniforms)]
         for s, g in enumerate(self._generators):
             dist.draw_uniforms((n, self._dk[0]), g, out=[rows[s] for _, rows in buffers])
@@ -581,7 +431,9 @@ class SeedGroupCollector(VectorCollector):
         >>> batches = group.split(group.rollout())
         >>> [b.batch_size for b in batches]
         [torch.Size([16]), torch.Size([16])]
-        >>> bool((batches[1] == ref).all())
+        >>> torch.equal(batches[1]["action"], ref["action"])  # seed 1's draws are its single run's
+        True
+        >>> bool(torch.allclose(batches[1]["action_log_prob"], ref["action_log_prob"], atol=1e-6))
         True
         >>> single.shutdown()
         >>> group.shutdown()

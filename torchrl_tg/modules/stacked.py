@@ -1,23 +1,40 @@
-"""Networks evaluated on parameters stacked along a leading seed dimension.
+"""Networks of S seeds evaluated as one, on tensors stacked along a leading seed dimension.
 
-A seed group (``num_seeds=S``, :mod:`torchrl_tg.training.seeds`) keeps each trained tensor of its S
-agents as one ``[S, ...]`` leaf and runs the fused objective once on ``[S, B, ...]`` minibatch rows.
-:class:`StackedHead` is how the objective calls a head (policy, value, adversary network) there: a
-chain of ``nn.Linear`` layers and stateless activations becomes one ``torch.baddbmm`` per layer
-over the seeds, and any other module is run by ``torch.func.vmap`` of
-``torch.func.functional_call`` on that module alone.
+A seed group (``num_seeds=S``, :mod:`torchrl_tg.training.seeds`) runs S agents' networks as one
+call wherever it can, both when it collects (:class:`~torchrl_tg.collectors.seeds.StackedActor`,
+:class:`~torchrl_tg.collectors.seeds.StackedAdversary`) and when it updates
+(:class:`~torchrl_tg.training.seeds.StackedUpdate`, through the fused objective's ``heads=``). This
+module is the one implementation of that:
 
-Why not vmap the whole objective (the first implementation): vmap re-dispatches each of the
-objective's ~100 tensor ops through its batching rules and ``functional_call`` re-binds every
-parameter per call; with 64-sample minibatches that overhead, not arithmetic, was the update's cost
-(``benchmarks/seed_stacking_micro.py``: ``baddbmm`` layers about 2x faster than vmap at S >= 4).
-The objective's maths stays in one place (:class:`~torchrl_tg.objectives.fused.FusedPPOObjective`,
-which reduces per seed when given a stack); only the heads are swapped.
+- :class:`StackedHead`: a head (a chain of ``nn.Linear`` and stateless activations, optionally
+  ending in ``AddStateIndependentNormalScale``) as one ``torch.baddbmm`` per linear layer over the
+  seeds; any other module through ``torch.func.vmap`` of ``torch.func.functional_call``. Its
+  parameters come from a mapping ``name -> [S, ...]``: the update's trained stacked leaves, or
+  :class:`SeedParams` (the stacks of S seeds' own modules' parameters, for collection);
+- :class:`StackedNormalizer`: S :class:`~torchrl_tg.modules.ObservationNormalizer`\\ s applied to
+  ``[S, ..., D]`` observations, each seed's rows with its own statistics;
+- :class:`StackCache`: the stacks, rebuilt only when one of the seeds' tensors changes (the update's
+  write-back, a normaliser update, a checkpoint load), checked once per rollout inside
+  :meth:`StackCache.frozen`.
+
+A batched matrix product over the seeds may round differently (in the last bits) from each seed's
+own ``F.linear``, which picks other BLAS kernels for its shapes, so a group's networks equal the
+seeds' own networks to float32 rounding, not bit for bit; ``tests/test_stacked.py`` holds the
+per-seed reference (each seed's own ``nn.Sequential``) and the measured tolerances.
+
+Why not vmap everything (the update's first implementation): vmap re-dispatches each op through
+its batching rules and ``functional_call`` re-binds every parameter per call; with 64-sample
+minibatches that overhead, not arithmetic, was the cost (``benchmarks/seed_stacking_micro.py``:
+``baddbmm`` layers about 2x faster than vmap at S >= 4; docs/results/seed_batching/README.md).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import contextlib
+import math
+import operator
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from typing import Any
 
 import torch
 from tensordict.nn import AddStateIndependentNormalScale
@@ -25,7 +42,7 @@ from tensordict.nn.utils import mappings
 from torch import nn
 from torch.func import functional_call, vmap
 
-__all__ = ["StackedHead", "flat_layers"]
+__all__ = ["SeedParams", "StackCache", "StackedHead", "StackedNormalizer", "flat_layers"]
 
 _ACTIVATIONS = (nn.Tanh, nn.ReLU, nn.ELU)
 
@@ -51,6 +68,145 @@ def flat_layers(module: nn.Module) -> list[nn.Module] | None:
     return flat
 
 
+class StackCache:
+    """Values built from S seeds' tensors, each rebuilt only when one of its tensors changes.
+
+    :meth:`get` ``(name, tensors, build)`` returns ``build()``, cached until one of ``tensors`` is
+    written in place (its version counter moves) or replaced by another object. The seeds' weights,
+    scales and normaliser statistics change once per batch, not per step, so stacking them once per
+    change saves a stack per tensor and step. Inside :meth:`frozen` each name is checked once, on
+    its first use, and then trusted: a rollout changes none of them.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tg.modules.stacked import StackCache
+        >>> a, b = torch.zeros(2), torch.ones(2)
+        >>> cache = StackCache()
+        >>> cache.get("ab", [a, b], lambda: torch.stack([a, b])).shape
+        torch.Size([2, 2])
+        >>> _ = a.add_(5)  # an in-place write: rebuilt on the next get
+        >>> float(cache.get("ab", [a, b], lambda: torch.stack([a, b]))[0, 0])
+        5.0
+    """
+
+    def __init__(self) -> None:
+        self._entries: dict[Any, tuple[list[torch.Tensor], list[int], Any]] = {}
+        #: inside :meth:`frozen`: the names checked since it was entered
+        self._checked: set | None = None
+
+    def get(self, name: Any, tensors: Sequence[torch.Tensor], build: Callable[[], Any]) -> Any:
+        checked = self._checked
+        if checked is not None and name in checked:
+            return self._entries[name][2]
+        versions = [t._version for t in tensors]
+        hit = self._entries.get(name)
+        if hit is None or hit[1] != versions or not all(map(operator.is_, hit[0], tensors)):
+            hit = (list(tensors), versions, build())
+            self._entries[name] = hit
+        if checked is not None:
+            checked.add(name)
+        return hit[2]
+
+    @contextlib.contextmanager
+    def frozen(self):
+        """Within it, each cached value is checked against its tensors once, not at every call
+        (for a rollout, which changes no weight or statistic)."""
+        self._checked = set()
+        try:
+            yield self
+        finally:
+            self._checked = None
+
+
+class SeedParams(Mapping):
+    """``name -> [S, ...]``: S modules' parameter ``name`` stacked over the seeds (detached).
+
+    What :class:`StackedHead` reads in collection: the seeds' own modules keep their parameters
+    (trained by the update, loaded from checkpoints) and this mapping stacks them when they change
+    (:class:`StackCache`).
+
+    Args:
+        modules (sequence of nn.Module): one per seed, with the same parameter names and shapes.
+        cache (StackCache, optional): where the stacks are kept (shared with the caller's other
+            stacks, so one :meth:`StackCache.frozen` covers them); a new one by default.
+
+    Examples:
+        >>> import torch
+        >>> from torch import nn
+        >>> from torchrl_tg.modules.stacked import SeedParams
+        >>> params = SeedParams([nn.Linear(3, 2) for _ in range(4)])
+        >>> sorted(params), params["weight"].shape
+        (['bias', 'weight'], torch.Size([4, 2, 3]))
+    """
+
+    def __init__(self, modules: Sequence[nn.Module], cache: StackCache | None = None) -> None:
+        named = [dict(m.named_parameters()) for m in modules]
+        if any(d.keys() != named[0].keys() for d in named):
+            raise ValueError("SeedParams: the seeds' modules have different parameter names.")
+        # the parameter objects, looked up once (updates and checkpoint loads write into them in place)
+        self._tensors = {n: [d[n] for d in named] for n in named[0]}
+        self.cache = cache if cache is not None else StackCache()
+
+    def __getitem__(self, name: str) -> torch.Tensor:
+        tensors = self._tensors[name]
+        return self.cache.get(("param", name), tensors, lambda: torch.stack([t.detach() for t in tensors]))
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._tensors)
+
+    def __len__(self) -> int:
+        return len(self._tensors)
+
+
+class StackedNormalizer:
+    """S observation normalisers as one: each seed's rows of ``[S, ..., D]`` with its own statistics.
+
+    Computes what each seed's ``normalizer.normalize`` computes on its rows,
+    ``clip((x - mean) / sqrt(var + epsilon))``, elementwise on the stacked tensor, with the
+    statistics stacked once per change (:class:`StackCache`).
+
+    Args:
+        normalizers (sequence of ObservationNormalizer): one per seed, all with the same ``clip``.
+        cache (StackCache, optional): where the stacked statistics are kept.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tg.modules import ObservationNormalizer
+        >>> from torchrl_tg.modules.stacked import StackedNormalizer
+        >>> norms = [ObservationNormalizer(3) for _ in range(2)]
+        >>> norms[1].update(torch.randn(50, 3) * 4 + 1)
+        >>> x = torch.randn(2, 5, 3)
+        >>> y = StackedNormalizer(norms)(x)
+        >>> bool(torch.allclose(y[1], norms[1].normalize(x[1])))
+        True
+    """
+
+    def __init__(self, normalizers: Sequence[Any], cache: StackCache | None = None) -> None:
+        self.normalizers = list(normalizers)
+        if len({n.clip for n in self.normalizers}) != 1:
+            raise ValueError("StackedNormalizer: the normalisers' clip values differ.")
+        self.clip = self.normalizers[0].clip
+        self.cache = cache if cache is not None else StackCache()
+        # the statistics buffers' dict per seed (updates and loads write the buffers in place; an
+        # assigned new buffer lands in the same dict)
+        self._stat_dicts = [n.rms._buffers for n in self.normalizers]
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        dtype = obs.dtype if obs.is_floating_point() else torch.get_default_dtype()
+        S = len(self.normalizers)
+        shape = (S,) + (1,) * (obs.ndim - 2) + (obs.shape[-1],)
+
+        def stack_stats() -> tuple[torch.Tensor, torch.Tensor]:
+            stats = [n._cast_stats(dtype, obs.device) for n in self.normalizers]  # what normalize uses
+            return (torch.stack([m for m, _ in stats]).reshape(shape),
+                    torch.stack([sd for _, sd in stats]).reshape(shape))
+
+        buffers = [d[k] for d in self._stat_dicts for k in ("mean", "var")]
+        mean, std = self.cache.get(("stats", shape, dtype), buffers, stack_stats)
+        h = (obs.to(dtype) - mean) / std
+        return h.clamp(-self.clip, self.clip) if math.isfinite(self.clip) else h
+
+
 class StackedHead:
     """``module``'s forward for S seeds at once, on parameters stacked along a leading dimension.
 
@@ -58,29 +214,31 @@ class StackedHead:
         module (nn.Module): the template (one seed's head); only its structure and its non-trained
             attributes are used, never its parameter values.
         params (mapping): ``name -> [S, ...]`` stacked parameters, named as in
-            ``module.named_parameters()`` after ``prefix``.
+            ``module.named_parameters()`` after ``prefix``: the update's trained leaves, or
+            :class:`SeedParams` of the seeds' own modules; read at every call.
         prefix (str): the prefix of ``module``'s names in ``params`` (e.g. ``"policy_head."``).
 
-    Calling it on ``x`` ``[S, B, in]`` returns what ``module`` returns for each seed's ``[B, in]``
-    (a tensor, or the tuple of ``AddStateIndependentNormalScale``), stacked: ``[S, B, out]``.
-    Recognised structures (:func:`flat_layers`, optionally ending in an
-    ``AddStateIndependentNormalScale``) run as one ``baddbmm`` per linear layer; any other module
-    runs under ``vmap(functional_call(module, ...))`` (:attr:`batched` says which).
+    Calling it on ``x`` ``[S, B, in]`` (or ``[S, in]``: one row per seed) returns what ``module``
+    returns for each seed's rows (a tensor, or the tuple of ``AddStateIndependentNormalScale``),
+    stacked: ``[S, B, out]`` (or ``[S, out]``). Recognised structures (:func:`flat_layers`,
+    optionally ending in an ``AddStateIndependentNormalScale``) run as one ``baddbmm`` per linear
+    layer; any other module runs under ``vmap(functional_call(module, ...))`` (:attr:`batched` says
+    which). Each seed's output equals its own module's to float32 rounding (``tests/test_stacked.py``).
 
     Examples:
         >>> import torch
         >>> from torch import nn
-        >>> from torchrl_tg.modules.stacked import StackedHead
+        >>> from torchrl_tg.modules.stacked import SeedParams, StackedHead
         >>> nets = [nn.Sequential(nn.Linear(3, 8), nn.Tanh(), nn.Linear(8, 2)) for _ in range(4)]
-        >>> params = {n: torch.stack([dict(m.named_parameters())[n] for m in nets]).detach()
-        ...           for n, _ in nets[0].named_parameters()}
-        >>> head = StackedHead(nets[0], params)
+        >>> head = StackedHead(nets[0], SeedParams(nets))
         >>> x = torch.randn(4, 5, 3)
         >>> y = head(x)
         >>> y.shape, head.batched
         (torch.Size([4, 5, 2]), True)
         >>> bool(torch.allclose(y[2], nets[2](x[2]), atol=1e-6))
         True
+        >>> head(x[:, 0]).shape  # one row per seed
+        torch.Size([4, 2])
     """
 
     def __init__(self, module: nn.Module, params: Mapping[str, torch.Tensor], prefix: str = "") -> None:
@@ -108,15 +266,18 @@ class StackedHead:
     def __call__(self, x: torch.Tensor):
         if not self.batched:
             return self._fn({n: self.params[self.prefix + n] for n in self._names}, x)
-        h = x
+        params = self.params
+        h = x.unsqueeze(1) if x.ndim == 2 else x  # [S, B, in]
         for layer, w, b in self._layers:
             if w is None:
                 h = layer(h)
             else:
-                h = torch.baddbmm(self.params[b].unsqueeze(1), h, self.params[w].transpose(1, 2))
+                h = torch.baddbmm(params[b].unsqueeze(1), h, params[w].transpose(1, 2))
+        if x.ndim == 2:
+            h = h.squeeze(1)
         if self.scale is None:
             return h
-        param = self.params[self._scale_name]  # [S, *scale_shape]
+        param = params[self._scale_name]  # [S, *scale_shape]
         param = param.reshape(param.shape[:1] + (1,) * (h.ndim - param.ndim) + param.shape[1:])
         scale = mappings(self.scale.scale_mapping)(param.expand_as(h)).clamp_min(self.scale.scale_lb)
         return h, scale

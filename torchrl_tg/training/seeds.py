@@ -13,8 +13,8 @@ How: each seed's :class:`~torchrl_tg.training.trainer.Trainer` is built by
 losses, value estimators, hooks, loggers), and only the two hot loops are shared:
 
 - collection: :class:`~torchrl_tg.collectors.seeds.SeedGroupCollector` steps all ``S x num_envs``
-  simulators in one loop; each seed's batch is bitwise the one its single run collects (per-seed
-  generator states, :class:`~torchrl_tg.collectors.seeds.SeedRNG`);
+  simulators in one loop; each seed draws what its single run draws (per-seed generator states,
+  :class:`~torchrl_tg.collectors.seeds.SeedRNG`) and its networks run stacked with the update's;
 - the minibatch update: :class:`StackedUpdate` stacks the S agents' (and adversaries') parameters
   along a leading seed dimension and runs **the run's own**
   :class:`~torchrl_tg.objectives.fused.FusedPPOObjective` once on all seeds' ``[S, B, ...]``
@@ -33,10 +33,9 @@ observation-normaliser updates, hooks, evaluation, logging, checkpoints) is the 
 code, run under that seed's generator state. ``num_seeds=1`` is the plain single run (this module is
 not used), so today's numbers are unchanged (``tests/test_golden.py``).
 
-Equivalence (``tests/test_seeds.py``, ``tests/test_stacked.py``): each seed's first batch is bitwise
-its single run's; after updates its parameters agree with the single run's to float32 rounding
-(batched matmuls may round differently from the unbatched ones, so they are compared to a
-tolerance, not bitwise).
+Equivalence (``tests/test_seeds.py``, ``tests/test_stacked.py``): each seed's first batch, and its
+parameters after updates, agree with its single run's to float32 rounding within measured
+tolerances (batched matmuls round differently from the unbatched ones in the last bits).
 """
 
 from __future__ import annotations
