@@ -6,7 +6,7 @@
     python train.py -m algo=ppo,tg_ppo seed=0,1,2      # a Hydra multirun sweep
     python train.py resume=outputs/<date>/<run>       # continue a run with its stored config
 
-A thin Hydra entry point over :func:`torchrl_tg.training.trainer.run`: compose, validate, build,
+A thin Hydra entry point over :func:`torchrl_tg.training.job.run`: compose, validate, build,
 train, print where the outputs went.
 """
 
@@ -20,8 +20,8 @@ from omegaconf import DictConfig
 
 from torchrl_tg.training.checkpoint import CheckpointError, config_for_resume
 from torchrl_tg.training.config import ConfigError, register_configs
-from torchrl_tg.training.seeds import run_seeds
-from torchrl_tg.training.trainer import NonFiniteError, run
+from torchrl_tg.training.job import run
+from torchrl_tg.training.trainer import NonFiniteError
 
 register_configs()
 
@@ -36,7 +36,7 @@ def main(cfg: DictConfig) -> None:
     try:
         if cfg.resume is not None:  # the stored config, plus what this command line overrides
             cfg = config_for_resume(cfg, list(hydra_cfg.overrides.task))
-        summary = (run_seeds if cfg.get("num_seeds", 1) > 1 else run)(cfg, output_dir)  # one folder per seed
+        summary = run(cfg, output_dir)  # a group (num_seeds > 1): one folder per seed
     except ConfigError as err:
         raise SystemExit(f"config error: {err}") from None
     except (CheckpointError, NonFiniteError) as err:

@@ -62,7 +62,7 @@ def group_name(target: float, tag: str = "") -> str:
 
 def run_dir(target: float, seed: int, tag: str = "") -> Path:
     """One seed's run folder: the seeds of a target train together (``num_seeds``), one folder each."""
-    from torchrl_tg.training.seeds import seed_dirname
+    from torchrl_tg.run_folder import seed_dirname
 
     return RUNS / group_name(target, tag) / seed_dirname(seed)
 
@@ -84,14 +84,16 @@ def overrides(target: float, seeds: list[int], frames: int, extra: list[str], ta
 
 def train_one(out_dir: str, overrides_json: str) -> None:
     """The child process: one seed group (resumed from its checkpoints if it has them)."""
+    from torchrl_tg.run_folder import seed_dirname
     from torchrl_tg.training.config import compose_config
-    from torchrl_tg.training.seeds import run_seeds, seed_dirname, seed_list
+    from torchrl_tg.training.job import run
+    from torchrl_tg.training.seeds import seed_list
 
     ovr = json.loads(overrides_json)
     cfg = compose_config(ovr)
     if all((Path(out_dir) / seed_dirname(s) / "checkpoints" / "last.pt").is_file() for s in seed_list(cfg)):
         cfg = compose_config([*ovr, f"resume={out_dir}"])
-    run_seeds(cfg, out_dir)
+    run(cfg, out_dir)
 
 
 def _complete(out_dir: Path, stop_after: int | None = None) -> bool:

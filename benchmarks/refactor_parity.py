@@ -34,7 +34,7 @@ warnings.filterwarnings("ignore")
 from hydra import compose, initialize_config_dir
 from torchrl_tg.training.config import register_configs
 try:
-    from torchrl_tg.training.trainer import run
+    from torchrl_tg.training.job import run
 except ImportError:  # before the trainer redesign
     from train import run
 register_configs()

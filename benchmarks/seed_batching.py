@@ -48,8 +48,8 @@ import torch
 spec = json.loads(sys.argv[1])
 sys.path.insert(0, spec["root"])
 from torchrl_tg.training.config import compose_config
-from torchrl_tg.training.seeds import build_group
-from torchrl_tg.training.trainer import from_config
+from torchrl_tg.training.build import build_group
+from torchrl_tg.training.build import from_config
 S, batches, fpb = spec["S"], spec["batches"], spec["frames_per_batch"]
 cfg = compose_config(spec["overrides"])  # seed_configs.group_overrides
 with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stderr(io.StringIO()):

@@ -44,9 +44,8 @@ def main() -> None:
     warnings.filterwarnings("ignore")
     import torch
 
+    from torchrl_tg.training.build import build_group, from_config
     from torchrl_tg.training.config import compose_config
-    from torchrl_tg.training.seeds import build_group
-    from torchrl_tg.training.trainer import from_config
 
     torch.set_num_threads(1)
     fpb = a.frames_per_batch

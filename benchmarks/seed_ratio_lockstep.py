@@ -43,8 +43,8 @@ sys.path.insert(0, spec["root"])
 import torch
 torch.set_num_threads(1)
 from torchrl_tg.training.config import compose_config
-from torchrl_tg.training.seeds import build_group
-from torchrl_tg.training.trainer import from_config
+from torchrl_tg.training.build import build_group
+from torchrl_tg.training.build import from_config
 S = spec["S"]
 cfg = compose_config(spec["overrides"])  # seed_configs.group_overrides
 with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stderr(io.StringIO()):

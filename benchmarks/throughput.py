@@ -173,7 +173,7 @@ def _algo_label(algo: str) -> str:
 
 
 def _train_seconds(env_key: str, n: int, algo: str, backend: str, n_batches: int) -> float:
-    from torchrl_tg.training.trainer import run
+    from torchrl_tg.training.job import run
 
     cfg = compose_cfg([
         f"env={env_key}", *_algo_overrides(algo), *layout_overrides(n), f"collector.backend={backend}",

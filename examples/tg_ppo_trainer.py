@@ -23,7 +23,8 @@ from torchrl_tg.envs import NoisyVelocity
 from torchrl_tg.modules import make_transition_adversary
 from torchrl_tg.objectives import TGPPOLoss
 from torchrl_tg.training.factories import make_actor_critic
-from torchrl_tg.training.trainer import EvaluationHook, LoggerHook, PlayerSchedule, Trainer
+from torchrl_tg.training.hooks import EvaluationHook, LoggerHook
+from torchrl_tg.training.trainer import PlayerSchedule, Trainer
 
 
 def make_env(env_id: str, std: float, seed: int) -> TransformedEnv:

@@ -9,8 +9,9 @@ import pytest
 import torch
 
 from torchrl_tg.objectives.functional import ratio_weighted_gae_terms
+from torchrl_tg.training.build import from_config
 from torchrl_tg.training.config import compose_config, validate_config
-from torchrl_tg.training.trainer import Trainer, from_config
+from torchrl_tg.training.trainer import Trainer
 
 TINY = ["collector.frames_per_batch=128", "collector.total_frames=256", "algo.num_epochs=2",
         "algo.num_minibatches=4", "eval.episodes=1", "eval.max_steps=30", "eval.interval=128",

@@ -146,7 +146,7 @@ def test_config_fields_are_validated():
 def _betas(overrides, batches=2):
     import tempfile
 
-    from torchrl_tg.training.trainer import from_config
+    from torchrl_tg.training.build import from_config
 
     torch.manual_seed(0)
     cfg = compose_config(["env=cartpole", "algo=tg_ppo", *TINY, *overrides])
@@ -195,7 +195,7 @@ def test_controller_steps_once_per_adversary_turn():
 
 
 def test_beta_is_checkpointed_and_resumed_exactly(tmp_path):
-    from torchrl_tg.training.trainer import run
+    from torchrl_tg.training.job import run
 
     ovr = ["env=cartpole", "algo=tg_ppo", *TINY, "adversary.kl_target=1e-4", "adversary.kl_lr=0.05"]
     run(compose_config(ovr), tmp_path / "straight")

@@ -27,16 +27,12 @@ import json
 import pytest
 import torch
 
+from torchrl_tg.run_folder import RunFolder, seed_dirname
+from torchrl_tg.training.build import build_group, from_config
 from torchrl_tg.training.checkpoint import config_for_resume
 from torchrl_tg.training.config import ConfigError, compose_config
-from torchrl_tg.training.seeds import (
-    GroupAdvantage,
-    build_group,
-    run_seeds,
-    seed_config,
-    seed_dirname,
-)
-from torchrl_tg.training.trainer import from_config, run
+from torchrl_tg.training.job import run
+from torchrl_tg.training.seeds import GroupAdvantage, seed_config
 
 TINY = ["collector.frames_per_batch=64", "collector.total_frames=128", "algo.num_epochs=2",
         "algo.num_minibatches=4", "eval.episodes=1", "eval.max_steps=10", "eval.interval=100000",
@@ -62,9 +58,9 @@ def _group_first_batch(cfg, out):
     parts = group.collector.split(group.collector.rollout())
     collected = [p.clone() for p in parts]
     batches = []
-    for s, (t, p) in enumerate(zip(group.trainers, parts)):
+    for s, (t, p) in enumerate(zip(group.members, parts)):
         t._data_iter = iter([p])
-        with group.rng.use(s):
+        with group.updater.rng.use(s):
             batches.append(t.collect())
     rng_states = [st.clone() for st in group.collector.rng.states]  # after collection
     group.prepare(batches)
@@ -119,7 +115,7 @@ def test_each_seed_equals_its_single_run(tmp_path, case):
     adversarial = cfg.adversary.name == "tg" and cfg.adversary.collection == "adversarial"
     assert (group.collector.stacked_adversary is not None) == adversarial
     # TorchRL's GAE (the baselines' estimator): one recursion for all seeds; TG's own per seed
-    assert (group.advantage is not None) == (cfg.adversary.name != "tg")
+    assert (group.updater.advantage is not None) == (cfg.adversary.name != "tg")
     try:
         for s, seed in enumerate((3, 4)):
             single, _ = from_config(seed_config(cfg, seed), tmp_path / f"single{seed}")
@@ -131,7 +127,7 @@ def test_each_seed_equals_its_single_run(tmp_path, case):
                 single.prepare(batch)
                 _assert_td_close(prepared[s], batch, f"seed {seed}: prepared batch")
                 ref_losses = single.update(batch)
-                mine = group.trainers[s]
+                mine = group.members[s]
                 assert len(single._all_params) == len(mine._all_params)
                 for p_ref, p in zip(single._all_params, mine._all_params):
                     scale = float(p_ref.detach().abs().max()) or 1.0
@@ -308,7 +304,7 @@ def _params(path):
 
 def test_group_run_writes_single_run_folders_and_resumes_exactly(tmp_path):
     base = ["env=hopper", "algo=tg_ppo", *TINY, "collector.total_frames=192", "seed=5", "num_seeds=2"]
-    whole = run_seeds(compose_config(base), tmp_path / "whole")
+    whole = run(compose_config(base), tmp_path / "whole")
     assert [r["status"] for r in whole["runs"]] == ["complete", "complete"]
     index = json.loads((tmp_path / "whole" / "seed_group.json").read_text())
     assert index["seeds"] == [5, 6] and index["frames_per_seed"] == 192
@@ -318,7 +314,7 @@ def test_group_run_writes_single_run_folders_and_resumes_exactly(tmp_path):
         assert summary["config"]["seed"] == seed and summary["config"]["num_seeds"] == 1
         assert summary["frames"] == 192
     # stopped after one batch, then resumed from the group folder: the same parameters, bitwise
-    part = run_seeds(compose_config([*base, "stop_after_frames=64"]), tmp_path / "split")
+    part = run(compose_config([*base, "stop_after_frames=64"]), tmp_path / "split")
     assert part["status"] == "stopped" and [r["status"] for r in part["runs"]] == ["stopped", "stopped"]
     # what `train.py resume=<group dir> stop_after_frames=null` runs: the group's stored config
     # with this command line's overrides
@@ -326,7 +322,7 @@ def test_group_run_writes_single_run_folders_and_resumes_exactly(tmp_path):
     resumed = config_for_resume(compose_config(overrides), overrides)
     assert resumed.num_seeds == 2 and resumed.seed == 5 and resumed.stop_after_frames is None
     assert resumed.collector.total_frames == 192
-    assert run_seeds(resumed, tmp_path / "split")["status"] == "complete"
+    assert run(resumed, tmp_path / "split")["status"] == "complete"
     for seed in (5, 6):
         a = _params(tmp_path / "whole" / seed_dirname(seed))
         b = _params(tmp_path / "split" / seed_dirname(seed))
@@ -343,7 +339,7 @@ def test_group_run_writes_single_run_folders_and_resumes_exactly(tmp_path):
 def test_seed_checkpoint_resumes_as_a_single_run(tmp_path):
     """A seed folder of a stopped group is an ordinary run directory: a single run continues it."""
     base = ["env=cartpole", "algo=ppo", *TINY, "seed=1"]
-    run_seeds(compose_config([*base, "num_seeds=2", "stop_after_frames=64"]), tmp_path / "g")
+    run(compose_config([*base, "num_seeds=2", "stop_after_frames=64"]), tmp_path / "g")
     seed_dir = tmp_path / "g" / seed_dirname(2)
     out = run(compose_config([*base, "seed=2", f"resume={seed_dir}"]), seed_dir)
     assert out["status"] == "complete" and out["frames"] == 128
@@ -357,12 +353,19 @@ def test_seed_checkpoint_resumes_as_a_single_run(tmp_path):
 def test_refusals_name_the_field(tmp_path, override, field):
     cfg = compose_config(["env=cartpole", "algo=tg_ppo", *TINY, "num_seeds=2", override])
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
-        run_seeds(cfg, tmp_path)
+        run(cfg, tmp_path)
 
 
-def test_single_run_entry_point_refuses_a_group(tmp_path):
-    with pytest.raises(ConfigError, match="num_seeds=2.*run_seeds"):
-        run(compose_config(["env=cartpole", *TINY, "num_seeds=2"]), tmp_path)
+def test_one_entry_point_trains_a_group_into_seed_folders(tmp_path):
+    """``run`` (what ``train.py`` calls) trains ``num_seeds=2`` as a group: one folder per seed with
+    the single run's files, and the group's index naming them."""
+    out = run(compose_config(["env=cartpole", *TINY, "num_seeds=2"]), tmp_path)
+    assert out["status"] == "complete" and out["seeds"] == [0, 1]
+    index = json.loads(RunFolder(tmp_path).group_index.read_text())
+    assert index["dirs"] == ["s0", "s1"] and index["status"] == ["complete", "complete"]
+    for seed in (0, 1):
+        assert RunFolder(tmp_path).seed(seed).summary.is_file()
+        assert RunFolder(tmp_path).seed(seed).checkpoint.is_file()
 
 
 @pytest.mark.slow
@@ -372,7 +375,7 @@ def test_four_seeds_together_match_four_single_runs_statistically(tmp_path):
 
     base = ["env=cartpole", "algo=ppo", "collector.frames_per_batch=1024", "collector.total_frames=16384",
             "eval.interval=1000000", "eval.episodes=1", "logger=none", "logger.progress_bar=false"]
-    group = run_seeds(compose_config([*base, "seed=100", "num_seeds=4"]), tmp_path / "group")
+    group = run(compose_config([*base, "seed=100", "num_seeds=4"]), tmp_path / "group")
     singles = [run(compose_config([*base, f"seed={200 + i}"]), tmp_path / f"s{i}") for i in range(4)]
     a = [r["train_return_last100"] for r in group["runs"]]
     b = [r["train_return_last100"] for r in singles]

@@ -20,8 +20,8 @@ from torch import nn
 from tests.test_seeds import TINY
 from torchrl_tg.modules import ObservationNormalizer, StackedHead
 from torchrl_tg.modules.stacked import SeedParams, StackedNormalizer
+from torchrl_tg.training.build import build_group
 from torchrl_tg.training.config import compose_config
-from torchrl_tg.training.seeds import build_group
 
 
 def _stack(modules):
@@ -82,13 +82,13 @@ def test_seed_dimension_objective_equals_each_seeds_objective(tmp_path, case):
     group, _, _ = build_group(cfg, tmp_path)
     parts = group.collector.split(group.collector.rollout())
     datas = []
-    for s, (t, p) in enumerate(zip(group.trainers, parts)):
+    for s, (t, p) in enumerate(zip(group.members, parts)):
         t._data_iter = iter([p])
-        with group.rng.use(s):
+        with group.updater.rng.use(s):
             b = t.collect()
             t.prepare(b)
         datas.append(t.updater.gather(b.reshape(-1)))
-    stacked = group.stacked
+    stacked = group.updater.stacked
     objectives = stacked.objectives
     # move every seed's parameters apart (then into its own modules), so that the KL, the ratios
     # and each seed's beta matter: a seed reading another's parameters or beta would show

@@ -11,9 +11,11 @@ import pytest
 import torch
 
 from tests.tiny import TINY_RUN
-from torchrl_tg.training import trainer as train
+from torchrl_tg.training import job as train
+from torchrl_tg.training.build import from_config
 from torchrl_tg.training.checkpoint import CheckpointError
 from torchrl_tg.training.config import ConfigError, compose_config, has_adversary
+from torchrl_tg.training.trainer import NonFiniteError
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -182,7 +184,7 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     of batch 2 is not overwritten."""
     cfg = compose_cfg(["env=cartpole", "algo=tg_ppo", *TINY, "collector.total_frames=512",
                        "checkpoint_interval=128"])
-    trainer, _ = train.from_config(cfg, tmp_path)
+    trainer, _ = from_config(cfg, tmp_path)
 
     def poison(batch):
         if trainer.iteration == 3:
@@ -190,7 +192,7 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
 
     trainer.register_op("batch_process", poison)
     ckpt = tmp_path / "checkpoints" / "last.pt"
-    with pytest.raises(train.NonFiniteError, match=r"non-finite loss_\w+ .* at frame 384"):
+    with pytest.raises(NonFiniteError, match=r"non-finite loss_\w+ .* at frame 384"):
         try:
             trainer.train()
         finally:

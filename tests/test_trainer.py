@@ -5,8 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
+from torchrl_tg.training.build import from_config
 from torchrl_tg.training.config import compose_config
-from torchrl_tg.training.trainer import STAGES, PlayerSchedule, Trainer, from_config
+from torchrl_tg.training.trainer import STAGES, PlayerSchedule, Trainer
 
 TINY = ["env=cartpole", "collector.frames_per_batch=128", "collector.total_frames=256", "algo.num_epochs=2",
         "algo.num_minibatches=4", "eval.episodes=1", "eval.max_steps=30", "eval.interval=128",
@@ -82,7 +83,7 @@ def test_constructor_checks():
 def test_logger_hook_close_finishes_a_wandb_style_run_and_leaves_csv_alone():
     from types import SimpleNamespace
 
-    from torchrl_tg.training.trainer import LoggerHook
+    from torchrl_tg.training.hooks import LoggerHook
 
     finished = []
     LoggerHook(SimpleNamespace(experiment=SimpleNamespace(finish=lambda: finished.append(True)))).close()

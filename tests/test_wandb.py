@@ -52,7 +52,7 @@ def seed_group(tmp_path_factory):
     """A 2-seed group trained in one process with ``logger=wandb`` (offline), in a folder that also
     has a Hydra job's ``.hydra/`` (as ``train.py seed=0 num_seeds=2`` leaves it)."""
     from torchrl_tg.training.config import compose_config
-    from torchrl_tg.training.seeds import run_seeds
+    from torchrl_tg.training.job import run
 
     root = tmp_path_factory.mktemp("wandb_seeds")
     with pytest.MonkeyPatch.context() as mp:
@@ -62,7 +62,7 @@ def seed_group(tmp_path_factory):
         torch.set_num_threads(1)
         cfg = compose_config([*TINY, "num_seeds=2"])
         assert cfg.logger.group == "ppo_cartpole_s0-1"  # resolved from the group's config
-        run_seeds(cfg, root / "group")
+        run(cfg, root / "group")
         _finish_active_runs()
     (root / "group" / ".hydra").mkdir()
     return root / "group"
@@ -178,21 +178,21 @@ def test_runs_without_a_wandb_run_are_reported(tmp_path):
 def test_a_preempted_run_continues_its_wandb_run(tmp_path, monkeypatch):
     from omegaconf import OmegaConf
 
-    from torchrl_tg.training import factories, trainer
+    from torchrl_tg.run_folder import RunFolder
+    from torchrl_tg.training import factories
 
-    assert factories._PREEMPTED_MARKER == trainer.PREEMPTED_MARKER
     monkeypatch.delenv("WANDB_API_KEY", raising=False)
     monkeypatch.setenv("WANDB_DIR", str(tmp_path))
     cfg = OmegaConf.create({"backend": "wandb", "project": "torchrl_tg", "mode": "offline", "group": "g",
                             "job_type": "train"})
     first = factories.make_logger(cfg, run_name="r", log_dir=str(tmp_path / "r"))
     first.experiment.finish()
-    (tmp_path / "r" / trainer.PREEMPTED_MARKER).write_text("{}")
+    RunFolder(tmp_path / "r").preempted.write_text("{}")
     again = factories.make_logger(cfg, run_name="r", log_dir=str(tmp_path / "r"))
     again.experiment.finish()
     assert again.experiment.id == first.experiment.id
     assert factories.read_wandb_run(tmp_path / "r")["id"] == first.experiment.id
-    (tmp_path / "r" / trainer.PREEMPTED_MARKER).unlink()  # a fresh run into the same folder: a new run
+    RunFolder(tmp_path / "r").preempted.unlink()  # a fresh run into the same folder: a new run
     fresh = factories.make_logger(cfg, run_name="r", log_dir=str(tmp_path / "r"))
     fresh.experiment.finish()
     assert fresh.experiment.id != first.experiment.id

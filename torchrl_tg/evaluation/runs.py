@@ -31,7 +31,7 @@ import torch
 from omegaconf import OmegaConf
 
 from torchrl_tg.training.robustness import rebuild_models, run_label
-from torchrl_tg.training.seeds import GROUP_INDEX as SEED_GROUP_INDEX
+from torchrl_tg.run_folder import GROUP_INDEX_FILE as SEED_GROUP_INDEX
 
 
 class RunError(ValueError):

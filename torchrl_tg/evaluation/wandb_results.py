@@ -33,8 +33,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from torchrl_tg.run_folder import WANDB_RUN_FILE
 from torchrl_tg.stats import sample_stats
-from torchrl_tg.training.factories import WANDB_RUN_FILE, read_wandb_run
+from torchrl_tg.training.factories import read_wandb_run
 
 CONDITION_TABLE_COLUMNS = ("condition", "kind", "noise", "std", "mass_scale", "friction_scale", "kl_radius",
                            "kl_reached", "episodes", "return_mean", "return_se", "return_min", "return_max")

@@ -43,6 +43,7 @@ from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from torchrl_tg.envs import NoisyVelocity
 from torchrl_tg.modules import ObservationNormalizer, RewardScaler, make_transition_adversary
 from torchrl_tg.objectives.fused import FusedPPOObjective
+from torchrl_tg.run_folder import RunFolder
 
 _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
@@ -456,18 +457,12 @@ def make_optimizers(optim_cfg: Any, adversary_cfg: Any, models: Models) -> dict[
 
 
 # -------------------------------------------------------------------------------------- logger
-#: the wandb run of a run folder (id, project, group, job type, mode, dir), written by
-#: :func:`make_logger`; ``torchrl-tg-evaluate --wandb`` attaches its results to that run.
-WANDB_RUN_FILE = "wandb_run.json"
-#: ``torchrl_tg.training.trainer.PREEMPTED_MARKER`` (not imported: the trainer imports this module)
-_PREEMPTED_MARKER = "PREEMPTED"
-
-
 def read_wandb_run(run_dir: str | os.PathLike) -> dict | None:
-    """The :data:`WANDB_RUN_FILE` of a run folder, or ``None`` (not trained with ``logger=wandb``)."""
+    """A run folder's ``wandb_run.json`` (the wandb run's id, project, group, job type, mode and
+    dir, written by :func:`make_logger`), or ``None`` (not trained with ``logger=wandb``)."""
     import json
 
-    path = os.path.join(run_dir, WANDB_RUN_FILE)
+    path = RunFolder(run_dir).wandb_run
     if not os.path.isfile(path):
         return None
     try:
@@ -507,7 +502,7 @@ def make_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict | 
     ``WANDB_SILENT``/``WANDB_DISABLE_CODE`` keep it quiet and local. ``logger.group`` and
     ``logger.job_type`` go to ``wandb.init`` (through TorchRL's ``WandbLogger`` keyword arguments);
     the run's id, project, group, job type, mode and folder are written to
-    ``<log_dir>/wandb_run.json`` (:data:`WANDB_RUN_FILE`), where the evaluation finds them. A run
+    ``<log_dir>/wandb_run.json`` (:class:`~torchrl_tg.run_folder.RunFolder`), where the evaluation finds them. A run
     continued in the same folder after a pre-emption (its ``PREEMPTED`` marker present) continues
     the same wandb run (same id).
     """
@@ -516,7 +511,7 @@ def make_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict | 
     if logger_cfg.backend == "csv":
         from torchrl.record.loggers import CSVLogger
 
-        return CSVLogger(exp_name=run_name, log_dir=os.path.join(log_dir, "logs"))
+        return CSVLogger(exp_name=run_name, log_dir=str(RunFolder(log_dir).logs))
     import json
 
     from torchrl.record.loggers import WandbLogger
@@ -535,7 +530,7 @@ def make_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict | 
     os.environ.setdefault("WANDB_DISABLE_CODE", "true")
     group = getattr(logger_cfg, "group", None)  # a DictConfig or a LoggerConfig (older configs lack both)
     job_type = getattr(logger_cfg, "job_type", None) or "train"
-    previous = read_wandb_run(log_dir) if os.path.isfile(os.path.join(log_dir, _PREEMPTED_MARKER)) else None
+    previous = read_wandb_run(log_dir) if RunFolder(log_dir).preempted.is_file() else None
     logger = WandbLogger(
         exp_name=run_name,
         offline=logger_cfg.mode != "online",
@@ -554,6 +549,6 @@ def make_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict | 
     info = {"id": run.id, "project": logger_cfg.project, "group": None if group is None else str(group),
             "job_type": str(job_type), "name": run_name, "mode": logger_cfg.mode,
             "dir": os.path.abspath(log_dir)}
-    with open(os.path.join(log_dir, WANDB_RUN_FILE), "w") as f:
+    with open(RunFolder(log_dir).wandb_run, "w") as f:
         f.write(json.dumps(info, indent=2))
     return logger

@@ -9,13 +9,14 @@ Evaluation, summaries and resume read the seed folders unchanged; a seed folder 
 run, and ``resume=<out>`` resumes the whole group exactly.
 
 How: each seed's :class:`~torchrl_tg.training.trainer.Trainer` is built by
-:func:`~torchrl_tg.training.trainer.from_config` exactly as a single run builds it (same weights,
-losses, value estimators, hooks, loggers), and only the two hot loops are shared:
+:func:`~torchrl_tg.training.build.from_config` exactly as a single run builds it (same weights,
+losses, value estimators, hooks, loggers); these are the *members* of one group Trainer
+(:func:`group_trainer`: the package's one loop) whose collector and updater share the two hot loops:
 
 - collection: :class:`~torchrl_tg.collectors.seeds.SeedGroupCollector` steps all ``S x num_envs``
   simulators in one loop; each seed draws what its single run draws (per-seed generator states,
   :class:`~torchrl_tg.collectors.seeds.SeedRNG`) and its networks run stacked with the update's;
-- the minibatch update: :class:`StackedUpdate` stacks the S agents' (and adversaries') parameters
+- the minibatch update (:class:`SeedGroupUpdater`): :class:`StackedUpdate` stacks the S agents' (and adversaries') parameters
   along a leading seed dimension and runs **the run's own**
   :class:`~torchrl_tg.objectives.fused.FusedPPOObjective` once on all seeds' ``[S, B, ...]``
   minibatch rows, its heads replaced by :class:`~torchrl_tg.modules.StackedHead`\ s (one
@@ -40,11 +41,7 @@ tolerances (batched matmuls round differently from the unbatched ones in the las
 
 from __future__ import annotations
 
-import json
-import signal
-import time
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -54,13 +51,9 @@ from torchrl_tg.collectors.seeds import SeedGroupCollector, SeedRNG
 from torchrl_tg.modules.normalization import RewardScaler
 from torchrl_tg.modules.stacked import StackedHead
 from torchrl_tg.objectives.fused import SeedHeads
+from torchrl_tg.run_folder import seed_dirname
 
-__all__ = ["SeedGroupTrainer", "StackedUpdate", "run_seeds", "seed_config", "seed_dirname", "seed_list"]
-
-#: the group's index in its output directory: seeds, seed folders, statuses and the group config
-#: (``training.checkpoint.config_for_resume`` reads the config from it for ``train.py resume=<dir>``)
-GROUP_INDEX = "seed_group.json"
-
+__all__ = ["SeedGroupUpdater", "StackedUpdate", "group_trainer", "seed_config", "seed_dirname", "seed_list"]
 
 # ------------------------------------------------------------------------------------- config
 def seed_list(cfg: Any) -> list[int]:
@@ -72,16 +65,6 @@ def seed_list(cfg: Any) -> list[int]:
     """
     get = cfg.get if hasattr(cfg, "get") else lambda k, d=None: getattr(cfg, k, d)
     return [int(get("seed", 0)) + i for i in range(int(get("num_seeds", 1) or 1))]
-
-
-def seed_dirname(seed: int) -> str:
-    """The folder of one seed inside a group's output directory.
-
-    Examples:
-        >>> seed_dirname(7)
-        's7'
-    """
-    return f"s{int(seed)}"
 
 
 def seed_config(cfg: Any, seed: int) -> Any:
@@ -440,43 +423,45 @@ class GroupAdvantage:
             b.set(k.value_target, target[s])
 
 
-class SeedGroupTrainer:
-    """Trains S single-seed :class:`~torchrl_tg.training.trainer.Trainer`\\ s in lockstep.
+class SeedGroupUpdater:
+    """A seed group's updater: each seed's prepare, then one stacked minibatch loop for all seeds.
 
     Args:
-        trainers (list of Trainer): one per seed, each built by
-            :func:`~torchrl_tg.training.trainer.from_config` for its seed, with a
+        members (list of Trainer): one per seed, each built by
+            :func:`~torchrl_tg.training.build.from_config` for its seed, with a
             :class:`~torchrl_tg.collectors.VectorCollector` and a
             :class:`~torchrl_tg.training.trainer.FusedUpdater`.
         rng (SeedRNG): each seed's generator state at the start of training.
 
-    Each batch: one :class:`SeedGroupCollector` rollout split into the seeds' batches; per seed, the
-    trainer's own ``collect`` bookkeeping and ``prepare``; one :class:`StackedUpdate` minibatch loop
-    for all seeds; per seed, the metrics and hooks of ``Trainer.step``.
+    Plugged into the one :class:`~torchrl_tg.training.trainer.Trainer` loop with a
+    :class:`SeedGroupCollector` (:func:`group_trainer`), per batch it: splits the group's rollout
+    into the seeds' batches and does each member's bookkeeping
+    (:meth:`~torchrl_tg.training.trainer.Trainer.record_batch`); prepares them (one reward-scaling
+    and one advantage recursion for all seeds where they apply); runs one :class:`StackedUpdate`
+    minibatch loop for all seeds; and ends each member's step with its own metrics and hooks.
+    Everything per seed runs under that seed's generator state (:class:`SeedRNG`).
     """
 
-    def __init__(self, trainers: list[Any], rng: SeedRNG) -> None:
+    def __init__(self, members: list[Any], rng: SeedRNG) -> None:
         from torchrl_tg.training.trainer import FusedUpdater
 
-        if len(trainers) != len(rng):
-            raise ValueError("SeedGroupTrainer: one generator state per trainer.")
-        t0 = trainers[0]
-        for t in trainers:
+        if len(members) != len(rng):
+            raise ValueError("SeedGroupUpdater: one generator state per member.")
+        t0 = members[0]
+        for t in members:
             if not isinstance(t.updater, FusedUpdater):
-                raise ValueError("SeedGroupTrainer: every trainer needs a FusedUpdater (algo.fused_update=true).")
+                raise ValueError("SeedGroupUpdater: every member needs a FusedUpdater (algo.fused_update=true).")
             if t.alternation != "simultaneous" or t.refresh_estimates_every != "batch":
-                raise ValueError("SeedGroupTrainer: only alternation='simultaneous' with refresh_estimates='batch'.")
+                raise ValueError("SeedGroupUpdater: only alternation='simultaneous' with refresh_estimates='batch'.")
             for attr in ("num_epochs", "minibatch_size", "max_grad_norm", "total_frames", "frames", "schedule"):
                 if getattr(t, attr) != getattr(t0, attr):
-                    raise ValueError(f"SeedGroupTrainer: the trainers differ in {attr}.")
-        self.trainers, self.rng = trainers, rng
-        self.num_seeds = len(trainers)
-        self.collector = SeedGroupCollector([t.collector for t in trainers], rng)
-        self.stacked = StackedUpdate([t.updater.objective for t in trainers], [t.optimizers for t in trainers])
+                    raise ValueError(f"SeedGroupUpdater: the members differ in {attr}.")
+        self.members, self.rng = members, rng
+        self.num_seeds = len(members)
+        self.stacked = StackedUpdate([t.updater.objective for t in members], [t.optimizers for t in members])
         #: one advantage recursion for all seeds where the estimators allow it (else per seed)
-        self.advantage = GroupAdvantage.from_estimators([t.loss.value_estimator for t in trainers])
-        self.stop_signal: int | None = None
-        for s, t in enumerate(trainers):
+        self.advantage = GroupAdvantage.from_estimators([t.loss.value_estimator for t in members])
+        for s, t in enumerate(members):
             save = t.save_fn
             if save is not None:
                 t.save_fn = self._saver(s, save)
@@ -488,25 +473,44 @@ class SeedGroupTrainer:
 
         return fn
 
-    @property
-    def frames(self) -> int:
-        """Frames per seed so far."""
-        return self.trainers[0].frames
+    # ---------------------------------------------------------------- the trainer's protocol
+    def collected(self, trainer: Any, batch: Any) -> list[Any]:
+        """The seeds' batches of the group's rollout, each recorded by its member."""
+        parts = []
+        for s, (t, part) in enumerate(zip(self.members, trainer.collector.split(batch))):
+            with self.rng.use(s):
+                part = part.to(t.device)
+                t.record_batch(part)
+            parts.append(part)
+        trainer.frames, trainer.iteration = self.members[0].frames, self.members[0].iteration
+        return parts
 
-    @property
-    def limit(self) -> int:
-        return self.trainers[0].limit
+    def prepare(self, trainer: Any, batches: list[Any]) -> list[Any]:  # noqa: ARG002
+        """Each seed's ``Trainer.prepare``, with one reward-scaling recursion for all seeds
+        (``RewardScaler.scale_together``) and one advantage recursion where :class:`GroupAdvantage`
+        applies: each seed's bits are those of its own ``prepare``."""
+        scalers = [t.reward_scaler for t in self.members]
+        joint_scaling = all(sc is not None for sc in scalers)
+        if joint_scaling:
+            rewards = RewardScaler.scale_together(scalers, [b.get(("next", "reward")) for b in batches],
+                                                  [b.get(("next", "done")) for b in batches])
+            for b, r in zip(batches, rewards):
+                b.set(("next", "reward"), r)
+        for s, (t, b) in enumerate(zip(self.members, batches)):
+            with self.rng.use(s):
+                t.prepare(b, scale_rewards=not joint_scaling, estimate=self.advantage is None)
+        if self.advantage is not None:
+            self.advantage(batches)
+        return batches
 
-    # -------------------------------------------------------------------------------- update
-    def update(self, batches: list[Any]) -> list[dict[str, float]]:
+    def update(self, trainer: Any, batches: list[Any]) -> list[dict[str, float]]:  # noqa: ARG002
         """Every seed's epochs of minibatch steps, in one loop; the per-seed means of the outputs."""
-        trainers, rng, stacked = self.trainers, self.rng, self.stacked
-        S, t0 = self.num_seeds, trainers[0]
-        for s, t in enumerate(trainers):
+        members, rng, stacked = self.members, self.rng, self.stacked
+        S, t0 = self.num_seeds, members[0]
+        for s, t in enumerate(members):
             with rng.use(s):
-                for op in t._hooks["pre_optim_steps"]:
-                    op()
-        datas = [t.updater.gather(b.reshape(-1)) for t, b in zip(trainers, batches)]
+                t.run_hooks("pre_optim_steps")
+        datas = [t.updater.gather(b.reshape(-1)) for t, b in zip(members, batches)]
         data = {k: torch.stack([d[k] for d in datas]) for k in datas[0]}
         n = batches[0].numel()
         perms = []
@@ -518,7 +522,7 @@ class SeedGroupTrainer:
         extra_steps = schedule.extra_adversary_steps
         opts = stacked.optimizers
         stacked.set_lr("agent", t0.optimizers["agent"].param_groups[0]["lr"])
-        with_hooks = [bool(t._hooks["post_optim"]) for t in trainers]
+        with_hooks = [bool(t.hooks("post_optim")) for t in members]
         sums: dict[str, torch.Tensor] = {}
         counts: dict[str, int] = {}
         grad_norm_sum = None
@@ -553,183 +557,50 @@ class SeedGroupTrainer:
                         sums[k] = v if k not in sums else sums[k] + v
                         counts[k] = counts.get(k, 0) + 1
                 if any(with_hooks):
-                    for s, t in enumerate(trainers):
+                    for s, t in enumerate(members):
                         if with_hooks[s]:
-                            out_s = _SeedRow(out, s)
-                            for op in t._hooks["post_optim"]:
-                                op(t, out_s, turn)
+                            t.run_hooks("post_optim", t, _SeedRow(out, s), turn)
         stacked.write_back()
         results = []
-        for s, (t, b) in enumerate(zip(trainers, batches)):
-            if t.observation_normalizer is not None:
-                obs = b["observation"]
-                t.observation_normalizer.update(obs.reshape(-1, obs.shape[-1]))
+        for s, (t, b) in enumerate(zip(members, batches)):
+            t.update_observation_statistics(b)
             means = {k: float(sums[k][s]) / counts[k] for k in sums}
             if grad_norm_sum is not None:
                 means["grad_norm"] = float(grad_norm_sum[s]) / n_updates
-            t._check_finite(means)
+            t.check_finite(means)
             results.append(means)
         return results
 
-    # ---------------------------------------------------------------------------------- step
-    def prepare(self, batches: list[Any]) -> None:
-        """Each seed's ``Trainer.prepare``, with one reward-scaling recursion for all seeds
-        (``RewardScaler.scale_together``) and one advantage recursion where :class:`GroupAdvantage`
-        applies: each seed's bits are those of its own ``prepare``."""
-        scalers = [t.reward_scaler for t in self.trainers]
-        joint_scaling = all(sc is not None for sc in scalers)
-        if joint_scaling:
-            rewards = RewardScaler.scale_together(scalers, [b.get(("next", "reward")) for b in batches],
-                                                  [b.get(("next", "done")) for b in batches])
-            for b, r in zip(batches, rewards):
-                b.set(("next", "reward"), r)
-        for s, (t, b) in enumerate(zip(self.trainers, batches)):
-            with self.rng.use(s):
-                t.prepare(b, scale_rewards=not joint_scaling, estimate=self.advantage is None)
-        if self.advantage is not None:
-            self.advantage(batches)
-
-    def step(self) -> list[dict[str, float]]:
-        """One batch for every seed; returns each seed's metrics."""
-        trainers, rng = self.trainers, self.rng
-        tic = time.perf_counter()
-        parts = self.collector.split(self.collector.rollout())
-        batches = []
-        for s, (t, part) in enumerate(zip(trainers, parts)):
-            t._data_iter = iter([part])
-            with rng.use(s):
-                batches.append(t.collect())
-        collect_s = time.perf_counter() - tic
-        tic = time.perf_counter()
-        self.prepare(batches)
-        losses = self.update(batches)
-        update_s = time.perf_counter() - tic
+    def finish(self, trainer: Any, batches: list[Any], losses: list[dict[str, float]], collect_s: float,  # noqa: ARG002
+               update_s: float) -> list[dict[str, float]]:
+        """Each member's end of step (its metrics and hooks), with the group's frames/s."""
         out = []
-        for s, (t, b) in enumerate(zip(trainers, batches)):
-            with rng.use(s):
+        for s, (t, b) in enumerate(zip(self.members, batches)):
+            with self.rng.use(s):
                 fps = b.numel() / max(collect_s + update_s, 1e-9)  # this seed's frames
                 out.append(t.finish_step(b, losses[s], collect_s, update_s,
                                          extra={"time/group_fps": self.num_seeds * fps}))
         return out
 
-    def save(self) -> None:
-        for s, t in enumerate(self.trainers):
+    def save(self, trainer: Any) -> None:  # noqa: ARG002
+        """Every member's checkpoint (its slice of the stacked optimiser state first)."""
+        for s, t in enumerate(self.members):
             with self.rng.use(s):
                 t.save()
 
-    def train(self) -> None:
-        """Steps until the per-seed budget (or ``stop_after_frames``, or a pre-emption signal), then saves."""
-        from torchrl_tg.training.trainer import PREEMPTION_SIGNALS
 
-        previous = self._install_signal_handlers(PREEMPTION_SIGNALS)
-        try:
-            while self.frames < self.limit and self.stop_signal is None:
-                self.step()
-            self.save()
-            if self.stop_signal is not None:
-                for t in self.trainers:
-                    if t.preempt_fn is not None:
-                        t.preempt_fn(t)
-        finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
-        chained = previous.get(self.stop_signal)
-        if callable(chained):
-            chained(self.stop_signal, None)
+def group_trainer(members: list[Any], rng: SeedRNG) -> Any:
+    """The one :class:`~torchrl_tg.training.trainer.Trainer` loop over a seed group's members.
 
-    def _install_signal_handlers(self, signals) -> dict[int, Any]:
-        import threading
-
-        if threading.current_thread() is not threading.main_thread():
-            return {}
-
-        def handler(signum, frame):  # noqa: ARG001
-            self.stop_signal = signum
-            for t in self.trainers:
-                t.stop_signal = signum
-
-        return {sig: signal.signal(sig, handler) for sig in signals}
-
-    def close(self) -> None:
-        for t in self.trainers:
-            t.close()
-
-
-# ----------------------------------------------------------------------------------------- run
-def build_group(cfg: Any, output_dir: str | Path) -> tuple[SeedGroupTrainer, list[dict], list[Path]]:
-    """The group trainer of ``cfg`` (``num_seeds > 1``), each seed resumed where a checkpoint says.
-
-    Returns:
-        ``(group, plain_configs, seed_dirs)``.
+    Its collector is a :class:`SeedGroupCollector` over the members' collectors, its updater a
+    :class:`SeedGroupUpdater`; budgets and schedule are the members' (the same for every seed).
     """
-    from omegaconf import OmegaConf
+    from torchrl_tg.training.trainer import Trainer
 
-    from torchrl_tg.training import checkpoint as ckpt
-    from torchrl_tg.training.trainer import PREEMPTED_MARKER, from_config
-
-    output_dir = Path(output_dir)
-    trainers, states, plains, dirs = [], [], [], []
-    for seed in seed_list(cfg):
-        cfg_s = seed_config(cfg, seed)
-        out_s = output_dir / seed_dirname(seed)
-        out_s.mkdir(parents=True, exist_ok=True)
-        plain = OmegaConf.to_container(cfg_s, resolve=True)
-        marker = out_s / PREEMPTED_MARKER
-        resume = None
-        if cfg.resume is not None:
-            resume = Path(cfg.resume) / seed_dirname(seed)
-        elif marker.is_file():
-            resume = out_s
-        payload = ckpt.load_checkpoint(resume, config=plain) if resume is not None else None
-        trainer, _models = from_config(cfg_s, out_s, payload=payload)
-        states.append(torch.get_rng_state())  # where the single run's training starts drawing
-        trainer.preempt_fn = (lambda m: lambda t: m.write_text(
-            json.dumps({"signal": int(t.stop_signal), "frames": t.frames})))(marker)
-        trainers.append(trainer)
-        plains.append(plain)
-        dirs.append(out_s)
-    return SeedGroupTrainer(trainers, SeedRNG(states)), plains, dirs
-
-
-def run_seeds(cfg: Any, output_dir: str | Path) -> dict[str, Any]:
-    """Trains the ``num_seeds`` runs of ``cfg`` in one process; one folder per seed under ``output_dir``.
-
-    Returns:
-        ``{"status", "frames" (per seed), "seeds", "runs" (each seed's summary), "output_dir"}``;
-        ``status`` is ``"preempted"`` or ``"stopped"`` if any seed is, else ``"complete"``. The
-        group's ``seed_group.json`` holds the seeds, their folders, statuses and the group config
-        (``train.py resume=<dir>`` reads it).
-    """
-    from torchrl_tg.training.config import validate_config
-
-    validate_config(cfg)
-    check_seed_group_config(cfg)
-    output_dir = Path(output_dir)
-    output_dir.mkdir(parents=True, exist_ok=True)
-    from omegaconf import OmegaConf
-
-    from torchrl_tg.training.trainer import PREEMPTED_MARKER, finish_run
-
-    seeds = seed_list(cfg)
-    plain_group = OmegaConf.to_container(cfg, resolve=True)
-    plain_group["resume"] = None
-    index_path = output_dir / GROUP_INDEX
-
-    def write_index(status: Any, frames: int) -> None:
-        index = {"seeds": seeds, "dirs": [seed_dirname(s) for s in seeds], "status": status,
-                 "frames_per_seed": frames, "config": plain_group}
-        index_path.write_text(json.dumps(index, indent=2))
-
-    group, plains, dirs = build_group(cfg, output_dir)
-    write_index("running", group.frames)
-    try:
-        group.train()
-    finally:
-        group.close()
-    runs = [finish_run(t, p, d, d / PREEMPTED_MARKER) for t, p, d in zip(group.trainers, plains, dirs)]
-    statuses = [r["status"] for r in runs]
-    status = next((s for s in ("preempted", "stopped") if s in statuses), "complete")
-    write_index(statuses, group.frames)
-    return {"status": status, "frames": group.frames, "seeds": seeds, "runs": runs,
-            "output_dir": str(output_dir)}
-
+    t0 = members[0]
+    collector = SeedGroupCollector([t.collector for t in members], rng)
+    updater = SeedGroupUpdater(members, rng)
+    return Trainer(collector, t0.loss, updater.stacked.optimizers, total_frames=t0.total_frames,
+                   num_epochs=t0.num_epochs, minibatch_size=t0.minibatch_size, updater=updater,
+                   schedule=t0.schedule, max_grad_norm=t0.max_grad_norm, frames=t0.frames,
+                   iteration=t0.iteration, stop_after_frames=t0.stop_after_frames, members=members)

@@ -23,8 +23,8 @@ import warnings
 warnings.filterwarnings("ignore")
 import torch  # noqa: E402
 
+from torchrl_tg.training.build import build_group  # noqa: E402
 from torchrl_tg.training.config import compose_config  # noqa: E402
-from torchrl_tg.training.seeds import build_group  # noqa: E402
 
 
 def load(name: str, path: str):

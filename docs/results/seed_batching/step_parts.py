@@ -19,8 +19,8 @@ import warnings
 import numpy as np
 import torch
 
+from torchrl_tg.training.build import build_group
 from torchrl_tg.training.config import compose_config
-from torchrl_tg.training.seeds import build_group
 
 
 def main() -> None:

@@ -12,8 +12,8 @@ import sys
 import tempfile
 import warnings
 
+from torchrl_tg.training.build import build_group
 from torchrl_tg.training.config import compose_config
-from torchrl_tg.training.seeds import build_group
 
 PARTS = {
     "collection (rollout)": ("collectors/vector.py", "rollout"),
