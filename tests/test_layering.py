@@ -1,12 +1,13 @@
-"""The package's import graph: layers import downward only, and no import cycle exists.
+"""The package's import graph: packages import downward only, and no import cycle exists.
 
 Every module of ``torchrl_tg`` is parsed (not imported) and every ``import`` / ``from ... import``
 statement is collected, including the ones inside functions and methods (a function-level import
 hides a cycle from the interpreter until the function runs, but it is still a cycle).
 
-- ``envs/``, ``modules/``, ``objectives/`` and ``collectors/`` must not import ``training/``;
-- no cycle may exist between ``torchrl_tg`` modules (``from pkg import name`` counts as importing
-  ``pkg.name`` when that is a module, else ``pkg`` itself, i.e. its ``__init__``).
+- packages are ordered (:data:`PACKAGE_ORDER`, the order CONTRIBUTING.md draws): a module may import
+  its own package and the packages of lower levels only, so no package-level cycle can form;
+- no cycle may exist between ``torchrl_tg`` modules either (``from pkg import name`` counts as
+  importing ``pkg.name`` when that is a module, else ``pkg`` itself, i.e. its ``__init__``).
 """
 
 from __future__ import annotations
@@ -17,8 +18,21 @@ from pathlib import Path
 import pytest
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1] / "torchrl_tg"
-LOWER_LAYERS = ("envs", "modules", "objectives", "collectors")
-UPPER_LAYER = "training"
+#: the packages (top-level modules and subpackages of ``torchrl_tg``), lowest level first; a package
+#: may import those of its own or a lower level. ``<root>`` is ``torchrl_tg/__init__.py``.
+PACKAGE_ORDER = (
+    ("_kwargs", "errors", "stats", "run_folder"),  # foundations: standard library (and torch) only
+    ("tabular",),  # exact oracles: self-contained
+    ("envs",),
+    ("modules",),
+    ("objectives",),
+    ("collectors",),
+    ("training",),
+    ("evaluation",),
+    ("adapters",),  # TG inside TorchRL's own trainers and config registry
+    ("<root>",),
+)
+LEVEL = {pkg: level for level, group in enumerate(PACKAGE_ORDER) for pkg in group}
 
 
 def _module_names(package_dir: Path) -> dict[str, Path]:
@@ -78,17 +92,36 @@ def import_graph(package_dir: Path) -> dict[str, dict[str, list[int]]]:
     return graph
 
 
-def upward_imports(graph: dict[str, dict[str, list[int]]], root: str = "torchrl_tg") -> list[str]:
-    """``"module:line imports target"`` for each lower-layer import of ``training``."""
-    lower = tuple(f"{root}.{layer}" for layer in LOWER_LAYERS)
-    upper = f"{root}.{UPPER_LAYER}"
+def package_of(module: str) -> str:
+    """``torchrl_tg.envs.noise`` -> ``envs``; ``torchrl_tg`` -> ``<root>``."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else "<root>"
+
+
+def package_graph(graph: dict[str, dict[str, list[int]]]) -> dict[str, dict[str, list[int]]]:
+    """The module graph collapsed to packages (edges between different packages only)."""
+    out: dict[str, dict[str, list[int]]] = {}
+    for name, edges in graph.items():
+        a = package_of(name)
+        out.setdefault(a, {})
+        for target, lines in edges.items():
+            b = package_of(target)
+            if b != a:
+                out[a].setdefault(b, []).extend(lines)
+    return out
+
+
+def layer_violations(graph: dict[str, dict[str, list[int]]]) -> list[str]:
+    """``"module:line imports target"`` for each import of a higher-level (or unlisted) package."""
     out = []
     for name, edges in sorted(graph.items()):
-        if not (name in lower or name.startswith(tuple(p + "." for p in lower))):
-            continue
+        a = package_of(name)
         for target, lines in sorted(edges.items()):
-            if target == upper or target.startswith(upper + "."):
-                out += [f"{name}:{line} imports {target}" for line in lines]
+            b = package_of(target)
+            if a == b:
+                continue
+            if a not in LEVEL or b not in LEVEL or LEVEL[b] > LEVEL[a]:
+                out += [f"{name}:{line} imports {target} ({a} -> {b})" for line in lines]
     return out
 
 
@@ -184,7 +217,9 @@ def test_graph_sees_function_level_and_relative_imports(tmp_path):
     g = import_graph(pkg)
     assert g["torchrl_tg.envs"] == {"torchrl_tg.envs.a": [1]}
     assert g["torchrl_tg.envs.a"] == {"torchrl_tg.training.ckpt": [2]}
-    assert upward_imports(g) == ["torchrl_tg.envs.a:2 imports torchrl_tg.training.ckpt"]
+    assert layer_violations(g) == ["torchrl_tg.envs.a:2 imports torchrl_tg.training.ckpt (envs -> training)"]
+    assert package_graph(g)["envs"] == {"training": [2]} and package_graph(g)["training"] == {"envs": [1]}
+    assert find_cycles(package_graph(g)) == [["envs", "training", "envs"]]
     (cycle,) = find_cycles(g)
     assert cycle == ["torchrl_tg.envs.a", "torchrl_tg.training.ckpt", "torchrl_tg.envs.a"]
     assert "line 2" in _describe(cycle, g)
@@ -197,10 +232,22 @@ def test_graph_covers_the_package(graph):
     assert "torchrl_tg.collectors.state" in graph["torchrl_tg.training.checkpoint"]
 
 
-def test_lower_layers_do_not_import_training(graph):
-    bad = upward_imports(graph)
-    assert not bad, "envs/, modules/, objectives/ and collectors/ must not import training/:\n" + (
-        "\n".join(bad)
+def test_every_package_has_a_level(graph):
+    unlisted = sorted({package_of(m) for m in graph} - set(LEVEL))
+    assert not unlisted, f"packages missing from PACKAGE_ORDER (give each a level): {unlisted}"
+
+
+def test_packages_import_downward_only(graph):
+    bad = layer_violations(graph)
+    order = " < ".join("/".join(group) for group in PACKAGE_ORDER)
+    assert not bad, f"imports against the package order {order}:\n" + "\n".join(bad)
+
+
+def test_no_package_cycles(graph):
+    pkgs = package_graph(graph)
+    cycles = find_cycles(pkgs)
+    assert not cycles, "import cycles between torchrl_tg packages:\n" + "\n".join(
+        _describe(c, pkgs) for c in cycles
     )
 
 
