@@ -1,8 +1,8 @@
 """The command-line programs are thin wrappers: each parses, calls a library function, writes.
 
 - ``torchrl_tg.tabular.experiments`` (``torchrl-tg-tabular``) over ``run_experiment``;
-- ``torchrl_tg.training.robustness`` (``torchrl-tg-robustness``) over ``evaluate_robustness``;
-- ``torchrl_tg.training.summarize`` (``torchrl-tg-summarize``) over ``summarize_runs``.
+- ``torchrl_tg.evaluation.summarize`` (``torchrl-tg-summarize``) over ``summarize_runs``;
+- ``torchrl_tg.evaluation.cli`` (``torchrl-tg-evaluate``), tested in ``tests/test_evaluation.py``.
 
 Each library function returns what its program writes; the programs run as ``python -m`` and
 are registered as console scripts; bad input ends with one line naming the problem.
@@ -16,33 +16,23 @@ import json
 import math
 import subprocess
 import sys
+from collections import defaultdict
 from pathlib import Path
 
 import pytest
-import torch
 
-from tests.tiny import TINY_RUN
+from torchrl_tg.evaluation.runs import run_label
+from torchrl_tg.evaluation.summarize import summarize_runs
 from torchrl_tg.stats import sample_stats
 from torchrl_tg.tabular.experiments import run_experiment
 from torchrl_tg.training.config import compose_config
-from torchrl_tg.training.robustness import (
-    evaluate_robustness,
-    run_label,
-)
-from torchrl_tg.training.summarize import summarize_runs
 
 ROOT = Path(__file__).resolve().parents[1]
 PROGRAMS = {
     "torchrl-tg-evaluate": "torchrl_tg.evaluation.cli",
-    "torchrl-tg-robustness": "torchrl_tg.training.robustness",
-    "torchrl-tg-summarize": "torchrl_tg.training.summarize",
+    "torchrl-tg-summarize": "torchrl_tg.evaluation.summarize",
     "torchrl-tg-tabular": "torchrl_tg.tabular.experiments",
 }
-TINY = [
-    "env=cartpole",
-    *TINY_RUN,
-    "algo.fused_update=false",  # the reference (TorchRL loss) update: these tests are about the programs
-]
 
 
 def _python_m(module: str, *args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
@@ -219,7 +209,7 @@ def test_summarize_writes_what_it_returns(fake_runs, tmp_path):
 
 def test_summarize_python_m(fake_runs, tmp_path):
     out = tmp_path / "cli"
-    res = _python_m("torchrl_tg.training.summarize", *map(str, fake_runs), "--out", str(out))
+    res = _python_m("torchrl_tg.evaluation.summarize", *map(str, fake_runs), "--out", str(out))
     assert res.returncode == 0, res.stderr
     lib = summarize_runs(fake_runs)
     assert _nan_equal(json.loads((out / "summary.json").read_text()), _json(lib["summary"]))
@@ -228,7 +218,7 @@ def test_summarize_python_m(fake_runs, tmp_path):
 
 
 def test_summarize_refuses_clearly(tmp_path, capsys):
-    from torchrl_tg.training.summarize import main
+    from torchrl_tg.evaluation.summarize import main
 
     (tmp_path / "empty").mkdir()
     err = _main_error(main, [str(tmp_path / "empty"), "--out", str(tmp_path / "o")], capsys)
@@ -242,9 +232,12 @@ def test_summarize_refuses_clearly(tmp_path, capsys):
 
 
 def test_committed_results_regroup_exactly():
-    """The grouping code reproduces the committed summaries from their own per-run tables."""
-    from torchrl_tg.training.robustness import summarise
-    from torchrl_tg.training.summarize import group_final_returns
+    """The grouping code reproduces the committed summaries from their own per-run tables.
+
+    The ``robustness.json`` files were written by the retired ``torchrl-tg-robustness``: per env,
+    label and evaluation std, the mean over seeds of each run's mean return and its standard error.
+    """
+    from torchrl_tg.evaluation.summarize import group_final_returns
 
     res = ROOT / "docs" / "results"
     for folder in ("parity", "learning_check/training"):
@@ -262,88 +255,13 @@ def test_committed_results_regroup_exactly():
         rows = [{**r, "eval_std": float(r["eval_std"]), "return_mean": float(r["return_mean"])}
                 for r in _read_csv(res / "learning_check" / env / "robustness.csv")]
         committed = json.loads((res / "learning_check" / env / "robustness.json").read_text())
-        regrouped = summarise(rows)
+        groups = defaultdict(list)
+        for r in rows:
+            groups[(r["env"], r["label"], str(r["eval_std"]))].append(r["return_mean"])
         for e in committed:
             for label in committed[e]:
                 for std, want in committed[e][label].items():
-                    got = regrouped[e][label][std]
-                    assert got["seeds"] == want["seeds"]
-                    assert got["mean"] == pytest.approx(want["mean"], rel=1e-12)
-                    assert got["sem"] == pytest.approx(want["sem"], rel=1e-12, abs=1e-9)
-
-
-# ----------------------------------------------------------------------------- robustness
-def _train_fn():
-    try:
-        from torchrl_tg.training.trainer import run
-    except ImportError:  # before the trainer module existed: train.py's run, loaded by path
-        import importlib.util
-
-        spec = importlib.util.spec_from_file_location("_train_script", ROOT / "train.py")
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        run = module.run
-    return run
-
-
-@pytest.fixture(scope="module")
-def trained_runs(tmp_path_factory):
-    """A DR-G PPO run and a TG-PPO run on CartPole (256 frames each)."""
-    root = tmp_path_factory.mktemp("runs")
-    run = _train_fn()
-    torch.manual_seed(0)
-    for name, algo in (("ppo", "ppo"), ("tg_ppo", "tg_ppo")):
-        run(compose_config([f"algo={algo}", *TINY]), root / name)
-    return root
-
-
-def test_evaluate_robustness_returns_what_it_writes(trained_runs, tmp_path):
-    runs = [trained_runs / "ppo", trained_runs / "tg_ppo"]
-    out = tmp_path / "out"
-    report = evaluate_robustness(runs, stds=[0.01, 0.1], episodes=2, out=out)
-    rows, summary = report["rows"], report["summary"]
-    assert [(r["label"], r["eval_std"]) for r in rows] == [
-        ("ppo-G", 0.01), ("ppo-G", 0.1), ("tg_ppo", 0.01), ("tg_ppo", 0.1)]
-    assert set(summary["CartPole-v1"]) == {"ppo-G", "tg_ppo"}
-    for r in rows:  # one seed per label: the group mean is the run's mean, sem undefined
-        cell = summary["CartPole-v1"][r["label"]][str(r["eval_std"])]
-        assert cell["mean"] == sample_stats([r["return_mean"]]).mean == r["return_mean"]
-        assert cell["seeds"] == 1 and math.isnan(cell["sem"])
-    _same_rows(_read_csv(out / "robustness.csv"), rows)
-    assert _nan_equal(json.loads((out / "robustness.json").read_text()), _json(summary))
-    assert (out / "robustness.png").stat().st_size > 0
-
-
-def test_robustness_python_m_matches_the_library(trained_runs, tmp_path):
-    runs = [str(trained_runs / "ppo"), str(trained_runs / "tg_ppo")]
-    out = tmp_path / "cli"
-    res = _python_m("torchrl_tg.training.robustness", *runs, "--std", "0.05", "--episodes", "2", "--out", str(out))
-    assert res.returncode == 0, res.stderr
-    lib = evaluate_robustness(runs, stds=[0.05], episodes=2)
-    assert _nan_equal(json.loads((out / "robustness.json").read_text()), _json(lib["summary"]))
-    assert _nan_equal(json.loads(res.stdout), _json(lib["summary"]))
-    _same_rows(_read_csv(out / "robustness.csv"), lib["rows"])
-
-
-def test_robustness_refuses_clearly(tmp_path, capsys):
-    from torchrl_tg.training.robustness import main
-
-    (tmp_path / "norun").mkdir()
-    err = _main_error(main, [str(tmp_path / "norun"), "--out", str(tmp_path / "o")], capsys)
-    assert err.startswith("torchrl-tg-robustness: error: run ") and "norun" in err and "no checkpoint" in err
-    err = _main_error(main, [str(tmp_path), "--std", "-1", "--out", str(tmp_path / "o")], capsys)
-    assert "--std must be >= 0" in err
-    err = _main_error(main, [str(tmp_path), "--episodes", "0", "--out", str(tmp_path / "o")], capsys)
-    assert "--episodes must be >= 1" in err
-    assert not (tmp_path / "o").exists()
-    with pytest.raises(ValueError, match="stds"):
-        evaluate_robustness([tmp_path], stds=[-0.1])
-    with pytest.raises(ValueError, match="episodes"):
-        evaluate_robustness([tmp_path], episodes=0)
-    with pytest.raises(ValueError, match="run_dirs"):
-        evaluate_robustness([])
-    broken = tmp_path / "broken" / "checkpoints"
-    broken.mkdir(parents=True)
-    (broken / "last.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="not a readable checkpoint"):
-        evaluate_robustness([tmp_path / "broken"], episodes=1)
+                    got = sample_stats(groups[(e, label, std)])
+                    assert got.n == want["seeds"]
+                    assert got.mean == pytest.approx(want["mean"], rel=1e-12)
+                    assert got.sem == pytest.approx(want["sem"], rel=1e-12, abs=1e-9)

@@ -1,6 +1,6 @@
 """Sample statistics for reports: the one mean / standard-error helper of the package.
 
-The command-line reports (``torchrl_tg.training.robustness``, ``torchrl_tg.training.summarize``)
+The command-line reports (``torchrl_tg.evaluation``: ``torchrl-tg-evaluate``, ``torchrl-tg-summarize``)
 and the evaluation episodes all state a mean with its standard error, ``std / sqrt(n)`` with the
 unbiased (``n - 1``) sample standard deviation. This module computes it once, with only the
 standard library, so every layer of the package (``tabular/`` included) can import it.

@@ -210,13 +210,29 @@ def markdown(tables: Mapping[str, list[dict]]) -> str:
     return "\n".join(lines)
 
 
+def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | None = None) -> Path:
+    """Writes ``rows`` to the CSV file ``path`` (columns: ``columns``, else the first row's keys).
+
+    Examples:
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> from torchrl_tg.evaluation.aggregate import write_csv
+        >>> p = write_csv(Path(tempfile.mkdtemp()) / "runs.csv", [{"run": "a", "return": 1.5}])
+        >>> p.read_text().splitlines()
+        ['run,return', 'a,1.5']
+    """
+    path = Path(path)
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(columns if columns is not None else rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return path
+
+
 def write_tables(tables: Mapping[str, list[dict]], out: str | Path) -> None:
     """``summary.csv``, ``poi.csv``, ``shift.csv`` and ``summary.md`` into ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for name, cols in (("summary", SUMMARY_COLUMNS), ("poi", POI_COLUMNS), ("shift", SHIFT_COLUMNS)):
-        with (out / f"{name}.csv").open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(cols))
-            w.writeheader()
-            w.writerows(tables[name])
+        write_csv(out / f"{name}.csv", tables[name], cols)
     (out / "summary.md").write_text(markdown(tables))

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
+from torchrl_tg.evaluation.aggregate import write_csv
 from torchrl_tg.evaluation.conditions import (
     CONDITION_COLUMNS,
     AdversaryCondition,
@@ -284,9 +285,6 @@ def evaluate(
             log(f"{run.algorithm} {run.env} s{run.seed} {cond.name}: {len(rows)} episodes, mean return {mean:.1f}")
     rows = _canonical(read_rows(csv_path), [str(r) for r in runs], [c.name for c in conditions])
     if rows:
-        with csv_path.open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(COLUMNS))
-            w.writeheader()
-            w.writerows(rows)
+        write_csv(csv_path, rows, COLUMNS)
     (out / "problems.txt").write_text("".join(p + "\n" for p in problems))
     return {"rows": rows, "problems": problems, "runs": [str(r) for r in runs], "csv": str(csv_path)}

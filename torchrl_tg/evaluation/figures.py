@@ -23,17 +23,28 @@ from typing import Any
 
 import numpy as np
 
+from torchrl_tg.run_folder import RunFolder
 from torchrl_tg.stats import sample_stats
 
+#: the evaluation figures' font sizes (matplotlib rcParams, set by :func:`write_figures`' figures)
+STYLE = {"font.size": 10, "axes.titlesize": 11, "legend.fontsize": 8}
 
-def _plt():
+
+def pyplot(style: dict[str, Any] | None = None) -> Any:
+    """``matplotlib.pyplot`` on the non-interactive ``Agg`` backend (imported on first use), with
+    the rcParams ``style`` (e.g. :data:`STYLE`) applied when given."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    plt.rcParams.update({"font.size": 10, "axes.titlesize": 11, "legend.fontsize": 8})
+    if style:
+        plt.rcParams.update(style)
     return plt
+
+
+def _plt():
+    return pyplot(STYLE)
 
 
 def frames_formatter(x: float, _pos: Any = None) -> str:
@@ -56,21 +67,27 @@ def _slug(s: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", s)
 
 
-def _save(fig: Any, out: Path, stem: str) -> list[Path]:
-    paths = [out / f"{stem}.png", out / f"{stem}.pdf"]
+def save_figure(fig: Any, *paths: str | Path, dpi: int = 120) -> list[Path]:
+    """Lays out ``fig``, saves it to each of ``paths`` and closes it; returns the paths.
+
+    A PDF gets no creation date, so the same results redraw to the same bytes.
+    """
     fig.tight_layout()
-    for p in paths:
-        # no creation date in the PDF: the same results redraw to the same bytes
-        fig.savefig(p, dpi=130, metadata={"CreationDate": None} if p.suffix == ".pdf" else None)
-    _plt().close(fig)
-    return paths
+    for p in map(Path, paths):
+        fig.savefig(p, dpi=dpi, metadata={"CreationDate": None} if p.suffix == ".pdf" else None)
+    pyplot().close(fig)
+    return [Path(p) for p in paths]
+
+
+def _save(fig: Any, out: Path, stem: str) -> list[Path]:
+    return save_figure(fig, out / f"{stem}.png", out / f"{stem}.pdf", dpi=130)
 
 
 def run_curve(run: str | Path, key: str = "eval/return_mean") -> list[tuple[int, float]]:
     """``(frames, key)`` points of a run's CSV log (``eval/return_mean`` by default, or e.g.
     ``train/episode_return``), else, for the evaluation return, of its local wandb files
     (``logger=wandb``), else empty."""
-    files = sorted(Path(run).glob(f"logs/*/scalars/{key}.csv"))
+    files = sorted(RunFolder(run).logs.glob(f"*/scalars/{key}.csv"))
     if not files:
         if key != "eval/return_mean":
             return []

@@ -17,12 +17,17 @@ Policy selection (:data:`~torchrl_tg.evaluation.conditions.SELECTIONS`):
   100-episode training average reaches the threshold (500 on CartPole-v1), else the one with the
   best such average. A run trained without kept checkpoints is reported, not silently evaluated
   at its final policy.
+
+The label of a run (:func:`run_label`, the ``algorithm`` column) is the method's name (``tg_ppo``,
+``ppo``, ``tg_ac``, ...; :func:`torchrl_tg.training.config.method_label`), with ``-G``/``-U``
+appended for a baseline without an adversary trained under Gaussian/uniform noise: ``ppo`` is
+vanilla PPO, ``ppo-G`` DR-G and ``ppo-U`` DR-U.
 """
 
 from __future__ import annotations
 
 import json
-import subprocess
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,8 +35,13 @@ from typing import Any
 import torch
 from omegaconf import OmegaConf
 
-from torchrl_tg.training.robustness import rebuild_models, run_label
-from torchrl_tg.run_folder import GROUP_INDEX_FILE as SEED_GROUP_INDEX
+from torchrl_tg import run_folder as rf
+from torchrl_tg.run_folder import RunFolder
+from torchrl_tg.training.config import has_adversary, method_label
+from torchrl_tg.training.factories import make_env, make_models
+
+#: Suffix of a baseline's label per training-noise distribution (DR-G, DR-U; none is vanilla).
+NOISE_SUFFIX = {"none": "", "gaussian": "-G", "uniform": "-U"}
 
 
 class RunError(ValueError):
@@ -60,10 +70,49 @@ class LoadedRun:
                 "checkpoint_frames": self.checkpoint_frames}
 
 
+def run_label(cfg: Any) -> str:
+    """``tg_ppo``, ``ppo`` (vanilla), ``ppo-G`` (DR-G) or ``ppo-U`` (DR-U), and so on.
+
+    ``cfg`` is a run's stored config (DictConfig or plain dict).
+
+    Examples:
+        >>> from torchrl_tg.evaluation.runs import run_label
+        >>> run_label({"algo": {"name": "ppo"}, "adversary": {"name": "tg"},
+        ...            "env": {"noise": {"distribution": "gaussian"}}})
+        'tg_ppo'
+        >>> run_label({"algo": {"name": "ppo"}, "adversary": {"name": "none"},
+        ...            "env": {"noise": {"distribution": "uniform"}}})
+        'ppo-U'
+    """
+    label = method_label(cfg)
+    if not has_adversary(cfg):
+        dist = cfg["env"]["noise"]["distribution"]
+        if dist not in NOISE_SUFFIX:
+            raise ValueError(f"env.noise.distribution: unknown distribution {dist!r}; "
+                             f"expected one of {tuple(NOISE_SUFFIX)}")
+        label += NOISE_SUFFIX[dist]
+    return label
+
+
+def rebuild_models(config: Mapping[str, Any], state: Mapping[str, Any]) -> tuple[Any, Any]:
+    """``(cfg, models)`` of a checkpoint: its ``config`` (a DictConfig)
+    and the run's networks (:func:`~torchrl_tg.training.factories.make_models`) holding ``state``
+    (the payload's ``"models"``)."""
+    cfg = OmegaConf.create(config)
+    proof = make_env(cfg.env, seed=0)
+    n_envs = cfg.collector.num_envs * cfg.collector.num_workers
+    models = make_models(cfg.algo, cfg.adversary, cfg.env, proof,
+                         env_batch_shape=(n_envs,) if n_envs > 1 else ())
+    proof.close()
+    models.load_state_dict(state)
+    return cfg, models
+
+
 def _is_run_dir(p: Path) -> bool:
-    if (p / SEED_GROUP_INDEX).is_file():  # num_seeds > 1: the runs are its s<seed>/ folders (its .hydra/
-        return False                      # is the Hydra job's, not a run's)
-    return (p / "checkpoints").is_dir() or (p / "summary.json").is_file() or (p / ".hydra").is_dir()
+    folder = RunFolder(p)
+    if folder.is_group():  # num_seeds > 1: the runs are its s<seed>/ folders (its .hydra/
+        return False       # is the Hydra job's, not a run's)
+    return folder.is_run()
 
 
 def discover_runs(paths: list[str | Path]) -> list[Path]:
@@ -82,10 +131,11 @@ def discover_runs(paths: list[str | Path]) -> list[Path]:
         elif _is_run_dir(p) and not (p / "multirun.yaml").is_file():
             found = [p]
         else:
+            names = (rf.CHECKPOINTS_DIR, rf.SUMMARY_FILE, rf.HYDRA_DIR)
             found = sorted({q.parent
-                            for pattern in ("**/checkpoints", "**/summary.json", "**/.hydra")
+                            for pattern in (f"**/{name}" for name in names)
                             for q in p.glob(pattern)
-                            if "history" not in q.parts[len(p.parts):]})
+                            if rf.HISTORY_DIR not in q.parts[len(p.parts):]})
             found = [f for f in found if _is_run_dir(f) and f != p]
         for f in found:
             if f not in out:
@@ -134,7 +184,7 @@ def missing_jobs(path: str | Path) -> list[str]:
         if jobs is None:
             continue
         found = set()
-        for hydra_yaml in sweep.glob("**/.hydra/hydra.yaml"):
+        for hydra_yaml in sweep.glob(f"**/{rf.HYDRA_DIR}/hydra.yaml"):
             try:
                 num = OmegaConf.select(OmegaConf.load(hydra_yaml), "hydra.job.num", default=None)
             except Exception:  # noqa: BLE001  (an unreadable file: that folder still counts below)
@@ -163,15 +213,16 @@ def _read(path: Path) -> dict[str, Any]:
 
 def select_checkpoint(run: Path, selection: str, threshold: float = 500.0) -> tuple[Path, dict[str, Any]]:
     """The checkpoint file that ``selection`` picks in ``run``, and its loaded payload."""
+    folder = RunFolder(run)
     if selection == "final":
-        path = run / "checkpoints" / "last.pt"
+        path = folder.checkpoint
         if not path.is_file():
             raise RunError(f"no checkpoint (looked for {str(path)!r})")
         return path, _read(path)
-    history = sorted((run / "checkpoints" / "history").glob("*.pt"))
+    history = sorted(folder.history.glob("*.pt"))
     if not history:
         raise RunError("selection=cartpole_rule needs the checkpoints kept along training "
-                       f"({str(run / 'checkpoints' / 'history')!r} is empty: train with keep_checkpoints=true)")
+                       f"({str(folder.history)!r} is empty: train with keep_checkpoints=true)")
     scored = []
     for path in history:
         payload = _read(path)
@@ -196,7 +247,7 @@ def prune_history(run: str | Path, threshold: float = 500.0) -> list[Path]:
     with. A run with no kept checkpoints is left alone.
     """
     run = Path(run)
-    history = sorted((run / "checkpoints" / "history").glob("*.pt"))
+    history = sorted(RunFolder(run).history.glob("*.pt"))
     if not history:
         return []
     keep, _ = select_checkpoint(run, "cartpole_rule", threshold)
@@ -208,7 +259,7 @@ def prune_history(run: str | Path, threshold: float = 500.0) -> list[Path]:
 
 def git_commit(run: Path, payload: dict[str, Any] | None = None) -> str | None:
     """The training commit: ``summary.json``'s ``commit``, else the checkpoint's, else ``None``."""
-    summary = run / "summary.json"
+    summary = RunFolder(run).summary
     if summary.is_file():
         try:
             commit = json.loads(summary.read_text()).get("commit")
@@ -220,15 +271,6 @@ def git_commit(run: Path, payload: dict[str, Any] | None = None) -> str | None:
     return extra.get("commit") or None
 
 
-def current_commit() -> str | None:
-    """``git rev-parse HEAD`` of the working directory, or ``None`` outside a git checkout."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None if out.returncode == 0 else None
-
-
 def load_run(run: str | Path, *, selection: str = "final", threshold: float = 500.0) -> LoadedRun:
     """Loads the selected policy of ``run`` (weights only) and its identity.
 
@@ -238,7 +280,7 @@ def load_run(run: str | Path, *, selection: str = "final", threshold: float = 50
     run = Path(run)
     if run.is_file():  # an explicit checkpoint file
         path, payload, selection = run, _read(run), "checkpoint"
-        run = run.parent.parent if run.parent.name == "checkpoints" else run.parent
+        run = RunFolder.of_checkpoint(run).path
     else:
         path, payload = select_checkpoint(run, selection, threshold)
     try:
@@ -249,7 +291,7 @@ def load_run(run: str | Path, *, selection: str = "final", threshold: float = 50
         raise RunError(f"{str(path)!r}: cannot rebuild the policy ({type(err).__name__}: "
                        f"{(str(err).splitlines() or [''])[0][:160]})") from None
     final_frames = payload["frames"]
-    summary = run / "summary.json"
+    summary = RunFolder(run).summary
     if selection != "final" and summary.is_file():
         try:
             final_frames = int(json.loads(summary.read_text()).get("frames", final_frames))

@@ -33,7 +33,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from torchrl_tg.run_folder import WANDB_RUN_FILE
+from torchrl_tg.run_folder import WANDB_RUN_FILE, RunFolder
 from torchrl_tg.stats import sample_stats
 from torchrl_tg.training.factories import read_wandb_run
 
@@ -99,7 +99,7 @@ def run_folder(run: str | Path) -> Path:
     """The run folder of an ``episodes.csv`` ``run`` value (a folder, or a checkpoint file in it)."""
     p = Path(run)
     if p.is_file() or p.suffix == ".pt":
-        return p.parent.parent if p.parent.name == "checkpoints" else p.parent
+        return RunFolder.of_checkpoint(p).path
     return p
 
 

@@ -18,9 +18,13 @@ for s in 0 1 2; do
   echo "env=hopper algo=ppo env.noise.distribution=none seed=$s collector.total_frames=301056 eval.interval=100352 hydra.run.dir=runs/learning/hopper_ppo_s$s"
 done
 } | xargs -P 2 -I{} sh -c "$PY train.py $common {} > /dev/null 2>&1"
-$PY -m torchrl_tg.training.robustness runs/learning/ip_* --std 0.01 0.1 --episodes 10 \
-    --out docs/results/learning_check/inverted_pendulum &
-$PY -m torchrl_tg.training.robustness runs/learning/hopper_* --std 0.01 0.1 --episodes 10 \
-    --out docs/results/learning_check/hopper &
-wait
-$PY -m torchrl_tg.training.summarize runs/learning/* --out docs/results/learning_check/training
+# The committed robustness.{csv,json,png} were written by torchrl-tg-robustness, since retired (its
+# last version: git show f31757f:torchrl_tg/training/robustness.py), with these two commands:
+#   $PY -m torchrl_tg.training.robustness runs/learning/ip_* --std 0.01 0.1 --episodes 10 \
+#       --out docs/results/learning_check/inverted_pendulum
+#   $PY -m torchrl_tg.training.robustness runs/learning/hopper_* --std 0.01 0.1 --episodes 10 \
+#       --out docs/results/learning_check/hopper
+# Today's program for the same evaluation (its episodes are seeded per episode, so other numbers):
+#   $PY -m torchrl_tg.evaluation.cli runs/learning/hopper_* --noise gaussian --std 0.01 0.1 \
+#       --episodes 10 --out <dir>
+$PY -m torchrl_tg.evaluation.summarize runs/learning/* --out docs/results/learning_check/training

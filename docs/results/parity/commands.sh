@@ -9,4 +9,4 @@ for s in 0 1 2; do
       collector.total_frames=1000000 eval.interval=100000 eval.episodes=10 \
       logger.progress_bar=false hydra.run.dir=runs/parity/ppo_hopper_s$s
 done
-$PY -m torchrl_tg.training.summarize runs/parity/ppo_hopper_s* --out docs/results/parity
+$PY -m torchrl_tg.evaluation.summarize runs/parity/ppo_hopper_s* --out docs/results/parity

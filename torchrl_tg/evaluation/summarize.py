@@ -2,7 +2,7 @@
 
 Library use (returns data; writes files only when ``out`` is given)::
 
-    from torchrl_tg.training.summarize import summarize_runs
+    from torchrl_tg.evaluation.summarize import summarize_runs
     report = summarize_runs(["outputs/run_a", "outputs/run_b"])
     report["rows"]     # one dict per finished run
     report["summary"]  # {env: {label: {"final_return_mean", "sem_over_seeds", "seeds", "per_seed"}}}
@@ -11,12 +11,15 @@ Command line (the same function, writing ``runs.csv``, ``summary.json`` and ``cu
 ``--out``)::
 
     torchrl-tg-summarize RUN_DIR [RUN_DIR ...] --out DIR
-    python -m torchrl_tg.training.summarize RUN_DIR [RUN_DIR ...] --out DIR
+    python -m torchrl_tg.evaluation.summarize RUN_DIR [RUN_DIR ...] --out DIR
 
 Reads each run's ``summary.json`` (final deterministic evaluation, the run's config) and its CSV
 logs (``eval/return_mean`` over frames). Directories without ``summary.json`` (unfinished runs)
-are skipped. Runs are labelled by :func:`torchrl_tg.training.robustness.run_label`; the summary's
+are skipped. Runs are labelled by :func:`torchrl_tg.evaluation.runs.run_label`; the summary's
 standard error over seeds comes from :func:`torchrl_tg.stats.sample_stats`.
+
+Unlike ``torchrl-tg-evaluate`` (:mod:`torchrl_tg.evaluation.cli`), nothing is evaluated again: this reads
+what training wrote (its final evaluation), in seconds.
 """
 
 from __future__ import annotations
@@ -28,14 +31,16 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from torchrl_tg.evaluation.aggregate import write_csv
+from torchrl_tg.evaluation.figures import frames_formatter, pyplot, save_figure
+from torchrl_tg.evaluation.runs import run_label
+from torchrl_tg.run_folder import RunFolder
 from torchrl_tg.stats import sample_stats
-from torchrl_tg.training.reports import pyplot, save_figure, write_tables
-from torchrl_tg.training.robustness import run_label
 
 
 def curve(run: str | Path) -> list[tuple[int, float]]:
     """``(frames, eval/return_mean)`` points of a run's CSV log (empty if it has none)."""
-    files = sorted(Path(run).glob("logs/*/scalars/eval/return_mean.csv"))
+    files = sorted(RunFolder(run).logs.glob("*/scalars/eval/return_mean.csv"))
     if not files:
         return []
     rows = [line.split(",") for line in files[0].read_text().splitlines() if line]
@@ -47,7 +52,7 @@ def collect(run_dirs: Sequence[str | Path]) -> list[dict[str, Any]]:
     rows = []
     for r in run_dirs:
         run = Path(r)
-        summary_path = run / "summary.json"
+        summary_path = RunFolder(run).summary
         if not summary_path.is_file():
             continue
         try:
@@ -75,7 +80,7 @@ def group_final_returns(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         ``sem_over_seeds`` is ``nan`` for a single seed.
 
     Examples:
-        >>> from torchrl_tg.training.summarize import group_final_returns
+        >>> from torchrl_tg.evaluation.summarize import group_final_returns
         >>> rows = [{"env": "E", "label": "tg_ppo", "final_return_mean": r} for r in (1.0, 2.0, 3.0, 4.0)]
         >>> g = group_final_returns(rows)["E"]["tg_ppo"]
         >>> g["final_return_mean"], round(g["sem_over_seeds"], 6), g["seeds"], g["per_seed"]
@@ -120,7 +125,10 @@ def summarize_runs(run_dirs: Sequence[str | Path], *, out: str | Path | None = N
 
 def write_report(rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], out: str | Path) -> None:
     """Writes ``runs.csv``, ``summary.json`` and ``curves.png`` into ``out`` (created)."""
-    out = write_tables(out, rows, summary, rows_name="runs.csv", summary_name="summary.json")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(out / "runs.csv", rows)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
     plot_curves(rows, out / "curves.png")
 
 
@@ -128,8 +136,6 @@ def plot_curves(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
     """One panel per env: per label, the mean across seeds of the evaluation return over frames with a
     +-1 standard-error band (frames where every seed has a point), frames labelled in k/M."""
     from matplotlib.ticker import MaxNLocator
-
-    from torchrl_tg.evaluation.figures import frames_formatter
 
     plt = pyplot()
     envs = sorted({r["env"] for r in rows})
