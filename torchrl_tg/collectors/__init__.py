@@ -1,6 +1,6 @@
 """Collectors: :class:`VectorCollector`, a lean in-process collector over gymnasium simulators.
 
-See :mod:`torchrl_tg.collectors.vector` for why it exists (measured numbers) and what it reproduces
+See :mod:`torchrl_tg.collectors.vector` for why it exists and what it reproduces
 of the TorchRL pipeline, and :mod:`torchrl_tg.collectors.policy` for the tensor-level actor runner.
 """
 

@@ -1,10 +1,10 @@
 """A tensor-level runner for TensorDict actors: the same maths and random draws, without a TensorDict.
 
-Calling a :class:`~torchrl.modules.ProbabilisticActor` on a one-step TensorDict costs about
-0.44 ms on these machines (tensordict 0.14.3); the 64-64 MLP inside costs about 0.03 ms. The rest
-is TensorDict bookkeeping: ``TensorDictModule._write_to_tensordict`` calls ``TensorDict.from_any``
-on every output tensor, which runs ``importlib.util.find_spec("h5py")`` each time (about 0.1 ms per
-call, twice per step), plus dispatch, key checks and ``set`` calls. :class:`LeanPolicy` walks the
+Calling a :class:`~torchrl.modules.ProbabilisticActor` on a one-step TensorDict costs many times
+the 64-64 MLP inside it (``docs/results/overheads.md``). The rest is TensorDict bookkeeping
+(tensordict 0.14.3): ``TensorDictModule._write_to_tensordict`` calls ``TensorDict.from_any`` on every
+output tensor, which runs ``importlib.util.find_spec("h5py")`` each time, plus dispatch, key checks
+and ``set`` calls. :class:`LeanPolicy` walks the
 actor once, keeps its leaf modules, and runs them on a plain ``dict`` of tensors:
 
 - ``TensorDictModule`` leaves: ``module(*inputs)`` on the tensors named by ``in_keys``;

@@ -2,21 +2,13 @@
 
 Why this exists instead of TorchRL's ``Collector``
 --------------------------------------------------
-Measured on the project's 2-core machines (Hopper-v5, 1 torch thread, one env, 2,048 steps, the
-pipeline of :func:`torchrl_tg.training.factories.make_collector`: ``GymEnv`` + ``NoisyVelocity`` +
-``DoubleToFloat`` + ``ClipTransform`` + ``StepCounter`` + ``RewardSum``, ``ProbabilisticActor``):
-
-==============================================  ===================
-raw ``gymnasium`` stepping, random actions       ~8,800 steps/s
-TorchRL ``Collector`` (the pipeline above)        ~450-820 frames/s
-this collector, same keys and values              see ``docs/results/throughput.md``
-==============================================  ===================
-
-A cProfile of one TorchRL batch (``benchmarks/throughput.py --profile``) splits a step's ~1.2 ms
-into: the actor call on a TensorDict ~39 % (of which the MLP itself ~7 %; tensordict 0.14.3's
-``TensorDict.from_any`` runs ``importlib.util.find_spec("h5py")`` for every output tensor, ~10 %),
-the transform chain and TensorDict plumbing of ``step_and_maybe_reset`` ~45 %, and the MuJoCo step
-itself only ~8 %. None of that is maths: it is per-step Python bookkeeping around ~25 small tensors.
+TorchRL's ``Collector`` over the pipeline of :func:`torchrl_tg.training.factories.make_collector`
+(``GymEnv`` + ``NoisyVelocity`` + ``DoubleToFloat`` + ``ClipTransform`` + ``StepCounter`` +
+``RewardSum``, ``ProbabilisticActor``) runs at a small fraction of raw ``gymnasium`` stepping. Most
+of a step goes to the actor call on a TensorDict, the transform chain and the TensorDict plumbing of
+``step_and_maybe_reset``; the simulator is a small part. None of that is maths: it is per-step
+Python bookkeeping around ~25 small tensors. The numbers (steps/s, a cProfile split) are in
+``docs/results/overheads.md``; this collector's speed is in ``docs/results/throughput.md``.
 
 This collector computes exactly what that pipeline computes, step for step and bit for bit (tested
 against TorchRL's ``Collector`` for a fixed seed, with noise and a stochastic policy):
@@ -25,7 +17,7 @@ against TorchRL's ``Collector`` for a fixed seed, with noise and a stochastic po
   torch buffers, building one TensorDict per batch instead of ~10 per step; ``Hopper-v5``,
   ``Walker2d-v5`` and ``HalfCheetah-v5`` go through
   :class:`~torchrl_tg.envs.batched_step.BatchedMujocoStep` (their ``env.step``'s Python once for
-  all envs, same bits; ~1.7x cheaper per Hopper step), other envs one ``env.step`` each;
+  all envs, same bits), other envs one ``env.step`` each;
 - it applies the velocity noise through the same simulator adapters
   (:func:`torchrl_tg.envs.simulators.find_simulator`) and the same draw and write
   (:mod:`torchrl_tg.envs.noise`) as :class:`~torchrl_tg.envs.NoisyVelocity`: one draw of ``D`` values per env and step from the env's own ``torch.Generator``
@@ -37,7 +29,7 @@ against TorchRL's ``Collector`` for a fixed seed, with noise and a stochastic po
 - it resets finished envs in the same step: ``("next", ...)`` holds the final transition and the
   next root entries the reset observation, ``step_count`` and ``episode_reward`` restart at 0;
 - it runs the actor through :class:`~torchrl_tg.collectors.policy.LeanPolicy` (same distribution,
-  same random draws, ~5x cheaper than a TensorDict call).
+  same random draws, no TensorDict per call).
 
 Batches carry the keys and dtypes of the TorchRL pipeline (see ``docs/CONTRACTS.md``) with batch
 shape ``[num_envs, T]``, or ``[T]`` for one env (what TorchRL's ``Collector`` yields for an unbatched

@@ -4,9 +4,9 @@ Why this exists
 ---------------
 Gymnasium steps its MuJoCo envs one at a time (``SyncVectorEnv`` loops over ``env.step``), and
 MuJoCo's own batch API (``mujoco.rollout``) has no hook between steps for the policy and the
-velocity noise. On the project's 2-core machine a ``Hopper-v5`` ``env.step`` through
-``gym.make``'s wrappers costs ~170 us, of which ``mj_step`` is ~85 us; the rest is the env's Python
-(reward, health checks, observation, info dict) and three wrappers. For a seed group stepping
+velocity noise. About half of a ``Hopper-v5`` ``env.step`` through ``gym.make``'s wrappers is
+``mj_step``; the rest is the env's Python (reward, health checks, observation, info dict) and three
+wrappers (``docs/results/seed_batching/2026-12-18-batched-step/README.md``). For a seed group stepping
 ``S x num_envs`` envs per policy call this Python is the largest cost left in collection
 (``docs/results/seed_batching/``).
 

@@ -163,8 +163,8 @@ class ObservationNormalizer(TensorDictModuleBase):
     def _cast_stats(self, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
         """``(mean, sqrt(var + eps))`` cast to ``dtype``/``device``, cached until the buffers change.
 
-        The collection loop normalises one observation per step; recomputing the cast statistics
-        each time was ~10% of a 1-env step. Any in-place write to the buffers (``update``,
+        The collection loop normalises one observation per step, and recomputing the cast statistics
+        at every step is a visible part of a 1-env step (``docs/results/overheads.md``). Any in-place write to the buffers (``update``,
         ``load_state_dict``) bumps their version counters, which invalidates the cache.
         """
         mean, var = self.rms.mean, self.rms.var
@@ -328,8 +328,8 @@ class RewardScaler(TensorDictModuleBase):
 
         The recursion is elementwise across its rows, so one loop over the stacked ``[S, *B, T, 1]``
         batch gives each scaler the bits of its own; the variance updates stay per scaler. Why: the
-        loop over ``T`` costs the same whatever its width (~9 ms for 2,048 steps), once per seed
-        before. The scalers must share ``gamma`` and ``batch_shape``, the rewards their shape.
+        loop over ``T`` costs the same whatever its width (``docs/results/overheads.md``), so one
+        loop serves the group. The scalers must share ``gamma`` and ``batch_shape``, the rewards their shape.
         """
         first = scalers[0]
         if (len({(sc.gamma, tuple(sc.batch_shape)) for sc in scalers}) != 1

@@ -1,11 +1,10 @@
 """Tensor-level PPO minibatch objective, built from the TorchRL loss module it stands in for.
 
-Why this exists: on a 2-core CPU, ``ClipPPOLoss.forward`` on a 64-sample minibatch with CleanRL's
-64-64 MLPs costs about 2.3 ms, almost all of it TensorDict plumbing (cloning, key lookups,
-functional parameter swaps, distribution construction), against about 0.3 ms for the same
-arithmetic on tensors. CleanRL's schedule runs 320 minibatch updates per 2,048 frames, so the loss
-alone caps training near 1,000 frames/s; ``torch.compile`` of the TorchRL loss did not help on CPU
-(2.7 ms, after a 54 s compile). :class:`FusedPPOObjective` reads the batch *once* per iteration into
+Why this exists: on CPU, ``ClipPPOLoss.forward`` on a 64-sample minibatch with CleanRL's 64-64
+MLPs is almost all TensorDict plumbing (cloning, key lookups, functional parameter swaps,
+distribution construction), several times the same arithmetic on tensors; CleanRL's schedule runs
+320 minibatch updates per 2,048 frames, so the loss alone caps training speed, and ``torch.compile``
+of the TorchRL loss did not help on CPU (the numbers: ``docs/results/overheads.md``). :class:`FusedPPOObjective` reads the batch *once* per iteration into
 flat contiguous tensors (:meth:`FusedPPOObjective.gather`) and computes the same quantities per
 minibatch with the same modules (normaliser, policy head, value head: no parameters of its own).
 
