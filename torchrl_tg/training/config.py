@@ -119,7 +119,8 @@ class AdversaryConfig:
 @dataclass
 class CollectorConfig:
     """Data collection: TorchRL ``Collector`` (``single``), ``MultiSyncCollector`` (``multisync``) or
-    torchrl_tg's lean in-process ``VectorCollector`` (``vector``: same data, 2-3x faster)."""
+    torchrl_tg's lean in-process ``VectorCollector`` (``vector``: the same data without per-step
+    TensorDicts; its speed: ``docs/results/throughput.md``)."""
 
     backend: str = MISSING
     num_envs: int = MISSING
@@ -341,7 +342,7 @@ def _without_same_named_schemas(config_dir: Path):
 
     Why: Hydra 1.3 still merges a config file with a ConfigStore node of the same group and name
     ("automatic schema matching"). TorchRL's config system (``torchrl.trainers.algorithms.configs``,
-    imported by ``torchrl_tg.configs``) registers ``logger/csv`` and ``logger/wandb``, so in a process
+    imported by ``torchrl_tg.adapters.torchrl_configs``) registers ``logger/csv`` and ``logger/wandb``, so in a process
     that loaded it, ``conf/logger/csv.yaml`` would be merged into TorchRL's ``CSVLoggerConfig`` and
     fail. Our files carry their schemas explicitly (``defaults: [<group>_schema, _self_]``).
     """
