@@ -19,10 +19,10 @@ import torch
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, DoubleToFloat, GymEnv, TransformedEnv
 
+from torchrl_tg.adapters.torchrl_trainers import make_tg_ppo_trainer
 from torchrl_tg.envs import NoisyVelocity, SimulatorAdapter, register_simulator
 from torchrl_tg.modules import make_transition_adversary
 from torchrl_tg.objectives import TGPPOLoss
-from torchrl_tg.trainers import make_tg_ppo_trainer
 from torchrl_tg.training.factories import make_actor_critic
 
 

@@ -2,7 +2,7 @@
 
 The three torchrl_tg components (``NoisyVelocity``, ``TransitionAdversary``, ``TGPPOLoss``) go into
 a TorchRL env, collector and ``torchrl.trainers.algorithms.PPOTrainer`` built by
-``torchrl_tg.trainers.make_tg_ppo_trainer``, which registers the two things the trainer lacks:
+``torchrl_tg.adapters.torchrl_trainers.make_tg_ppo_trainer``, which registers the two things the trainer lacks:
 
 - ``TGValueEstimatorHook``: the loss's ratio-weighted GAE, once per collected batch, on the batch
   with its time dimension (TorchRL's GAE hook is switched off: ``add_gae=False``);
@@ -20,10 +20,10 @@ import torch
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, DoubleToFloat, GymEnv, RewardSum, TransformedEnv
 
+from torchrl_tg.adapters.torchrl_trainers import make_tg_ppo_trainer
 from torchrl_tg.envs import NoisyVelocity
 from torchrl_tg.modules import make_transition_adversary
 from torchrl_tg.objectives import TGPPOLoss
-from torchrl_tg.trainers import make_tg_ppo_trainer
 from torchrl_tg.training.factories import make_actor_critic
 
 

@@ -180,7 +180,7 @@ def test_composes_beside_torchrl_config_system():
     files of the same names must still compose (Hydra would otherwise merge the two)."""
     from hydra.core.config_store import ConfigStore
 
-    import torchrl_tg.configs  # noqa: F401  (registers TorchRL's nodes)
+    import torchrl_tg.adapters.torchrl_configs  # noqa: F401  (registers TorchRL's nodes)
 
     assert "csv.yaml" in ConfigStore.instance().repo["logger"]
     for logger in ("csv", "wandb", "none"):

@@ -1,4 +1,4 @@
-"""torchrl_tg.configs: TG-PPO nodes in TorchRL's Hydra config system, bound to the loss's own modules."""
+"""torchrl_tg.adapters.torchrl_configs: TG-PPO nodes in TorchRL's Hydra config system, bound to the loss's own modules."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from hydra import compose, initialize_config_dir
 from hydra.core.config_store import ConfigStore
 from hydra.utils import instantiate
 
-import torchrl_tg.configs as tg_configs
+import torchrl_tg.adapters.torchrl_configs as tg_configs
+from torchrl_tg.adapters.torchrl_trainers import TGValueEstimatorHook, TwoPlayerOptimizationStepper
 from torchrl_tg.objectives import RatioWeightedGAE, TGPPOLoss
-from torchrl_tg.trainers import TGValueEstimatorHook, TwoPlayerOptimizationStepper
 
 pytest.importorskip("gymnasium")
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "examples" / "torchrl_config"

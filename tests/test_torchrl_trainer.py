@@ -1,4 +1,4 @@
-"""TG-PPO inside TorchRL's PPOTrainer (torchrl_tg.trainers): right estimator, right players, same update."""
+"""TG-PPO inside TorchRL's PPOTrainer (torchrl_tg.adapters.torchrl_trainers): right estimator, right players, same update."""
 
 from __future__ import annotations
 
@@ -14,14 +14,14 @@ from torchrl.envs import Compose, DoubleToFloat, GymEnv, RewardSum, TransformedE
 from torchrl.modules import MLP, ProbabilisticActor, ValueOperator
 from torchrl.trainers.algorithms import PPOTrainer
 
-from torchrl_tg.envs import NoisyVelocity
-from torchrl_tg.modules import make_transition_adversary
-from torchrl_tg.objectives import TGPPOLoss
-from torchrl_tg.trainers import (
+from torchrl_tg.adapters.torchrl_trainers import (
     TGValueEstimatorHook,
     TwoPlayerOptimizationStepper,
     make_tg_ppo_trainer,
 )
+from torchrl_tg.envs import NoisyVelocity
+from torchrl_tg.modules import make_transition_adversary
+from torchrl_tg.objectives import TGPPOLoss
 
 pytest.importorskip("gymnasium")
 ROOT = Path(__file__).resolve().parents[1]

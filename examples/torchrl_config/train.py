@@ -1,6 +1,6 @@
 """TG-PPO from TorchRL's config system: ``python examples/torchrl_config/train.py [overrides]``.
 
-Importing :mod:`torchrl_tg.configs` registers the package's nodes next to TorchRL's; the YAML in
+Importing :mod:`torchrl_tg.adapters.torchrl_configs` registers the package's nodes next to TorchRL's; the YAML in
 this folder composes them the way TorchRL's own PPO trainer config does. Everything else is
 ``hydra.utils.instantiate(cfg.trainer).train()``.
 """
@@ -11,7 +11,7 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
-import torchrl_tg.configs  # noqa: F401  (registers transform/noisy_velocity, loss/tg_ppo, ...)
+import torchrl_tg.adapters.torchrl_configs  # noqa: F401  (registers transform/noisy_velocity, loss/tg_ppo, ...)
 
 
 def build(cfg: DictConfig):

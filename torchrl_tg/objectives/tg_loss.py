@@ -100,7 +100,7 @@ _NO_TIME_DIM = (
     "  - hand-written loop: call loss.value_estimator(batch) on the [env, time] batch, then "
     "flatten and minibatch;\n"
     "  - TorchRL trainer (torchrl.trainers.algorithms.PPOTrainer): pass gae=loss.value_estimator, "
-    "or build it with add_gae=False and register torchrl_tg.trainers.TGValueEstimatorHook(loss), "
+    "or build it with add_gae=False and register torchrl_tg.adapters.torchrl_trainers.TGValueEstimatorHook(loss), "
     "which runs it on each collected batch;\n"
     "  - TorchRL config system: bind the RatioWeightedGAE node to the loss's own modules "
     "(RatioWeightedGAE.for_loss(loss) / loss.value_estimator), not to copies of the critic and "
@@ -582,7 +582,7 @@ class TGPPOLoss(ClipPPOLoss):
                     "(with its time dimension) before minibatching. Hand-written loop: call "
                     "loss.value_estimator(batch) on the [env, time] batch. TorchRL trainer "
                     "(e.g. torchrl.trainers.algorithms.PPOTrainer): pass gae=loss.value_estimator, "
-                    "or add_gae=False with torchrl_tg.trainers.TGValueEstimatorHook(loss) (a plain "
+                    "or add_gae=False with torchrl_tg.adapters.torchrl_trainers.TGValueEstimatorHook(loss) (a plain "
                     "GAE writes 'advantage' but not this key). If the estimator is not "
                     "ratio-weighted, call loss.make_value_estimator('ratio_weighted_gae') first."
                 )

@@ -43,7 +43,7 @@ class TransitionAdversaryConfig(ModelConfig):
     hidden_sizes: Any = field(default_factory=lambda: [64, 64])
     ratio_mode: str = "exact"  # exact | thesis
     std: float | None = None  # null: the env's NoisyVelocity std (a different value is refused)
-    _target_: str = "torchrl_tg.configs.modules.make_transition_adversary_from_env"
+    _target_: str = "torchrl_tg.adapters.torchrl_configs.modules.make_transition_adversary_from_env"
 
     def __post_init__(self) -> None:
         super().__post_init__()

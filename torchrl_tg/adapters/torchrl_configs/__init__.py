@@ -9,7 +9,7 @@ group / name                    dataclass                   builds
 ``model/transition_adversary``  :class:`TransitionAdversaryConfig`  the adversary, sized from the env
 ``loss/tg_ppo``                 :class:`TGPPOLossConfig`            :class:`~torchrl_tg.objectives.TGPPOLoss`
 ``value/ratio_weighted_gae``    :class:`RatioWeightedGAEConfig`     the loss's own RatioWeightedGAE
-``hook/tg_value_estimator``     :class:`TGValueEstimatorHookConfig` :class:`~torchrl_tg.trainers.TGValueEstimatorHook`
+``hook/tg_value_estimator``     :class:`TGValueEstimatorHookConfig` :class:`~torchrl_tg.adapters.torchrl_trainers.TGValueEstimatorHook`
 ``trainer/tg_ppo``              :class:`TGPPOTrainerConfig`         a PPOTrainer wired for TG-PPO
 ==============================  ==========================  ==========================================
 
@@ -19,7 +19,7 @@ A complete YAML, modelled on TorchRL's ``sota-implementations/ppo_trainer/config
 
 Examples:
     >>> from hydra.core.config_store import ConfigStore
-    >>> import torchrl_tg.configs  # registers the nodes
+    >>> import torchrl_tg.adapters.torchrl_configs  # registers the nodes
     >>> "tg_ppo.yaml" in ConfigStore.instance().repo["trainer"]
     True
 """
@@ -29,22 +29,22 @@ from __future__ import annotations
 import torchrl.trainers.algorithms.configs  # noqa: F401  (TorchRL's nodes first)
 from hydra.core.config_store import ConfigStore
 
-from torchrl_tg.configs.modules import (
+from torchrl_tg.adapters.torchrl_configs.modules import (
     TransitionAdversaryConfig,
     make_transition_adversary_from_env,
 )
-from torchrl_tg.configs.objectives import (
+from torchrl_tg.adapters.torchrl_configs.objectives import (
     RatioWeightedGAEConfig,
     TGPPOLossConfig,
     make_ratio_weighted_gae,
     make_tg_ppo_loss,
 )
-from torchrl_tg.configs.trainers import (
+from torchrl_tg.adapters.torchrl_configs.trainers import (
     TGPPOTrainerConfig,
     TGValueEstimatorHookConfig,
     make_tg_ppo_trainer_from_config,
 )
-from torchrl_tg.configs.transforms import NoisyVelocityConfig, make_noisy_velocity
+from torchrl_tg.adapters.torchrl_configs.transforms import NoisyVelocityConfig, make_noisy_velocity
 
 __all__ = [
     "NoisyVelocityConfig",

@@ -3,7 +3,7 @@
 :class:`TGPPOTrainerConfig` (``trainer: tg_ppo``) has every field of TorchRL's
 :class:`~torchrl.trainers.algorithms.configs.PPOTrainerConfig`, plus ``adversary_optimizer``,
 ``adversary_clip_norm`` and ``adversary_steps``. Its factory builds the graph so that every
-component uses the loss's own modules, then calls :func:`torchrl_tg.trainers.make_tg_ppo_trainer`:
+component uses the loss's own modules, then calls :func:`torchrl_tg.adapters.torchrl_trainers.make_tg_ppo_trainer`:
 
 - the collector (a partial, ``_partial_: true``) gets ``policy=loss.actor_network``; a collector
   built with its own policy copy gets the actor's weights before the first batch;
@@ -11,7 +11,7 @@ component uses the loss's own modules, then calls :func:`torchrl_tg.trainers.mak
   ``adversary_optimizer`` (default: the same partial) with ``params=loss.adversary_parameters()``;
 - ``clip_norm`` is the agent's max gradient norm, ``adversary_clip_norm`` the adversary's;
 - the value estimator is the loss's (configured in ``loss.value_estimator``), run once per
-  collected batch by :class:`~torchrl_tg.trainers.TGValueEstimatorHook`: ``add_gae``/``gae``,
+  collected batch by :class:`~torchrl_tg.adapters.torchrl_trainers.TGValueEstimatorHook`: ``add_gae``/``gae``,
   ``gamma``/``lmbda`` and ``optim_steps_per_batch`` are refused with what to set instead.
 """
 
@@ -31,7 +31,7 @@ __all__ = ["TGPPOTrainerConfig", "TGValueEstimatorHookConfig", "make_tg_ppo_trai
 
 @dataclass
 class TGValueEstimatorHookConfig(HookConfig):
-    """Hydra node (``hook: tg_value_estimator``) for :class:`~torchrl_tg.trainers.TGValueEstimatorHook`.
+    """Hydra node (``hook: tg_value_estimator``) for :class:`~torchrl_tg.adapters.torchrl_trainers.TGValueEstimatorHook`.
 
     It has no fields: the hook binds to the trainer's ``loss_module`` when registered. ``trainer:
     tg_ppo`` registers it by itself; list it in ``trainer.hooks`` of TorchRL's own ``trainer: ppo``
@@ -43,7 +43,7 @@ class TGValueEstimatorHookConfig(HookConfig):
         'TGValueEstimatorHook'
     """
 
-    _target_: str = "torchrl_tg.trainers.TGValueEstimatorHook"
+    _target_: str = "torchrl_tg.adapters.torchrl_trainers.TGValueEstimatorHook"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -60,7 +60,7 @@ class TGPPOTrainerConfig(PPOTrainerConfig):
     gamma: float | None = None  # refused: set loss.value_estimator.gamma
     lmbda: float | None = None  # refused: set loss.value_estimator.lmbda
     progress_bar: bool = False
-    _target_: str = "torchrl_tg.configs.trainers.make_tg_ppo_trainer_from_config"
+    _target_: str = "torchrl_tg.adapters.torchrl_configs.trainers.make_tg_ppo_trainer_from_config"
 
 
 _REFUSED = {
@@ -81,8 +81,8 @@ def _is_set(name: str, value: Any) -> bool:
 
 def make_tg_ppo_trainer_from_config(**kwargs: Any):
     """Factory of :class:`TGPPOTrainerConfig` (see the module docstring)."""
+    from torchrl_tg.adapters.torchrl_trainers import TGValueEstimatorHook, make_tg_ppo_trainer
     from torchrl_tg.objectives import TGPPOLoss
-    from torchrl_tg.trainers import TGValueEstimatorHook, make_tg_ppo_trainer
 
     for name, fix in _REFUSED.items():
         if _is_set(name, kwargs.pop(name, None)):

@@ -5,10 +5,10 @@ one optimiser step per minibatch -> policy weights to the collector); three of i
 wrong for it, and this helper replaces them:
 
 - its GAE (``add_gae=True``) runs once per *epoch* and is plain GAE on a separate estimator: here
-  ``add_gae=False`` and a :class:`~torchrl_tg.trainers.TGValueEstimatorHook` runs the loss's own
+  ``add_gae=False`` and a :class:`~torchrl_tg.adapters.torchrl_trainers.TGValueEstimatorHook` runs the loss's own
   :class:`~torchrl_tg.objectives.RatioWeightedGAE` once per collected batch, on ``[*B, T]``;
 - its one ``optimizer`` and one ``clip_norm`` for every parameter: here
-  ``optimizer=None`` and a :class:`~torchrl_tg.trainers.TwoPlayerOptimizationStepper` with one
+  ``optimizer=None`` and a :class:`~torchrl_tg.adapters.torchrl_trainers.TwoPlayerOptimizationStepper` with one
   optimiser, learning rate and clipping per player;
 - a replay buffer has to be supplied: here a ``TensorDictReplayBuffer`` over one batch with
   ``SamplerWithoutReplacement`` (every frame once per epoch, as the package's loop does).
@@ -24,8 +24,8 @@ from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDic
 from torchrl.trainers.algorithms import PPOTrainer
 
 from torchrl_tg._kwargs import check_positive_int
-from torchrl_tg.trainers.hooks import TGValueEstimatorHook
-from torchrl_tg.trainers.stepper import TwoPlayerOptimizationStepper
+from torchrl_tg.adapters.torchrl_trainers.hooks import TGValueEstimatorHook
+from torchrl_tg.adapters.torchrl_trainers.stepper import TwoPlayerOptimizationStepper
 
 __all__ = ["make_tg_ppo_trainer"]
 

@@ -11,8 +11,8 @@ See ``docs/compose.md`` for complete programs.
 
 from __future__ import annotations
 
-from torchrl_tg.trainers.hooks import TGValueEstimatorHook
-from torchrl_tg.trainers.ppo import make_tg_ppo_trainer
-from torchrl_tg.trainers.stepper import TwoPlayerOptimizationStepper
+from torchrl_tg.adapters.torchrl_trainers.hooks import TGValueEstimatorHook
+from torchrl_tg.adapters.torchrl_trainers.ppo import make_tg_ppo_trainer
+from torchrl_tg.adapters.torchrl_trainers.stepper import TwoPlayerOptimizationStepper
 
 __all__ = ["TGValueEstimatorHook", "TwoPlayerOptimizationStepper", "make_tg_ppo_trainer"]

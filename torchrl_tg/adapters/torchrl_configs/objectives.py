@@ -40,7 +40,7 @@ class RatioWeightedGAEConfig(LossConfig):
     state_correction: bool = False  # write the truncated state-distribution weight
     state_ratio_clip: float | None = 2.0
     average_gae: bool = False
-    _target_: str = "torchrl_tg.configs.objectives.make_ratio_weighted_gae"
+    _target_: str = "torchrl_tg.adapters.torchrl_configs.objectives.make_ratio_weighted_gae"
     _partial_: bool = True
 
     def __post_init__(self) -> None:
@@ -100,7 +100,7 @@ class TGPPOLossConfig(LossConfig):
     collection: str = "nominal"  # nominal (the thesis) | adversarial
     adversary_clip_epsilon: float | None = None  # PPO's clip for the adversary's surrogate; null: unclipped
     value_estimator: Any = None
-    _target_: str = "torchrl_tg.configs.objectives.make_tg_ppo_loss"
+    _target_: str = "torchrl_tg.adapters.torchrl_configs.objectives.make_tg_ppo_loss"
 
     def __post_init__(self) -> None:
         super().__post_init__()

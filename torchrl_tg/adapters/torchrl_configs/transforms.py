@@ -35,7 +35,7 @@ class NoisyVelocityConfig(TransformConfig):
     nominal_observation_key: Any = "nominal_observation"
     noise_key: Any = "transition_noise"
     done_key: Any = "done"
-    _target_: str = "torchrl_tg.configs.transforms.make_noisy_velocity"
+    _target_: str = "torchrl_tg.adapters.torchrl_configs.transforms.make_noisy_velocity"
 
     def __post_init__(self) -> None:
         super().__post_init__()
