@@ -88,17 +88,24 @@ def test_fused_equals_torchrl_loss(env, overrides):
     "overrides",
     [
         ("algo=tg_ppo",),
-        ("algo=tg_ppo", "adversary.state_correction=true", "algo.entropy_coeff=0.01"),
-        ("algo=tg_ac",),
-        ("algo=tg_pg",),
+        # nominal collection: the state weights, transition ratios and ESS are the estimator's
+        # (adversarial collection, the default, writes ones and zeros for them)
+        ("algo=tg_ppo", "adversary.collection=nominal", "adversary.state_correction=true",
+         "algo.entropy_coeff=0.01"),
+        ("algo=tg_ac", "adversary.collection=nominal"),
+        ("algo=tg_pg", "adversary.collection=nominal"),
         ("algo=ac",),
         ("algo=pg",),
-        ("algo=tg_ppo", "adversary.ratio_mode=thesis"),
+        ("algo=tg_ppo", "adversary.ratio_mode=thesis", "adversary.collection=nominal"),
         ("algo=tg_ppo", "algo.loss_critic_type=smooth_l1", "adversary.collection=adversarial"),
     ],
 )
 def test_fused_equals_tg_loss(env, overrides):
-    """Agent and adversary parts equal TGPPOLoss (and TGAC/TGPG) with a non-nominal adversary."""
+    """Agent and adversary parts equal TGPPOLoss (and TGAC/TGPG) with a non-nominal adversary.
+
+    With state correction the state weights must vary (a fused path that weighted the advantage
+    wrongly would otherwise pass), and with nominal collection the ESS must be below 1.
+    """
     cfg, models, loss, flat = _setup(env, overrides)
     if models.adversary is not None:
         with torch.no_grad():
@@ -121,9 +128,13 @@ def test_fused_equals_tg_loss(env, overrides):
     params = [*models.policy_head.parameters(), *models.value_head.parameters()]
     if models.adversary is not None:
         params += list(models.adversary.parameters())
-        for k in ("ratio_mean", "ratio_max", "kl"):
+        for k in ("ratio_mean", "ratio_max", "kl"):  # (ess: the fused path's is the batch's)
             torch.testing.assert_close(out[k], ref[k], rtol=1e-5, atol=1e-6)
         assert float(ref["kl"]) > 0
+        if cfg.adversary.collection == "nominal":
+            assert float(ref["ess"]) < 0.99, "the transition ratios should vary in this test"
+        if cfg.adversary.state_correction:
+            assert float(flat["state_weight"].std()) > 0.05, "the state weights should vary in this test"
     for k in loss_keys:
         torch.testing.assert_close(out[k], ref[k], rtol=1e-5, atol=1e-6)
     total = sum(out[k] for k in loss_keys)
@@ -134,6 +145,11 @@ def test_fused_equals_tg_loss(env, overrides):
             assert g is None or (g == 0).all()
         else:  # thesis-mode ratios reach ~1e2, so float32 rounding scales with the gradient
             torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-6 + 1e-5 * float(r.abs().max()))
+
+
+#: nominal collection with state correction: the state weights and cumulative ratios vary (under
+#: adversarial collection, the default, they are ones, and a test of their keys or weights is vacuous)
+NOMINAL_WEIGHTED = ("adversary.collection=nominal", "adversary.state_correction=true")
 
 
 def _perturbed_tg_setup(env="cartpole", overrides=()):
@@ -161,8 +177,10 @@ def _assert_same(fused, loss, data, flat, idx, params):
 
 
 def test_beta_written_to_the_loss_reaches_the_fused_path():
-    """A beta schedule on the loss (in place, by assignment, or a new tensor) reaches the fused path."""
-    cfg, models, loss, flat = _perturbed_tg_setup()
+    """A beta schedule on the loss (in place, by assignment, or a new tensor) reaches the fused path,
+    and moves ``loss_adversary`` by exactly ``d beta * mean(w (1 - done) KL)`` (varying state weights)."""
+    cfg, models, loss, flat = _perturbed_tg_setup(overrides=NOMINAL_WEIGHTED)
+    assert float(flat["state_weight"].std()) > 0.05
     fused = _fused(loss, models)
     data = fused.gather(flat)
     params = [*models.policy_head.parameters(), *models.value_head.parameters(),
@@ -186,7 +204,9 @@ def test_beta_written_to_the_loss_reaches_the_fused_path():
             data["log_nominal_cell"],
         )
         kl_term = (data["adversary_weight"][idx] * kl).mean()
-    assert float(after - before) == pytest.approx(6 * beta0 * float(kl_term), rel=1e-3)
+    # the difference of two float32 losses of ~1 (0.70 -> 1.60): ~1e-7 relative rounding (0 measured
+    # here), so 1e-5 has a margin of ~100 and still fails a KL weight off by 1e-3
+    assert float(after - before) == pytest.approx(6 * beta0 * float(kl_term), rel=1e-5)
     assert float(after - before) > 0
     loss.beta = 0.01  # TorchRL's schedulable-buffer assignment (in place)
     _assert_same(fused, loss, data, flat, idx, params)
@@ -196,7 +216,11 @@ def test_beta_written_to_the_loss_reaches_the_fused_path():
 
 
 def test_set_keys_reaches_the_fused_path():
-    cfg, models, loss, flat = _perturbed_tg_setup()
+    """Renamed keys are read under their new names, the state weight and cumulative ratio included
+    (nominal collection with state correction, where both vary and change the outputs)."""
+    cfg, models, loss, flat = _perturbed_tg_setup(overrides=NOMINAL_WEIGHTED)
+    keys = loss.tensor_keys
+    assert float(flat[keys.state_weight].std()) > 0.05 and float(flat[keys.log_cumulative_ratio].std()) > 0.05
     idx = torch.randperm(flat.numel())[:64]
     ref = _fused(loss, models)(_fused(loss, models).gather(flat), idx)
     renamed = {
@@ -211,8 +235,9 @@ def test_set_keys_reaches_the_fused_path():
         flat.rename_key_(getattr(defaults, name), new)
     data = fused.gather(flat)
     out = fused(data, idx)
-    for k in ("loss_objective", "loss_critic", "loss_adversary", "ratio_mean", "kl"):
+    for k in ("loss_objective", "loss_critic", "loss_adversary", "ratio_mean", "kl", "ess"):
         torch.testing.assert_close(out[k], ref[k], rtol=0, atol=0, msg=k)
+    assert float(ref["ess"]) < 0.99
     params = [*models.policy_head.parameters(), *models.value_head.parameters(),
               *models.adversary.parameters()]
     _assert_same(fused, loss, data, flat, idx, params)
