@@ -21,7 +21,7 @@ Hooks are registered on stages named after TorchRL's ``torchrl.trainers.Trainer`
 (``batch_process``, ``pre_optim_steps``, ``post_optim``, ``pre_steps_log``, ``post_steps_log``,
 ``post_steps``) but called with this trainer's own signatures (see :meth:`Trainer.register_op`):
 TorchRL's hooks cannot be registered here, and the package's TorchRL-trainer adapters
-(``torchrl_tg.trainers``) are the way into TorchRL's own loop (CONTRIBUTING.md says why).
+(``torchrl_tg.adapters.torchrl_trainers``) are the way into TorchRL's own loop (CONTRIBUTING.md says why).
 
 :func:`~torchrl_tg.training.build.from_config` builds a Trainer from the Hydra config and
 :func:`~torchrl_tg.training.job.run` runs a job (what ``train.py`` calls);
