@@ -95,10 +95,11 @@ RECORDED_WITH = {"kl_target": None, "beta": 1.0, "collection": "nominal", "clip_
 
 #: every term of both players' objectives active within two tiny batches: the agent's ratio clip
 #: (lr 3e-3), its entropy bonus, gradient-norm clipping, the adversary far enough from nominal
-#: (lr 3e-2) that its KL term, its clip and the KL budget's dual step matter, and nominal collection
+#: (lr 3e-2) that its KL term and its clip matter, a KL budget whose dual step moves beta by ~1/2
+#: (kl_lr 0.1), and nominal collection
 #: with state correction, so the transition ratios and state weights vary in the second batch
-ACTIVE = ["algo=tg_ppo", "optim.lr=0.003", "adversary.lr=0.03", "adversary.collection=nominal",
-          "adversary.state_correction=true", "algo.entropy_coeff=0.01"]
+ACTIVE = ["algo=tg_ppo", "optim.lr=0.003", "adversary.lr=0.03", "adversary.kl_lr=0.1",
+          "adversary.collection=nominal", "adversary.state_correction=true", "algo.entropy_coeff=0.01"]
 
 #: case -> overrides (before ``TINY``) of the metric goldens that are not checksum cases
 METRIC_CASES: dict[str, list[str]] = {
@@ -259,9 +260,8 @@ def test_each_seed_of_a_group_matches_its_single_run_golden(tmp_path):
 SMALL_CHANGES = {
     "algo.gamma": 0.99 * 1.001, "algo.lmbda": 0.95 * 1.001, "algo.clip_epsilon": 0.2 * 1.001,
     "algo.entropy_coeff": 0.01 * 1.001, "algo.critic_coeff": 0.25 * 1.001, "optim.lr": 0.003 * 1.001,
-    "optim.max_grad_norm": 0.5 * 1.001, "adversary.lr": 0.03 * 1.001, "adversary.beta": 1.001,
-    "adversary.clip_epsilon": 0.2 * 1.001, "adversary.kl_target": 0.1 * 1.001,
-    "adversary.kl_lr": 1e-3 * 1.001,
+    "adversary.lr": 0.03 * 1.001, "adversary.beta": 1.001, "adversary.clip_epsilon": 0.2 * 1.001,
+    "adversary.kl_target": 0.1 * 1.001, "adversary.kl_lr": 0.1 * 1.001,
 }
 
 
@@ -275,7 +275,9 @@ def test_a_small_change_to_a_coefficient_fails(tmp_path, case, field):
     ``adversary.beta`` is the KL budget's starting value here; the dual steps move ``log beta`` by
     amounts that do not depend on it, so it scales the KL weight of every step by 1.001. Not
     exercised by two tiny batches: ``algo.clip_value`` (the value clip of 0.2 is not reached),
-    ``adversary.state_ratio_clip`` (the state weights stay far below 10).
+    ``adversary.state_ratio_clip`` (the state weights stay far below 10). Not a coefficient of an
+    objective: ``optim.max_grad_norm`` (when every step is clipped, as on Hopper here, Adam's step
+    does not depend on the gradient's scale: measured 0.6 tolerances).
     """
     cfg = case_config(case, (f"{field}={SMALL_CHANGES[field]!r}",))
     train(cfg, tmp_path)
