@@ -27,7 +27,17 @@ test: $(VENV)/.installed
 	$(PY) -m ruff check torchrl_tg tests train.py benchmarks examples
 	$(PY) -m pytest -q -m "not slow" -n $(TEST_WORKERS) --dist worksteal --doctest-modules torchrl_tg tests
 
+# The mutation check of the maths modules ([tool.mutmut] in pyproject.toml; report and triage list in
+# docs/results/mutation/). A development tool, not part of CI: about two hours on 2 cores with one
+# worker (later runs re-test only what changed). Exits non-zero while a surviving mutant is neither
+# killed nor listed in docs/results/mutation/equivalent.csv.
+MUTATION_WORKERS ?= 1
+mutation: $(VENV)/.installed
+	$(PY) -m pip install -q -e ".[dev]"
+	OMP_NUM_THREADS=1 $(VENV)/bin/mutmut run --max-children $(MUTATION_WORKERS)
+	$(PY) docs/results/mutation/summarize.py
+
 lint: $(VENV)/.installed
 	$(PY) -m ruff check torchrl_tg tests train.py benchmarks examples
 
-.PHONY: install train test lint
+.PHONY: install train test lint mutation

@@ -1,0 +1,113 @@
+"""Per-module counts of the last ``mutmut run`` (``make mutation``), joined with the triage list.
+
+Reads ``mutants/<path>.meta`` (mutmut 3's per-file results) for every file that ``[tool.mutmut]``
+``only_mutate`` lists in ``pyproject.toml``, and ``docs/results/mutation/equivalent.csv`` (the
+surviving mutants judged equivalent, one line of reason each). Writes ``counts.json`` and
+``counts.csv`` beside this script, prints a Markdown table, and lists every surviving mutant that
+the triage list does not explain (exit status 1 when there is one, so a new survivor is noticed).
+
+Run from the repository root: ``.venv/bin/python docs/results/mutation/summarize.py``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+
+try:
+    import tomllib
+except ImportError:  # Python 3.10
+    import tomli as tomllib
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[2]
+
+#: mutmut 3.10's exit codes (mutmut/stats.py), grouped the way the report counts them
+KILLED = {1, 3}
+TIMEOUT = {-24, 24, 36, 152, 255}
+SURVIVED = {0}
+NO_TESTS = {5, 33}
+NOT_CHECKED = {None}
+
+
+def _status(code) -> str:
+    if code in KILLED:
+        return "killed"
+    if code in TIMEOUT:
+        return "timeout"
+    if code in SURVIVED:
+        return "survived"
+    if code in NO_TESTS:
+        return "no_tests"
+    if code in NOT_CHECKED:
+        return "not_checked"
+    return "suspicious"
+
+
+def load_triage(path: Path = HERE / "equivalent.csv") -> dict[str, tuple[str, str]]:
+    """``{mutant: (kind, reason)}``; kind is ``equivalent`` or ``message``."""
+    if not path.exists():
+        return {}
+    with path.open(newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["mutant"] and not r["mutant"].startswith("#")]
+    return {r["mutant"]: (r["kind"], r["reason"]) for r in rows}
+
+
+def summarize(root: Path = ROOT) -> tuple[list[dict], list[str]]:
+    conf = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["mutmut"]
+    mutants_dir = root / conf.get("mutants_dir", "mutants")
+    triage = load_triage()
+    rows, unexplained = [], []
+    for rel in conf["only_mutate"]:
+        meta = mutants_dir / (rel + ".meta")
+        counts = dict(module=rel.removeprefix("torchrl_tg/"), mutants=0, killed=0, timeout=0,
+                      survived=0, equivalent=0, message=0, no_tests=0, not_checked=0, suspicious=0)
+        if meta.exists():
+            for name, code in json.loads(meta.read_text())["exit_code_by_key"].items():
+                status = _status(code)
+                counts["mutants"] += 1
+                if status == "survived" and name in triage:
+                    counts[triage[name][0]] += 1
+                    continue
+                counts[status] += 1
+                if status in ("survived", "no_tests", "suspicious"):
+                    unexplained.append(f"{name}: {status}")
+        detected = counts["killed"] + counts["timeout"]
+        # the score leaves out the equivalent mutants (no test can tell them apart) and counts the
+        # message-only ones as not detected
+        scored = counts["mutants"] - counts["equivalent"] - counts["not_checked"]
+        counts["score"] = round(100.0 * detected / scored, 1) if scored else None
+        rows.append(counts)
+    return rows, unexplained
+
+
+def write(rows: list[dict]) -> None:
+    (HERE / "counts.json").write_text(json.dumps(rows, indent=1) + "\n")
+    with (HERE / "counts.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def markdown(rows: list[dict]) -> str:
+    cols = ["module", "mutants", "killed", "timeout", "survived", "equivalent", "message", "no_tests",
+            "not_checked", "score"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        lines.append("| " + " | ".join("" if r[c] is None else str(r[c]) for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def main() -> int:
+    rows, unexplained = summarize()
+    write(rows)
+    print(markdown(rows))
+    for line in unexplained:
+        print("unexplained:", line)
+    return 1 if unexplained else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
