@@ -4,7 +4,7 @@ For a refactor that must not change speed (nor numbers: ``tests/test_golden.py``
 commit is checked out into a temporary ``git worktree``, and both versions train the same configs in
 fresh subprocesses, interleaved (old, new, old, new, ...), each timed differentially
 (``t(1 + K batches) - t(1 batch)``, so start-up and the first evaluation cancel). The old version is
-run through its ``train.run`` (before the trainer redesign) or ``torchrl_tg.training.trainer.run``.
+run through its ``train.run`` (before the trainer redesign) or ``torchrl_tg.training.job.run``.
 
     python benchmarks/refactor_parity.py --ref cc8a18b --env hopper --algos ppo,tg_ppo --reps 3
 

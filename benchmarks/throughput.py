@@ -8,7 +8,7 @@ One command, one run, one machine, so the ratios are comparable even when absolu
   torchrl_tg's ``VectorCollector`` (``backend=vector``) alone, plus the transition adversary computing
   the log ratios on each batch (what TG-PPO adds per batch), and with the adversary as the noise
   source (adversarial collection); all with ``NoisyVelocity`` noise (DR-G, std 0.01);
-- ``train``: ``torchrl_tg.training.trainer.run(cfg, outdir)`` (what ``train.py`` calls) end to end for PPO and TG-PPO with each collector backend,
+- ``train``: ``torchrl_tg.training.job.run(cfg, outdir)`` (what ``train.py`` calls) end to end for PPO and TG-PPO with each collector backend,
   ``logger=none``, one final 1-episode evaluation; frames/s is measured differentially
   (``(t(1 + K batches) - t(1 batch)) / (K batches)``), so setup and the final evaluation cancel;
   ``tg_ppo@every4`` is TG-PPO with ``adversary.update_every=4`` (the adversary steps on every 4th

@@ -278,7 +278,7 @@ def test_lean_policy_falls_back_for_unknown_modules():
 
 def test_train_resume_with_vector_backend(tmp_path):
     """Training with collector=vector: a run split in two equals one uninterrupted run."""
-    from torchrl_tg.training import trainer as train
+    from torchrl_tg.training import job as train
 
     base = ["env=hopper", "algo=ppo", "collector=vector8", "algo.num_epochs=1", "algo.num_minibatches=2",
             "eval.episodes=1", "eval.max_steps=10", "eval.interval=1000", "logger=none",

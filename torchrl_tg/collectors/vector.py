@@ -300,9 +300,10 @@ class VectorCollector:
         n, d = self.num_envs, self.noise_dim
         if self._noise_source is not None:
             inputs = inputs_fn()
-            td = inputs if isinstance(inputs, TensorDictBase) else TensorDict(inputs, batch_size=[n])
+            if not (isinstance(inputs, TensorDictBase) or getattr(self._noise_source, "accepts_mappings", False)):
+                inputs = TensorDict(inputs, batch_size=[n])  # a general source gets the TensorDict it expects
             return noise_from_source(
-                self._noise_source, td, (n, d), owner="VectorCollector", batch="num_envs"
+                self._noise_source, inputs, (n, d), owner="VectorCollector", batch="num_envs"
             ).numpy()
         if self.noise_distribution == "none":
             return None

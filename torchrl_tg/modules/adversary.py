@@ -9,7 +9,7 @@ modes (see :class:`TransitionAdversary`).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from typing import Literal
 
@@ -23,10 +23,12 @@ from torchrl_tg._kwargs import check_positive_int, strict_kwargs
 from torchrl_tg.modules.normalization import ObservationNormalizer
 from torchrl_tg.modules.sigma_points import (
     _cell_tables,
+    _truncated_normal_in_cell_cpu,
     cell_index,
     gaussian_log_density,
     log_nominal_cell_probs,
     sample_truncated_normal_in_cell,
+    select_cells_cpu,
     thesis_log_nominal_prob,
     validate_sigma_point_args,
 )
@@ -239,6 +241,17 @@ class SigmaPointKernel(torch.distributions.Distribution):
         several seeds' rows gives each row the bits of that row sampled alone."""
         shape = self.batch_shape if shape is None else torch.Size(shape)
         cdf = self.log_weights.exp().cumsum(-1)
+        if self.ratio_mode == "exact" and cdf.device.type == "cpu" and shape == self.batch_shape:
+            tables = _cell_tables(self.num_sigma_points, self.std, "cpu")
+            if not tables.any_underflow and self.out_dtype in (torch.float32, torch.float64):
+                # the same comparisons and products on NumPy (see _truncated_normal_in_cell_cpu)
+                cells = select_cells_cpu(cdf.numpy(), uniforms[0].numpy(), self.num_sigma_points)
+                return _truncated_normal_in_cell_cpu(cells, uniforms[1], tables, self.std, self.out_dtype)
+        return self._sample_from_uniforms_torch(cdf, uniforms, shape)
+
+    def _sample_from_uniforms_torch(self, cdf: torch.Tensor, uniforms: Sequence[torch.Tensor],
+                                    shape: torch.Size) -> torch.Tensor:
+        """The torch path of :meth:`sample_from_uniforms` (any device and mode; the CPU path's reference)."""
         cdf = cdf.expand(*shape, self.num_sigma_points)
         u = uniforms[0] * cdf[..., -1]
         cells = (cdf < u.unsqueeze(-1)).sum(-1).clamp(max=self.num_sigma_points - 1)
@@ -501,13 +514,20 @@ class TransitionAdversary(TensorDictModuleBase):
             raise ValueError("index actions need num_actions (the number of discrete actions).")
         return nn.functional.one_hot(action.long(), n).to(obs.dtype)
 
-    def network_input(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """``concat(normalised observation, action features)`` for the network, ``[*B, F]``."""
-        obs = tensordict.get(self._tensor_keys.observation)
-        if not obs.is_floating_point():
-            obs = obs.to(torch.get_default_dtype())
-        if self.normalizer is not None:
-            obs = self.normalizer.normalize(obs)
+    def network_input(self, tensordict: TensorDictBase, *, normalized: torch.Tensor | None = None) -> torch.Tensor:
+        """``concat(normalised observation, action features)`` for the network, ``[*B, F]``.
+
+        ``normalized``: the observation already normalised by this adversary's own normalizer
+        (the actor's output when both share one, see :meth:`noise_source`), used as it is.
+        """
+        if normalized is not None:
+            obs = normalized
+        else:
+            obs = tensordict.get(self._tensor_keys.observation)
+            if not obs.is_floating_point():
+                obs = obs.to(torch.get_default_dtype())
+            if self.normalizer is not None:
+                obs = self.normalizer.normalize(obs)
         action = self._action_features(tensordict.get(self._tensor_keys.action), obs)
         batch = torch.broadcast_shapes(obs.shape[:-1], action.shape[:-1])
         obs = obs.expand(*batch, obs.shape[-1])
@@ -640,13 +660,20 @@ class TransitionAdversary(TensorDictModuleBase):
         return self.get_dist(tensordict).sample(generator=generator)
 
     def noise_source(
-        self, generator: torch.Generator | None = None
+        self, generator: torch.Generator | None = None, *, normalized_observation_key: NestedKey | None = None
     ) -> Callable[[TensorDictBase], torch.Tensor]:
         """A callable ``fn(tensordict) -> Tensor[*B, D]`` sampling ``p~_theta`` (for ``NoisyVelocity``).
 
         The callable reads the step's root ``observation`` / ``action`` (``s_t, a_t``), runs the
         current network under ``torch.no_grad`` and samples; it holds a reference to this module,
-        so it follows later parameter updates.
+        so it follows later parameter updates. It also takes a plain ``dict`` of the step's tensors
+        (what :class:`~torchrl_tg.collectors.VectorCollector` passes, without a TensorDict).
+
+        Keyword Args:
+            normalized_observation_key: where the step's inputs carry the observation already
+                normalised by *this adversary's* normalizer: the actor's ``"observation_normalized"``
+                when actor and adversary share one :class:`ObservationNormalizer` (the training
+                graph's default), so the step normalises once. Read when present.
 
         Examples:
             >>> import torch
@@ -659,20 +686,32 @@ class TransitionAdversary(TensorDictModuleBase):
             torch.Size([5, 1])
         """
 
-        return AdversaryNoiseSource(self, generator)
+        if normalized_observation_key is not None and self.normalizer is None:
+            raise ValueError("normalized_observation_key is set but the adversary has no normalizer")
+        return AdversaryNoiseSource(self, generator, normalized_observation_key=normalized_observation_key)
 
 
 class AdversaryNoiseSource:
-    """``fn(tensordict) -> Tensor[*B, D]``: draws from ``adversary``'s current kernel (see
-    :meth:`TransitionAdversary.noise_source`). A class rather than a closure so that a seed group
-    can recognise its members' adversaries and call them as one (``collectors.seeds``)."""
+    """``fn(inputs) -> Tensor[*B, D]``: draws from ``adversary``'s current kernel (see
+    :meth:`TransitionAdversary.noise_source`); ``inputs`` is a TensorDict or a ``dict`` of tensors.
+    A class rather than a closure so that a seed group can recognise its members' adversaries and
+    call them as one (``collectors.seeds``). The same draws as ``adversary.sample_noise``."""
 
-    def __init__(self, adversary: TransitionAdversary, generator: torch.Generator | None = None) -> None:
+    #: :class:`~torchrl_tg.collectors.VectorCollector` may call it on a plain ``dict``
+    accepts_mappings = True
+
+    def __init__(self, adversary: TransitionAdversary, generator: torch.Generator | None = None, *,
+                 normalized_observation_key: NestedKey | None = None) -> None:
         self.adversary = adversary
         self.generator = generator
+        self.normalized_observation_key = normalized_observation_key
 
-    def __call__(self, tensordict: TensorDictBase) -> torch.Tensor:
-        return self.adversary.sample_noise(tensordict, generator=self.generator)
+    def __call__(self, inputs: TensorDictBase | Mapping[NestedKey, torch.Tensor]) -> torch.Tensor:
+        adv, key = self.adversary, self.normalized_observation_key
+        with torch.no_grad():
+            normalized = inputs.get(key, None) if key is not None else None
+            dist = adv.dist_from_logits(adv.logits_from_input(adv.network_input(inputs, normalized=normalized)))
+            return dist.sample_from_uniforms(dist.draw_uniforms(dist.batch_shape, self.generator))
 
 
 @strict_kwargs()

@@ -32,6 +32,7 @@ import functools
 import math
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 __all__ = [
@@ -46,6 +47,7 @@ __all__ = [
     "log_standard_normal_interval_mass",
     "gaussian_log_density",
     "sample_truncated_normal_in_cell",
+    "select_cells_cpu",
     "thesis_epsilon",
     "thesis_log_nominal_prob",
 ]
@@ -109,6 +111,9 @@ class _CellTables(NamedTuple):
     tail_cdf_lo: torch.Tensor  # [K] Phi(tail_lo), Phi(tail_hi)
     tail_cdf_hi: torch.Tensor
     any_underflow: bool
+    #: ``[K, 7]`` float64 numpy: tail_lo, tail_hi, tail_cdf_lo, tail_cdf_hi, sign, lo, hi (one
+    #: gather per draw on the CPU path of :func:`sample_truncated_normal_in_cell`)
+    stacked: np.ndarray
 
 
 @functools.lru_cache(maxsize=64)
@@ -138,6 +143,7 @@ def _cell_tables(num_sigma_points: int, std: float, device: str) -> _CellTables:
         tail_cdf_lo,
         tail_cdf_hi,
         bool((tail_cdf_hi <= 1e-300).any()),
+        torch.stack([tail_lo, tail_hi, tail_cdf_lo, tail_cdf_hi, sign, lo, hi], -1).cpu().numpy(),
     )
 
 
@@ -370,6 +376,14 @@ def sample_truncated_normal_in_cell(
     t = _cell_tables(num_sigma_points, float(std), str(cell.device))
     u = uniform if uniform is not None else torch.rand(cell.shape, generator=generator, dtype=torch.float64,
                                                        device=cell.device)
+    if cell.device.type == "cpu" and not t.any_underflow and dtype in _NUMPY_DTYPES:
+        return _truncated_normal_in_cell_cpu(cell, u, t, float(std), dtype)
+    return _truncated_normal_in_cell_torch(cell, u, t, float(std), dtype)
+
+
+def _truncated_normal_in_cell_torch(cell: torch.Tensor, u: torch.Tensor, t: _CellTables, std: float,
+                                    dtype: torch.dtype) -> torch.Tensor:
+    """The torch path of :func:`sample_truncated_normal_in_cell` (any device, far tails included)."""
     # every cell is mapped to its mirror image on the lower tail, [a, b] with b <= spacing / 2
     a, b = t.tail_lo[cell], t.tail_hi[cell]
     cdf_a, cdf_b = t.tail_cdf_lo[cell], t.tail_cdf_hi[cell]
@@ -392,6 +406,51 @@ def sample_truncated_normal_in_cell(
     above = out.to(torch.float64) > hi_phys
     out = torch.where(above, torch.nextafter(out, torch.full_like(out, -math.inf)), out)
     return out
+
+
+_NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
+
+
+def select_cells_cpu(cdf: np.ndarray, uniform: np.ndarray, num_sigma_points: int) -> np.ndarray:
+    """The cell of each draw from the cells' cumulative weights ``cdf`` ``[*B, K]`` and one uniform
+    per draw ``[*B]``: the first cell whose ``cdf`` reaches ``uniform * cdf[..., -1]`` (NumPy; the
+    product and the comparisons are exact IEEE operations, so it equals the torch form
+    ``(cdf < u[..., None]).sum(-1).clamp(max=K - 1)`` bit for bit).
+
+    Examples:
+        >>> import numpy as np
+        >>> select_cells_cpu(np.array([[0.25, 0.5, 1.0]]), np.array([0.6]), 3)
+        array([2])
+    """
+    u = uniform * cdf[..., -1]
+    cells = (cdf < u[..., None]).sum(-1)
+    return np.minimum(cells, num_sigma_points - 1, out=cells)
+
+
+def _truncated_normal_in_cell_cpu(cell: torch.Tensor | np.ndarray, u: torch.Tensor, t: _CellTables, std: float,
+                                  dtype: torch.dtype) -> torch.Tensor:
+    """:func:`sample_truncated_normal_in_cell` on the CPU, without the far-tail branch.
+
+    Why: the draw is ~20 elementwise operations on a few dozen numbers per collected step, where
+    each torch call costs several microseconds of dispatch and NumPy's about one. Every operation
+    is the torch path's, in its order, each correctly rounded in IEEE float64 (subtraction,
+    multiplication, addition, min/max, the cast, ``nextafter``) or torch's own (``ndtri``), so the
+    draws are bitwise the torch path's (``tests/test_adversary.py``).
+    """
+    tab = t.stacked[cell if isinstance(cell, np.ndarray) else cell.numpy()]
+    a, b, cdf_a, cdf_b, sign, lo, hi = (tab[..., i] for i in range(7))
+    p = cdf_a + u.numpy() * (cdf_b - cdf_a)
+    x = torch.special.ndtri(torch.from_numpy(p)).numpy()
+    x = np.maximum(np.minimum(x, b), a) * sign * std
+    np_dtype = _NUMPY_DTYPES[dtype]
+    out = x.astype(np_dtype)
+    below = out.astype(np.float64) <= lo
+    if below.any():  # rounding put a draw on the cell's lower edge: one ulp up
+        out = np.where(below, np.nextafter(out, np_dtype(np.inf)), out)
+    above = out.astype(np.float64) > hi
+    if above.any():
+        out = np.where(above, np.nextafter(out, np_dtype(-np.inf)), out)
+    return torch.from_numpy(np.ascontiguousarray(out))
 
 
 def thesis_epsilon(std: float) -> float:

@@ -89,7 +89,7 @@ def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None
     adversarial = models.adversary is not None and adv_cfg.collection == "adversarial"
     collector = make_collector(
         col, cfg.env, models.actor, seed=cfg.seed, total_frames=col.total_frames - frames, device=device,
-        noise_source=models.adversary.noise_source() if adversarial else None,
+        noise_source=_adversary_noise_source(models) if adversarial else None,
     )
     if payload is not None:
         ckpt.restore_collector_state(collector, payload)
@@ -148,6 +148,13 @@ def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None
     trainer.register_op("post_steps", ProgressBarHook(col.total_frames, initial=frames,
                                                       disable=not cfg.logger.progress_bar))
     return trainer, models
+
+
+def _adversary_noise_source(models: Any):
+    """The adversary as the collector's noise source; the step's observation is normalised once
+    (the actor's ``observation_normalized``) when actor and adversary share their normalizer."""
+    shared = models.normalizer is not None and models.adversary.normalizer is models.normalizer
+    return models.adversary.noise_source(normalized_observation_key="observation_normalized" if shared else None)
 
 
 def _register_adversary_hooks(trainer: Trainer, cfg: Any, models: Any, loss: torch.nn.Module) -> None:
