@@ -122,18 +122,13 @@ def test_tabular_cli_refuses_unknown_experiment(tmp_path, capsys):
 @pytest.mark.parametrize(
     "cfg,label",
     [
-        # today's layout: algorithm and adversary are separate choices
+        # algorithm and adversary are separate choices (the only layout since upgrade_config went)
         ({"algo": {"name": "ppo"}, "adversary": {"name": "tg"}, "env": {"noise": {"distribution": "gaussian"}}}, "tg_ppo"),
         ({"algo": {"name": "ppo"}, "adversary": {"name": "none"}, "env": {"noise": {"distribution": "none"}}}, "ppo"),
         ({"algo": {"name": "ppo"}, "adversary": {"name": "none"}, "env": {"noise": {"distribution": "gaussian"}}}, "ppo-G"),
         ({"algo": {"name": "ppo"}, "adversary": {"name": "none"}, "env": {"noise": {"distribution": "uniform"}}}, "ppo-U"),
         ({"algo": {"name": "ac"}, "adversary": {"name": "tg"}, "env": {"noise": {"distribution": "gaussian"}}}, "tg_ac"),
         ({"algo": {"name": "pg"}, "adversary": {"name": "none"}, "env": {"noise": {"distribution": "none"}}}, "pg"),
-        # run folders written before the split: algo.name carried the adversary, no adversary.name
-        ({"algo": {"name": "tg_ppo"}, "adversary": {"beta": 1.0}, "env": {"noise": {"distribution": "gaussian"}}}, "tg_ppo"),
-        ({"algo": {"name": "tg_pg"}, "adversary": {"beta": 1.0}, "env": {"noise": {"distribution": "uniform"}}}, "tg_pg"),
-        ({"algo": {"name": "ppo"}, "adversary": {"beta": 1.0}, "env": {"noise": {"distribution": "gaussian"}}}, "ppo-G"),
-        ({"algo": {"name": "ppo"}, "env": {"noise": {"distribution": "none"}}}, "ppo"),
     ],
 )
 def test_run_label_from_the_config(cfg, label):
@@ -181,7 +176,7 @@ def _cfg(algo: str, adversary: str | None, dist: str, seed: int) -> dict:
 def fake_runs(tmp_path):
     runs = [
         _fake_run(tmp_path, "tg0", cfg=_cfg("ppo", "tg", "gaussian", 0), final=2.0, curve=[(0, 1.0), (100, 2.0)]),
-        _fake_run(tmp_path, "tg1", cfg=_cfg("tg_ppo", None, "gaussian", 1), final=4.0, curve=[(0, 1.5), (100, 4.0)]),
+        _fake_run(tmp_path, "tg1", cfg=_cfg("ppo", "tg", "gaussian", 1), final=4.0, curve=[(0, 1.5), (100, 4.0)]),
         _fake_run(tmp_path, "dr0", cfg=_cfg("ppo", "none", "gaussian", 0), final=10.0, curve=[(0, 3.0), (100, 10.0)]),
     ]
     unfinished = tmp_path / "unfinished"
@@ -193,7 +188,7 @@ def test_summarize_runs_hand_computed(fake_runs):
     report = summarize_runs(fake_runs)
     assert [r["label"] for r in report["rows"]] == ["tg_ppo", "tg_ppo", "ppo-G"]  # unfinished skipped
     hop = report["summary"]["Hopper-v5"]
-    # tg_ppo: returns 2 and 4 (one run in the old config layout): mean 3, sem sqrt(2)/sqrt(2) = 1
+    # tg_ppo: returns 2 and 4: mean 3, sem sqrt(2)/sqrt(2) = 1
     assert hop["tg_ppo"] == {"final_return_mean": 3.0, "sem_over_seeds": 1.0, "seeds": 2, "per_seed": [2.0, 4.0]}
     assert hop["ppo-G"]["final_return_mean"] == 10.0 and math.isnan(hop["ppo-G"]["sem_over_seeds"])
     assert hop["ppo-G"]["seeds"] == 1
