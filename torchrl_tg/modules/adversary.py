@@ -529,9 +529,10 @@ class TransitionAdversary(TensorDictModuleBase):
             if self.normalizer is not None:
                 obs = self.normalizer.normalize(obs)
         action = self._action_features(tensordict.get(self._tensor_keys.action), obs)
-        batch = torch.broadcast_shapes(obs.shape[:-1], action.shape[:-1])
-        obs = obs.expand(*batch, obs.shape[-1])
-        action = action.expand(*batch, action.shape[-1])
+        if obs.shape[:-1] != action.shape[:-1]:  # (the per-step call has equal shapes: no broadcast)
+            batch = torch.broadcast_shapes(obs.shape[:-1], action.shape[:-1])
+            obs = obs.expand(*batch, obs.shape[-1])
+            action = action.expand(*batch, action.shape[-1])
         return torch.cat([obs, action], -1)
 
     def logits(self, tensordict: TensorDictBase) -> torch.Tensor:
