@@ -22,10 +22,10 @@ own ``F.linear``, which picks other BLAS kernels for its shapes, so a group's ne
 seeds' own networks to float32 rounding, not bit for bit; ``tests/test_stacked.py`` holds the
 per-seed reference (each seed's own ``nn.Sequential``) and the measured tolerances.
 
-Why not vmap everything (the update's first implementation): vmap re-dispatches each op through
-its batching rules and ``functional_call`` re-binds every parameter per call; with 64-sample
-minibatches that overhead, not arithmetic, was the cost (``benchmarks/seed_stacking_micro.py``:
-``baddbmm`` layers about 2x faster than vmap at S >= 4; docs/results/seed_batching/README.md).
+Why hand-written ``baddbmm`` layers and not vmap (the update's first implementation): vmap
+re-dispatches each op through its batching rules and ``functional_call`` re-binds every parameter
+per call, and on the project's small minibatches that overhead, not arithmetic, is the cost
+(``benchmarks/seed_stacking_micro.py``; the numbers are in docs/results/seed_batching/README.md).
 """
 
 from __future__ import annotations
