@@ -1,5 +1,7 @@
 """The transition adversary: a state-action-conditioned perturbation of the velocity-noise kernel.
 
+(Over 600 lines because the kernel and the module that parameterises it are one contract: their log-ratio, KL and draws must agree, so they are read and tested together.)
+
 Thesis chapter 3 (Theorems 3 and 4) trains an adversarial transition kernel ``p~_theta(s'|s, a)``
 against the nominal one ``p(s'|s, a)``; section 4.3 parameterises it, per velocity dimension, by a
 categorical distribution over ``K`` sigma points ``n * std * sqrt(2 ln 2)``. This module implements

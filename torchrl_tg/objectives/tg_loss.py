@@ -1,5 +1,7 @@
 """Transition-gradient losses: TG-PPO (Algorithm 3), TG-AC (Algorithm 2) and TG-PG (Algorithm 1).
 
+(Over 600 lines because TG-PPO, TG-AC and TG-PG are one implementation with three thin subclasses.)
+
 One shared :class:`TGPPOLoss` (a :class:`torchrl.objectives.ClipPPOLoss` subclass) holds the two
 players' objectives; TG-AC and TG-PG are *configurations* of it, exposed as the thin subclasses
 :class:`TGACLoss` and :class:`TGPGLoss` that only change defaults:

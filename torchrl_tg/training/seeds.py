@@ -1,5 +1,7 @@
 r"""Seed-vectorised training: one process trains S independent seeds at once (``num_seeds=S``).
 
+(Over 600 lines because the group's update, its advantage recursion and its parameter stacking are one mechanism, tested as one against the single run.)
+
 ``python train.py seed=0 num_seeds=8`` trains the runs of seeds ``0..7`` (``seed + i``) together and
 writes what 8 single runs would have written, one folder per seed: ``<out>/s<seed>/`` with its
 ``logs/``, ``checkpoints/last.pt`` and ``summary.json`` (each seed's stored config is the single

@@ -1,5 +1,7 @@
 """The training loop (agent and transition adversary) as a reusable component, and its updaters.
 
+(Over 600 lines because the loop and the updaters' one minibatch loop are kept side by side: the loop calls nothing else.)
+
 :class:`Trainer` is the one loop of the package: ``collect -> prepare -> update -> finish`` per
 batch, with hooks, pre-emption signals and a non-finite check. What a batch's update *is* belongs
 to its updater:
