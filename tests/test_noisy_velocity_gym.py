@@ -1,4 +1,4 @@
-"""NoisyVelocity on real simulators: Hopper-v5 (MuJoCo) and CartPole-v1."""
+"""NoisyVelocity on real simulators: Hopper-v5 (MuJoCo) and CartPole-v1; every built-in MuJoCo table (v4, v5)."""
 
 from __future__ import annotations
 
@@ -89,6 +89,12 @@ ALL_MUJOCO = [
     "Ant-v5",
     "InvertedPendulum-v5",
     "Reacher-v5",
+    "Hopper-v4",
+    "Walker2d-v4",
+    "HalfCheetah-v4",
+    "Ant-v4",
+    "InvertedPendulum-v4",
+    "Reacher-v4",
 ]
 
 
@@ -114,6 +120,38 @@ def test_builtin_tables(env_id):
     torch.testing.assert_close(diff[:, seen], expected, atol=1e-9, rtol=0)
     other = [i for i in range(diff.shape[-1]) if i not in seen]
     assert (diff[:, other] == 0).all()
+
+
+@pytest.mark.skipif(not HAS_MUJOCO, reason="mujoco not installed")
+@pytest.mark.parametrize("env_id", ALL_MUJOCO)
+def test_builtin_tables_against_the_envs_own_qvel(env_id):
+    """Each table row read off the env itself: write distinct values into ``data.qvel`` and see
+    which entries of the env's own ``_get_obs()`` change, and to what."""
+    import gymnasium as gym
+
+    from torchrl_tg.envs import find_simulator
+
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    adapter, indices = find_simulator(env)
+    u = env.unwrapped
+    assert adapter.velocity_size == u.model.nv
+    before = u._get_obs().copy()
+    qvel = 0.01 * np.arange(1, u.model.nv + 1) + 0.5  # distinct, inside the +-10 clip
+    u.data.qvel[:] = qvel
+    after = u._get_obs()
+    assert after.shape == env.observation_space.shape
+    table = adapter.velocity_observation_indices
+    changed = set(np.flatnonzero(after != before).tolist())
+    assert changed == {j for j in table if j is not None}
+    for i, j in enumerate(table):
+        if j is not None:
+            assert after[j] == qvel[i]
+    if env_id.startswith("Reacher"):  # the target's slide joints are neither observed nor perturbed
+        assert table[2:] == (None, None) and indices == (0, 1)
+    else:
+        assert indices == tuple(range(u.model.nv))
+    env.close()
 
 
 @pytest.mark.skipif(not HAS_MUJOCO, reason="mujoco not installed")

@@ -17,11 +17,21 @@ env id                  velocity    default indices    velocity ``i`` in observa
 ``Ant-v5``              qvel (14)   all 14             ``obs[13 + i]``                  no
 ``InvertedPendulum-v5`` qvel (2)    all 2              ``obs[2 + i]``                   no
 ``Reacher-v5``          qvel (4)    ``(0, 1)``         ``obs[6 + i]`` for i < 2         no
+``Hopper-v4``           qvel (6)    all 6              ``obs[5 + i]``                   +-10
+``Walker2d-v4``         qvel (9)    all 9              ``obs[8 + i]``                   +-10
+``HalfCheetah-v4``      qvel (9)    all 9              ``obs[8 + i]``                   no
+``Ant-v4``              qvel (14)   all 14             ``obs[13 + i]``                  no
+``InvertedPendulum-v4`` qvel (2)    all 2              ``obs[2 + i]``                   no
+``Reacher-v4``          qvel (4)    ``(0, 1)``         ``obs[6 + i]`` for i < 2         no
 ``CartPole-v1``         state (4)   ``(1, 3)``         ``obs[i]``                       no
 ======================  ==========  =================  ==============================  ========
 
 Notes on the table:
 
+- The v4 tasks (the thesis's) observe ``qpos``/``qvel`` as their v5 successors do, so their rows
+  match; Ant-v4's default observation is 27 entries (no contact forces, ``use_contact_forces=False``),
+  Ant-v5's 105 (contact forces after ``qvel``), Reacher-v4's is 11 (a 3-D fingertip - target) and
+  Reacher-v5's 10. gymnasium 1.x makes the v4 envs with a ``DeprecationWarning``.
 - MuJoCo indices refer to ``data.qvel`` (``model.nv`` entries); the free joint of Ant contributes 6
   entries (linear then angular velocity of the torso). The observation offsets are computed from
   the env instance, so ``exclude_current_positions_from_observation=False`` is handled.
@@ -435,15 +445,21 @@ def _mujoco_factory(
 
 def _register_builtins() -> None:
     clip = (-10.0, 10.0)
-    register_simulator("Hopper-v5", _mujoco_factory(1, clip=clip))
-    register_simulator("Walker2d-v5", _mujoco_factory(1, clip=clip))
-    register_simulator("HalfCheetah-v5", _mujoco_factory(1))
-    register_simulator("Ant-v5", _mujoco_factory(2))
-    register_simulator("InvertedPendulum-v5", _mujoco_factory(0))
-    # obs = cos(q[:2]), sin(q[:2]), qpos[2:], qvel[:2], fingertip - target: qvel[:2] at 6, 7.
-    register_simulator(
-        "Reacher-v5", _mujoco_factory(0, observed=2, fixed_offset=6), velocity_indices=(0, 1)
-    )
+    # v4 (the thesis's tasks) and v5 observe qpos and qvel alike: one table for both versions
+    # (v4's Ant observes no contact forces by default, v5's appends them after qvel)
+    for version in ("v4", "v5"):
+        register_simulator(f"Hopper-{version}", _mujoco_factory(1, clip=clip))
+        register_simulator(f"Walker2d-{version}", _mujoco_factory(1, clip=clip))
+        register_simulator(f"HalfCheetah-{version}", _mujoco_factory(1))
+        register_simulator(f"Ant-{version}", _mujoco_factory(2))
+        register_simulator(f"InvertedPendulum-{version}", _mujoco_factory(0))
+        # obs = cos(q[:2]), sin(q[:2]), qpos[2:], qvel[:2], fingertip - target: qvel[:2] at 6, 7
+        # (v4's fingertip - target has 3 entries, v5's 2).
+        register_simulator(
+            f"Reacher-{version}",
+            _mujoco_factory(0, observed=2, fixed_offset=6),
+            velocity_indices=(0, 1),
+        )
     register_simulator("CartPole-v1", CartPoleAdapter, velocity_indices=(1, 3))
 
 
