@@ -1,0 +1,240 @@
+"""The MuJoCo experiment of issue 27 (docs/results/mujoco/PLAN.md): train, watch, save and restore.
+
+    python docs/results/mujoco/campaign.py train --worker 0 --workers 2   # one of two workers
+    python docs/results/mujoco/campaign.py status                          # frames per job
+    python docs/results/mujoco/campaign.py save-state                      # into experiments/state/mujoco
+    python docs/results/mujoco/campaign.py restore-state                   # from it, where runs are missing
+
+Each job is one 15-seed group (``train.py ... num_seeds=15``) in ``RUNS/<env>/<method>/``
+(``RUNS``: ``$TG_CAMPAIGN_RUNS``, default ``/work/runs/mujoco``, outside the work tree so that a
+session's new checkout keeps it). A worker takes the next job, in :data:`JOBS` order, that is
+neither complete nor held by a live worker (a lock file with its pid), and runs it to the end;
+rerunning the same command continues a group from its checkpoints. Workers log to
+``RUNS/<env>/<method>.log``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[3]
+RUNS = Path(os.environ.get("TG_CAMPAIGN_RUNS", "/work/runs/mujoco"))
+STATE = ROOT / "experiments" / "state" / "mujoco"
+
+FRAMES = 1_000_000
+SEEDS = 15
+#: every method's overrides (PLAN.md, "Methods"); the label is the run folder's name
+METHODS = {
+    "tg_thesis": ["algo=tg_ppo", "env.noise.distribution=gaussian", "env.noise.std=0.01",
+                  "adversary.kl_target=null", "adversary.beta=1.0", "adversary.collection=nominal",
+                  "adversary.clip_epsilon=null"],
+    "ppo-G": ["algo=ppo", "env.noise.distribution=gaussian", "env.noise.std=0.01"],
+    "ppo-U": ["algo=ppo", "env.noise.distribution=uniform", "env.noise.std=0.01"],
+    "ppo": ["algo=ppo", "env.noise.distribution=none"],
+    "tg_default": ["algo=tg_ppo", "env.noise.distribution=gaussian", "env.noise.std=0.01"],
+    "kl_ball": ["algo=ppo", "env.noise.distribution=kl_ball", "env.noise.std=0.01", "env.noise.kl_radius=0.1"],
+}
+ENVS = ["hopper_v4", "walker2d_v4", "halfcheetah_v4"]
+#: the jobs in training order (PLAN.md, "Order")
+JOBS = [(env, method) for env in ENVS for method in METHODS]
+COMMON = [f"num_seeds={SEEDS}", "seed=0", f"collector.total_frames={FRAMES}", "checkpoint_interval=50000",
+          f"eval.interval={FRAMES}", "eval.episodes=5", "logger=csv", "logger.progress_bar=false"]
+
+
+def job_dir(env: str, method: str) -> Path:
+    return RUNS / env / method
+
+
+def command(env: str, method: str) -> list[str]:
+    """The ``train.py`` command of a job (rerun as it is, it continues the group)."""
+    out = job_dir(env, method)
+    cmd = [sys.executable, str(ROOT / "train.py"), f"env={env}", *METHODS[method], *COMMON,
+           f"hydra.run.dir={out}"]
+    if (out / "s0" / "checkpoints" / "last.pt").is_file():
+        cmd.append(f"resume={out}")
+    return cmd
+
+
+def frames_done(env: str, method: str) -> list[int]:
+    """Frames of each seed's last checkpoint (0 where none)."""
+    import torch
+
+    out = []
+    for s in range(SEEDS):
+        pt = job_dir(env, method) / f"s{s}" / "checkpoints" / "last.pt"
+        out.append(int(torch.load(pt, weights_only=True, map_location="cpu")["frames"]) if pt.is_file() else 0)
+    return out
+
+
+def complete(env: str, method: str) -> bool:
+    index = job_dir(env, method) / "seed_group.json"
+    if not index.is_file():
+        return False
+    status = json.loads(index.read_text()).get("status")
+    return isinstance(status, list) and all(s == "complete" for s in status)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except OSError:
+        return False
+    return True
+
+
+def _claim(env: str, method: str) -> bool:
+    lock = job_dir(env, method).with_suffix(".lock")
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    if lock.exists():
+        try:
+            if _alive(int(lock.read_text().strip() or 0)):
+                return False
+        except ValueError:
+            pass
+        lock.unlink(missing_ok=True)  # a dead worker's lock
+    try:
+        fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        return False
+    os.write(fd, str(os.getpid()).encode())
+    os.close(fd)
+    return True
+
+
+def train(worker: int, workers: int, only: list[str] | None) -> None:
+    while True:
+        todo = [j for j in JOBS if not complete(*j) and (only is None or j[1] in only or j[0] in only)]
+        # each worker prefers its own share of the order, then takes what is left
+        mine = todo[worker::workers] + [j for j in todo if j not in todo[worker::workers]]
+        job = next((j for j in mine if _claim(*j)), None)
+        if job is None:
+            print(f"worker {worker}: nothing left to take", flush=True)
+            return
+        env, method = job
+        log = job_dir(env, method).with_suffix(".log")
+        tic = time.time()
+        print(f"worker {worker}: {env}/{method} -> {job_dir(env, method)} (log {log})", flush=True)
+        try:
+            with open(log, "a") as f:
+                f.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(command(env, method))}\n")
+                f.flush()
+                rc = subprocess.call(command(env, method), stdout=f, stderr=subprocess.STDOUT, cwd=ROOT,
+                                     env={**os.environ, "OMP_NUM_THREADS": "1"})
+        finally:
+            job_dir(env, method).with_suffix(".lock").unlink(missing_ok=True)
+        print(f"worker {worker}: {env}/{method} exit {rc} after {time.time() - tic:.0f} s", flush=True)
+        if rc != 0:
+            print(f"worker {worker}: stopping (see {log})", flush=True)
+            return
+
+
+def status() -> None:
+    for env, method in JOBS:
+        d = job_dir(env, method)
+        state = "complete" if complete(env, method) else ("running" if d.with_suffix(".lock").exists() else "")
+        frames = frames_done(env, method) if d.exists() else [0] * SEEDS
+        print(f"{env:16s} {method:11s} {state:9s} frames per seed {min(frames):>9,d}..{max(frames):>9,d}")
+
+
+#: per seed, what a finished group keeps (experiments/state/README.md: the policy, summaries, curves)
+KEEP_LOGS = ("train/episode_return.csv", "eval/return_mean.csv", "time/group_fps.csv", "adversary/kl.csv",
+             "adversary/beta.csv")
+
+
+def save_state(include_running: bool) -> None:
+    """Copies each job's state into ``experiments/state/mujoco`` (finished: policies; running: all)."""
+    import torch
+
+    for env, method in JOBS:
+        src = job_dir(env, method)
+        if not (src / "s0").is_dir():
+            continue
+        done = complete(env, method)
+        if not done and not include_running:
+            continue
+        dst = STATE / env / method
+        shutil.rmtree(dst, ignore_errors=True)
+        dst.mkdir(parents=True)
+        for name in ("seed_group.json",):
+            if (src / name).is_file():
+                shutil.copy2(src / name, dst / name)
+        for s in range(SEEDS):
+            a, b = src / f"s{s}", dst / f"s{s}"
+            if not a.is_dir():
+                continue
+            for rel in ("summary.json", "PREEMPTED", ".hydra/config.yaml"):
+                if (a / rel).is_file():
+                    (b / rel).parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copy2(a / rel, b / rel)
+            for scalars in a.glob("logs/*/scalars"):
+                for rel in KEEP_LOGS if done else [p.relative_to(scalars) for p in scalars.rglob("*.csv")]:
+                    if (scalars / rel).is_file():
+                        out = b / scalars.relative_to(a) / rel
+                        out.parent.mkdir(parents=True, exist_ok=True)
+                        shutil.copy2(scalars / rel, out)
+            pt = a / "checkpoints" / "last.pt"
+            if pt.is_file():
+                (b / "checkpoints").mkdir(parents=True, exist_ok=True)
+                payload = torch.load(pt, weights_only=True, map_location="cpu")
+                if done:
+                    payload = {k: payload[k] for k in ("format_version", "config", "models", "frames", "extra")
+                               if k in payload}
+                torch.save(payload, b / "checkpoints" / "last.pt")
+        print(f"saved {env}/{method} ({'finished: policies' if done else 'in progress: full state'})")
+
+
+def restore_state() -> None:
+    """Copies saved jobs back to ``RUNS`` where a job's folder is missing or behind the saved one."""
+    for env, method in JOBS:
+        src = STATE / env / method
+        if not src.is_dir():
+            continue
+        dst = job_dir(env, method)
+        saved = _saved_frames(src)
+        if dst.exists() and min(frames_done(env, method)) >= saved:
+            continue
+        shutil.rmtree(dst, ignore_errors=True)
+        shutil.copytree(src, dst)
+        print(f"restored {env}/{method} ({saved:,} frames per seed)")
+
+
+def _saved_frames(folder: Path) -> int:
+    import torch
+
+    frames = [int(torch.load(p, weights_only=True, map_location="cpu")["frames"])
+              for p in folder.glob("s*/checkpoints/last.pt")]
+    return min(frames) if len(frames) == SEEDS else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("train")
+    t.add_argument("--worker", type=int, default=0)
+    t.add_argument("--workers", type=int, default=1)
+    t.add_argument("--only", nargs="*", help="envs or methods to restrict to")
+    sub.add_parser("status")
+    s = sub.add_parser("save-state")
+    s.add_argument("--include-running", action="store_true", help="also groups in progress (full checkpoints)")
+    sub.add_parser("restore-state")
+    a = p.parse_args(argv)
+    if a.cmd == "train":
+        train(a.worker, a.workers, a.only)
+    elif a.cmd == "status":
+        status()
+    elif a.cmd == "save-state":
+        save_state(a.include_running)
+    else:
+        restore_state()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
