@@ -1,5 +1,8 @@
 """BatchedMujocoStep against gymnasium's own ``env.step``, bit for bit, and when it must decline.
 
+Every env it serves is tested: v4 and v5 of Hopper, Walker2d, HalfCheetah, Ant, InvertedPendulum
+and Reacher.
+
 The oracle is a second set of envs, made and seeded the same way, stepped one ``env.step`` at a
 time with the per-env :func:`perturb_velocity`. Actions are large enough that Hopper and Walker2d
 fall (``terminated``) and the time limit is short (``truncated``), so resets land mid-batch.
@@ -25,16 +28,18 @@ from gymnasium.envs.mujoco.hopper_v5 import HopperEnv  # noqa: E402
 
 from torchrl_tg.collectors import VectorCollector  # noqa: E402
 from torchrl_tg.envs import find_simulator  # noqa: E402
-from torchrl_tg.envs.batched_step import BatchedMujocoStep  # noqa: E402
+from torchrl_tg.envs.batched_step import BatchedMujocoStep, _row_sums  # noqa: E402
 from torchrl_tg.envs.noise import perturb_velocity, velocity_index  # noqa: E402
 from torchrl_tg.training.config import compose_config  # noqa: E402
 from torchrl_tg.training.factories import make_env, make_models  # noqa: E402
 
-ENVS = ["Hopper-v5", "Walker2d-v5", "HalfCheetah-v5"]
+ENVS = [f"{name}-{version}" for version in ("v4", "v5") for name in
+        ("Hopper", "Walker2d", "HalfCheetah", "Ant", "InvertedPendulum", "Reacher")]
+NEVER_TERMINATE = ("HalfCheetah", "Reacher")
 
 
-def _make(env_id, n, **kw):
-    envs = [gym.make(env_id, max_episode_steps=23, **kw) for _ in range(n)]
+def _make(env_id, n, limit=23, **kw):
+    envs = [gym.make(env_id, max_episode_steps=limit, **kw) for _ in range(n)]
     for i, e in enumerate(envs):
         e.reset(seed=10 + i)
     return envs
@@ -51,7 +56,8 @@ def _physics(env):
 @pytest.mark.parametrize("env_id", ENVS)
 def test_steps_and_perturbations_match_env_step_bitwise(env_id):
     n = 3
-    fast, ref = _make(env_id, n), _make(env_id, n)
+    limit = 4 if env_id.startswith("InvertedPendulum") else 23  # it falls within ~10 steps
+    fast, ref = _make(env_id, n, limit), _make(env_id, n, limit)
     nu = fast[0].action_space.shape[0]
     obs_dim = fast[0].observation_space.shape[0]
     rng = np.random.default_rng(0)
@@ -86,7 +92,7 @@ def test_steps_and_perturbations_match_env_step_bitwise(env_id):
             assert np.array_equal(a.unwrapped.data.cfrc_ext, b.unwrapped.data.cfrc_ext)  # rnePostConstraint's
             assert a._elapsed_steps == b._elapsed_steps  # TimeLimit's counter, as the wrapper keeps it
     assert dones["truncated"] > 0
-    if env_id != "HalfCheetah-v5":
+    if not env_id.startswith(NEVER_TERMINATE):
         assert dones["terminated"] > 0
 
 
@@ -104,7 +110,7 @@ class _SubHopper(HopperEnv):
 
 
 @pytest.mark.parametrize("case", ["extra_wrapper", "two_time_limits", "subclass", "mixed_settings",
-                                  "mixed_classes", "cartpole", "many_actuators"])
+                                  "mixed_classes", "mixed_versions", "cartpole", "humanoid"])
 def test_declines_what_it_does_not_reproduce(case):
     if case == "extra_wrapper":
         envs = [gym.wrappers.ClipAction(gym.make("Hopper-v5"))]
@@ -116,32 +122,60 @@ def test_declines_what_it_does_not_reproduce(case):
         envs = [gym.make("Hopper-v5"), gym.make("Hopper-v5", forward_reward_weight=2.0)]
     elif case == "mixed_classes":
         envs = [gym.make("Hopper-v5"), gym.make("Walker2d-v5")]
+    elif case == "mixed_versions":
+        envs = [gym.make("Hopper-v4"), gym.make("Hopper-v5")]
     elif case == "cartpole":
         envs = [gym.make("CartPole-v1")]
     else:
-        envs = [gym.make("Ant-v5")]  # 8 actuators, and not a supported class either
+        envs = [gym.make("Humanoid-v5")]  # not a supported class
     assert BatchedMujocoStep.for_envs(envs) is None
 
 
-def test_settings_other_than_the_defaults_are_read_from_the_env():
-    kw = {"forward_reward_weight": 2.5, "ctrl_cost_weight": 0.3, "healthy_reward": 0.7,
-          "terminate_when_unhealthy": False, "exclude_current_positions_from_observation": False}
-    fast, ref = _make("Hopper-v5", 2, **kw), _make("Hopper-v5", 2, **kw)
+_LOCOMOTION = {"forward_reward_weight": 2.5, "ctrl_cost_weight": 0.3, "healthy_reward": 0.7,
+               "terminate_when_unhealthy": False, "exclude_current_positions_from_observation": False}
+_ANT = {"ctrl_cost_weight": 0.3, "contact_cost_weight": 2e-3, "healthy_reward": 0.7,
+        "terminate_when_unhealthy": False, "healthy_z_range": (0.3, 0.9),
+        "contact_force_range": (-0.5, 0.7), "exclude_current_positions_from_observation": False}
+
+
+@pytest.mark.parametrize(("env_id", "kw"), [
+    ("Hopper-v5", _LOCOMOTION), ("Hopper-v4", _LOCOMOTION),  # v4 pays healthy_reward when it falls
+    ("Ant-v4", {**_ANT, "use_contact_forces": True}),  # contact forces observed and paid for
+    ("Ant-v5", {**_ANT, "forward_reward_weight": 2.5, "include_cfrc_ext_in_observation": False}),
+    ("Reacher-v5", {"reward_dist_weight": 0.3, "reward_control_weight": 2.5}),
+])
+def test_settings_other_than_the_defaults_are_read_from_the_env(env_id, kw):
+    fast, ref = _make(env_id, 2, **kw), _make(env_id, 2, **kw)
+    nu = fast[0].action_space.shape[0]
     for e in fast + ref:
-        e.step(np.zeros(3, np.float32))
+        e.step(np.zeros(nu, np.float32))
     stepper = BatchedMujocoStep.for_envs(fast)
-    obs = np.empty((2, 12), np.float32)
+    assert stepper is not None
+    obs = np.empty((2, fast[0].observation_space.shape[0]), np.float32)
     rng = np.random.default_rng(1)
     for _ in range(40):
-        actions = rng.uniform(-3, 3, (2, 3)).astype(np.float32)
-        reward, terminated, _ = stepper.step(actions, obs)
+        actions = rng.uniform(-3, 3, (2, nu)).astype(np.float32)
+        reward, terminated, truncated = stepper.step(actions, obs)
         assert not terminated.any()
         for i, e in enumerate(ref):
             o, r, te, _, _ = e.step(actions[i])
             assert np.array_equal(obs[i], o.astype(np.float32)) and reward[i] == r and not te
+        for i in np.flatnonzero(truncated):
+            assert np.array_equal(fast[i].reset()[0], ref[i].reset()[0])
 
 
-@pytest.mark.parametrize("env", ["hopper", "halfcheetah"])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_row_sums_are_numpys_1d_sums(dtype):
+    """The control and contact costs' sums over rows: numpy's pairwise order, for every length."""
+    rng = np.random.default_rng(2)
+    for m in range(1, 129):
+        x = np.square(rng.standard_normal((50, m))).astype(dtype)
+        got = _row_sums(x)
+        assert got.dtype == dtype
+        assert np.array_equal(got, np.array([np.sum(row) for row in x], dtype)), m
+
+
+@pytest.mark.parametrize("env", ["hopper", "halfcheetah", "ant", "reacher_v4"])
 def test_vector_collector_batches_and_resume_match_the_env_step_loop(env):
     """The collector's batches are the same with and without the batched step, across a resume."""
     cfg = compose_config([f"env={env}"])

@@ -1,4 +1,4 @@
-"""One step of ``n`` gymnasium MuJoCo locomotion envs, their Python done once on ``[n]`` arrays.
+"""One step of ``n`` gymnasium MuJoCo envs, their Python done once on ``[n]`` arrays.
 
 Why this exists
 ---------------
@@ -21,12 +21,36 @@ snapshots (:mod:`torchrl_tg.envs.snapshot`) and a later ``env.step`` carry on un
 It serves only what it reproduces, and :meth:`BatchedMujocoStep.for_envs` returns ``None``
 otherwise (the caller then loops over ``env.step``):
 
-- the env classes of ``Hopper-v5``, ``Walker2d-v5`` and ``HalfCheetah-v5`` themselves (not
-  subclasses, which may override ``step``), all ``n`` the same class with equal settings;
+- the env classes themselves (not subclasses, which may override ``step``), all ``n`` the same
+  class with equal settings, of these envs (each tested bitwise against ``env.step``, with
+  default and other settings):
+
+  ==========================  ================================================================
+  env ids                     what its step computes, on ``[n]`` arrays
+  ==========================  ================================================================
+  ``Hopper-v4/v5``            forward + healthy - ctrl cost; z, angle and state-range health
+  ``Walker2d-v4/v5``          forward + healthy - ctrl cost; z and angle health
+  ``HalfCheetah-v4/v5``       forward - ctrl cost; never terminates
+  ``Ant-v4/v5``               torso ``xpos`` forward + healthy - ctrl (- contact) cost; finite
+                              state and z health; clipped ``cfrc_ext`` observed where the env
+                              does (v5 by default, v4 with ``use_contact_forces``)
+  ``InvertedPendulum-v4/v5``  1 (v4) or ``not terminated`` (v5); finite, ``|qpos[1]| <= 0.2``
+  ``Reacher-v4/v5``           -distance - ctrl cost (v4: distance before the step, v5: after);
+                              ``cos``/``sin`` of the arm angles; never terminates
+  ==========================  ================================================================
+
+  The v4 envs pay ``healthy_reward`` on every step, the falling one included, when
+  ``terminate_when_unhealthy`` (v5: only while healthy). Reacher's ``np.linalg.norm`` is called
+  per env (its ``dot`` is BLAS's, whose order of additions is not numpy's to promise);
+  ``cos``/``sin`` of the ``[n, 2]`` angles give each row's own bits (the bitwise tests check
+  it). Sums over actions and contact forces follow numpy's pairwise
+  order (``_row_sums``, tested against ``np.sum`` for every length up to 128, where it stops);
 - wrapped only by ``gym.make``'s ``TimeLimit`` (at most one), ``OrderEnforcing`` and
   ``PassiveEnvChecker``;
-- ``render_mode=None`` and fewer than 8 actuators (numpy sums fewer than 8 numbers in order, so a
-  row sum over ``[n, nu]`` is the 1-D sum of each row).
+- ``render_mode=None``, at most 128 actuators and 128 contact-force entries (``6 nbody``).
+
+Every env that the MuJoCo experiments use (v4 and v5 of the six above) is batched; any other
+env (e.g. Humanoid, Swimmer, CartPole) keeps the ``env.step`` loop.
 
 Example:
     >>> import gymnasium as gym, numpy as np
@@ -50,18 +74,55 @@ import numpy as np
 
 __all__ = ["BatchedMujocoStep"]
 
-# numpy adds fewer than 8 numbers sequentially (pairwise summation starts at 8): only then is a
-# row sum of [n, nu] the same bits as the env's 1-D np.sum
-_MAX_ACTUATORS = 8
+# numpy's pairwise summation (``pairwise_sum`` in numpy/_core/src/umath/loops_utils.h.src): one
+# running sum under 8 numbers, 8 interleaved accumulators up to 128, halves above
+_PAIRWISE_BLOCK = 128
 
 
-def _specs() -> dict[type, str]:
-    """Env class -> health rule ("hopper", "walker" or "none": HalfCheetah never terminates)."""
-    from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
-    from gymnasium.envs.mujoco.hopper_v5 import HopperEnv
-    from gymnasium.envs.mujoco.walker2d_v5 import Walker2dEnv
+def _row_sums(x: np.ndarray) -> np.ndarray:
+    """``[np.sum(row) for row in x]`` for ``x`` ``[n, m]`` (``m <= 128``), bit for bit, as column
+    operations: numpy's own order of additions for a 1-D sum of ``m`` numbers."""
+    m = x.shape[1]
+    if m < 8:
+        return np.sum(x, axis=1)  # a running sum along each row
+    r = [x[:, j].copy() for j in range(8)]
+    i = 8
+    while i < m - m % 8:
+        for j in range(8):
+            r[j] += x[:, i + j]
+        i += 8
+    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    for k in range(i, m):
+        res += x[:, k]
+    return res
 
-    return {HopperEnv: "hopper", Walker2dEnv: "walker", HalfCheetahEnv: "none"}
+
+def _specs() -> dict[type, tuple[str, int]]:
+    """Env class -> (kind, gymnasium version)."""
+    from gymnasium.envs.mujoco import (
+        ant_v4,
+        ant_v5,
+        half_cheetah_v4,
+        half_cheetah_v5,
+        hopper_v4,
+        hopper_v5,
+        inverted_pendulum_v4,
+        inverted_pendulum_v5,
+        reacher_v4,
+        reacher_v5,
+        walker2d_v4,
+        walker2d_v5,
+    )
+
+    return {
+        hopper_v4.HopperEnv: ("hopper", 4), hopper_v5.HopperEnv: ("hopper", 5),
+        walker2d_v4.Walker2dEnv: ("walker", 4), walker2d_v5.Walker2dEnv: ("walker", 5),
+        half_cheetah_v4.HalfCheetahEnv: ("cheetah", 4), half_cheetah_v5.HalfCheetahEnv: ("cheetah", 5),
+        ant_v4.AntEnv: ("ant", 4), ant_v5.AntEnv: ("ant", 5),
+        inverted_pendulum_v4.InvertedPendulumEnv: ("pendulum", 4),
+        inverted_pendulum_v5.InvertedPendulumEnv: ("pendulum", 5),
+        reacher_v4.ReacherEnv: ("reacher", 4), reacher_v5.ReacherEnv: ("reacher", 5),
+    }
 
 
 def _wrappers(env: Any) -> tuple[list[Any], Any] | None:
@@ -80,58 +141,99 @@ def _wrappers(env: Any) -> tuple[list[Any], Any] | None:
     return chain, env
 
 
-def _settings(base: Any, rule: str) -> tuple:
+def _ant_contact(base: Any, version: int) -> bool:
+    """Whether an Ant observes (v5) or pays for (v4) contact forces."""
+    if version == 4:
+        return bool(base._use_contact_forces)
+    return bool(base._include_cfrc_ext_in_observation)
+
+
+def _settings(base: Any, kind: str, version: int) -> tuple:
     """What the env's step reads besides its state; envs batched together must agree on it."""
-    s = (base.frame_skip, base.dt, base.model.nq, base.model.nv, base.model.nu,
-         base._forward_reward_weight, base._ctrl_cost_weight,
-         base._exclude_current_positions_from_observation)
-    if rule != "none":
-        s += (base._healthy_reward, base._terminate_when_unhealthy, base._healthy_z_range,
-              base._healthy_angle_range)
-    if rule == "hopper":
+    m = base.model
+    s = (type(base), base.frame_skip, base.dt, m.nq, m.nv, m.nu, m.nbody)
+    if kind in ("hopper", "walker", "cheetah", "ant"):
+        s += (base._ctrl_cost_weight, base._exclude_current_positions_from_observation)
+    if kind in ("hopper", "walker", "cheetah") or (kind == "ant" and version == 5):
+        s += (base._forward_reward_weight,)
+    if kind in ("hopper", "walker", "ant"):
+        s += (base._healthy_reward, base._terminate_when_unhealthy, base._healthy_z_range)
+    if kind in ("hopper", "walker"):
+        s += (base._healthy_angle_range,)
+    if kind == "hopper":
         s += (base._healthy_state_range,)
+    if kind == "ant":
+        body = base._main_body if version == 5 else "torso"
+        s += (base._contact_cost_weight, base._contact_force_range, _ant_contact(base, version),
+              int(m.body(body).id))
+    if kind == "reacher" and version == 5:
+        s += (base._reward_dist_weight, base._reward_control_weight)
     return s
 
 
 class BatchedMujocoStep:
-    """Steps ``n`` envs of one gymnasium MuJoCo locomotion class; see the module docstring.
+    """Steps ``n`` envs of one gymnasium MuJoCo class; see the module docstring.
 
     Build it with :meth:`for_envs`. Before :meth:`step`, every env must have been reset and
     stepped once through ``env.step`` (gymnasium's ``PassiveEnvChecker`` checks the first step);
     :meth:`ready` says whether that is so.
     """
 
-    def __init__(self, bases: Sequence[Any], chains: Sequence[list[Any]], rule: str) -> None:
+    def __init__(self, bases: Sequence[Any], chains: Sequence[list[Any]], kind: str,
+                 version: int) -> None:
         import mujoco
         from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
 
         self._mj_step, self._mj_rne_post = mujoco.mj_step, mujoco.mj_rnePostConstraint
         b0 = bases[0]
         self.num_envs = n = len(bases)
-        self._rule = rule
+        self._kind, self._version = kind, version
         # each env's model, data and buffer views, looked up once (MjData's arrays never move)
         self._per_env = [(b.model, b.data, b.data.ctrl, b.data.qpos, b.data.qvel) for b in bases]
+        self._xpos = [b.data.xpos for b in bases]
+        self._cfrc_views = [b.data.cfrc_ext for b in bases]
         self._frame_skip = int(b0.frame_skip)
         self._dt = b0.dt
-        self._start = 1 if b0._exclude_current_positions_from_observation else 0
-        self._nq = int(b0.model.nq)
-        self._forward_weight = b0._forward_reward_weight
-        self._ctrl_weight = b0._ctrl_cost_weight
-        if rule != "none":
+        self._nq, nv = int(b0.model.nq), int(b0.model.nv)
+        self._start = 0
+        if kind in ("hopper", "walker", "cheetah", "ant"):
+            excluded = 1 if kind != "ant" else 2
+            self._start = excluded if b0._exclude_current_positions_from_observation else 0
+            self._ctrl_weight = b0._ctrl_cost_weight
+        if kind in ("hopper", "walker", "cheetah") or (kind == "ant" and version == 5):
+            self._forward_weight = b0._forward_reward_weight
+        if kind in ("hopper", "walker", "ant"):
             self._healthy_reward = b0._healthy_reward
             self._terminate = b0._terminate_when_unhealthy
             self._z_range = b0._healthy_z_range
+        if kind in ("hopper", "walker"):
             self._angle_range = b0._healthy_angle_range
-        if rule == "hopper":
+        if kind == "hopper":
             self._state_range = b0._healthy_state_range
+        self._contact = False
+        if kind == "ant":
+            self._body = int(b0.model.body(b0._main_body if version == 5 else "torso").id)
+            self._contact = _ant_contact(b0, version)
+            self._contact_weight = b0._contact_cost_weight
+            self._force_range = b0._contact_force_range
+            self._cfrc = np.empty((n, int(b0.model.nbody), 6), np.float64)
+        if kind == "reacher":
+            self._fingertip = int(b0.model.body("fingertip").id)
+            self._target = int(b0.model.body("target").id)
+            self._vec = np.empty((n, 3), np.float64)  # fingertip - target after the step
+            self._norms = np.empty(n, np.float64)
+            if version == 5:
+                self._dist_weight = b0._reward_dist_weight
+                self._control_weight = b0._reward_control_weight
         self._time_limits = [next((w for w in c if type(w) is TimeLimit), None) for c in chains]
         self._checkers = [w for c in chains for w in c if type(w) is PassiveEnvChecker]
         self._orders = [w for c in chains for w in c if type(w) is OrderEnforcing]
         self._qpos = np.empty((n, self._nq), np.float64)
-        self._qvel = np.empty((n, int(b0.model.nv)), np.float64)
+        self._qvel = np.empty((n, nv), np.float64)
         self._x_before = np.empty(n, np.float64)
+        self._x_after = np.empty(n, np.float64)
         self._elapsed = np.zeros(n, np.int64)
-        self._never = np.zeros(n, bool)  # HalfCheetah's terminated (read only)
+        self._never = np.zeros(n, bool)  # terminated of HalfCheetah and Reacher (read only)
         self._never.flags.writeable = False
         self._limits = np.array([np.iinfo(np.int64).max if w is None else w._max_episode_steps
                                  for w in self._time_limits], np.int64)
@@ -144,26 +246,26 @@ class BatchedMujocoStep:
             envs: gymnasium envs, as ``gym.make`` returns them.
         """
         specs = _specs()
-        bases, chains, rule, settings = [], [], None, None
+        bases, chains, spec, settings = [], [], None, None
         for env in envs:
             found = _wrappers(env)
             if found is None:
                 return None
             chain, base = found
-            r = specs.get(type(base))
-            if r is None or (rule is not None and r != rule) or base.render_mode is not None:
+            sp = specs.get(type(base))
+            if sp is None or (spec is not None and sp != spec) or base.render_mode is not None:
                 return None
-            s = (type(base), *_settings(base, r))
+            if base.model.nu > _PAIRWISE_BLOCK or 6 * base.model.nbody > _PAIRWISE_BLOCK:
+                return None  # sums that _row_sums does not reproduce (the ctrl and contact costs)
+            s = _settings(base, *sp)
             if settings is not None and s != settings:
                 return None
-            if base.model.nu >= _MAX_ACTUATORS:
-                return None
-            rule, settings = r, s
+            spec, settings = sp, s
             bases.append(base)
             chains.append(chain)
         if not bases:
             return None
-        return cls(bases, chains, rule)
+        return cls(bases, chains, *spec)
 
     def ready(self) -> bool:
         """Whether every env has been reset and has had its checked first step."""
@@ -171,10 +273,70 @@ class BatchedMujocoStep:
 
     def _observe(self, rows: np.ndarray | slice, out: np.ndarray) -> None:
         """The envs' ``_get_obs()`` from the ``[n]`` state buffers, cast into ``out``'s dtype."""
+        kind = self._kind
+        qpos, vel = self._qpos[rows], self._qvel[rows]
+        if kind == "reacher":  # cos(q[:2]), sin(q[:2]), qpos[2:], qvel[:2], fingertip - target
+            out[:, 0:2] = np.cos(qpos[:, :2])
+            out[:, 2:4] = np.sin(qpos[:, :2])
+            out[:, 4:6] = qpos[:, 2:]
+            out[:, 6:8] = vel[:, :2]
+            out[:, 8:] = self._vec[rows, : out.shape[1] - 8]  # v4: 3 entries, v5: 2
+            return
         p = self._nq - self._start
-        out[:, :p] = self._qpos[rows, self._start:]
-        vel = self._qvel[rows]
-        out[:, p:] = vel if self._rule == "none" else np.clip(vel, -10, 10)
+        out[:, :p] = qpos[:, self._start:]
+        if kind in ("hopper", "walker"):
+            vel = np.clip(vel, -10, 10)
+        out[:, p:p + vel.shape[1]] = vel
+        if self._contact:  # clip(cfrc_ext) flattened: v4 every body, v5 from body 1 on
+            lo, hi = self._force_range
+            forces = np.clip(self._cfrc[rows, (1 if self._version == 5 else 0):], lo, hi)
+            out[:, p + vel.shape[1]:] = forces.reshape(len(forces), -1)
+
+    def _simulate(self, actions: np.ndarray) -> None:
+        """``do_simulation`` for every env, reading what each kind's reward needs around it."""
+        qpos, qvel, xb, xa = self._qpos, self._qvel, self._x_before, self._x_after
+        mj_step, rne, fs, kind = self._mj_step, self._mj_rne_post, self._frame_skip, self._kind
+        if kind in ("hopper", "walker", "cheetah"):
+            for i, (m, d, ctrl, q, v) in enumerate(self._per_env):
+                xb[i] = q[0]
+                ctrl[:] = actions[i]
+                mj_step(m, d, nstep=fs)
+                rne(m, d)
+                qpos[i] = q
+                qvel[i] = v
+            xa[:] = qpos[:, 0]
+        elif kind == "ant":  # the main body's x position (xpos: from the last substep's start)
+            b, cfrc = self._body, self._cfrc
+            for i, ((m, d, ctrl, q, v), xpos) in enumerate(zip(self._per_env, self._xpos)):
+                xb[i] = xpos[b, 0]
+                ctrl[:] = actions[i]
+                mj_step(m, d, nstep=fs)
+                rne(m, d)
+                xa[i] = xpos[b, 0]
+                qpos[i] = q
+                qvel[i] = v
+                cfrc[i] = self._cfrc_views[i]
+        elif kind == "reacher":
+            f, g, vec, norms, norm = self._fingertip, self._target, self._vec, self._norms, np.linalg.norm
+            before = self._version == 4  # v4's distance reward is read before the step
+            for i, ((m, d, ctrl, q, v), xpos) in enumerate(zip(self._per_env, self._xpos)):
+                if before:
+                    norms[i] = norm(xpos[f] - xpos[g])
+                ctrl[:] = actions[i]
+                mj_step(m, d, nstep=fs)
+                rne(m, d)
+                vec[i] = xpos[f] - xpos[g]
+                if not before:
+                    norms[i] = norm(vec[i])
+                qpos[i] = q
+                qvel[i] = v
+        else:
+            for i, (m, d, ctrl, q, v) in enumerate(self._per_env):
+                ctrl[:] = actions[i]
+                mj_step(m, d, nstep=fs)
+                rne(m, d)
+                qpos[i] = q
+                qvel[i] = v
 
     def step(self, actions: np.ndarray, obs_out: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``env.step(actions[i])`` for every env.
@@ -186,37 +348,59 @@ class BatchedMujocoStep:
 
         Returns:
             ``reward`` (float64), ``terminated`` and ``truncated`` (bool), each ``[n]``; copy
-            ``terminated`` before writing to it (HalfCheetah's is one shared read-only array).
+            ``terminated`` before writing to it (HalfCheetah's and Reacher's is one shared
+            read-only array).
         """
-        qpos, qvel, xb = self._qpos, self._qvel, self._x_before
-        mj_step, rne, fs = self._mj_step, self._mj_rne_post, self._frame_skip
-        for i, (m, d, ctrl, q, v) in enumerate(self._per_env):
-            xb[i] = q[0]
-            ctrl[:] = actions[i]
-            mj_step(m, d, nstep=fs)
-            rne(m, d)
-            qpos[i] = q
-            qvel[i] = v
+        self._simulate(actions)
         for i, w in enumerate(self._time_limits):
             if w is not None:
                 w._elapsed_steps += 1
                 self._elapsed[i] = w._elapsed_steps
         truncated = self._elapsed >= self._limits
         self._observe(slice(None), obs_out)
+        kind, v4 = self._kind, self._version == 4
+        qpos = self._qpos
+        if kind == "pendulum":  # terminated on the float64 observation [qpos, qvel]
+            finite = np.isfinite(qpos).all(axis=1) & np.isfinite(self._qvel).all(axis=1)
+            terminated = ~finite | (np.abs(qpos[:, 1]) > 0.2)
+            # v4: reward 1.0 every step; v5: int(not terminated)
+            reward = np.ones(len(qpos)) if v4 else (~terminated).astype(np.float64)
+            return reward, terminated, truncated
+        sq = np.square(actions)
+        if kind == "reacher":
+            # v4: -norm + -sum(a^2); v5: -norm * w_dist + -sum(a^2) * w_control (sum in float32)
+            if v4:
+                return -self._norms + -_row_sums(sq), self._never, truncated
+            dist = -self._norms * self._dist_weight
+            return dist + -_row_sums(sq) * self._control_weight, self._never, truncated
         # the env's reward, op for op: (x_after - x_before) / dt, weight * v, then a float32
         # control cost (python float * float32 stays float32) subtracted in float64
-        forward = self._forward_weight * ((qpos[:, 0] - xb) / self._dt)
-        ctrl_cost = self._ctrl_weight * np.sum(np.square(actions), axis=1)
-        if self._rule == "none":
-            return forward - ctrl_cost, self._never, truncated
-        z, angle = qpos[:, 1], qpos[:, 2]
-        healthy = ((self._z_range[0] < z) & (z < self._z_range[1])
-                   & (self._angle_range[0] < angle) & (angle < self._angle_range[1]))
-        if self._rule == "hopper":
-            lo, hi = self._state_range
-            state = np.concatenate((qpos[:, 2:], qvel), axis=1)
-            healthy &= np.all((lo < state) & (state < hi), axis=1)
-        reward = (forward + healthy * self._healthy_reward) - ctrl_cost
+        velocity = (self._x_after - self._x_before) / self._dt
+        ctrl_cost = self._ctrl_weight * _row_sums(sq)
+        if kind == "cheetah":
+            return self._forward_weight * velocity - ctrl_cost, self._never, truncated
+        if kind == "ant":
+            forward = velocity if v4 else velocity * self._forward_weight
+            z = qpos[:, 2]
+            healthy = (np.isfinite(qpos).all(axis=1) & np.isfinite(self._qvel).all(axis=1)
+                       & (self._z_range[0] <= z) & (z <= self._z_range[1]))
+        else:
+            forward = self._forward_weight * velocity
+            z, angle = qpos[:, 1], qpos[:, 2]
+            healthy = ((self._z_range[0] < z) & (z < self._z_range[1])
+                       & (self._angle_range[0] < angle) & (angle < self._angle_range[1]))
+            if kind == "hopper":
+                lo, hi = self._state_range
+                state = np.concatenate((qpos[:, 2:], self._qvel), axis=1)
+                healthy &= np.all((lo < state) & (state < hi), axis=1)
+        # v4 pays the healthy reward on every step when it terminates on falling (the last too)
+        paid = healthy | bool(self._terminate) if v4 else healthy
+        costs = ctrl_cost
+        if kind == "ant" and (self._contact or not v4):  # v5 always pays for contact forces
+            lo, hi = self._force_range
+            forces = np.clip(self._cfrc, lo, hi).reshape(len(qpos), -1)
+            costs = ctrl_cost + self._contact_weight * _row_sums(np.square(forces))
+        reward = (forward + paid * self._healthy_reward) - costs
         terminated = ~healthy & bool(self._terminate)
         return reward, terminated, truncated
 
@@ -228,7 +412,7 @@ class BatchedMujocoStep:
         :meth:`step` left (in float64, as ``perturb_velocity`` does), writes them back to
         ``data.qvel`` and writes the observations into ``obs_out[rows]`` (``obs_out`` is
         ``[n, obs_dim]``). Valid for :class:`~torchrl_tg.envs.MujocoAdapter` without ``forward``:
-        nothing but ``data.qvel`` changes.
+        nothing but ``data.qvel`` changes (contact forces and body positions keep their values).
         """
         if len(rows) == 0:
             return
