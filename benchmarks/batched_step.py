@@ -7,6 +7,9 @@ timed with ``time.process_time``. Prints one JSON line per configuration: the CP
 env step of each side per repetition and the median ratio loop / batched.
 
     python benchmarks/batched_step.py --envs Hopper-v5,Walker2d-v5,HalfCheetah-v5 --n 1,8,16 --steps 500 --reps 5
+
+``--envs all`` takes every env id ``BatchedMujocoStep`` serves (v4 and v5 of Hopper, Walker2d,
+HalfCheetah, Ant, InvertedPendulum, Reacher); an id it declines is reported and skipped.
 """
 
 from __future__ import annotations
@@ -21,6 +24,9 @@ import gymnasium as gym
 import numpy as np
 
 from torchrl_tg.envs.batched_step import BatchedMujocoStep
+
+ALL = [f"{name}-{version}" for version in ("v4", "v5")
+       for name in ("Hopper", "Walker2d", "HalfCheetah", "Ant", "InvertedPendulum", "Reacher")]
 
 
 def _envs(env_id: str, n: int) -> list:
@@ -39,10 +45,13 @@ def main() -> None:
     p.add_argument("--reps", type=int, default=5)
     a = p.parse_args()
     warnings.filterwarnings("ignore")
-    for env_id in a.envs.split(","):
+    for env_id in ALL if a.envs == "all" else a.envs.split(","):
         for n in (int(x) for x in a.n.split(",")):
             loop_envs, batched_envs = _envs(env_id, n), _envs(env_id, n)
             stepper = BatchedMujocoStep.for_envs(batched_envs)
+            if stepper is None:
+                print(json.dumps({"env": env_id, "n": n, "batched": "declined"}), flush=True)
+                continue
             nu = loop_envs[0].action_space.shape[0]
             obs = np.empty((n, loop_envs[0].observation_space.shape[0]), np.float32)
             actions = np.random.default_rng(0).uniform(-1, 1, (a.steps, n, nu)).astype(np.float32)
