@@ -102,6 +102,13 @@ def test_wrong_type_fails_at_composition():
         (["algo=tg_ppo", "adversary.num_sigma_points=8"], "adversary.num_sigma_points"),
         (["algo=tg_ppo", "adversary.std=0.02"], "adversary.std"),
         (["algo=tg_ppo", "env.noise.distribution=uniform"], "env.noise.distribution"),
+        (["env.noise.kl_radius=-0.1"], "env.noise.kl_radius"),
+        (["env.noise.distribution=kl_ball", "env.noise.kl_radius=-0.1"], "env.noise.kl_radius"),
+        (["env.noise.distribution=kl_ball", "env.noise.std=0"], "env.noise.std"),
+        (["env.noise.distribution=kl_ball", "env.noise.num_sigma_points=4"], "env.noise.num_sigma_points"),
+        (["env.noise.distribution=kl_ball", "env.noise.velocity_indices=[0]", "env.noise.kl_radius=1"],
+         "env.noise.kl_radius"),  # one dim: beyond -log of the largest nominal cell probability
+        (["algo=tg_ppo", "env.noise.distribution=kl_ball"], "env.noise.distribution"),
         (["algo=tg_ppo", "adversary.ratio_mode=approx"], "adversary.ratio_mode"),
         (["collector.frames_per_batch=2000", "collector.num_envs=3"], "collector.frames_per_batch"),
         (["algo.num_minibatches=30"], "algo.num_minibatches"),

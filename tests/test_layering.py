@@ -23,8 +23,8 @@ PACKAGE_DIR = Path(__file__).resolve().parents[1] / "torchrl_tg"
 PACKAGE_ORDER = (
     ("_kwargs", "errors", "stats", "run_folder"),  # foundations: standard library (and torch) only
     ("tabular",),  # exact oracles: self-contained
-    ("envs",),
-    ("modules",),
+    ("modules",),  # the sigma-point kernel maths and networks: torch only
+    ("envs",),  # the noise draws, kl_ball's among them, use the sigma-point kernel
     ("objectives",),
     ("collectors",),
     ("training",),

@@ -98,6 +98,9 @@ CASES = {
     "tg_ppo-hopper-adversarial": ["env=hopper", "algo=tg_ppo", "adversary.collection=adversarial"],
     "ppo-hopper-2envs": ["env=hopper", "algo=ppo", "collector.num_envs=2"],
     "ppo-hopper": ["env=hopper", "algo=ppo"],
+    # DR over TG's KL ball: each env's episode kernel is per-env state, redrawn at its resets
+    "ppo-hopper-2envs-kl_ball": ["env=hopper", "algo=ppo", "collector.num_envs=2",
+                                 "env.noise.distribution=kl_ball"],
     # the thesis's CartPole setting: one env per seed (unbatched policy input), nominal collection
     "tg_pg-cartpole": ["env=cartpole", "algo=tg_pg", "adversary.collection=nominal"],
     "tg_ppo-cartpole-adversarial": ["env=cartpole", "algo=tg_ppo", "adversary.collection=adversarial"],

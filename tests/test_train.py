@@ -59,11 +59,14 @@ def test_other_algorithms_run(tmp_path, algo):
 
 
 @pytest.mark.parametrize(
-    "env,algo,collector",
-    [("hopper", "ppo", "single"), ("cartpole", "tg_ppo", "single"), ("hopper", "tg_ppo", "vector")],
+    "env,algo,collector,noise",
+    [("hopper", "ppo", "single", "gaussian"), ("cartpole", "tg_ppo", "single", "gaussian"),
+     ("hopper", "tg_ppo", "vector", "gaussian"),
+     # kl_ball: each env's episode kernel is in the checkpoint (transform state / collector state)
+     ("hopper", "ppo", "single", "kl_ball"), ("hopper", "ppo", "vector", "kl_ball")],
 )
-def test_resume_is_exact(tmp_path, env, algo, collector):
-    base = [f"env={env}", f"algo={algo}", f"collector={collector}", *TINY[2:],
+def test_resume_is_exact(tmp_path, env, algo, collector, noise):
+    base = [f"env={env}", f"algo={algo}", f"collector={collector}", f"env.noise.distribution={noise}", *TINY[2:],
             "collector.frames_per_batch=128", "collector.total_frames=512", "checkpoint_interval=128"]
     full = train.run(compose_cfg(base), tmp_path / "full")
     train.run(compose_cfg([*base, "stop_after_frames=256"]), tmp_path / "part1")

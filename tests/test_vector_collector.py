@@ -54,6 +54,9 @@ def _vector(cfg, models, *, seed=SEED, total_frames=-1, **kw):
     noise = cfg.env.noise
     kw.setdefault("noise_std", noise.std)
     kw.setdefault("noise_distribution", noise.distribution)
+    if kw["noise_distribution"] == "kl_ball":
+        kw.setdefault("kl_radius", noise.kl_radius)
+        kw.setdefault("num_sigma_points", noise.num_sigma_points)
     return VectorCollector(
         [functools.partial(gym.make, cfg.env.id)] * cfg.collector.num_envs, models.actor,
         frames_per_batch=cfg.collector.frames_per_batch, total_frames=total_frames, seed=seed, **kw,
@@ -79,7 +82,7 @@ def _assert_same(a: TensorDictBase, b: TensorDictBase):
 @pytest.mark.parametrize(
     "env,num_envs,distribution",
     [("hopper", 1, "gaussian"), ("cartpole", 1, "gaussian"), ("cartpole", 1, "uniform"),
-     ("hopper", 4, "gaussian")],
+     ("hopper", 4, "gaussian"), ("cartpole", 1, "kl_ball"), ("hopper", 4, "kl_ball")],
 )
 def test_matches_torchrl_collector_stochastic(env, num_envs, distribution):
     """Noise on, stochastic policy: identical keys, dtypes, values and draws over two batches."""
@@ -220,9 +223,11 @@ def test_adversary_noise_source():
     assert b["next", "transition_noise"].abs().sum() > 0
 
 
-@pytest.mark.parametrize("env,num_envs", [("hopper", 2), ("cartpole", 1)])
-def test_resume_via_state_dict_is_exact(env, num_envs):
-    cfg, models = _setup(env, num_envs, frames=100)
+@pytest.mark.parametrize("env,num_envs,distribution",
+                         [("hopper", 2, "gaussian"), ("cartpole", 1, "gaussian"), ("hopper", 2, "kl_ball")])
+def test_resume_via_state_dict_is_exact(env, num_envs, distribution):
+    """kl_ball: the state holds each env's current kernel (a fresh collector's reset drew others)."""
+    cfg, models = _setup(env, num_envs, frames=100, extra=[f"env.noise.distribution={distribution}"])
     col = _vector(cfg, models)
     (first,) = _batches(col, 1)
     buf = io.BytesIO()
@@ -231,6 +236,9 @@ def test_resume_via_state_dict_is_exact(env, num_envs):
     buf.seek(0)
     state = torch.load(buf, weights_only=True)
     fresh = _vector(cfg, models, seed=123)  # a different seed: everything must come from the state
+    if distribution == "kl_ball":
+        fresh.reset()
+        assert not torch.equal(torch.from_numpy(fresh._kernel_logits), state["collector"]["kernel_logits"])
     fresh.load_state_dict(state["collector"])
     torch.set_rng_state(state["rng"])
     _assert_same(expected, next(iter(fresh)))

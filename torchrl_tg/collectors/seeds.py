@@ -448,7 +448,7 @@ class SeedGroupCollector(VectorCollector):
         first = members[0]
         for m in members[1:]:
             for attr in ("num_envs", "frames_per_batch", "obs_dim", "noise_dim", "discrete", "track_traj_ids",
-                         "noise_distribution"):
+                         "noise_distribution", "kl_ball"):
                 if getattr(m, attr) != getattr(first, attr):
                     raise ValueError(f"SeedGroupCollector: members differ in {attr}.")
         self.members, self.rng = members, rng
@@ -460,6 +460,7 @@ class SeedGroupCollector(VectorCollector):
         self.policy = first.policy
         self.weights_from = None
         self.noise_distribution = first.noise_distribution
+        self.kl_ball = first.kl_ball
         self._noise_source = None
         self.track_traj_ids = first.track_traj_ids
         self.batched_step = first.batched_step
@@ -491,7 +492,7 @@ class SeedGroupCollector(VectorCollector):
             if not m._started:
                 m._reset_all()  # seeded as the single run's first rollout would
         n = self.per_seed_envs
-        for name in ("_obs", "_nominal", "_noise", "_steps", "_returns", "_traj"):
+        for name in ("_obs", "_nominal", "_noise", "_kernel_logits", "_steps", "_returns", "_traj"):
             joined = np.concatenate([getattr(m, name) for m in self.members])
             setattr(self, name, joined)
             for s, m in enumerate(self.members):

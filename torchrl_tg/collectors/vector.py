@@ -23,7 +23,9 @@ against TorchRL's ``Collector`` for a fixed seed, with noise and a stochastic po
   (:mod:`torchrl_tg.envs.noise`) as :class:`~torchrl_tg.envs.NoisyVelocity`: one draw of ``D`` values per env and step from the env's own ``torch.Generator``
   (seeded ``seed + i`` like the transform), zero noise and ``observation == nominal_observation`` on
   done steps, an optional ``noise_source(td) -> Tensor[N, D]`` called once per step on the batched
-  ``[N]`` step TensorDict (root ``observation``, ``action`` and the policy's outputs);
+  ``[N]`` step TensorDict (root ``observation``, ``action`` and the policy's outputs); with
+  ``kl_ball`` each env's kernel is redrawn from its generator when the env resets, as the
+  transform's ``_reset`` does (:mod:`torchrl_tg.envs.kl_ball`);
 - it clips continuous actions to the action bounds for the simulator only and stores the unclipped
   sample (``ClipTransform(in_keys_inv=["action"])``, CleanRL's ``ClipAction``);
 - it resets finished envs in the same step: ``("next", ...)`` holds the final transition and the
@@ -38,7 +40,7 @@ env), so losses, value estimators and ``train.py`` are unchanged.
 Checkpoints: :meth:`VectorCollector.state_dict` holds the carried step state, every simulator's
 state (MuJoCo ``mj_getState(mjSTATE_INTEGRATION)``, CartPole ``state``), its ``np_random`` and
 ``TimeLimit`` counters (:func:`torchrl_tg.envs.snapshot.gym_env_state`), the noise generators
-and the trajectory counter; everything is a tensor, number, list or dict, so it loads with
+(and ``kl_ball``'s current kernel per env) and the trajectory counter; everything is a tensor, number, list or dict, so it loads with
 ``torch.load(weights_only=True)``.
 """
 
@@ -60,6 +62,7 @@ from torchrl_tg.envs.noise import (
     check_noise_config,
     check_noise_source,
     draw_velocity_noise_rows,
+    make_kl_ball,
     noise_from_source,
     noise_scales,
     noise_source_assignment_error,
@@ -112,8 +115,13 @@ class VectorCollector:
         frames_per_batch (int): frames per yielded batch; a multiple of ``num_envs``.
         total_frames (int): iteration stops once this many frames were yielded; ``-1``: never.
         noise_std (float): standard deviation of the velocity noise. Defaults to ``0.0``.
-        noise_distribution (str): ``"gaussian"``, ``"uniform"`` (on ``[-sqrt(3) std, sqrt(3) std]``)
-            or ``"none"``. Defaults to ``"gaussian"``.
+        noise_distribution (str): ``"gaussian"``, ``"uniform"`` (on ``[-sqrt(3) std, sqrt(3) std]``),
+            ``"kl_ball"`` (each episode's noise from a random sigma-point kernel at KL
+            ``kl_radius`` from the Gaussian of ``noise_std``; :mod:`torchrl_tg.envs.kl_ball`) or
+            ``"none"``. Defaults to ``"gaussian"``.
+        kl_radius (float): ``kl_ball`` only: nats per step, summed over the velocity dims.
+            Defaults to ``0.1``.
+        num_sigma_points (int): ``kl_ball`` only: cells per velocity dim. Defaults to 9.
         velocity_indices (sequence of int, optional): perturbed velocity entries (default: the
             simulator registry's).
         seed (int or sequence of int, optional): an int: env ``i``'s simulator is seeded with the
@@ -165,7 +173,9 @@ class VectorCollector:
         frames_per_batch: int,
         total_frames: int = -1,
         noise_std: float = 0.0,
-        noise_distribution: Literal["gaussian", "uniform", "none"] = "gaussian",
+        noise_distribution: Literal["gaussian", "uniform", "kl_ball", "none"] = "gaussian",
+        kl_radius: float = 0.1,
+        num_sigma_points: int = 9,
         velocity_indices: Sequence[int] | None = None,
         seed: int | Sequence[int] | None = None,
         noise_source: Callable[[TensorDictBase], torch.Tensor] | None = None,
@@ -187,6 +197,10 @@ class VectorCollector:
             noise_std, noise_distribution, owner="VectorCollector", std_name="noise_std",
             distribution_name="noise_distribution",
         )
+        #: ``kl_ball``'s :class:`~torchrl_tg.envs.kl_ball.KLBall` (``None`` for the other distributions)
+        self.kl_ball = make_kl_ball(noise_std, noise_distribution, kl_radius=kl_radius,
+                                    num_sigma_points=num_sigma_points, owner="VectorCollector",
+                                    std_name="noise_std")
         if exploration_type not in _INTERACTIONS:
             raise ValueError(f"VectorCollector: exploration_type must be one of {tuple(_INTERACTIONS)}.")
         self.num_envs = n
@@ -215,6 +229,8 @@ class VectorCollector:
         self.velocity_indices = tuple(indices)
         self._index_np = velocity_index(adapters[0], indices)
         self.noise_dim = len(indices)
+        if self.kl_ball is not None:
+            self.kl_ball.check_dim(self.noise_dim, owner="VectorCollector")
 
         space = self.envs[0].action_space
         self.discrete = not np.issubdtype(space.dtype, np.floating)
@@ -263,6 +279,10 @@ class VectorCollector:
             self._obs[i] = env.reset()[0]  # ... then the collector's first reset
         self._nominal = self._obs.copy()
         self._noise = np.zeros((n, self.noise_dim), np.float32)
+        k = self.kl_ball.num_sigma_points if self.kl_ball is not None else 0
+        self._kernel_logits = np.zeros((n, self.noise_dim, k), np.float32)
+        for i in range(n):
+            self._redraw_kernel(i)
         self._steps = np.zeros(n, np.int64)
         self._returns = np.zeros(n, np.float32)
         self._traj = np.arange(n, dtype=np.int64)
@@ -272,6 +292,12 @@ class VectorCollector:
     def reset(self) -> None:
         """Resets every env (episode counters and carried state restart)."""
         self._reset_all()
+
+    def _redraw_kernel(self, i: int) -> None:
+        """``kl_ball``: env ``i``'s next episode's kernel, from its generator (a no-op otherwise)."""
+        if self.kl_ball is not None:
+            self.kl_ball.draw_logits(self._generators[i], (self.noise_dim,),
+                                     out=torch.from_numpy(self._kernel_logits[i]))
 
     def _new_traj_id(self, i: int) -> int:  # noqa: ARG002  (env index: used by seed groups)
         """The trajectory id of env ``i``'s next episode (one counter for all envs)."""
@@ -307,6 +333,14 @@ class VectorCollector:
             ).numpy()
         if self.noise_distribution == "none":
             return None
+        if self.kl_ball is not None:
+            # each env's kernel draws its uniforms from the env's generator; one sample for all
+            # rows (elementwise: each row has the bits of that env's transform drawing alone)
+            kernel = self.kl_ball.kernel(torch.from_numpy(self._kernel_logits))
+            for rows, g in zip(self._uniform_rows, self._generators):
+                kernel.draw_uniforms(rows[0].shape, g, out=rows)
+            self._draw_buffer.copy_(kernel.sample_from_uniforms(self._uniforms))
+            return self._draw_array
         draw_velocity_noise_rows(self.noise_distribution, self._std, self._half_width, self._draw_rows,
                                  self._generators, self._draw_buffer)
         return self._draw_array
@@ -320,6 +354,10 @@ class VectorCollector:
         self._draw_buffer = torch.empty((self.num_envs, self.noise_dim), dtype=torch.float32)
         self._draw_rows = list(self._draw_buffer.unbind(0))
         self._draw_array = self._draw_buffer.numpy()
+        # kl_ball: the kernel's two float64 uniforms per env and dim (cells, then inside the cells)
+        self._uniforms = tuple(torch.empty((self.num_envs, self.noise_dim), dtype=torch.float64)
+                               for _ in range(2))
+        self._uniform_rows = list(zip(*(u.unbind(0) for u in self._uniforms)))
 
     def _batched_stepper(self) -> tuple[BatchedMujocoStep | None, bool]:
         """The envs' :class:`BatchedMujocoStep` (or ``None``), and whether it also applies the noise.
@@ -427,6 +465,7 @@ class VectorCollector:
                 cur_steps[i] = 0
                 cur_ret[i] = 0.0
                 cur_traj[i] = self._new_traj_id(i)
+                self._redraw_kernel(i)
         self._frames += n * T
         return self._assemble(
             n, T, obs_b, nom_b, noise_b, steps_b, ret_b, traj_b, nobs_b, nnom_b, nnoise_b,
@@ -531,6 +570,7 @@ class VectorCollector:
             "frames": int(self._frames),
             "envs": [gym_env_state(env) for env in self.envs],
             "noise_rng": [g.get_state() for g in self._generators],
+            **({"kernel_logits": torch.from_numpy(self._kernel_logits.copy())} if self.kl_ball is not None else {}),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -554,6 +594,11 @@ class VectorCollector:
             set_gym_env_state(env, snap)
         for g, rng in zip(self._generators, state["noise_rng"]):
             g.set_state(rng)
+        if self.kl_ball is not None:
+            if "kernel_logits" not in state:
+                raise CheckpointError("resume: noise distribution 'kl_ball', but the checkpoint holds no "
+                                      "kernel_logits (it was written with another noise distribution)")
+            self._kernel_logits[...] = state["kernel_logits"].numpy()
         self._started = True
 
     #: names :mod:`torchrl_tg.collectors.state` looks for (``Collector.state_dict`` means

@@ -8,6 +8,9 @@ simulator exist once:
 
 - :func:`check_noise_config` validates ``std`` and ``distribution``, :func:`check_noise_source` a
   ``noise_source`` (and :func:`noise_source_assignment_error` refuses assigning one);
+  :func:`make_kl_ball` validates ``kl_ball``'s parameters and returns its
+  :class:`~torchrl_tg.envs.kl_ball.KLBall` (the per-episode kernel: drawn on reset, sampled at
+  every step; see :mod:`torchrl_tg.envs.kl_ball`);
 - :func:`noise_scales` turns ``std`` into the float32 constants the draw multiplies by;
 - :func:`draw_velocity_noise` draws ``[*B, D]`` values from one ``torch.Generator``: DR-G
   (``randn * std``), DR-U (``rand * 2a - a`` with ``a = sqrt(3) std``, so the standard deviation is
@@ -50,6 +53,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
+from torchrl_tg.envs.kl_ball import KLBall
 from torchrl_tg.envs.simulators import SimulatorProtocol
 
 __all__ = [
@@ -59,6 +63,7 @@ __all__ = [
     "check_noise_source",
     "draw_velocity_noise",
     "draw_velocity_noise_rows",
+    "make_kl_ball",
     "noise_from_source",
     "noise_scales",
     "noise_source_assignment_error",
@@ -68,8 +73,9 @@ __all__ = [
 
 #: ``fn(tensordict) -> Tensor[*B, D]`` replacing the nominal draw (e.g. an adversary's sample).
 NoiseSource = Callable[[TensorDictBase], torch.Tensor]
-#: The noise distributions: DR-G, DR-U and no noise.
-NOISE_DISTRIBUTIONS = ("gaussian", "uniform", "none")
+#: The noise distributions: DR-G, DR-U, DR over TG's KL ball (:mod:`torchrl_tg.envs.kl_ball`) and
+#: no noise.
+NOISE_DISTRIBUTIONS = ("gaussian", "uniform", "kl_ball", "none")
 #: dtype of every noise tensor, whatever torch's default dtype is.
 NOISE_DTYPE = torch.float32
 
@@ -140,6 +146,52 @@ def check_noise_source(fn: Any, *, owner: str) -> NoiseSource | None:
     return fn
 
 
+def make_kl_ball(
+    std: float,
+    distribution: str,
+    *,
+    kl_radius: float,
+    num_sigma_points: int,
+    owner: str,
+    std_name: str = "std",
+) -> KLBall | None:
+    """The :class:`~torchrl_tg.envs.kl_ball.KLBall` of ``distribution="kl_ball"``, else ``None``.
+
+    Args:
+        std: the nominal noise's standard deviation (validated by :func:`check_noise_config`).
+        distribution: the noise distribution.
+
+    Keyword Args:
+        kl_radius: KL of each episode's kernel to the nominal noise (nats per step, summed over the
+            velocity dimensions), finite and ``>= 0``.
+        num_sigma_points: cells per dimension, odd and ``>= 3``.
+        owner: the class named in error messages.
+        std_name: the name of ``std`` in error messages.
+
+    Raises:
+        ValueError: for ``kl_ball``: ``std`` is 0, ``kl_radius`` negative or not finite, or
+            ``num_sigma_points`` not an odd integer ``>= 3``.
+
+    Examples:
+        >>> from torchrl_tg.envs.noise import make_kl_ball
+        >>> make_kl_ball(0.01, "kl_ball", kl_radius=0.1, num_sigma_points=9, owner="Demo")
+        KLBall(kl_radius=0.1, num_sigma_points=9, std=0.01)
+        >>> make_kl_ball(0.01, "kl_ball", kl_radius=-1, num_sigma_points=9, owner="Demo")
+        Traceback (most recent call last):
+            ...
+        ValueError: Demo: kl_radius must be a finite number >= 0, got -1.
+    """
+    if distribution != "kl_ball":
+        return None
+    if float(std) <= 0:
+        raise ValueError(f"{owner}: distribution='kl_ball' reweights Gaussian noise of {std_name} > 0, "
+                         f"got {std_name}={std}.")
+    try:
+        return KLBall(kl_radius, num_sigma_points, float(std))
+    except ValueError as err:
+        raise ValueError(f"{owner}: {err}") from None
+
+
 def noise_source_assignment_error(owner: str, *, name: str, signature: str) -> AttributeError:
     """The error for ``obj.noise_source = fn``: the source is changed with ``set_noise_source``.
 
@@ -174,7 +226,8 @@ def draw_velocity_noise(
     shape: Sequence[int],
     generator: torch.Generator,
 ) -> torch.Tensor | None:
-    """One nominal noise draw of ``shape`` from ``generator``; ``None`` for ``"none"``.
+    """One nominal noise draw of ``shape`` from ``generator``; ``None`` for ``"none"`` (and for
+    ``"kl_ball"``, whose draw is its episode kernel's: :class:`~torchrl_tg.envs.kl_ball.KLBall`).
 
     The draw is ``randn(shape) * std`` (gaussian) or ``rand(shape) * 2a - a`` (uniform), in
     float32 on the CPU; callers that need one stream per env call this once per generator, or

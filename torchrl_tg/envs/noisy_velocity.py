@@ -54,6 +54,7 @@ from torchrl_tg.envs.noise import (
     check_noise_config,
     check_noise_source,
     draw_velocity_noise,
+    make_kl_ball,
     noise_from_source,
     noise_scales,
     noise_source_assignment_error,
@@ -121,9 +122,12 @@ class NoisyVelocity(Transform):
     class registered with :func:`~torchrl_tg.envs.register_simulator`).
 
     Args:
-        std (float): standard deviation of the noise (both distributions); ``>= 0``.
+        std (float): standard deviation of the noise (of the nominal Gaussian for ``kl_ball``); ``>= 0``.
         distribution (str): ``"gaussian"`` (DR-G), ``"uniform"`` on ``[-sqrt(3) std, sqrt(3) std]``
-            (DR-U), or ``"none"`` (no noise, keys still written). Defaults to ``"gaussian"``.
+            (DR-U), ``"kl_ball"`` (DR over TG's uncertainty set: each episode's noise from a random
+            sigma-point kernel at KL ``kl_radius`` from the Gaussian, drawn on every reset; see
+            :mod:`torchrl_tg.envs.kl_ball`), or ``"none"`` (no noise, keys still written).
+            Defaults to ``"gaussian"``.
         velocity_indices (sequence of int, optional): indices into the adapter's velocity vector
             (MuJoCo: ``qvel``; CartPole: ``state``). Defaults to the registry entry of the env.
 
@@ -134,7 +138,12 @@ class NoisyVelocity(Transform):
             docstring; batched-env workers get distinct streams).
         noise_source (callable, optional): ``fn(tensordict) -> Tensor[*B, D]`` that replaces the
             nominal draw (``tensordict`` is the step input: root ``"observation"``, ``"action"``).
-            Used even with ``distribution="none"``.
+            Used even with ``distribution="none"``; with ``"kl_ball"`` the episode's kernel is
+            still drawn on reset (the generator's stream does not depend on the source).
+        kl_radius (float): ``kl_ball`` only: the KL of each episode's kernel to the nominal noise,
+            nats per step summed over the velocity dims (TG's ``adversary.kl_target``). Defaults
+            to ``0.1``.
+        num_sigma_points (int): ``kl_ball`` only: cells per velocity dim (odd, >= 3). Defaults to 9.
         observation_key (NestedKey): observation entry. Defaults to ``"observation"``.
         nominal_observation_key (NestedKey): Defaults to ``"nominal_observation"``.
         noise_key (NestedKey): Defaults to ``"transition_noise"``.
@@ -183,12 +192,16 @@ class NoisyVelocity(Transform):
         *,
         seed: int | None = None,
         noise_source: NoiseSource | None = None,
+        kl_radius: float = 0.1,
+        num_sigma_points: int = 9,
         observation_key: NestedKey = "observation",
         nominal_observation_key: NestedKey = "nominal_observation",
         noise_key: NestedKey = "transition_noise",
         done_key: NestedKey = "done",
     ) -> None:
         std = check_noise_config(std, distribution, owner="NoisyVelocity")
+        kl_ball = make_kl_ball(std, distribution, kl_radius=kl_radius, num_sigma_points=num_sigma_points,
+                               owner="NoisyVelocity")
         if velocity_indices is not None:
             velocity_indices = tuple(int(i) for i in velocity_indices)
             if not velocity_indices:
@@ -209,6 +222,10 @@ class NoisyVelocity(Transform):
         self.done_key = done_key
         self.__dict__["_noise_source"] = noise_source
         self.__dict__["_seed_relay"] = None
+        #: kl_ball's KLBall (None for the other distributions) and the current episode's kernel
+        #: logits ``[*B, D, K]`` (drawn on reset)
+        self.__dict__["kl_ball"] = kl_ball
+        self.__dict__["_kernel_logits"] = None
         self._generator = torch.Generator()
         self.set_seed(seed)
         self._clear_cache()
@@ -263,12 +280,23 @@ class NoisyVelocity(Transform):
         """
         self.__dict__["_noise_source"] = check_noise_source(fn, owner="NoisyVelocity")
 
+    @property
+    def kernel_logits(self) -> torch.Tensor | None:
+        """``kl_ball``: the current episode's kernel logits ``[*B, D, K]`` (``None`` before a reset)."""
+        return self.__dict__["_kernel_logits"]
+
     def get_extra_state(self) -> dict[str, torch.Tensor]:
-        """Generator state, saved in ``state_dict`` so a checkpoint resumes the noise stream."""
-        return {"rng_state": self._generator.get_state()}
+        """Generator state (and ``kl_ball``'s current kernel), saved in ``state_dict`` so a
+        checkpoint resumes the noise stream mid-episode."""
+        state = {"rng_state": self._generator.get_state()}
+        if self.__dict__["_kernel_logits"] is not None:
+            state["kernel_logits"] = self.__dict__["_kernel_logits"].clone()
+        return state
 
     def set_extra_state(self, state: dict[str, torch.Tensor]) -> None:
         self._generator.set_state(state["rng_state"])
+        logits = state.get("kernel_logits")
+        self.__dict__["_kernel_logits"] = None if logits is None else logits.clone()
 
     # ------------------------------------------------------------------ simulator lookup
     def _clear_cache(self) -> None:
@@ -292,6 +320,8 @@ class NoisyVelocity(Transform):
         gen.set_state(self._generator.get_state())
         out.__dict__["_generator"] = gen
         out.__dict__["_seed_relay"] = None
+        logits = self.__dict__["_kernel_logits"]
+        out.__dict__["_kernel_logits"] = None if logits is None else logits.clone()
         out._clear_cache()
         return out
 
@@ -376,6 +406,8 @@ class NoisyVelocity(Transform):
                     "of TransformedEnv(GymEnv(...), NoisyVelocity(...)) instead of a vector env."
                 )
         adapter, indices = find_simulator(target, self._requested_indices)
+        if self.kl_ball is not None:
+            self.kl_ball.check_dim(len(indices), owner="NoisyVelocity")
         self.__dict__["_adapter"] = adapter
         self.__dict__["_indices"] = indices
         self.__dict__["_index_np"] = velocity_index(adapter, indices)
@@ -396,6 +428,8 @@ class NoisyVelocity(Transform):
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
         obs = tensordict_reset.get(self.observation_key)
+        if self.kl_ball is not None:
+            self._redraw_kernel(tensordict, obs.shape[:-1])
         tensordict_reset.set(self.nominal_observation_key, obs.clone())
         tensordict_reset.set(
             self.noise_key,
@@ -405,6 +439,23 @@ class NoisyVelocity(Transform):
         )
         return tensordict_reset
 
+    def _redraw_kernel(self, tensordict: TensorDictBase | None, batch: tuple[int, ...]) -> None:
+        """``kl_ball``: a new episode's kernel for every reset entry, from this env's generator.
+
+        A partial reset of a batched base env (``"_reset"`` mask) redraws the masked entries only, in
+        index order (one ``[n_reset, D, K]`` draw); the others keep their episodes' kernels.
+        """
+        shape = (*batch, len(self.velocity_indices))
+        logits = self.__dict__["_kernel_logits"]
+        mask = tensordict.get("_reset", None) if tensordict is not None and batch else None
+        if mask is None or logits is None or tuple(logits.shape[:-1]) != shape:
+            self.__dict__["_kernel_logits"] = self.kl_ball.draw_logits(self._generator, shape)
+            return
+        mask = mask.reshape(batch).cpu()
+        logits = logits.clone()
+        logits[mask] = self.kl_ball.draw_logits(self._generator, (int(mask.sum()), shape[-1]))
+        self.__dict__["_kernel_logits"] = logits
+
     def _draw(self, tensordict: TensorDictBase, shape: tuple[int, ...]) -> torch.Tensor | None:
         """The noise for this step, or ``None`` when there is none."""
         source = self.__dict__["_noise_source"]
@@ -413,6 +464,14 @@ class NoisyVelocity(Transform):
                 source, tensordict, shape, owner="NoisyVelocity",
                 observation_key=self.observation_key,
             )
+        if self.kl_ball is not None:
+            logits = self.__dict__["_kernel_logits"]
+            if logits is None or tuple(logits.shape[:-1]) != tuple(shape):
+                raise RuntimeError(
+                    f"NoisyVelocity: distribution='kl_ball' draws from the episode's kernel, drawn on "
+                    f"reset; none for a step of shape {tuple(shape)} (reset the env first)."
+                )
+            return self.kl_ball.kernel(logits).sample(generator=self._generator)
         return draw_velocity_noise(
             self.distribution, self.std, self.uniform_half_width, shape, self._generator
         )

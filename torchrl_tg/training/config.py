@@ -30,7 +30,7 @@ from omegaconf import MISSING
 #: agent algorithms (``algo.name``); the adversary is a separate choice (``adversary.name``).
 ALGORITHMS = ("ppo", "ac", "pg")
 ADVERSARIES = ("tg", "none")
-NOISE_DISTRIBUTIONS = ("gaussian", "uniform", "none")
+NOISE_DISTRIBUTIONS = ("gaussian", "uniform", "kl_ball", "none")
 RATIO_MODES = ("exact", "thesis")
 COLLECTION_MODES = ("nominal", "adversarial")
 ESTIMATE_REFRESH = ("batch", "epoch")
@@ -50,6 +50,8 @@ class NoiseConfig:
     distribution: str = MISSING
     std: float = MISSING
     velocity_indices: list[int] | None = MISSING
+    kl_radius: float = MISSING  # kl_ball: KL of each episode's kernel, nats per step summed over dims
+    num_sigma_points: int = MISSING  # kl_ball: cells per velocity dim (TG's adversary.num_sigma_points)
 
 
 @dataclass
@@ -386,6 +388,7 @@ def validate_config(cfg: Any) -> None:
         f"unknown distribution {noise.distribution!r}; expected one of {NOISE_DISTRIBUTIONS}",
     )
     _check(noise.std >= 0, "env.noise.std", f"must be >= 0, got {noise.std}")
+    _validate_kl_ball(noise)
     import difflib
 
     import gymnasium
@@ -479,6 +482,32 @@ def validate_config(cfg: Any) -> None:
                 "adversarial collection samples noise from the live adversary in-process; "
                 "use collector.backend=single or vector",
             )
+
+
+def _validate_kl_ball(noise: Any) -> None:
+    """``env.noise.kl_radius`` / ``num_sigma_points`` (set in every env YAML; used by ``kl_ball``)."""
+    import math
+
+    radius = noise.get("kl_radius")
+    if radius is not None:
+        _check(math.isfinite(radius) and radius >= 0, "env.noise.kl_radius",
+               f"must be a finite number >= 0 (nats per step, summed over velocity dims), got {radius}")
+    if noise.distribution != "kl_ball":
+        return
+    _check(radius is not None, "env.noise.kl_radius", "distribution=kl_ball needs a KL radius")
+    _check(noise.std > 0, "env.noise.std",
+           "distribution=kl_ball reweights Gaussian noise of env.noise.std > 0, got 0")
+    k = noise.get("num_sigma_points")
+    _check(isinstance(k, int) and k >= 3 and k % 2 == 1, "env.noise.num_sigma_points",
+           f"must be odd and >= 3, got {k}")
+    if noise.velocity_indices is not None:  # else checked when the collector or transform is built
+        from torchrl_tg.envs.kl_ball import KLBall
+
+        dims = len(noise.velocity_indices)
+        bound = KLBall(radius, k, noise.std).max_radius(dims)
+        _check(radius < bound, "env.noise.kl_radius",
+               f"{radius} nats is not below {bound:.4g} ({dims} velocity dims x -log of the largest nominal "
+               f"cell probability for {k} sigma points), the radius every random direction reaches")
 
 
 def _validate_kl_budget(adv: Any) -> None:

@@ -49,6 +49,14 @@ _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
 
 # ----------------------------------------------------------------------------------------- env
+def kl_ball_kwargs(noise_cfg: Any) -> dict[str, Any]:
+    """``kl_radius`` and ``num_sigma_points`` of an ``env.noise`` node for ``distribution=kl_ball``;
+    ``{}`` otherwise (a run stored before these fields existed builds as it did)."""
+    if noise_cfg.distribution != "kl_ball":
+        return {}
+    return {"kl_radius": float(noise_cfg.kl_radius), "num_sigma_points": int(noise_cfg.num_sigma_points)}
+
+
 def make_single_env(
     env_cfg: Any,
     *,
@@ -77,6 +85,7 @@ def make_single_env(
             velocity_indices=indices,
             seed=seed,
             noise_source=noise_source,
+            **kl_ball_kwargs(noise),
         ),
         DoubleToFloat(),
     ]
@@ -322,6 +331,7 @@ def vector_collector(env_cfg: Any, policy: nn.Module, *, num_envs: int, **kwargs
         noise_std=noise.std,
         noise_distribution=noise.distribution,
         velocity_indices=list(noise.velocity_indices) if noise.velocity_indices is not None else None,
+        **kl_ball_kwargs(noise),
         **kwargs,
     )
 
@@ -503,8 +513,8 @@ def make_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict | 
     ``logger.job_type`` go to ``wandb.init`` (through TorchRL's ``WandbLogger`` keyword arguments);
     the run's id, project, group, job type, mode and folder are written to
     ``<log_dir>/wandb_run.json`` (:class:`~torchrl_tg.run_folder.RunFolder`), where the evaluation finds them. A run
-    continued in the same folder after a pre-emption (its ``PREEMPTED`` marker present) continues
-    the same wandb run (same id).
+    continued in the same folder (its checkpoint present, whatever stopped it) continues the same
+    wandb run (same id); rows logged past that checkpoint stay in the killed process's files.
     """
     if logger_cfg.backend == "none":
         return None
@@ -530,7 +540,7 @@ def make_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict | 
     os.environ.setdefault("WANDB_DISABLE_CODE", "true")
     group = getattr(logger_cfg, "group", None)  # a DictConfig or a LoggerConfig (older configs lack both)
     job_type = getattr(logger_cfg, "job_type", None) or "train"
-    previous = read_wandb_run(log_dir) if RunFolder(log_dir).preempted.is_file() else None
+    previous = read_wandb_run(log_dir) if RunFolder(log_dir).checkpoint.is_file() else None
     logger = WandbLogger(
         exp_name=run_name,
         offline=logger_cfg.mode != "online",

@@ -27,10 +27,12 @@ class NoisyVelocityConfig(TransformConfig):
     """
 
     std: float = MISSING  # noise standard deviation, >= 0 (the adversary reads it from the env)
-    distribution: str = "gaussian"  # gaussian (DR-G) | uniform (DR-U) | none
+    distribution: str = "gaussian"  # gaussian (DR-G) | uniform (DR-U) | kl_ball (DR over TG's KL ball) | none
     velocity_indices: Any = None  # null: the simulator registry's default
     seed: int | None = None  # the transform's own generator; null: OS entropy
     noise_source: Any = None
+    kl_radius: float = 0.1  # kl_ball: KL of each episode's kernel, nats per step summed over dims
+    num_sigma_points: int = 9  # kl_ball: cells per velocity dim
     observation_key: Any = "observation"
     nominal_observation_key: Any = "nominal_observation"
     noise_key: Any = "transition_noise"
