@@ -19,9 +19,10 @@ Policy selection (:data:`~torchrl_tg.evaluation.conditions.SELECTIONS`):
   at its final policy.
 
 The label of a run (:func:`run_label`, the ``algorithm`` column) is the method's name (``tg_ppo``,
-``ppo``, ``tg_ac``, ...; :func:`torchrl_tg.training.config.method_label`), with ``-G``/``-U``
-appended for a baseline without an adversary trained under Gaussian/uniform noise: ``ppo`` is
-vanilla PPO, ``ppo-G`` DR-G and ``ppo-U`` DR-U.
+``ppo``, ``tg_ac``, ...; :func:`torchrl_tg.training.config.method_label`), with ``-G``/``-U``/``-KL``
+appended for a baseline without an adversary trained under Gaussian/uniform/``kl_ball`` noise:
+``ppo`` is vanilla PPO, ``ppo-G`` DR-G, ``ppo-U`` DR-U and ``ppo-KL`` DR over TG's KL ball (random
+per-episode kernels of TG's uncertainty set, :mod:`torchrl_tg.envs.kl_ball`).
 """
 
 from __future__ import annotations
@@ -40,8 +41,9 @@ from torchrl_tg.run_folder import RunFolder
 from torchrl_tg.training.config import has_adversary, method_label
 from torchrl_tg.training.factories import make_env, make_models
 
-#: Suffix of a baseline's label per training-noise distribution (DR-G, DR-U; none is vanilla).
-NOISE_SUFFIX = {"none": "", "gaussian": "-G", "uniform": "-U"}
+#: Suffix of a baseline's label per training-noise distribution (DR-G, DR-U, DR over TG's KL ball;
+#: none is vanilla).
+NOISE_SUFFIX = {"none": "", "gaussian": "-G", "uniform": "-U", "kl_ball": "-KL"}
 
 
 class RunError(ValueError):
@@ -71,7 +73,8 @@ class LoadedRun:
 
 
 def run_label(cfg: Any) -> str:
-    """``tg_ppo``, ``ppo`` (vanilla), ``ppo-G`` (DR-G) or ``ppo-U`` (DR-U), and so on.
+    """``tg_ppo``, ``ppo`` (vanilla), ``ppo-G`` (DR-G), ``ppo-U`` (DR-U) or ``ppo-KL`` (random kernels
+    of TG's KL ball, ``env.noise.distribution=kl_ball``), and so on.
 
     ``cfg`` is a run's stored config (DictConfig or plain dict).
 
@@ -83,6 +86,9 @@ def run_label(cfg: Any) -> str:
         >>> run_label({"algo": {"name": "ppo"}, "adversary": {"name": "none"},
         ...            "env": {"noise": {"distribution": "uniform"}}})
         'ppo-U'
+        >>> run_label({"algo": {"name": "ppo"}, "adversary": {"name": "none"},
+        ...            "env": {"noise": {"distribution": "kl_ball"}}})
+        'ppo-KL'
     """
     label = method_label(cfg)
     if not has_adversary(cfg):
