@@ -57,7 +57,7 @@ DATA = Path(__file__).parent / "data"
 #: between the two recorded machine types (both recorded with cc8a18b's code)
 RECORDINGS = {k: v for k, v in json.loads((DATA / "golden_checksums.json").read_text()).items()
               if not k.startswith("_")}
-CASES = sorted(next(iter(RECORDINGS.values())))
+CASES = sorted({case for recording in RECORDINGS.values() for case in recording})
 #: across machine types: 14x the largest measured difference between two machine types (7.4e-8).
 #: Not a test of the maths: a 1e-3 change to the adversary's KL weight moves the checksums by only
 #: 2.5e-8..5e-8 relative; the logged-metric goldens below are what catches such changes.
@@ -217,19 +217,22 @@ def test_parameters_after_two_batches_match_golden(tmp_path, case):
     summary = train(case_config(case), tmp_path)
     state = torch.load(summary.get("checkpoint") or tmp_path / "checkpoints" / "last.pt", weights_only=True)
     got = _checksum(state["models"])
-    here = RECORDINGS.get(numerics_signature())
-    candidates = [here] if here is not None else list(RECORDINGS.values())
-    # bitwise-equal parameters give equal float64 sums; allow only summation-order rounding
-    rel = 1e-12 if here is not None else CROSS_MACHINE_RTOL
+    here = RECORDINGS.get(numerics_signature(), {})
+    # a recording of this case on this machine type: bitwise-equal parameters give equal float64
+    # sums, so allow only summation-order rounding; else the nearest recording of another type
+    if case in here:
+        candidates, rel = [here[case]], 1e-12
+    else:
+        candidates, rel = [r[case] for r in RECORDINGS.values() if case in r], CROSS_MACHINE_RTOL
+    assert candidates, f"{case}: no checksum recording on any machine type"
 
     def matches(golden: dict) -> bool:
-        return set(got) == set(golden[case]) and all(
+        return set(got) == set(golden) and all(
             got[g][0] == pytest.approx(t, rel=rel, abs=1e-12) and got[g][1] == pytest.approx(a, rel=rel)
-            for g, (t, a) in golden[case].items())
+            for g, (t, a) in golden.items())
 
     assert any(matches(golden) for golden in candidates), (
-        f"{case} on {numerics_signature()!r}: {got} matches no recording (rel {rel}): "
-        f"{[golden[case] for golden in candidates]}")
+        f"{case} on {numerics_signature()!r}: {got} matches no recording (rel {rel}): {candidates}")
     _assert_metrics(case, logged_metrics(tmp_path))
 
 

@@ -558,8 +558,13 @@ class TransitionAdversary(TensorDictModuleBase):
     # --- cell helpers (tensor level) ------------------------------------------------------------
     @staticmethod
     def cell_log_probs(logits: torch.Tensor) -> torch.Tensor:
-        """``log w_theta(k | s, a)`` for every cell, ``[*B, D, K]``, in the logits' dtype."""
-        return torch.log_softmax(logits, -1)
+        """``log w_theta(k | s, a)`` for every cell, ``[*B, D, K]``, in the logits' dtype.
+
+        ``logits - logsumexp(logits)``: the same function as ``log_softmax`` to rounding, and several
+        times cheaper forward and backward on the CPU for the K = 9 innermost cells (torch 2.13's
+        log_softmax kernel is slow for a short last dimension; benchmarks/adversary_update.py).
+        """
+        return logits - torch.logsumexp(logits, -1, keepdim=True)
 
     def nominal_cell_log_probs(self, dtype: torch.dtype | None = None) -> torch.Tensor:
         """``log P_nom(k)``, ``[K]`` (``dtype`` defaults to that of the stored nominal logits)."""
