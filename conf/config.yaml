@@ -21,17 +21,26 @@ torch_threads: 1       # 1 thread is fastest for 64-64 MLPs on small CPUs
 checkpoint_interval: 100000   # frames between checkpoints (a final one is always written)
 keep_checkpoints: false  # true: also keep the policy at each checkpoint in checkpoints/history/
                          # (policy selection by training returns: torchrl-tg-evaluate --selection)
-resume: null           # path to a checkpoint.pt (or its run directory) to continue from
-stop_after_frames: null
-run_name: null         # default: <method>_<env>_s<seed>, e.g. tg_ppo_hopper_s0
+resume: null           # a run (or group) folder, or its checkpoint.pt: continue it in that folder
+                       # with its stored config (per-invocation options come from this command)
+stop_after_frames: null  # this invocation stops (checkpointed) at this many frames; not stored
+extend_budget: false   # true: a continued run may raise collector.total_frames past its budget
+                       # (recorded in the checkpoint and summary.json as budget_extensions)
+run_name: null         # default: <method>[-kl<target>|-beta<b>]_<env>_<noise><std>_s<seed>,
+                       # e.g. tg_ppo-kl0.1_hopper_gaussian0.01_s0 (training.config.default_run_name)
 num_seeds: 1           # S > 1: train seeds seed..seed+S-1 in one process (one folder per seed,
                        # <out>/s<seed>/; budgets stay per seed; torchrl_tg.training.seeds)
 
+# A run folder is the run's identity: the same command into the same folder continues its
+# checkpoint (or refuses a different config), resume=<dir> runs in <dir>. train.py writes .hydra/
+# itself, once, for a new folder (a continuation keeps the first command's record), and removes a
+# new folder whose command failed before its first checkpoint.
 hydra:
   job:
     chdir: false
+  output_subdir: null
   run:
-    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${tg_method:${algo.name},${adversary.name}}_${env.name}_s${seed}
+    dir: ${tg_run_dir:${resume},outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${tg_run_name:}}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra.job.num}_${tg_method:${algo.name},${adversary.name}}_${env.name}_s${seed}
+    subdir: ${hydra.job.num}_${tg_run_name:}

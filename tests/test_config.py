@@ -137,7 +137,7 @@ def test_algorithm_and_adversary_are_separate_choices(agent):
 
 def test_run_directory_is_named_after_the_method():
     cfg = compose_config(["algo=tg_ppo", "env=cartpole"], return_hydra_config=True)
-    assert cfg.hydra.run.dir.endswith("_tg_ppo_cartpole_s0")
+    assert cfg.hydra.run.dir.endswith("_tg_ppo-kl0.1_cartpole_gaussian0.01_s0")  # default_run_name
 
 
 def test_unknown_algorithm_points_to_the_adversary_choice():

@@ -157,8 +157,8 @@ def test_resume_alone_continues_with_the_stored_config(tmp_path):
     train.run(compose_cfg([*base, "stop_after_frames=256"]), tmp_path / "part1")
     cli = [f"resume={tmp_path / 'part1'}"]
     cfg = config_for_resume(compose_cfg(cli), cli)  # composed from defaults (Hopper PPO) + resume only
-    assert cfg.env.id == "CartPole-v1" and has_adversary(cfg) and cfg.stop_after_frames == 256
-    cli = [*cli, "stop_after_frames=null"]
+    # stop_after_frames is this invocation's (issue 26): not restored, so the run goes on to its budget
+    assert cfg.env.id == "CartPole-v1" and has_adversary(cfg) and cfg.stop_after_frames is None
     part2 = train.run(config_for_resume(compose_cfg(cli), cli), tmp_path / "part2")
     assert full["frames"] == part2["frames"] == 512
     a, b = _params(tmp_path / "full"), _params(tmp_path / "part2")

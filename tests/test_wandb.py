@@ -117,7 +117,7 @@ def test_seed_group_shares_the_group_and_stores_each_run_id(seed_group):
         info = json.loads((seed_group / f"s{seed}" / "wandb_run.json").read_text())
         assert (info["group"], info["job_type"], info["project"], info["mode"]) == (
             "ppo_cartpole_s0-1", "train", "torchrl_tg", "offline")
-        assert info["name"] == f"ppo_cartpole_s{seed}"
+        assert info["name"] == f"ppo_cartpole_gaussian0.01_s{seed}"  # config.default_run_name
         (found,) = offline_runs(seed_group / f"s{seed}", info["id"])  # the offline run in the seed folder
         assert found["run"].run_id == info["id"]
         assert (found["run"].run_group, found["run"].job_type) == ("ppo_cartpole_s0-1", "train")
@@ -175,7 +175,8 @@ def test_runs_without_a_wandb_run_are_reported(tmp_path):
         attach_results([], out=tmp_path, mode="dryrun")
 
 
-def test_a_preempted_run_continues_its_wandb_run(tmp_path, monkeypatch):
+def test_a_continued_run_continues_its_wandb_run(tmp_path, monkeypatch):
+    """A folder with a checkpoint (whatever stopped the run: a signal, SIGKILL) continues its wandb run."""
     from omegaconf import OmegaConf
 
     from torchrl_tg.run_folder import RunFolder
@@ -187,12 +188,14 @@ def test_a_preempted_run_continues_its_wandb_run(tmp_path, monkeypatch):
                             "job_type": "train"})
     first = factories.make_logger(cfg, run_name="r", log_dir=str(tmp_path / "r"))
     first.experiment.finish()
-    RunFolder(tmp_path / "r").preempted.write_text("{}")
+    ckpt = RunFolder(tmp_path / "r").checkpoint
+    ckpt.parent.mkdir(parents=True)
+    ckpt.write_bytes(b"")  # a checkpoint there, no PREEMPTED marker (a SIGKILL)
     again = factories.make_logger(cfg, run_name="r", log_dir=str(tmp_path / "r"))
     again.experiment.finish()
     assert again.experiment.id == first.experiment.id
     assert factories.read_wandb_run(tmp_path / "r")["id"] == first.experiment.id
-    RunFolder(tmp_path / "r").preempted.unlink()  # a fresh run into the same folder: a new run
+    ckpt.unlink()  # no checkpoint: a new run in that folder, a new wandb run
     fresh = factories.make_logger(cfg, run_name="r", log_dir=str(tmp_path / "r"))
     fresh.experiment.finish()
     assert fresh.experiment.id != first.experiment.id

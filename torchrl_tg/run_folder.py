@@ -3,8 +3,11 @@
 A single run (``train.py``, :func:`torchrl_tg.training.job.run`) writes::
 
     <run>/
-      logs/<run name>/scalars/*.csv   CSV logger (one file per metric); wandb: logs/wandb/...
+      logs/<run name>/scalars/*.csv   CSV logger (one file per metric)
+      wandb/                          wandb's own folder (``logger=wandb``: offline-run-*/)
       checkpoints/last.pt             the resumable state (models, optimisers, collector, RNG)
+      checkpoints/previous.pt         the one before it (a seed group's members: a kill between two
+                                      members' saves is undone from it)
       checkpoints/history/*.pt        policies along training (``keep_checkpoints=true``)
       summary.json                    written when the run stops without a signal
       PREEMPTED                       a signal stopped it; the same command resumes it
@@ -37,12 +40,14 @@ __all__ = ["RunFolder", "seed_dirname"]
 
 CHECKPOINTS_DIR = "checkpoints"
 CHECKPOINT_FILE = "last.pt"
+PREVIOUS_CHECKPOINT_FILE = "previous.pt"
 HISTORY_DIR = "history"
 SUMMARY_FILE = "summary.json"
 PREEMPTED_FILE = "PREEMPTED"
 GROUP_INDEX_FILE = "seed_group.json"
 WANDB_RUN_FILE = "wandb_run.json"
 LOGS_DIR = "logs"
+WANDB_DIR = "wandb"
 HYDRA_DIR = ".hydra"
 
 
@@ -79,6 +84,11 @@ class RunFolder:
         return self.checkpoints / CHECKPOINT_FILE
 
     @property
+    def previous_checkpoint(self) -> Path:
+        """``checkpoints/previous.pt``: the checkpoint ``last.pt`` replaced (seed-group members)."""
+        return self.checkpoints / PREVIOUS_CHECKPOINT_FILE
+
+    @property
     def history(self) -> Path:
         """``checkpoints/history/``: the policies kept along training."""
         return self.checkpoints / HISTORY_DIR
@@ -107,6 +117,11 @@ class RunFolder:
     @property
     def logs(self) -> Path:
         return self.path / LOGS_DIR
+
+    @property
+    def wandb_dir(self) -> Path:
+        """``wandb/``: where wandb writes the run (its ``save_dir`` is the run folder)."""
+        return self.path / WANDB_DIR
 
     @property
     def hydra(self) -> Path:

@@ -21,7 +21,8 @@ from torchrl_tg.run_folder import RunFolder
 from torchrl_tg.training.trainer import FusedUpdater, PlayerSchedule, Trainer
 
 
-def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None = None) -> tuple[Trainer, Any]:
+def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None = None,
+                keep_previous: bool = False) -> tuple[Trainer, Any]:
     """Builds the :class:`Trainer` of a Hydra training config, with its hooks, and the run's models.
 
     The graph is built in the order env -> models -> loss (+ fused objective) -> optimisers ->
@@ -34,6 +35,8 @@ def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None
 
     Keyword Args:
         payload: a loaded checkpoint to resume from (:func:`~torchrl_tg.training.checkpoint.load_checkpoint`).
+        keep_previous: keep the checkpoint each save replaces as ``checkpoints/previous.pt`` (a seed
+            group's members, see :func:`build_group`).
 
     Returns:
         ``(trainer, models)``.
@@ -41,7 +44,7 @@ def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None
     from omegaconf import OmegaConf
 
     from torchrl_tg.training import checkpoint as ckpt
-    from torchrl_tg.training.config import ConfigError, method_label
+    from torchrl_tg.training.config import ConfigError, default_run_name
     from torchrl_tg.training.factories import (
         make_collector,
         make_env,
@@ -66,7 +69,7 @@ def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ConfigError("device: cuda requested but torch.cuda.is_available() is False")
     algo, adv_cfg, col = cfg.algo, cfg.adversary, cfg.collector
-    run_name = cfg.run_name or f"{method_label(cfg)}_{cfg.env.name}_s{cfg.seed}"
+    run_name = cfg.run_name or default_run_name(cfg)
 
     proof_env = make_env(cfg.env, seed=cfg.seed)
     n_envs = col.num_envs * col.num_workers
@@ -120,12 +123,25 @@ def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None
     folder = RunFolder(output_dir)
     ckpt_path = folder.checkpoint
     kl_budget = tg and adv_cfg.kl_target is not None
+    budget_extensions = list((payload or {}).get("extra", {}).get("budget_extensions", []))
+    evaluation = EvaluationHook(
+        eval_env, models.actor, interval=cfg.eval.interval, episodes=cfg.eval.episodes,
+        max_steps=cfg.eval.max_steps, frames=frames)
+    if payload is not None and "evaluation" in payload.get("extra", {}):
+        evaluation.load_state_dict(payload["extra"]["evaluation"])
+
+    saved_at = [frames if payload is not None else None]  # the frames of checkpoints/last.pt
 
     def save(t: Trainer) -> None:
+        extra = {"evaluation": evaluation.state_dict(), "budget_extensions": budget_extensions}
+        if kl_budget:
+            extra["beta"] = float(loss.beta)
+        if keep_previous and saved_at[0] != t.frames:  # previous.pt: always an earlier frame count
+            ckpt.commit_history(ckpt_path, folder.previous_checkpoint)
+        saved_at[0] = t.frames
         ckpt.save_checkpoint(
             ckpt_path, config=plain_cfg, models_state=models.state_dict(), optimizers=t.optimizers,
-            frames=t.frames, iteration=t.iteration, collector=t.collector,
-            **({"extra": {"beta": float(loss.beta)}} if kl_budget else {}),
+            frames=t.frames, iteration=t.iteration, collector=t.collector, extra=extra,
         )
         if cfg.get("keep_checkpoints", False):  # the policy along training (torchrl_tg.evaluation.runs)
             r = t.recent_returns
@@ -137,9 +153,8 @@ def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None
 
     trainer.save_fn = save
     trainer.checkpoint_path = ckpt_path
-    trainer.register_op("pre_steps_log", EvaluationHook(
-        eval_env, models.actor, interval=cfg.eval.interval, episodes=cfg.eval.episodes,
-        max_steps=cfg.eval.max_steps, frames=frames))
+    trainer.budget_extensions = budget_extensions
+    trainer.register_op("pre_steps_log", evaluation)
     if logger is not None:
         trainer.register_op("post_steps_log", LoggerHook(logger, interval=cfg.logger.log_interval))
     if tg:
@@ -178,11 +193,15 @@ def _register_adversary_hooks(trainer: Trainer, cfg: Any, models: Any, loss: tor
 
 
 def build_group(cfg: Any, output_dir: str | os.PathLike) -> tuple[Trainer, list[dict], list[Path]]:
-    """The group Trainer of ``cfg`` (``num_seeds > 1``), each seed resumed where a checkpoint says.
+    """The group Trainer of ``cfg`` (``num_seeds > 1``), its seeds continued from one frame count.
 
     Each seed's Trainer is :func:`from_config`'s for that seed's single-run config, in its folder
-    ``<output_dir>/s<seed>/``; ``cfg.resume`` (a group folder) or a seed's ``PREEMPTED`` marker
-    resumes it.
+    ``<output_dir>/s<seed>/``. A seed folder's checkpoint continues that seed (else ``cfg.resume``'s
+    seed folder, a group branched into this one). The members are checkpointed one after the
+    other, so a kill between two of them leaves seeds one checkpoint apart: the seeds ahead go back
+    to their ``checkpoints/previous.pt`` (kept by every member's save), and if some seed has no
+    checkpoint yet, every seed starts afresh. Each seed's CSV logs are cut back to the frame it
+    continues from.
 
     Returns:
         ``(group, plain_configs, seed_dirs)``.
@@ -194,25 +213,45 @@ def build_group(cfg: Any, output_dir: str | os.PathLike) -> tuple[Trainer, list[
     from torchrl_tg.training.seeds import group_trainer, seed_config, seed_list
 
     group_folder = RunFolder(output_dir)
-    trainers, states, plains, dirs = [], [], [], []
-    for seed in seed_list(cfg):
-        cfg_s = seed_config(cfg, seed)
+    seeds = seed_list(cfg)
+    cfgs = {seed: seed_config(cfg, seed) for seed in seeds}
+    plains = {seed: OmegaConf.to_container(cfgs[seed], resolve=True) for seed in seeds}
+    sources: dict[int, Path | None] = {}
+    for seed in seeds:
         folder = group_folder.seed(seed)
+        if folder.checkpoint.is_file():
+            sources[seed] = folder.checkpoint
+        elif cfg.resume is not None:
+            sources[seed] = RunFolder(cfg.resume).seed(seed).checkpoint
+        else:
+            sources[seed] = None
+    payloads: dict[int, dict | None] = {}
+    if all(src is not None for src in sources.values()):
+        payloads = {seed: ckpt.load_checkpoint(sources[seed], config=plains[seed]) for seed in seeds}
+        common = min(p["frames"] for p in payloads.values())
+        for seed in seeds:
+            if payloads[seed]["frames"] > common:  # checkpointed after the kill's victim: one back
+                previous = RunFolder.of_checkpoint(sources[seed]).previous_checkpoint
+                back = ckpt.load_checkpoint(previous, config=plains[seed]) if previous.is_file() else None
+                if back is None or back["frames"] != common:
+                    raise ckpt.CheckpointError(
+                        f"resume: the seeds of {str(group_folder.path)!r} stopped at different frames "
+                        f"({ {s: p['frames'] for s, p in payloads.items()} }) and seed {seed} has no "
+                        f"checkpoint at {common} frames")
+                payloads[seed] = back
+    trainers, states, dirs = [], [], []
+    for seed in seeds:
+        folder = group_folder.seed(seed)
+        payload = payloads.get(seed)
+        if folder.path.is_dir():
+            ckpt.truncate_logs(folder.logs, payload["frames"] if payload is not None else 0)
         folder.path.mkdir(parents=True, exist_ok=True)
-        plain = OmegaConf.to_container(cfg_s, resolve=True)
-        resume = None
-        if cfg.resume is not None:
-            resume = RunFolder(cfg.resume).seed(seed).path
-        elif folder.preempted.is_file():
-            resume = folder.path
-        payload = ckpt.load_checkpoint(resume, config=plain) if resume is not None else None
-        trainer, _models = from_config(cfg_s, folder.path, payload=payload)
+        trainer, _models = from_config(cfgs[seed], folder.path, payload=payload, keep_previous=True)
         states.append(torch.get_rng_state())  # where the single run's training starts drawing
         trainer.preempt_fn = _preemption_marker(folder)
         trainers.append(trainer)
-        plains.append(plain)
         dirs.append(folder.path)
-    return group_trainer(trainers, SeedRNG(states)), plains, dirs
+    return group_trainer(trainers, SeedRNG(states)), [plains[s] for s in seeds], dirs
 
 
 def _preemption_marker(folder: RunFolder):

@@ -38,7 +38,17 @@ from torchrl_tg.errors import CheckpointError  # noqa: F401
 #: Config fields (or whole nodes) a resumed run may set differently from the checkpoint's: they do
 #: not touch the maths of training. Every other field must be equal.
 RESUME_FREE_FIELDS = ("resume", "stop_after_frames", "run_name", "checkpoint_interval", "logger",
-                      "keep_checkpoints")
+                      "keep_checkpoints", "extend_budget")
+
+#: Options of one invocation, never restored from a stored config: ``resume=<dir>`` takes them from
+#: this command (its defaults unless overridden), so a run stopped with ``stop_after_frames`` and
+#: resumed with ``resume=<dir>`` alone runs on to its budget. The logger's backend, project and
+#: group stay the run's (its curve stays in one place).
+PER_INVOCATION_FIELDS = ("resume", "stop_after_frames", "checkpoint_interval", "keep_checkpoints",
+                         "extend_budget", "logger.progress_bar", "logger.log_interval")
+
+#: The one maths field ``extend_budget=true`` lets grow: the run's frame budget.
+BUDGET_FIELD = "collector.total_frames"
 
 FORMAT_VERSION = 1
 
@@ -124,31 +134,136 @@ def _read_checkpoint(p: Path) -> dict[str, Any]:
     return payload
 
 
+def _budget(cfg: dict) -> int | None:
+    value = _leaves(cfg).get(BUDGET_FIELD)
+    return None if value is None else int(value)
+
+
+def check_same_run(stored: dict, config: dict, *, frames: int, where: str,
+                   extensions: list | tuple = ()) -> list[dict]:
+    """Refuses (one line) a ``config`` that is not the run ``stored`` describes; returns the run's
+    budget extensions, with this one appended when ``config`` extends the budget
+    (``extend_budget=true`` and a larger ``collector.total_frames``).
+
+    Raises:
+        CheckpointError: fields outside :data:`RESUME_FREE_FIELDS` differ (each named with both
+            values), or an extension would shrink the budget.
+
+    Examples:
+        >>> check_same_run({"collector": {"total_frames": 256}}, {"collector": {"total_frames": 512},
+        ...                "extend_budget": True}, frames=256, where="r")
+        [{'at_frames': 256, 'from': 256, 'to': 512}]
+    """
+    diffs = config_differences(stored, config)
+    old, new = _budget(stored), _budget(config)
+    extensions = list(extensions)
+    budget_diff = [d for d in diffs if d.startswith(BUDGET_FIELD + ":")]
+    if budget_diff and config.get("extend_budget") and old is not None and new is not None:
+        if new < max(old, frames):
+            raise CheckpointError(
+                f"resume: extend_budget: {BUDGET_FIELD}={new} is below the budget of {where} ({old}, "
+                f"{frames} frames done); a budget can only grow")
+        diffs = [d for d in diffs if d not in budget_diff]
+        extensions.append({"at_frames": int(frames), "from": old, "to": new})
+    if diffs:
+        hint = " (to train a run past its budget, add extend_budget=true)" if diffs == budget_diff else ""
+        raise CheckpointError(
+            f"resume: {where} comes from a different config; only " + ", ".join(RESUME_FREE_FIELDS)
+            + " may change: " + "; ".join(diffs) + hint
+        )
+    return extensions
+
+
 def load_checkpoint(path: str | os.PathLike, *, config: dict) -> dict[str, Any]:
     """Loads with ``weights_only=True`` and refuses a checkpoint from a different config.
 
+    ``config["extend_budget"]`` true lets ``collector.total_frames`` grow past the checkpoint's (a
+    finished run trained on); the extension is appended to ``payload["extra"]["budget_extensions"]``
+    (``{"at_frames", "from", "to"}``), which the next checkpoint and ``summary.json`` keep.
+
     Raises:
         CheckpointError: missing, truncated or unreadable file (one line naming it), unknown
-            format, or config fields outside :data:`RESUME_FREE_FIELDS` that differ (each listed with
-            the checkpoint's and this run's value).
+            format, or config fields outside :data:`RESUME_FREE_FIELDS` that differ (one line, each
+            field with the checkpoint's and this run's value).
     """
     p = resolve_checkpoint_path(path)
     payload = _read_checkpoint(p)
-    diffs = config_differences(payload["config"], config)
-    if diffs:
-        raise CheckpointError(
-            f"resume: checkpoint {str(p)!r} comes from a different config (these fields change the "
-            "maths of the run; only " + ", ".join(RESUME_FREE_FIELDS) + " may change):\n  " + "\n  ".join(diffs)
-        )
+    extensions = check_same_run(payload["config"], config, frames=int(payload["frames"]),
+                                where=f"checkpoint {str(p)!r}",
+                                extensions=payload.get("extra", {}).get("budget_extensions", []))
+    payload.setdefault("extra", {})["budget_extensions"] = extensions
     return payload
+
+
+def checkpoint_frames(path: str | os.PathLike) -> int:
+    """The frame count of the checkpoint at ``path`` (a file or a run folder)."""
+    return int(_read_checkpoint(resolve_checkpoint_path(path))["frames"])
+
+
+def commit_history(path: Path, previous: Path) -> None:
+    """Keeps the checkpoint at ``path`` as ``previous`` (a hard link, else a copy), atomically, so that
+    a seed group whose members were checkpointed one after the other can be put back to one frame
+    count (:func:`~torchrl_tg.training.build.build_group`)."""
+    if not path.is_file():
+        return
+    tmp = previous.with_suffix(previous.suffix + ".tmp")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(path, tmp)
+    except OSError:
+        import shutil
+
+        shutil.copyfile(path, tmp)
+    os.replace(tmp, previous)
+
+
+def truncate_logs(logs: str | os.PathLike, frames: int) -> int:
+    r"""Drops every CSV log row logged after ``frames`` (``step > frames``); returns how many.
+
+    TorchRL's ``CSVLogger`` writes ``<logs>/<exp>/scalars/<metric>.csv`` rows ``step,value`` and
+    appends to them, so a run continued from its checkpoint at ``frames`` would otherwise log the
+    frames between that checkpoint and the stop (a kill) a second time. A wandb run cannot be
+    edited this way (see :func:`~torchrl_tg.training.job.run`).
+
+    Examples:
+        >>> import tempfile, pathlib
+        >>> d = pathlib.Path(tempfile.mkdtemp())
+        >>> f = d / "r" / "scalars" / "train" / "lr.csv"
+        >>> f.parent.mkdir(parents=True)
+        >>> _ = f.write_text("64,0.1\n128,0.2\n192,0.3\n")
+        >>> truncate_logs(d, 128), f.read_text()
+        (1, '64,0.1\n128,0.2\n')
+    """
+    dropped = 0
+    for f in sorted(Path(logs).glob("*/scalars/**/*.csv")):
+        lines = f.read_text().splitlines(keepends=True)
+        kept = []
+        for line in lines:
+            head = line.split(",", 1)[0]
+            try:
+                step = float(head)
+            except ValueError:
+                kept.append(line)  # not a data row (a header): keep
+                continue
+            if step <= frames and line.endswith("\n"):  # a row cut by the kill is dropped too
+                kept.append(line)
+        if len(kept) != len(lines):
+            dropped += len(lines) - len(kept)
+            tmp = f.with_suffix(".csv.tmp")
+            tmp.write_text("".join(kept))
+            os.replace(tmp, f)
+    return dropped
 
 
 def config_for_resume(cfg: Any, overrides: list[str]) -> Any:
     """The config a ``train.py resume=<run> [overrides]`` command runs: the checkpoint's stored
-    config with only the fields this command line names taken from ``cfg``.
+    config with the fields this command line names, and the per-invocation options
+    (:data:`PER_INVOCATION_FIELDS`: ``stop_after_frames``, the checkpoint interval, the progress
+    bar, ...), taken from ``cfg``.
 
-    So ``resume=<run dir>`` alone continues the run as it was configured; an override that changes
-    the maths is then refused by :func:`load_checkpoint`, with the differing fields listed.
+    So ``resume=<run dir>`` alone continues the run as it was configured, to its budget (an old
+    ``stop_after_frames`` is not restored); an override that changes the maths is then refused by
+    :func:`load_checkpoint`, with the differing fields listed.
 
     Args:
         cfg: the composed config of this command (its ``resume`` field names the checkpoint).
@@ -163,6 +278,8 @@ def config_for_resume(cfg: Any, overrides: list[str]) -> Any:
         stored = OmegaConf.create(json.loads(group_index.read_text())["config"])
     else:
         stored = OmegaConf.create(_read_checkpoint(resolve_checkpoint_path(cfg.resume))["config"])
+    for key in PER_INVOCATION_FIELDS:
+        OmegaConf.update(stored, key, OmegaConf.select(cfg, key), merge=False, force_add=True)
     for item in overrides:
         key = item.lstrip("+~").split("=", 1)[0].split("@", 1)[0].replace("/", ".")
         if key.startswith("hydra"):

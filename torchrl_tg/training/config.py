@@ -190,6 +190,7 @@ class TrainConfig:
     run_name: str | None = MISSING
     num_seeds: int = MISSING  # S > 1: seeds seed..seed+S-1 trained in one process (torchrl_tg.training.seeds)
     keep_checkpoints: bool = MISSING  # also keep the policy at every checkpoint (checkpoints/history/)
+    extend_budget: bool = MISSING  # let collector.total_frames grow past a continued run's (recorded)
 
 
 _GROUPS: dict[str, type] = {
@@ -232,6 +233,53 @@ def method_label(cfg: Any) -> str:
     """
     algo = str(_get(cfg, "algo.name"))
     return f"tg_{algo}" if has_adversary(cfg) else algo
+
+
+def _number(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def default_run_name(cfg: Any, *, seeds: str | None = None) -> str:
+    """A run's name from what tells runs apart: method, adversary size, env, noise, seed.
+
+    ``<method>[-kl<target>[pd] | -beta<beta>]_<env>_<distribution><std>_s<seed>``: the adversary's
+    KL budget (``pd``: per velocity dimension) or its fixed beta; the velocity noise's
+    distribution and std (``nonoise`` without noise; ``kl_ball`` adds ``r<kl_radius>``), so PPO,
+    DR-G and DR-U, or two TG budgets, have different names. ``seeds`` replaces the seed (a group: ``"0-14"``).
+
+    Examples:
+        >>> default_run_name({"algo": {"name": "ppo"}, "adversary": {"name": "tg", "kl_target": 0.1,
+        ...                   "kl_per_dim": False}, "env": {"name": "hopper",
+        ...                   "noise": {"distribution": "gaussian", "std": 0.01}}, "seed": 3})
+        'tg_ppo-kl0.1_hopper_gaussian0.01_s3'
+        >>> default_run_name({"algo": {"name": "ppo"}, "adversary": {"name": "none"}, "env": {"name": "hopper",
+        ...                   "noise": {"distribution": "uniform", "std": 0.01}}, "seed": 0})
+        'ppo_hopper_uniform0.01_s0'
+    """
+    method = method_label(cfg)
+    if has_adversary(cfg):
+        target = _get(cfg, "adversary.kl_target")
+        if target is not None:
+            method += f"-kl{_number(target)}{'pd' if _get(cfg, 'adversary.kl_per_dim') else ''}"
+        else:
+            method += f"-beta{_number(_get(cfg, 'adversary.beta'))}"
+    distribution = _get(cfg, "env.noise.distribution")
+    noise = "nonoise" if distribution in (None, "none") else f"{distribution}{_number(_get(cfg, 'env.noise.std'))}"
+    if distribution == "kl_ball":
+        noise += f"r{_number(_get(cfg, 'env.noise.kl_radius'))}"
+    seed = seeds if seeds is not None else _get(cfg, "seed")
+    return f"{method}_{_get(cfg, 'env.name')}_{noise}_s{seed}"
+
+
+def default_run_dir(resume: Any, new: str) -> str:
+    """``hydra.run.dir``: the folder ``resume`` names (a run or group folder, or a checkpoint file's
+    run folder), so that ``train.py resume=<dir>`` continues in that folder; else ``new``."""
+    if resume is None:
+        return new
+    from torchrl_tg.run_folder import RunFolder
+
+    p = Path(str(resume))
+    return str(RunFolder.of_checkpoint(p).path if p.suffix == ".pt" else p)
 
 
 def default_wandb_group(cfg: Any) -> str | None:
@@ -297,6 +345,11 @@ def register_configs() -> None:
         )
     if not OmegaConf.has_resolver("tg_wandb_group"):
         OmegaConf.register_new_resolver("tg_wandb_group", lambda *, _root_: default_wandb_group(_root_))
+    if not OmegaConf.has_resolver("tg_run_name"):  # the run's name (default_run_name) in run dirs
+        OmegaConf.register_new_resolver("tg_run_name", lambda *, _root_: default_run_name(
+            _root_, seeds=(f"{_root_.seed}-{_root_.seed + _root_.num_seeds - 1}" if _root_.num_seeds > 1 else None)))
+    if not OmegaConf.has_resolver("tg_run_dir"):  # resume=<dir> continues in <dir>
+        OmegaConf.register_new_resolver("tg_run_dir", default_run_dir)
 
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConfig)

@@ -47,6 +47,20 @@ class EvaluationHook:
             self.next_at += self.interval
         return {f"eval/{k}": v for k, v in self.last.items()}
 
+    def state_dict(self) -> dict[str, Any]:
+        """What a checkpoint keeps so that a resumed run evaluates as the uninterrupted one: the
+        evaluation env's snapshot (simulator, its RNG, the noise generators) and the last result."""
+        from torchrl_tg.envs.snapshot import env_snapshot
+
+        return {"env": env_snapshot(self.env), "last": dict(self.last)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores :meth:`state_dict`'s output."""
+        from torchrl_tg.envs.snapshot import restore_env_snapshot
+
+        restore_env_snapshot(self.env, state["env"])
+        self.last = dict(state["last"])
+
     def close(self) -> None:
         self.env.close()
 
