@@ -64,18 +64,19 @@ def main(env_id: str = "InvertedPendulum-v5", frames: int = 20_000, batch: int =
         max_grad_norm=0.5,
         lr_schedule=lambda it: 3e-4 * (1 - (it - 1) / n_batches),
     )
-    trainer.register_op("pre_steps_log", EvaluationHook(
+    trainer.register_op("add_metrics", EvaluationHook(
         make_env(env_id, std, seed + 10_000), actor, interval=max(frames // 4, batch), episodes=2,
         max_steps=1000))
     logger = CSVLogger(exp_name="tg_ppo", log_dir=log_dir or tempfile.mkdtemp())
-    trainer.register_op("post_steps_log", LoggerHook(logger))
-    trainer.register_op("post_steps_log", lambda t, m: print(
+    trainer.register_op("log", LoggerHook(logger))
+    trainer.register_op("log", lambda t, m: print(
         f"{t.frames:>8} frames  kl={m.get('adversary/kl', float('nan')):.2e}  "
         f"return={m.get('train/episode_return', float('nan')):.1f}"))
     try:
         trainer.train()
     finally:
         trainer.close()
+    print(f"logs: {logger.experiment.log_dir}")  # one CSV per metric under scalars/
     return trainer
 
 

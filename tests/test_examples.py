@@ -26,10 +26,12 @@ def test_example_cli():
     assert "ratio_mean" in out.stdout
 
 
-def test_trainer_example_trains_both_players_without_hydra(tmp_path):
+def test_trainer_example_trains_both_players_without_hydra(tmp_path, capsys):
     """examples/tg_ppo_trainer.py: the Trainer built by hand from TorchRL objects, on Hopper."""
     main = runpy.run_path(str(ROOT / "examples" / "tg_ppo_trainer.py"))["main"]
     trainer = main(env_id="Hopper-v5", frames=512, batch=256, log_dir=str(tmp_path))
+    printed = [line.split(None, 1)[1] for line in capsys.readouterr().out.splitlines() if line.startswith("logs: ")]
+    assert len(printed) == 1 and Path(printed[0], "scalars").is_dir()  # it says where its logs went
     assert trainer.frames == 512 and trainer.iteration == 2
     assert trainer.metrics["adversary/kl"] > 0  # the adversary moved away from the nominal kernel
     assert trainer.metrics["train/lr"] < 3e-4  # annealed

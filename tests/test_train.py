@@ -105,6 +105,9 @@ def test_wandb_offline(tmp_path, monkeypatch):
     cfg = compose_cfg(["env=cartpole", *TINY, "logger=wandb"])
     train.run(cfg, tmp_path)
     assert list(tmp_path.rglob("offline-run-*")), "no offline wandb run written"
+    printed = train.written_outputs(tmp_path)  # what train.py prints: paths that exist (issue 26)
+    assert tmp_path / "wandb_run.json" in printed["logs"] and tmp_path / "summary.json" in printed["summary"]
+    assert all(p.exists() for paths in printed.values() for p in paths)
 
 
 @pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_joblib_launcher") is None,
@@ -193,7 +196,7 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
         if trainer.iteration == 3:
             batch["next", "reward"][..., 0, :] = float("nan")
 
-    trainer.register_op("batch_process", poison)
+    trainer.register_op("on_batch", poison)
     ckpt = tmp_path / "checkpoints" / "last.pt"
     with pytest.raises(NonFiniteError, match=r"non-finite loss_\w+ .* at frame 384"):
         try:

@@ -39,7 +39,7 @@ def finish_run(trainer: Trainer, plain_cfg: dict, output_dir: str | os.PathLike)
     requeued job), ``"complete"`` or ``"stopped"`` (``stop_after_frames``; the marker is removed).
     """
     folder = RunFolder(output_dir)
-    evaluation = next((op for op in trainer.hooks("pre_steps_log") if isinstance(op, EvaluationHook)), None)
+    evaluation = next((op for op in trainer.hooks("add_metrics") if isinstance(op, EvaluationHook)), None)
     if trainer.stop_signal is not None:
         status = "preempted"
     else:
@@ -66,12 +66,13 @@ def finish_run(trainer: Trainer, plain_cfg: dict, output_dir: str | os.PathLike)
 def written_outputs(output_dir: str | os.PathLike) -> dict[str, list[Path]]:
     """The outputs a run (or group) folder holds, for a program to print: ``{"summary": [...],
     "logs": [...]}``, each path one that exists (a group: its ``seed_group.json`` and each seed's
-    summary and logs; wandb: the ``wandb/`` folder beside ``wandb_run.json``)."""
+    summary and logs; wandb: ``wandb_run.json``, which names the wandb run and its folder, and the
+    ``wandb/`` folder when wandb wrote there rather than to ``$WANDB_DIR``)."""
     folder = RunFolder(output_dir)
     runs = [folder.seed(s) for s in json.loads(folder.group_index.read_text())["seeds"]] if folder.is_group() else [folder]
     summaries = ([folder.group_index] if folder.is_group() else []) + [f.summary for f in runs]
-    logs = [p for f in runs for p in (f.logs, f.wandb_dir)]
-    return {"summary": [p for p in summaries if p.is_file()], "logs": [p for p in logs if p.is_dir()]}
+    logs = [p for f in runs for p in (f.logs, f.wandb_dir, f.wandb_run)]
+    return {"summary": [p for p in summaries if p.is_file()], "logs": [p for p in logs if p.exists()]}
 
 
 def holds_run(output_dir: str | os.PathLike) -> bool:
