@@ -151,7 +151,7 @@ def test_strict_alternation_freezes_each_player_in_the_others_turn(fused):
     def spy(t, out, adversary_turn):
         seen.append((adversary_turn, agent(), adversary(), t._spy_batch["log_transition_ratio"].clone()))
 
-    trainer.register_op("post_optim", spy)
+    trainer.register_op("after_minibatch", spy)
     try:
         batch = _batch(trainer)
         trainer._spy_batch = batch

@@ -190,7 +190,7 @@ def test_controller_steps_once_per_adversary_turn():
     from torchrl_tg.objectives.kl_budget import KLBudgetController as Ctl
 
     _, _, trainer = _betas(["adversary.kl_target=0.01", "adversary.update_every=2"], batches=1)
-    (ctl,) = [op for op in trainer._hooks["post_optim"] if isinstance(op, Ctl)]
+    (ctl,) = [op for op in trainer._hooks["after_minibatch"] if isinstance(op, Ctl)]
     assert ctl.steps == 2 * 4 // 2  # 2 epochs x 4 minibatches, the adversary on every 2nd
 
 
@@ -231,7 +231,7 @@ def test_per_dim_budget_from_the_config():
     from torchrl_tg.objectives.kl_budget import KLBudgetController as Ctl
 
     _, _, trainer = _betas(["adversary.kl_target=0.01", "adversary.kl_per_dim=true"], batches=1)
-    (ctl,) = [op for op in trainer._hooks["post_optim"] if isinstance(op, Ctl)]
+    (ctl,) = [op for op in trainer._hooks["after_minibatch"] if isinstance(op, Ctl)]
     d = trainer.loss.adversary_network.velocity_dim
     assert d >= 2 and ctl.kl_target == pytest.approx(0.01 * d)
 
@@ -241,4 +241,4 @@ def test_fixed_beta_registers_no_controller():
 
     betas, _, trainer = _betas(["adversary.beta=0.7", "adversary.kl_target=null"], batches=1)
     assert betas == [pytest.approx(0.7)]
-    assert not [op for op in trainer._hooks["post_optim"] if isinstance(op, Ctl)]
+    assert not [op for op in trainer._hooks["after_minibatch"] if isinstance(op, Ctl)]

@@ -34,20 +34,20 @@ def test_schedule_rejects_bad_values():
 def test_hooks_run_in_stage_order_once_per_batch(tmp_path):
     trainer, _ = from_config(compose_config([*TINY, "algo=tg_ppo"]), tmp_path)
     calls = []
-    trainer.register_op("batch_process", lambda batch: calls.append(("batch_process", batch.numel())))
-    trainer.register_op("pre_optim_steps", lambda: calls.append(("pre_optim_steps",)))
-    trainer.register_op("post_optim", lambda t, out, adv: calls.append(("post_optim", adv, "loss_adversary" in out)))
-    trainer.register_op("pre_steps_log", lambda t: calls.append(("pre_steps_log",)) or {"custom/x": 1.0})
-    trainer.register_op("post_steps_log", lambda t, m: calls.append(("post_steps_log", m["custom/x"])))
+    trainer.register_op("on_batch", lambda batch: calls.append(("on_batch", batch.numel())))
+    trainer.register_op("before_update", lambda: calls.append(("before_update",)))
+    trainer.register_op("after_minibatch", lambda t, out, adv: calls.append(("after_minibatch", adv, "loss_adversary" in out)))
+    trainer.register_op("add_metrics", lambda t: calls.append(("add_metrics",)) or {"custom/x": 1.0})
+    trainer.register_op("log", lambda t, m: calls.append(("log", m["custom/x"])))
     frames = []
-    trainer.register_op("post_steps", lambda t: calls.append(("post_steps",)) or frames.append(t.frames))
+    trainer.register_op("after_batch", lambda t: calls.append(("after_batch",)) or frames.append(t.frames))
     try:
         trainer.train()
     finally:
         trainer.close()
     # 2 epochs x 4 minibatches, the adversary on every agent step (strict alternation)
-    per_batch = [("batch_process", 128), ("pre_optim_steps",), *[("post_optim", True, True)] * 8,
-                 ("pre_steps_log",), ("post_steps_log", 1.0), ("post_steps",)]
+    per_batch = [("on_batch", 128), ("before_update",), *[("after_minibatch", True, True)] * 8,
+                 ("add_metrics",), ("log", 1.0), ("after_batch",)]
     assert calls == per_batch * 2
     assert frames == [128, 256]
     assert set(STAGES) == {c[0] for c in calls}
@@ -56,7 +56,7 @@ def test_hooks_run_in_stage_order_once_per_batch(tmp_path):
 def test_no_adversary_turns_without_an_adversary(tmp_path):
     trainer, _ = from_config(compose_config([*TINY, "algo=ppo", "collector.total_frames=128"]), tmp_path)
     turns = []
-    trainer.register_op("post_optim", lambda t, out, adv: turns.append((adv, "loss_adversary" in out)))
+    trainer.register_op("after_minibatch", lambda t, out, adv: turns.append((adv, "loss_adversary" in out)))
     try:
         trainer.train()
     finally:
@@ -67,8 +67,8 @@ def test_no_adversary_turns_without_an_adversary(tmp_path):
 def test_register_op_names_the_stages():
     trainer = Trainer([], torch.nn.Module(), {"agent": torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1)},
                       total_frames=1, num_epochs=1, minibatch_size=1)
-    with pytest.raises(ValueError, match="post_steps_log"):
-        trainer.register_op("after_batch", print)
+    with pytest.raises(ValueError, match="after_batch.*torchrl_trainers"):  # TorchRL's name is not a stage here
+        trainer.register_op("post_steps", print)
 
 
 def test_constructor_checks():

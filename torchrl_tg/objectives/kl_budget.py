@@ -93,7 +93,7 @@ class KLBudgetController:
         key (str): the loss output holding the minibatch's mean KL. Defaults to ``"kl"`` (what
             ``TGPPOLoss`` and ``FusedPPOObjective`` emit).
 
-    As a :class:`~torchrl_tg.training.trainer.Trainer` ``post_optim`` hook it is called as
+    As a :class:`~torchrl_tg.training.trainer.Trainer` ``after_minibatch`` hook it is called as
     ``ctl(trainer, losses, adversary_turn)`` after every minibatch step and steps only on the
     adversary's turns, from ``losses[key]`` (the KL at the adversary's parameters before that step).
 

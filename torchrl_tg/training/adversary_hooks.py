@@ -1,8 +1,8 @@
 """Trainer hooks for the transition adversary: its size diagnostics and a low-ESS warning.
 
 :class:`AdversaryDiagnosticsHook` is registered on two stages of a
-:class:`~torchrl_tg.training.trainer.Trainer`: on ``batch_process`` it keeps the collected batch and
-a copy of its unscaled reward; on ``pre_steps_log`` (after the batch's update, before logging) it
+:class:`~torchrl_tg.training.trainer.Trainer`: on ``on_batch`` it keeps the collected batch and
+a copy of its unscaled reward; on ``add_metrics`` (after the batch's update, before logging) it
 returns :func:`~torchrl_tg.objectives.diagnostics.adversary_diagnostics` of that batch (computed with
 the adversary and estimator *as the agent's update used them*, i.e. as of :meth:`Trainer.prepare`),
 plus ``adversary/beta``, and warns once when the effective sample size of the estimator's ratio
@@ -32,7 +32,7 @@ class LowESSWarning(UserWarning):
 
 
 class AdversaryDiagnosticsHook:
-    """``batch_process`` + ``pre_steps_log`` hook: ``adversary/`` size diagnostics once per batch.
+    """``on_batch`` + ``add_metrics`` hook: ``adversary/`` size diagnostics once per batch.
 
     Args:
         adversary: the :class:`~torchrl_tg.modules.TransitionAdversary`.
@@ -60,9 +60,9 @@ class AdversaryDiagnosticsHook:
         self._reward: torch.Tensor | None = None
 
     def register(self, trainer: Any) -> AdversaryDiagnosticsHook:
-        """Registers :meth:`on_batch` on ``batch_process`` and the hook itself on ``pre_steps_log``."""
-        trainer.register_op("batch_process", self.on_batch)
-        trainer.register_op("pre_steps_log", self)
+        """Registers :meth:`on_batch` on ``on_batch`` and the hook itself on ``add_metrics``."""
+        trainer.register_op("on_batch", self.on_batch)
+        trainer.register_op("add_metrics", self)
         return self
 
     def on_batch(self, batch: TensorDictBase) -> None:

@@ -154,13 +154,13 @@ def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None
     trainer.save_fn = save
     trainer.checkpoint_path = ckpt_path
     trainer.budget_extensions = budget_extensions
-    trainer.register_op("pre_steps_log", evaluation)
+    trainer.register_op("add_metrics", evaluation)
     if logger is not None:
-        trainer.register_op("post_steps_log", LoggerHook(logger, interval=cfg.logger.log_interval))
+        trainer.register_op("log", LoggerHook(logger, interval=cfg.logger.log_interval))
     if tg:
         _register_adversary_hooks(trainer, cfg, models, loss)
-    trainer.register_op("post_steps", CheckpointHook(cfg.checkpoint_interval, frames=frames))
-    trainer.register_op("post_steps", ProgressBarHook(col.total_frames, initial=frames,
+    trainer.register_op("after_batch", CheckpointHook(cfg.checkpoint_interval, frames=frames))
+    trainer.register_op("after_batch", ProgressBarHook(col.total_frames, initial=frames,
                                                       disable=not cfg.logger.progress_bar))
     return trainer, models
 
@@ -173,7 +173,7 @@ def _adversary_noise_source(models: Any):
 
 
 def _register_adversary_hooks(trainer: Trainer, cfg: Any, models: Any, loss: torch.nn.Module) -> None:
-    """The KL budget (``adversary.kl_target``: a ``post_optim`` dual-ascent controller on
+    """The KL budget (``adversary.kl_target``: a ``after_minibatch`` dual-ascent controller on
     ``loss.beta``) and the ``adversary/`` size diagnostics with the low-ESS warning."""
     from torchrl_tg.objectives.kl_budget import KLBudgetController, kl_budget_target
     from torchrl_tg.training.adversary_hooks import AdversaryDiagnosticsHook
@@ -182,7 +182,7 @@ def _register_adversary_hooks(trainer: Trainer, cfg: Any, models: Any, loss: tor
     if adv_cfg.kl_target is not None:
         target = kl_budget_target(adv_cfg.kl_target, per_dim=adv_cfg.kl_per_dim,
                                   velocity_dim=models.adversary.velocity_dim)
-        trainer.register_op("post_optim", KLBudgetController(
+        trainer.register_op("after_minibatch", KLBudgetController(
             loss.beta, kl_target=target, lr=adv_cfg.kl_lr, beta_min=adv_cfg.beta_min, beta_max=adv_cfg.beta_max))
     estimator = loss.value_estimator
     AdversaryDiagnosticsHook(

@@ -14,7 +14,7 @@ import torch
 
 
 class EvaluationHook:
-    """``pre_steps_log`` hook: deterministic evaluation every ``interval`` frames and on the last batch.
+    """``add_metrics`` hook: deterministic evaluation every ``interval`` frames and on the last batch.
 
     Args:
         env: the evaluation env (closed by :meth:`close`).
@@ -66,7 +66,7 @@ class EvaluationHook:
 
 
 class LoggerHook:
-    """``post_steps_log`` hook: writes the batch's metrics to a TorchRL logger every ``interval`` batches.
+    """``log`` hook: writes the batch's metrics to a TorchRL logger every ``interval`` batches.
 
     Non-finite values are written as they are (a diverging metric must show, not vanish).
     """
@@ -90,7 +90,7 @@ class LoggerHook:
 
 
 class CheckpointHook:
-    """``post_steps`` hook: :meth:`~torchrl_tg.training.trainer.Trainer.save` every ``interval`` frames."""
+    """``after_batch`` hook: :meth:`~torchrl_tg.training.trainer.Trainer.save` every ``interval`` frames."""
 
     def __init__(self, interval: int, *, frames: int = 0) -> None:
         self.interval = interval
@@ -103,7 +103,7 @@ class CheckpointHook:
 
 
 class ProgressBarHook:
-    """``post_steps`` hook: a tqdm bar with frames/s and the mean of the last 100 training returns."""
+    """``after_batch`` hook: a tqdm bar with frames/s and the mean of the last 100 training returns."""
 
     def __init__(self, total: int, *, initial: int = 0, disable: bool = False) -> None:
         from tqdm import tqdm

@@ -330,7 +330,7 @@ class StackedUpdate:
 class _SeedRow(Mapping):
     """Seed ``s``'s entries of the stacked minibatch outputs, indexed when read.
 
-    ``post_optim`` hooks get it in place of a single run's output dict; they read one or two
+    ``after_minibatch`` hooks get it in place of a single run's output dict; they read one or two
     entries (the KL budget reads ``kl``), so indexing all of them for every seed and minibatch is
     skipped.
     """
@@ -511,7 +511,7 @@ class SeedGroupUpdater:
         S, t0 = self.num_seeds, members[0]
         for s, t in enumerate(members):
             with rng.use(s):
-                t.run_hooks("pre_optim_steps")
+                t.run_hooks("before_update")
         datas = [t.updater.gather(b.reshape(-1)) for t, b in zip(members, batches)]
         data = {k: torch.stack([d[k] for d in datas]) for k in datas[0]}
         n = batches[0].numel()
@@ -524,7 +524,7 @@ class SeedGroupUpdater:
         extra_steps = schedule.extra_adversary_steps
         opts = stacked.optimizers
         stacked.set_lr("agent", t0.optimizers["agent"].param_groups[0]["lr"])
-        with_hooks = [bool(t.hooks("post_optim")) for t in members]
+        with_hooks = [bool(t.hooks("after_minibatch")) for t in members]
         sums: dict[str, torch.Tensor] = {}
         counts: dict[str, int] = {}
         grad_norm_sum = None
@@ -561,7 +561,7 @@ class SeedGroupUpdater:
                 if any(with_hooks):
                     for s, t in enumerate(members):
                         if with_hooks[s]:
-                            t.run_hooks("post_optim", t, _SeedRow(out, s), turn)
+                            t.run_hooks("after_minibatch", t, _SeedRow(out, s), turn)
         stacked.write_back()
         results = []
         for s, (t, b) in enumerate(zip(members, batches)):

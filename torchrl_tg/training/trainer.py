@@ -19,11 +19,12 @@ per-seed Trainers that hold each seed's loss, optimisers, counters and hooks (ev
 checkpoints), exactly as a single run holds them; the group's collector and updater do the shared
 work and each member's bookkeeping runs through the member's own methods.
 
-Hooks are registered on stages named after TorchRL's ``torchrl.trainers.Trainer``
-(``batch_process``, ``pre_optim_steps``, ``post_optim``, ``pre_steps_log``, ``post_steps_log``,
-``post_steps``) but called with this trainer's own signatures (see :meth:`Trainer.register_op`):
-TorchRL's hooks cannot be registered here, and the package's TorchRL-trainer adapters
-(``torchrl_tg.adapters.torchrl_trainers``) are the way into TorchRL's own loop (CONTRIBUTING.md says why).
+Hooks are registered on this loop's own stages (``on_batch``, ``before_update``,
+``after_minibatch``, ``add_metrics``, ``log``, ``after_batch``; see :meth:`Trainer.register_op`),
+named for when they run and called with this loop's signatures. They are deliberately not
+TorchRL's stage names: ``torchrl.trainers.Trainer``'s hooks have other signatures and cannot run
+here. The way into TorchRL's own loop is ``torchrl_tg.adapters.torchrl_trainers`` (CONTRIBUTING.md,
+"One loop", says why the package keeps its own).
 
 :func:`~torchrl_tg.training.build.from_config` builds a Trainer from the Hydra config and
 :func:`~torchrl_tg.training.job.run` runs a job (what ``train.py`` calls);
@@ -42,7 +43,7 @@ import torch
 from tensordict import TensorDictBase
 
 #: the stages hooks can be registered on (see :meth:`Trainer.register_op`).
-STAGES = ("batch_process", "pre_optim_steps", "post_optim", "pre_steps_log", "post_steps_log", "post_steps")
+STAGES = ("on_batch", "before_update", "after_minibatch", "add_metrics", "log", "after_batch")
 
 #: loss-module outputs logged under ``adversary/`` rather than ``train/``.
 ADVERSARY_METRICS = frozenset({"loss_adversary", "kl", "ratio_mean", "ratio_max", "ess"})
@@ -123,7 +124,7 @@ class MinibatchUpdater:
 
     def update(self, trainer: Trainer, batch: TensorDictBase) -> dict[str, float]:
         """Epochs of shuffled minibatch steps for both players; the mean of each scalar output."""
-        trainer.run_hooks("pre_optim_steps")
+        trainer.run_hooks("before_update")
         if trainer.alternation == "strict" and trainer.schedule.adversary:
             return self._update_strict(trainer, batch)
         schedule, optimizers = trainer.schedule, trainer.optimizers
@@ -151,7 +152,7 @@ class MinibatchUpdater:
 
     def finish(self, trainer: Trainer, batch: TensorDictBase, losses: dict[str, float], collect_s: float,
                update_s: float) -> dict[str, float]:
-        """The batch's metrics and the log and ``post_steps`` hooks (:meth:`Trainer.finish_step`)."""
+        """The batch's metrics and the log and ``after_batch`` hooks (:meth:`Trainer.finish_step`)."""
         return trainer.finish_step(batch, losses, collect_s, update_s)
 
     def save(self, trainer: Trainer) -> None:
@@ -187,9 +188,9 @@ class MinibatchUpdater:
 
     @staticmethod
     def _record(trainer: Trainer, means: _MetricMeans, out: dict[str, torch.Tensor], adversary_turn: bool) -> None:
-        """Adds a step's scalar outputs to ``means`` and runs the ``post_optim`` hooks."""
+        """Adds a step's scalar outputs to ``means`` and runs the ``after_minibatch`` hooks."""
         means.add(out)
-        trainer.run_hooks("post_optim", trainer, out, adversary_turn)
+        trainer.run_hooks("after_minibatch", trainer, out, adversary_turn)
 
     @staticmethod
     def _finish_update(trainer: Trainer, batch: TensorDictBase, means: _MetricMeans) -> dict[str, float]:
@@ -431,18 +432,19 @@ class Trainer:
     def register_op(self, stage: str, op: Callable) -> None:
         """Adds ``op`` to ``stage`` (called in registration order).
 
-        - ``batch_process(batch)``: right after collection, before :meth:`prepare`;
-        - ``pre_optim_steps()``: before the minibatch steps of a batch;
-        - ``post_optim(trainer, losses, adversary_turn)``: after each minibatch's optimiser steps,
+        - ``on_batch(batch)``: right after collection, before :meth:`prepare`;
+        - ``before_update()``: before the minibatch steps of a batch;
+        - ``after_minibatch(trainer, losses, adversary_turn)``: after each minibatch's optimiser steps,
           with that minibatch's loss outputs and whether the adversary stepped (a KL controller);
-        - ``pre_steps_log(trainer) -> dict | None``: metrics to add (evaluation);
-        - ``post_steps_log(trainer, metrics)``: sees the batch's metrics (logging);
-        - ``post_steps(trainer)``: last, once per batch (checkpoints, progress bar).
+        - ``add_metrics(trainer) -> dict | None``: metrics to add (evaluation);
+        - ``log(trainer, metrics)``: sees the batch's metrics (logging);
+        - ``after_batch(trainer)``: last, once per batch (checkpoints, progress bar).
 
         An op with a ``close()`` method is closed by :meth:`close`.
         """
         if stage not in self._hooks:
-            raise ValueError(f"unknown stage {stage!r}; expected one of {STAGES}")
+            raise ValueError(f"unknown stage {stage!r}; expected one of {STAGES} (this loop's own stages; "
+                             "TorchRL's trainer hooks go through torchrl_tg.adapters.torchrl_trainers)")
         self._hooks[stage].append(op)
 
     def hooks(self, stage: str) -> tuple[Callable, ...]:
@@ -472,7 +474,7 @@ class Trainer:
         return self.updater.collected(self, batch)
 
     def record_batch(self, batch: TensorDictBase) -> None:
-        """Counts a collected batch's frames, the iteration and finished episodes; runs ``batch_process``."""
+        """Counts a collected batch's frames, the iteration and finished episodes; runs ``on_batch``."""
         self.frames += batch.numel()
         self.iteration += 1
         self.metrics = {}
@@ -482,7 +484,7 @@ class Trainer:
             self.recent_returns = (self.recent_returns + finished.tolist())[-100:]
             self.metrics["train/episode_return"] = float(finished.mean())
             self.metrics["train/episode_length"] = float(batch["next", "step_count"][done].float().mean())
-        self.run_hooks("batch_process", batch)
+        self.run_hooks("on_batch", batch)
 
     def prepare(self, batch: Any, **kwargs: Any) -> Any:
         """Sets the agent's learning rate, scales rewards, and writes advantages and value targets.
@@ -562,7 +564,7 @@ class Trainer:
 
     def finish_step(self, batch: TensorDictBase, losses: dict[str, float], collect_s: float, update_s: float,
                     *, extra: dict[str, float] | None = None) -> dict[str, float]:
-        """The end of :meth:`step`: the batch's metrics, then the log and ``post_steps`` hooks.
+        """The end of :meth:`step`: the batch's metrics, then the log and ``after_batch`` hooks.
 
         Losses go under ``adversary/`` or ``train/``, with the learning rate, the phase times and
         frames/s (``extra`` is added after them; a seed group adds its aggregate frames/s).
@@ -579,10 +581,10 @@ class Trainer:
         metrics["time/fps"] = batch.numel() / max(collect_s + update_s, 1e-9)
         metrics.update(extra or {})
         timeit.erase()
-        for result in self.run_hooks("pre_steps_log", self):
+        for result in self.run_hooks("add_metrics", self):
             metrics.update(result or {})
-        self.run_hooks("post_steps_log", self, metrics)
-        self.run_hooks("post_steps", self)
+        self.run_hooks("log", self, metrics)
+        self.run_hooks("after_batch", self)
         return metrics
 
     def save(self) -> None:
