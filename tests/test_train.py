@@ -272,3 +272,13 @@ def test_submitit_style_requeue_handler_runs_after_the_checkpoint(tmp_path):
     assert summary["status"] == "preempted" and seen["signal"] == signal.SIGUSR2
     assert seen["marker"] and seen["checkpoint_frames"] == summary["frames"] < 12800
     assert signal.getsignal(signal.SIGUSR2) is previous  # handlers restored
+
+
+def test_summary_records_the_commit_the_run_started_with(tmp_path, monkeypatch):
+    """A long run's checkout may move on while it trains: ``summary.json`` names the commit read
+    when training started, not the one at the end."""
+    ckpt = tmp_path / "checkpoints" / "last.pt"
+    monkeypatch.setattr(train, "code_commit", lambda: "later" if ckpt.is_file() else "started-with")
+    summary = train.run(compose_cfg(["env=cartpole", *TINY]), tmp_path)
+    assert summary["commit"] == "started-with"
+    assert json.loads((tmp_path / "summary.json").read_text())["commit"] == "started-with"

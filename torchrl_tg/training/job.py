@@ -32,8 +32,12 @@ def code_commit() -> str | None:
     return (out.stdout.strip() or None) if out.returncode == 0 else None
 
 
-def finish_run(trainer: Trainer, plain_cfg: dict, output_dir: str | os.PathLike) -> dict[str, Any]:
+def finish_run(trainer: Trainer, plain_cfg: dict, output_dir: str | os.PathLike, *,
+               commit: str | None = None) -> dict[str, Any]:
     """The summary of a trained run; writes ``summary.json`` unless the run was pre-empted.
+
+    ``commit`` is the code's commit when this segment of training started (read then: the
+    checkout may move on while a long run trains); default: read now.
 
     The status is ``"preempted"`` (a signal stopped it: the ``PREEMPTED`` marker stays for the
     requeued job), ``"complete"`` or ``"stopped"`` (``stop_after_frames``; the marker is removed).
@@ -56,7 +60,7 @@ def finish_run(trainer: Trainer, plain_cfg: dict, output_dir: str | os.PathLike)
         "checkpoint": str(trainer.checkpoint_path),
         "output_dir": str(folder.path),
         "budget_extensions": list(getattr(trainer, "budget_extensions", [])),
-        "commit": code_commit(),
+        "commit": commit if commit is not None else code_commit(),
     }
     if status != "preempted":
         folder.summary.write_text(json.dumps(summary, indent=2))
@@ -197,6 +201,7 @@ def run(cfg: Any, output_dir: str | os.PathLike) -> dict[str, Any]:
     from torchrl_tg.training.seeds import check_seed_group_config, seed_list
 
     validate_config(cfg)  # clear errors naming the field, before any env is built
+    commit = code_commit()  # the code that trains, before the checkout can move on
     folder = RunFolder(output_dir)
     group = int(cfg.get("num_seeds", 1)) > 1
     if group:
@@ -218,7 +223,7 @@ def run(cfg: Any, output_dir: str | os.PathLike) -> dict[str, Any]:
         trainer.preempt_fn = lambda t: folder.preempted.write_text(
             json.dumps({"signal": int(t.stop_signal), "frames": t.frames}))
         _train(trainer)
-        return finish_run(trainer, plain_cfg, folder.path)
+        return finish_run(trainer, plain_cfg, folder.path, commit=commit)
 
     seeds = seed_list(cfg)
     plain_group = OmegaConf.to_container(cfg, resolve=True)
@@ -244,7 +249,7 @@ def run(cfg: Any, output_dir: str | os.PathLike) -> dict[str, Any]:
     trainer, plains, dirs = build_group(cfg, folder.path)
     write_index("running", trainer.frames)
     _train(trainer)
-    runs = [finish_run(t, p, d) for t, p, d in zip(trainer.members, plains, dirs)]
+    runs = [finish_run(t, p, d, commit=commit) for t, p, d in zip(trainer.members, plains, dirs)]
     statuses = [r["status"] for r in runs]
     status = next((s for s in ("preempted", "stopped") if s in statuses), "complete")
     write_index(statuses, trainer.frames)
