@@ -127,64 +127,9 @@ def train_adversary(
     Returns:
         ``(adversary, history)``: the trained adversary and per-batch diagnostics.
     """
-    if cfg.collection not in ("nominal", "adversarial"):
-        raise ValueError(f"AttackConfig.collection must be 'nominal' or 'adversarial', got {cfg.collection!r}")
-    if cfg.estimator not in ("score", "cell_sum"):
-        raise ValueError(f"AttackConfig.estimator must be 'score' or 'cell_sum', got {cfg.estimator!r}")
-    if cfg.estimator == "cell_sum" and cfg.collection != "adversarial":
-        raise ValueError("AttackConfig.estimator='cell_sum' needs collection='adversarial' (its one-step sums "
-                         "carry no transition-ratio weights for data from the nominal kernel).")
-    if not (math.isfinite(reward_scale) and reward_scale > 0):
-        raise ValueError(f"train_adversary: reward_scale must be finite and > 0, got {reward_scale}")
-    torch.manual_seed(cfg.seed)
-    env = make_env_fn(noise_source=None)
-    obs_dim = env.observation_spec["observation"].shape[-1]
-    vel_dim = env.observation_spec["transition_noise"].shape[-1]
-    spec = env.action_spec
-    discrete = not spec.dtype.is_floating_point
-    act_dim = int(spec.space.n) if discrete else spec.shape[-1]
-    normalizer = ObservationNormalizer(obs_dim)
-    adversary = make_transition_adversary(
-        obs_dim, act_dim, vel_dim, std=cfg.std, num_sigma_points=cfg.num_sigma_points,
-        hidden_sizes=cfg.hidden_sizes, normalizer=normalizer,
-    )
-    if cfg.state_independent:
-        layers = [m for m in adversary.network.modules() if isinstance(m, nn.Linear)]
-        with torch.no_grad():
-            for m in layers:
-                m.weight.zero_()
-                m.weight.requires_grad_(False)
-                if m is not layers[-1]:
-                    m.bias.zero_()
-                    m.bias.requires_grad_(False)
-    if critic is None:
-        value_net = MLP(in_features=obs_dim, out_features=1, num_cells=list(cfg.hidden_sizes),
-                        activation_class=nn.Tanh)
-        critic = ValueOperator(_Normalized(normalizer, value_net), in_keys=["observation"])
-    else:
-        critic = copy.deepcopy(critic)
-        for p in critic.parameters():
-            p.requires_grad_(True)
-    cell_sum = None
-    if cfg.estimator == "cell_sum":
-        cell_sum = _CellSumObjective(env, critic, cfg.gamma)
-    for p in policy.parameters():
-        p.requires_grad_(False)
-    # only the adversary's and the critic's parts of the loss are used: the policy is fixed
-    loss = TGPPOLoss(
-        policy, critic, adversary, beta=cfg.beta, critic_coeff=1.0, loss_critic_type="l2",
-        entropy_bonus=False, normalize_advantage=False, collection=cfg.collection,
-    )
-    loss.make_value_estimator(gamma=cfg.gamma, lmbda=cfg.lmbda)
-    estimator = loss.value_estimator
-    controller = None
-    if cfg.kl_target is not None:
-        from torchrl_tg.objectives.kl_budget import KLBudgetController
-
-        controller = KLBudgetController(loss.beta, kl_target=cfg.kl_target, lr=cfg.kl_lr,
-                                        beta_min=cfg.beta_min, beta_max=cfg.beta_max)
-    adv_opt = torch.optim.Adam([p for p in adversary.parameters() if p.requires_grad], lr=cfg.lr)
-    critic_opt = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr)
+    _check_attack(cfg, reward_scale)
+    attacker = _Attacker(policy, make_env_fn, cfg, critic=critic, reward_scale=reward_scale)
+    env, adversary = attacker.env, attacker.adversary
     if env_cfg is None:
         if cfg.collection == "adversarial":  # the attacker's own kernel collects (read live, on policy)
             env.close()
@@ -195,54 +140,139 @@ def train_adversary(
             auto_register_policy_transforms=False,
         )
     else:
-        from torchrl_tg.training.factories import vector_collector
-
         env.close()  # the specs (and the cell-sum's observation indices) are read
+        collector = _vector_collector(policy, adversary, cfg, env_cfg, deterministic_policy)
+    history = [attacker.update(i, batch) for i, batch in enumerate(collector)]
+    collector.shutdown()
+    return adversary, history
 
-        if cfg.frames_per_batch % cfg.num_envs:
-            raise ValueError(f"AttackConfig: frames_per_batch={cfg.frames_per_batch} must be a multiple of "
-                             f"num_envs={cfg.num_envs}")
-        collector = vector_collector(
-            env_cfg, policy, num_envs=cfg.num_envs, frames_per_batch=cfg.frames_per_batch,
-            total_frames=cfg.frames, seed=cfg.seed,
-            noise_source=adversary.noise_source() if cfg.collection == "adversarial" else None,
-            exploration_type="deterministic" if deterministic_policy else "random",
+
+def _check_attack(cfg: AttackConfig, reward_scale: float = 1.0) -> None:
+    if cfg.collection not in ("nominal", "adversarial"):
+        raise ValueError(f"AttackConfig.collection must be 'nominal' or 'adversarial', got {cfg.collection!r}")
+    if cfg.estimator not in ("score", "cell_sum"):
+        raise ValueError(f"AttackConfig.estimator must be 'score' or 'cell_sum', got {cfg.estimator!r}")
+    if cfg.estimator == "cell_sum" and cfg.collection != "adversarial":
+        raise ValueError("AttackConfig.estimator='cell_sum' needs collection='adversarial' (its one-step sums "
+                         "carry no transition-ratio weights for data from the nominal kernel).")
+    if not (math.isfinite(reward_scale) and reward_scale > 0):
+        raise ValueError(f"train_adversary: reward_scale must be finite and > 0, got {reward_scale}")
+
+
+def _vector_collector(policy, adversary, cfg: AttackConfig, env_cfg: Any, deterministic_policy: bool = True):
+    from torchrl_tg.training.factories import vector_collector
+
+    if cfg.frames_per_batch % cfg.num_envs:
+        raise ValueError(f"AttackConfig: frames_per_batch={cfg.frames_per_batch} must be a multiple of "
+                         f"num_envs={cfg.num_envs}")
+    return vector_collector(
+        env_cfg, policy, num_envs=cfg.num_envs, frames_per_batch=cfg.frames_per_batch,
+        total_frames=cfg.frames, seed=cfg.seed,
+        noise_source=adversary.noise_source() if cfg.collection == "adversarial" else None,
+        exploration_type="deterministic" if deterministic_policy else "random",
+    )
+
+
+class _Attacker:
+    """One attacker's models, losses and optimisers (built after ``torch.manual_seed(cfg.seed)``, in
+    the order that fixes its initial weights) and its per-batch update (:meth:`update`). A single
+    attack (:func:`train_adversary`) and a group (:func:`train_attack_group`) run the same code."""
+
+    def __init__(self, policy: nn.Module, make_env_fn, cfg: AttackConfig, *, critic: nn.Module | None = None,
+                 reward_scale: float = 1.0) -> None:
+        self.cfg, self.reward_scale = cfg, reward_scale
+        torch.manual_seed(cfg.seed)
+        self.env = env = make_env_fn(noise_source=None)
+        self.obs_dim = obs_dim = env.observation_spec["observation"].shape[-1]
+        vel_dim = env.observation_spec["transition_noise"].shape[-1]
+        spec = env.action_spec
+        discrete = not spec.dtype.is_floating_point
+        act_dim = int(spec.space.n) if discrete else spec.shape[-1]
+        self.normalizer = normalizer = ObservationNormalizer(obs_dim)
+        self.adversary = adversary = make_transition_adversary(
+            obs_dim, act_dim, vel_dim, std=cfg.std, num_sigma_points=cfg.num_sigma_points,
+            hidden_sizes=cfg.hidden_sizes, normalizer=normalizer,
         )
-    history: list[dict[str, float]] = []
-    for i, batch in enumerate(collector):
+        if cfg.state_independent:
+            layers = [m for m in adversary.network.modules() if isinstance(m, nn.Linear)]
+            with torch.no_grad():
+                for m in layers:
+                    m.weight.zero_()
+                    m.weight.requires_grad_(False)
+                    if m is not layers[-1]:
+                        m.bias.zero_()
+                        m.bias.requires_grad_(False)
+        if critic is None:
+            value_net = MLP(in_features=obs_dim, out_features=1, num_cells=list(cfg.hidden_sizes),
+                            activation_class=nn.Tanh)
+            critic = ValueOperator(_Normalized(normalizer, value_net), in_keys=["observation"])
+        else:
+            critic = copy.deepcopy(critic)
+            for p in critic.parameters():
+                p.requires_grad_(True)
+        self.critic = critic
+        self.cell_sum = _CellSumObjective(env, critic, cfg.gamma) if cfg.estimator == "cell_sum" else None
+        for p in policy.parameters():
+            p.requires_grad_(False)
+        # only the adversary's and the critic's parts of the loss are used: the policy is fixed
+        self.loss = loss = TGPPOLoss(
+            policy, critic, adversary, beta=cfg.beta, critic_coeff=1.0, loss_critic_type="l2",
+            entropy_bonus=False, normalize_advantage=False, collection=cfg.collection,
+        )
+        loss.make_value_estimator(gamma=cfg.gamma, lmbda=cfg.lmbda)
+        self.controller = None
+        if cfg.kl_target is not None:
+            from torchrl_tg.objectives.kl_budget import KLBudgetController
+
+            self.controller = KLBudgetController(loss.beta, kl_target=cfg.kl_target, lr=cfg.kl_lr,
+                                                 beta_min=cfg.beta_min, beta_max=cfg.beta_max)
+        self.adv_opt = torch.optim.Adam([p for p in adversary.parameters() if p.requires_grad], lr=cfg.lr)
+        self.critic_opt = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr)
+
+    def update(self, i: int, batch) -> dict[str, float]:
+        """Batch ``i``'s update (its value targets, ``cfg.epochs`` passes of minibatch steps); its
+        history row."""
+        cfg, loss, adversary = self.cfg, self.loss, self.adversary
         if i == 0:
-            normalizer.update(batch["observation"].reshape(-1, obs_dim))
+            self.normalizer.update(batch["observation"].reshape(-1, self.obs_dim))
         batch = batch.exclude("log_transition_ratio")
-        if reward_scale != 1.0:
-            batch.set(("next", "reward"), batch.get(("next", "reward")) * reward_scale)
+        if self.reward_scale != 1.0:
+            batch.set(("next", "reward"), batch.get(("next", "reward")) * self.reward_scale)
         with torch.no_grad():
-            estimator(batch)
+            loss.value_estimator(batch)
         flat = batch.reshape(-1)
         for _ in range(cfg.epochs):
             for idx in torch.randperm(flat.numel()).split(cfg.minibatch):
                 mb = flat[idx]
-                adv_out = loss.loss_adversary(mb) if cell_sum is None else cell_sum(adversary, mb, loss.beta)
+                adv_out = (loss.loss_adversary(mb) if self.cell_sum is None
+                           else self.cell_sum(adversary, mb, loss.beta))
                 loss_adv = adv_out["loss_adversary"]
                 loss_critic = loss.loss_critic(mb)[0].mean()
-                adv_opt.zero_grad()
-                critic_opt.zero_grad()
+                self.adv_opt.zero_grad()
+                self.critic_opt.zero_grad()
                 (loss_adv + loss_critic).backward()
-                adv_opt.step()
-                critic_opt.step()
-                if controller is not None:  # the KL at the parameters before this step
-                    controller(None, adv_out, True)
+                self.adv_opt.step()
+                self.critic_opt.step()
+                if self.controller is not None:  # the KL at the parameters before this step
+                    self.controller(None, adv_out, True)
         with torch.no_grad():
             out = adversary(flat.select("observation", "action", ("next", "transition_noise")).clone())
         done = flat["next", "done"]
-        history.append({
+        return {
             "frames": (i + 1) * cfg.frames_per_batch,
             "kl": float(out["transition_kl"][~done].mean()),
             "ratio_mean": float(out["log_transition_ratio"][~done].exp().mean()),
             "beta": float(loss.beta),
             "episode_return": float(flat["next", "episode_reward"][done].mean()) if done.any() else float("nan"),
-        })
-    collector.shutdown()
-    return adversary, history
+        }
+
+def batch_kl(adversary: nn.Module, batch) -> float:
+    """The mean per-step ``KL(p~ || p)`` (summed over velocity dims) over a batch's live steps (a
+    done step's noise is not applied), at the adversary's current parameters."""
+    flat = batch.reshape(-1)
+    with torch.no_grad():
+        out = adversary(flat.select("observation", "action").clone())
+    return float(out["transition_kl"][~flat["next", "done"]].mean())
 
 
 class _CellSumObjective:
