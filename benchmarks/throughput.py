@@ -150,8 +150,10 @@ def bench_collect(env_key: str, n: int, variant: str, batches: int) -> float:
 
 # --------------------------------------------------------------------------------------- train
 def _algo_overrides(algo: str) -> list[str]:
-    """``NAME[@everyK][@unfused]``: ``@everyK`` sets ``adversary.update_every=K`` (the throughput
-    knob), ``@unfused`` runs TorchRL's loss module per minibatch instead of the fused objective."""
+    """``NAME[@everyK][@unfused][@nominal]``: ``@everyK`` sets ``adversary.update_every=K`` (the
+    throughput knob), ``@unfused`` runs TorchRL's loss module per minibatch instead of the fused
+    objective, ``@nominal`` collects under the nominal kernel (the thesis's transition adjustment
+    sampling) instead of the adversary's."""
     name, *mods = algo.split("@")
     out = [f"algo={name}"]
     for mod in mods:
@@ -159,6 +161,8 @@ def _algo_overrides(algo: str) -> list[str]:
             out.append(f"adversary.update_every={int(mod[5:])}")
         elif mod == "unfused":
             out.append("algo.fused_update=false")
+        elif mod == "nominal":
+            out.append("adversary.collection=nominal")
         else:
             raise ValueError(f"unknown algo modifier @{mod} in {algo!r}")
     return out
@@ -168,29 +172,46 @@ def _algo_label(algo: str) -> str:
     name, *mods = algo.split("@")
     label = {"ppo": "PPO", "tg_ppo": "TG-PPO"}.get(name, name)
     for mod in mods:
-        label += f" (adversary every {mod[5:]} steps)" if mod.startswith("every") else " (TorchRL loss per minibatch)"
+        label += {"unfused": " (TorchRL loss per minibatch)", "nominal": " (nominal collection)"}.get(
+            mod, f" (adversary every {mod[5:]} steps)")
     return label
 
 
-def _train_seconds(env_key: str, n: int, algo: str, backend: str, n_batches: int) -> float:
+#: (env, layout, algo, backend) -> [(collection frames/s, update frames/s)] of each bench_train call:
+#: the loop's own ``time/collect`` and ``time/update`` logs over the batches after the first
+SPLITS: dict[tuple, list[tuple[float, float]]] = {}
+
+
+def _train_seconds(env_key: str, n: int, algo: str, backend: str, n_batches: int) -> tuple[float, tuple | None]:
     from torchrl_tg.training.job import run
 
     cfg = compose_cfg([
         f"env={env_key}", *_algo_overrides(algo), *layout_overrides(n), f"collector.backend={backend}",
-        f"collector.total_frames={2048 * n_batches}", "logger=none", "logger.progress_bar=false",
+        f"collector.total_frames={2048 * n_batches}", "logger=csv", "logger.progress_bar=false",
         "eval.episodes=1", "eval.max_steps=10", "eval.interval=100000000",
         "checkpoint_interval=100000000",
     ])
     with tempfile.TemporaryDirectory() as tmp, quiet():
         start = time.perf_counter()
         run(cfg, tmp)
-        return time.perf_counter() - start
+        seconds = time.perf_counter() - start
+        split = None
+        if n_batches > 1:
+            phase = {}
+            for name in ("collect", "update"):
+                (path,) = Path(tmp).glob(f"logs/*/scalars/time/{name}.csv")
+                phase[name] = [float(line.split(",")[1]) for line in path.read_text().split()[1:]]
+            split = (2048 * len(phase["collect"]) / sum(phase["collect"]),
+                     2048 * len(phase["update"]) / sum(phase["update"]))
+        return seconds, split
 
 
 def bench_train(env_key: str, n: int, algo: str, backend: str, batches: int) -> float:
-    """End-to-end training frames/s, differential: (t(1 + K) - t(1)) / K batches."""
-    t1 = _train_seconds(env_key, n, algo, backend, 1)
-    tk = _train_seconds(env_key, n, algo, backend, 1 + batches)
+    """End-to-end training frames/s, differential: (t(1 + K) - t(1)) / K batches; the collection and
+    update frames/s of the K batches after the first go to :data:`SPLITS`."""
+    t1, _ = _train_seconds(env_key, n, algo, backend, 1)
+    tk, split = _train_seconds(env_key, n, algo, backend, 1 + batches)
+    SPLITS.setdefault((env_key, n, algo, backend), []).append(split)
     return 2048 * batches / max(tk - t1, 1e-9)
 
 
@@ -309,6 +330,8 @@ def write_markdown(results: dict, path: Path) -> str:
                     cell += f" ({_fmt(e['ratio_sb3'], True)} SB3)"
                 if e.get("ratio_ppo") is not None:
                     cell += f" ({_fmt(e['ratio_ppo'], True)} PPO)"
+                if e.get("collect_fps") is not None:
+                    cell += f" [collect {_fmt(e['collect_fps'])}, update {_fmt(e['update_fps'])}]"
                 if e.get("scaling_efficiency") is not None:
                     cell += f" (efficiency {e['scaling_efficiency']:.0%})"
                 cells.append(cell)
@@ -332,7 +355,7 @@ def main() -> None:
     p.add_argument("--parts", default=",".join(PARTS), help=f"comma list of {PARTS}")
     p.add_argument("--envs", default="Hopper-v5,HalfCheetah-v5")
     p.add_argument("--layouts", default="1x2048,8x256", help="NUM_ENVSxSTEPS, frames must be 2048")
-    p.add_argument("--algos", default="ppo,tg_ppo,tg_ppo@every4,ppo@unfused",
+    p.add_argument("--algos", default="ppo,tg_ppo,tg_ppo@nominal,tg_ppo@every4,ppo@unfused",
                    help="algo names; @everyK sets adversary.update_every=K, @unfused uses "
                         "TorchRL's loss module per minibatch (the before/after of the fused update)")
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2],
@@ -429,6 +452,11 @@ def main() -> None:
                     entry["ratio_raw"] = med / raw
                 if kind in ("train", "sb3") and sb3:
                     entry["ratio_sb3"] = med / sb3
+                split_key = getattr(cell[name][1], "args", None)
+                if kind == "train" and split_key and SPLITS.get(split_key[:4]):
+                    splits = [x for x in SPLITS[split_key[:4]] if x is not None]
+                    entry["collect_fps"] = _median([c for c, _ in splits])
+                    entry["update_fps"] = _median([u for _, u in splits])
                 if kind == "train" and name.startswith("TG-PPO") and "(TorchRL loss" not in name:
                     backend = name[name.index("(collector="):]
                     ppo = _median(samples.get(f"PPO train.py {backend}", []))
