@@ -10,6 +10,10 @@ For each (env, condition, algorithm) with agents (runs) ``i = 1..n`` of ``m_i`` 
   thesis's tables' errors (e.g. Hopper 1698 +- 24) are of this size (docs/evaluation.md).
 - ``iqm`` [``iqm_low``, ``iqm_high``]: the interquartile mean of the agents' mean returns with a
   stratified-bootstrap 95% confidence interval (rliable, Agarwal et al. 2021).
+- ``median_agent``: the median of the agents' mean returns (SA-PPO's and ATLA's convention: the
+  median agent of several trained ones), and ``ci_low``/``ci_high``: the 95% Student-t confidence
+  interval of the agents' mean, ``mean +- t_{0.975, n-1} se_agents`` (per condition, so per grid
+  point of the parameter shifts).
 - :func:`probability_of_improvement`: P(X > Y) of a random agent of algorithm X over one of Y in
   the same env and condition (rliable's Mann-Whitney statistic), with its bootstrap 95% CI.
 
@@ -37,7 +41,7 @@ from torchrl_tg.stats import sample_stats
 
 SUMMARY_COLUMNS = ("env", "condition", "kind", "noise", "std", "mass_scale", "friction_scale", "kl_radius",
                    "kl_reached", "algorithm", "selection", "agents", "episodes", "mean", "se_agents",
-                   "pooled_mean", "se_pooled", "iqm", "iqm_low", "iqm_high")
+                   "pooled_mean", "se_pooled", "iqm", "iqm_low", "iqm_high", "median_agent", "ci_low", "ci_high")
 POI_COLUMNS = ("env", "condition", "algorithm_x", "algorithm_y", "poi", "poi_low", "poi_high")
 SHIFT_COLUMNS = ("env", "algorithm", "grid_points", "shift_mean", "shift_worst", "worst_condition")
 
@@ -47,8 +51,22 @@ def agent_stats(per_agent: Mapping[str, Sequence[float]]) -> dict[str, float]:
     means = [sum(v) / len(v) for v in per_agent.values()]
     pooled = [x for v in per_agent.values() for x in v]
     a, p = sample_stats(means), sample_stats(pooled)
+    half = t_quantile_975(a.n - 1) * a.sem if a.n > 1 else math.nan
     return {"agents": a.n, "episodes": p.n, "mean": a.mean, "se_agents": a.sem,
-            "pooled_mean": p.mean, "se_pooled": p.sem}
+            "pooled_mean": p.mean, "se_pooled": p.sem, "median_agent": float(np.median(means)),
+            "ci_low": a.mean - half, "ci_high": a.mean + half}
+
+
+def t_quantile_975(dof: int) -> float:
+    """The 0.975 quantile of Student's t with ``dof`` degrees of freedom (scipy's).
+
+    Examples:
+        >>> round(t_quantile_975(2), 4), round(t_quantile_975(14), 4)
+        (4.3027, 2.1448)
+    """
+    from scipy.stats import t
+
+    return float(t.ppf(0.975, dof))
 
 
 def _rliable():
@@ -236,3 +254,84 @@ def write_tables(tables: Mapping[str, list[dict]], out: str | Path) -> None:
     for name, cols in (("summary", SUMMARY_COLUMNS), ("poi", POI_COLUMNS), ("shift", SHIFT_COLUMNS)):
         write_csv(out / f"{name}.csv", tables[name], cols)
     (out / "summary.md").write_text(markdown(tables))
+
+
+def strongest_of(attacker_rows: Sequence[Mapping[str, Any]]) -> dict[str, list[dict]]:
+    """The strongest-of-attacks tables of ``attackers.csv`` rows
+    (:mod:`torchrl_tg.evaluation.strongest_attack`): per agent the lowest attacker mean, per
+    method its statistics across agents.
+
+    Returns:
+        ``{"agents": [...], "methods": [...]}``. ``agents``: per (env, condition, algorithm, run) the
+        ``worst`` return (the minimum over its attackers' means), the ``worst_attacker``
+        (``<family>_r<restart>``), each family's best (lowest) mean (``worst_<family>``), and the
+        attackers' reached KL range (``kl_min``, ``kl_max``: ``kl_check``). ``methods``: per (env,
+        condition, algorithm) the agents' ``worst`` as ``mean``, ``se_agents``, ``median_agent``,
+        95% t interval (:func:`agent_stats`), the per-family means across agents and how many agents
+        each family was the strongest attacker of (``strongest_<family>``).
+
+    Examples:
+        >>> rows = [{"env": "E", "condition": "c", "algorithm": "a", "run": r, "family": f, "restart": 0,
+        ...          "return_mean": v, "kl_check": 0.1}
+        ...         for r, f, v in [("x", "si", 5.0), ("x", "sd", 3.0), ("y", "si", 1.0), ("y", "sd", 2.0)]]
+        >>> t = strongest_of(rows)
+        >>> [(a["run"], a["worst"], a["worst_attacker"]) for a in t["agents"]]
+        [('x', 3.0, 'sd_r0'), ('y', 1.0, 'si_r0')]
+        >>> m = t["methods"][0]
+        >>> m["mean"], m["median_agent"], m["strongest_si"], m["strongest_sd"]
+        (2.0, 2.0, 1, 1)
+    """
+    by_agent: dict[tuple, list[Mapping[str, Any]]] = defaultdict(list)
+    for r in attacker_rows:
+        by_agent[(r["env"], r["condition"], r["algorithm"], r["run"])].append(r)
+    families = list(dict.fromkeys(str(r["family"]) for r in attacker_rows))
+    agents = []
+    for (env, cond, alg, run), rs in by_agent.items():
+        worst = min(rs, key=lambda r: float(r["return_mean"]))
+        kls = [float(r["kl_check"]) for r in rs if r.get("kl_check") not in ("", None)]
+        row = {"env": env, "condition": cond, "algorithm": alg, "run": run, "attackers": len(rs),
+               "worst": float(worst["return_mean"]), "worst_attacker": f"{worst['family']}_r{worst['restart']}",
+               "kl_min": min(kls) if kls else math.nan, "kl_max": max(kls) if kls else math.nan}
+        for f in families:
+            vals = [float(r["return_mean"]) for r in rs if str(r["family"]) == f]
+            row[f"worst_{f}"] = min(vals) if vals else math.nan
+        agents.append(row)
+    by_method: dict[tuple, list[dict]] = defaultdict(list)
+    for a in agents:
+        by_method[(a["env"], a["condition"], a["algorithm"])].append(a)
+    methods = []
+    for (env, cond, alg), rs in by_method.items():
+        s = agent_stats({a["run"]: [a["worst"]] for a in rs})
+        row = {"env": env, "condition": cond, "algorithm": alg, "agents": s["agents"], "mean": s["mean"],
+               "se_agents": s["se_agents"], "median_agent": s["median_agent"], "ci_low": s["ci_low"],
+               "ci_high": s["ci_high"], "kl_min": min(a["kl_min"] for a in rs),
+               "kl_max": max(a["kl_max"] for a in rs)}
+        for f in families:
+            row[f"mean_{f}"] = sum(a[f"worst_{f}"] for a in rs) / len(rs)
+            row[f"strongest_{f}"] = sum(a["worst_attacker"].startswith(f + "_r") for a in rs)
+        methods.append(row)
+    return {"agents": agents, "methods": methods}
+
+
+def strongest_markdown(tables: Mapping[str, list[dict]]) -> str:
+    """:func:`strongest_of`'s tables as Markdown (one line per method, then one per agent)."""
+    methods, agents = tables["methods"], tables["agents"]
+    if not methods:
+        return ""
+    families = [k[len("mean_"):] for k in methods[0] if k.startswith("mean_")]
+    lines = ["| env | condition | method | agents | worst case, mean +- SE (agents) | median agent | "
+             + " | ".join(f"{f} only (mean) | strongest {f}" for f in families) + " | attackers' KL |",
+             "|---" * (7 + 2 * len(families)) + "|"]
+    for m in methods:
+        lines.append(f"| {m['env']} | {m['condition']} | {m['algorithm']} | {m['agents']} | {_fmt(m['mean'])} +- "
+                     f"{_fmt(m['se_agents'])} | {_fmt(m['median_agent'])} | "
+                     + " | ".join(f"{_fmt(m[f'mean_{f}'])} | {m[f'strongest_{f}']}" for f in families)
+                     + f" | {_fmt(m['kl_min'], 4)}-{_fmt(m['kl_max'], 4)} |")
+    lines += ["", "| method | run | worst | worst attacker | "
+              + " | ".join(f"{f} best" for f in families) + " | KL range |",
+              "|---" * (5 + len(families)) + "|"]
+    for a in agents:
+        lines.append(f"| {a['algorithm']} | {a['run']} | {_fmt(a['worst'])} | {a['worst_attacker']} | "
+                     + " | ".join(_fmt(a[f"worst_{f}"]) for f in families)
+                     + f" | {_fmt(a['kl_min'], 4)}-{_fmt(a['kl_max'], 4)} |")
+    return "\n".join(lines) + "\n"

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -339,3 +340,309 @@ def attack_report(
         max_steps=max_steps,
     )
     return {"nominal": nominal, "attacked": attacked}
+
+
+def train_attack_group(
+    policies: list[nn.Module],
+    env_cfgs: list[Any],
+    cfgs: list[AttackConfig],
+    *,
+    batch_policy: bool = True,
+    extra_batches: int = 0,
+    on_extra: Callable[[int, nn.Module, int, Any], None] | None = None,
+) -> tuple[list[nn.Module], list[list[dict[str, float]]], list[list[Any]]]:
+    """Trains G attackers as one group in one process: attacker ``g`` against ``policies[g]`` with
+    ``cfgs[g]`` on ``env_cfgs[g]``, each what ``train_adversary(policies[g], make_env_fn, cfgs[g],
+    env_cfg=env_cfgs[g])`` trains on its own.
+
+    Each attacker is built as its single attack builds it (seeded with its ``cfg.seed``), with its own
+    :class:`~torchrl_tg.collectors.VectorCollector`; the G collectors step together as one
+    :class:`~torchrl_tg.collectors.SeedGroupCollector` (each attacker's draws from its own generator
+    state, :class:`~torchrl_tg.collectors.SeedRNG`), and after every batch each attacker's update
+    runs under its own generator state. With ``batch_policy=False`` every policy and adversary call
+    is the single attack's own, so each attacker equals its single attack bit for bit
+    (``tests/test_attack.py``); with ``True`` (default) the G policies and the G adversaries run as
+    one stacked call per step (the seed groups' :class:`~torchrl_tg.collectors.StackedActor` /
+    :class:`~torchrl_tg.collectors.StackedAdversary`), which round in the last float32 bits
+    differently, so the batches agree to float32 rounding and drift apart slowly from there.
+
+    The group's attackers must share the collection's shape and noise: ``frames``,
+    ``frames_per_batch``, ``num_envs``, ``std`` and the env id; ``collection="adversarial"``.
+
+    Keyword Args:
+        batch_policy (bool): stacked policy and adversary calls (see above).
+        extra_batches (int): batches collected after training with the trained attackers and
+            returned (no update), e.g. for :func:`project_to_radius`.
+        on_extra (callable, optional): ``on_extra(g, adversary, k, batch)`` for attacker ``g``'s
+            ``k``-th extra batch, called before the next batch is collected (so it may change the
+            adversary).
+
+    Returns:
+        ``(adversaries, histories, extra)``: per attacker, its adversary, its per-batch history as
+        :func:`train_adversary`'s, and its ``extra_batches`` batches.
+    """
+    from torchrl_tg.collectors.seeds import SeedGroupCollector, SeedRNG
+    from torchrl_tg.training.factories import make_env
+
+    if not (len(policies) == len(env_cfgs) == len(cfgs) >= 1):
+        raise ValueError(f"train_attack_group: policies, env_cfgs and cfgs must have one equal length >= 1, "
+                         f"got {len(policies)}, {len(env_cfgs)}, {len(cfgs)}")
+    first = cfgs[0]
+    for g, c in enumerate(cfgs):
+        _check_attack(c)
+        if c.collection != "adversarial":
+            raise ValueError(f"train_attack_group: cfgs[{g}].collection must be 'adversarial', got {c.collection!r}")
+        for f in ("frames", "frames_per_batch", "num_envs", "std"):
+            if getattr(c, f) != getattr(first, f):
+                raise ValueError(f"train_attack_group: cfgs[{g}].{f}={getattr(c, f)} differs from cfgs[0]'s "
+                                 f"{getattr(first, f)} (a group shares its collection)")
+        if env_cfgs[g].id != env_cfgs[0].id:
+            raise ValueError(f"train_attack_group: env_cfgs[{g}].id={env_cfgs[g].id!r} differs from "
+                             f"{env_cfgs[0].id!r}")
+    attackers, members, states = [], [], []
+    for policy, env_cfg, cfg in zip(policies, env_cfgs, cfgs):
+        def make_env_fn(noise_source=None, env_cfg=env_cfg, seed=cfg.seed):
+            return make_env(env_cfg, seed=seed, noise_source=noise_source)
+
+        a = _Attacker(policy, make_env_fn, cfg)
+        a.env.close()
+        members.append(_vector_collector(policy, a.adversary, cfg, env_cfg))
+        attackers.append(a)
+        states.append(torch.get_rng_state())
+    group = SeedGroupCollector(members, SeedRNG(states), batch_policy=batch_policy)
+    histories: list[list[dict[str, float]]] = [[] for _ in attackers]
+    extra: list[list[Any]] = [[] for _ in attackers]
+    batches = -(-first.frames // first.frames_per_batch)  # a single collector yields whole batches
+    try:
+        for i in range(batches + extra_batches):
+            parts = group.split(group.rollout())
+            for g, (a, b) in enumerate(zip(attackers, parts)):
+                if i < batches:
+                    with group.rng.use(g):
+                        histories[g].append(a.update(i, b))
+                else:
+                    extra[g].append(b)
+                    if on_extra is not None:
+                        on_extra(g, a.adversary, i - batches, b)
+    finally:
+        group.shutdown()
+    return [a.adversary for a in attackers], histories, extra
+
+
+def scale_deviation(adversary: nn.Module, scale: float) -> None:
+    """Scales the adversary's logits' deviation from the nominal kernel by ``scale``, in place:
+    ``logits -> log P_nom + scale (logits - log P_nom)`` for every input, by writing its last linear
+    layer (``weight x scale``, ``bias -> log P_nom + scale (bias - log P_nom)``). ``scale = 0`` is the
+    nominal kernel, ``1`` leaves it.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tg.modules import make_transition_adversary
+        >>> adv = make_transition_adversary(3, 1, velocity_dim=2, std=0.1)
+        >>> with torch.no_grad():
+        ...     _ = adv.network[-1].bias.add_(torch.randn(18))
+        >>> x = torch.randn(4, 4)
+        >>> before = adv.logits_from_input(x)
+        >>> scale_deviation(adv, 0.5)
+        >>> nominal = adv.nominal_logits.expand_as(before)
+        >>> bool(torch.allclose(adv.logits_from_input(x), nominal + 0.5 * (before - nominal), atol=1e-6))
+        True
+    """
+    last = [m for m in adversary.network.modules() if isinstance(m, nn.Linear)][-1]
+    nominal = adversary.nominal_logits.repeat(adversary.velocity_dim).to(last.bias.dtype)
+    with torch.no_grad():
+        last.weight.mul_(scale)
+        last.bias.copy_(nominal + scale * (last.bias - nominal))
+
+
+def _mean_kl_at_scales(adversary: nn.Module, inputs) -> Callable[[float], float]:
+    """``scale -> mean KL over inputs' rows`` after :func:`scale_deviation` (float64, no write)."""
+    with torch.no_grad():
+        logits = adversary.logits(inputs).double()
+    nominal = adversary.nominal_logits.double().expand_as(logits)
+    deviation = logits - nominal
+    nominal_lp = adversary.nominal_cell_log_probs(torch.float64)
+
+    def kl(scale: float) -> float:
+        lp = adversary.cell_log_probs(nominal + scale * deviation)
+        return float(adversary.kl_from_cell_log_probs(lp, nominal_lp).mean())
+
+    return kl
+
+
+def project_to_radius(adversary: nn.Module, radius: float, inputs, *, max_scale: float = 16.0,
+                      rtol: float = 1e-6) -> dict[str, float]:
+    """Moves the adversary onto the KL sphere of ``radius`` around the nominal kernel, in place, by
+    :func:`scale_deviation` with the scale found by bisection.
+
+    The mean per-step ``KL(p~ || p)`` (summed over velocity dims) over ``inputs``' rows (a
+    TensorDict with the adversary's observation and action keys, e.g. the live steps of a batch
+    the attacker collected) is matched to ``radius``. Along ``log P_nom + s d`` the KL is convex in
+    ``s`` with its minimum 0 at ``s = 0``, so it increases in ``s >= 0`` and bisection finds the
+    scale: below 1 for an attacker outside the ball (a projection), above 1 for one inside it
+    (brought out to the sphere along its own direction). For a state-independent attacker the KL
+    is the same for every row: a closed form of its cell weights. For a state-dependent one it is
+    the mean over ``inputs``' states: other states (the projected attacker's own) give another
+    mean, so measure it there (:func:`train_attackers` reports both).
+
+    Returns:
+        ``{"scale", "kl_before", "kl_after"}``; ``scale = 1`` and nothing written when the
+        adversary is at the nominal kernel (no direction) or the radius is out of reach within
+        ``max_scale`` (then ``kl_after`` is the KL at ``max_scale``, written).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_tg.modules import make_transition_adversary
+        >>> adv = make_transition_adversary(3, 1, velocity_dim=2, std=0.1)
+        >>> with torch.no_grad():
+        ...     _ = adv.network[-1].bias.add_(torch.randn(18, generator=torch.Generator().manual_seed(0)))
+        >>> td = TensorDict(observation=torch.randn(8, 3), action=torch.randn(8, 1), batch_size=[8])
+        >>> out = project_to_radius(adv, 0.1, td)
+        >>> round(out["kl_before"], 3), round(out["kl_after"], 6), round(out["scale"], 3)
+        (0.253, 0.1, 0.505)
+    """
+    if not (math.isfinite(radius) and radius > 0):
+        raise ValueError(f"project_to_radius: radius must be finite and > 0, got {radius}")
+    kl = _mean_kl_at_scales(adversary, inputs)
+    before = kl(1.0)
+    if before <= 0.0:
+        return {"scale": 1.0, "kl_before": before, "kl_after": before}
+    lo, hi = 0.0, 1.0
+    while kl(hi) < radius:
+        lo, hi = hi, 2 * hi
+        if hi > max_scale:
+            scale_deviation(adversary, max_scale)
+            return {"scale": max_scale, "kl_before": before, "kl_after": kl(max_scale)}
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        value = kl(mid)
+        if abs(value - radius) <= rtol * radius:
+            lo = hi = mid
+            break
+        lo, hi = (mid, hi) if value < radius else (lo, mid)
+    scale = 0.5 * (lo + hi)
+    scale_deviation(adversary, scale)
+    return {"scale": scale, "kl_before": before, "kl_after": _mean_kl_at_scales(adversary, inputs)(1.0)}
+
+
+#: the attacker families of the strongest-of-attacks protocol: ``si`` one kernel for every state
+#: (only its ``D x K`` cell logits trained), ``sd`` the state-dependent network
+FAMILIES = {"si": True, "sd": False}
+
+
+@dataclass
+class TrainedAttacker:
+    """One trained attacker of :func:`train_attackers` and its KL at each stage.
+
+    Attributes:
+        agent: index of the attacked policy.
+        family, restart: ``si``/``sd`` (:data:`FAMILIES`) and the restart's index (its own seed).
+        radius, std: the KL radius and the std of the nominal Gaussian noise the ball is centred on.
+        seed: the attacker's training seed.
+        adversary: the trained (and, with projection, projected) adversary.
+        history: per-batch diagnostics (:func:`train_adversary`'s).
+        kl_dual: mean per-batch KL over the last quarter of training (what the dual ascent holds).
+        kl_trained: the trained attacker's mean KL over the live steps of a fresh batch it collected.
+        scale: :func:`project_to_radius`'s scale of the logits' deviation (1: not projected).
+        kl_projected: the KL over that same batch after projection (= radius to 1e-6).
+        kl_check: the final attacker's mean KL over a second fresh batch that it collected itself
+            (for ``sd`` the states move with the attacker; for ``si`` equal to ``kl_projected``).
+        beta: the final dual variable.
+    """
+
+    agent: int
+    family: str
+    restart: int
+    radius: float
+    std: float
+    seed: int
+    adversary: nn.Module
+    history: list[dict[str, float]]
+    kl_dual: float
+    kl_trained: float
+    scale: float
+    kl_projected: float
+    kl_check: float
+    beta: float
+
+    def noise_source(self):
+        """The attacker's noise draw (for ``run_episodes``/``NoisyVelocity``)."""
+        return self.adversary.noise_source()
+
+
+def _live_inputs(batch):
+    flat = batch.reshape(-1)
+    return flat[~flat["next", "done"].reshape(-1)].select("observation", "action")
+
+
+def train_attackers(
+    policies: list[nn.Module],
+    env_cfgs: list[Any],
+    seeds: list[int],
+    *,
+    radii: list[float],
+    std: float,
+    base: AttackConfig,
+    families: tuple[str, ...] = ("si", "sd"),
+    restarts: int = 2,
+    project: bool = True,
+    batch_policy: bool = True,
+) -> list[TrainedAttacker]:
+    """Every attacker of the strongest-of-attacks protocol, trained as one group.
+
+    For each agent ``i`` (``policies[i]`` on ``env_cfgs[i]``), radius, family and restart ``r``:
+    an attacker with ``base``'s settings, ``kl_target=radius``, ``std``, the family's
+    ``state_independent`` and seed ``seeds[i] + 1000 r``. All train together
+    (:func:`train_attack_group`). Then each collects one batch; with ``project`` it is moved onto
+    its radius over that batch's live states (:func:`project_to_radius`), and it collects a second
+    batch on which its KL is measured again (:attr:`TrainedAttacker.kl_check`).
+
+    Returns:
+        the attackers, agent-major, then radius, family, restart.
+
+    Raises:
+        ValueError: an unknown family, ``restarts < 1`` or lists of different lengths.
+    """
+    from dataclasses import replace
+
+    unknown = [f for f in families if f not in FAMILIES]
+    if unknown or not families:
+        raise ValueError(f"train_attackers: families must be a non-empty subset of {list(FAMILIES)}, got "
+                         f"{list(families)}")
+    if int(restarts) != restarts or restarts < 1:
+        raise ValueError(f"train_attackers: restarts must be an integer >= 1, got {restarts!r}")
+    if not (len(policies) == len(env_cfgs) == len(seeds)):
+        raise ValueError("train_attackers: policies, env_cfgs and seeds must have the same length")
+    keys, pols, envs, cfgs = [], [], [], []
+    for i, (policy, env_cfg, seed) in enumerate(zip(policies, env_cfgs, seeds)):
+        for radius in radii:
+            for family in families:
+                for r in range(int(restarts)):
+                    keys.append((i, float(radius), family, r))
+                    pols.append(policy)
+                    envs.append(env_cfg)
+                    cfgs.append(replace(base, kl_target=float(radius), std=float(std),
+                                        state_independent=FAMILIES[family], seed=int(seed) + 1000 * r))
+    kls: dict[tuple[int, int], float] = {}
+    projections: dict[int, dict[str, float]] = {}
+
+    def on_extra(g: int, adversary: nn.Module, k: int, batch) -> None:
+        inputs = _live_inputs(batch)
+        kls[(g, k)] = float(_mean_kl_at_scales(adversary, inputs)(1.0))
+        if k == 0:
+            projections[g] = (project_to_radius(adversary, cfgs[g].kl_target, inputs) if project
+                              else {"scale": 1.0, "kl_after": kls[(g, 0)]})
+
+    adversaries, histories, _ = train_attack_group(pols, envs, cfgs, batch_policy=batch_policy, extra_batches=2,
+                                                   on_extra=on_extra)
+    out = []
+    for g, (i, radius, family, r) in enumerate(keys):
+        h = histories[g]
+        last = [x["kl"] for x in h[-max(1, len(h) // 4):] if math.isfinite(x["kl"])]
+        out.append(TrainedAttacker(
+            agent=i, family=family, restart=r, radius=radius, std=float(std), seed=cfgs[g].seed,
+            adversary=adversaries[g], history=h, kl_dual=sum(last) / len(last) if last else float("nan"),
+            kl_trained=kls[(g, 0)], scale=projections[g]["scale"], kl_projected=projections[g]["kl_after"],
+            kl_check=kls[(g, 1)], beta=h[-1]["beta"]))
+    return out

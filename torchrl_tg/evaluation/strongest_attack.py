@@ -1,0 +1,165 @@
+"""The strongest-of-attacks protocol (SA-PPO, ATLA): several attackers per agent, the worst case kept.
+
+Per agent and KL radius, :func:`strongest_attack` trains every attacker of
+:func:`~torchrl_tg.evaluation.attack.train_attackers` (two families, ``si`` one kernel for every
+state and ``sd`` the state-dependent network, each with ``restarts`` seeds) as one group in one
+process, moves each onto its radius (:func:`~torchrl_tg.evaluation.attack.project_to_radius`), and
+evaluates the policy under each attacker: deterministic episodes whose seeds come from the
+condition's name (:meth:`StrongestAttackCondition.name`) by the evaluation's episode-seed rule, so
+every attacker of every agent meets the same start states and noise streams. The agent's worst case
+is the lowest attacker mean (:func:`~torchrl_tg.evaluation.aggregate.strongest_of`); every
+attacker's own value and KL (during the dual ascent, after training, after projection, and on a
+fresh batch) is kept in ``attackers.csv``.
+
+Examples:
+    >>> from torchrl_tg.evaluation.strongest_attack import StrongestAttackCondition
+    >>> StrongestAttackCondition(0.1, 20_000).name, StrongestAttackCondition(0.1, 20_000, std=0.1).name
+    ('strongest_kl0.1', 'strongest_kl0.1_std0.1')
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import OmegaConf
+
+from torchrl_tg.evaluation.aggregate import write_csv
+from torchrl_tg.evaluation.attack import AttackConfig, train_attackers
+from torchrl_tg.evaluation.conditions import _num, episode_seed
+from torchrl_tg.stats import sample_stats
+
+ATTACKER_COLUMNS = ("run", "algorithm", "env", "seed", "condition", "family", "restart", "attacker_seed",
+                    "kl_radius", "std", "attack_frames", "kl_dual", "kl_trained", "projection_scale",
+                    "kl_projected", "kl_check", "attack_beta", "episodes", "return_mean", "return_se")
+EPISODE_COLUMNS = ("run", "condition", "family", "restart", "episode", "episode_seed", "return", "length")
+
+
+@dataclass(frozen=True)
+class StrongestAttackCondition:
+    """Every attacker of one KL radius around Gaussian noise of ``std`` (``None``: the runs' training
+    std, 0.01 for a run trained without noise), ``frames`` frames each."""
+
+    kl_radius: float
+    frames: int
+    std: float | None = None
+    kind = "strongest_attack"
+
+    @property
+    def name(self) -> str:
+        return f"strongest_kl{_num(self.kl_radius)}" + ("" if self.std is None else f"_std{_num(self.std)}")
+
+
+def attack_std(run_cfg: Any, std: float | None = None) -> float:
+    """The std an attacker's ball is centred on: ``std``, else the run's training std (0.01 for a run
+    trained without noise: every method is attacked around the same kernel)."""
+    if std is not None:
+        return float(std)
+    noise = run_cfg.env.noise
+    return float(noise.std) if noise.distribution != "none" and float(noise.std) > 0 else 0.01
+
+
+def strongest_attack(
+    runs: Sequence[Any],
+    condition: StrongestAttackCondition,
+    *,
+    base: AttackConfig | None = None,
+    families: tuple[str, ...] = ("si", "sd"),
+    restarts: int = 2,
+    episodes: int = 50,
+    seed: int = 12345,
+    project: bool = True,
+    out: str | Path | None = None,
+    log: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Trains and evaluates every attacker of ``condition`` against each loaded run.
+
+    Args:
+        runs: :class:`~torchrl_tg.evaluation.runs.LoadedRun`\\ s, one env id and one attack std.
+        condition: the radius, frames and std.
+
+    Keyword Args:
+        base: the attackers' other settings (default: gamma 1, lambda 1, beta 0.05, 1,000-frame
+            batches, as the evaluation's attacker).
+        families, restarts, project: :func:`~torchrl_tg.evaluation.attack.train_attackers`'s.
+        episodes: deterministic episodes per attacker (in chunks of the evaluation's
+            :data:`~torchrl_tg.evaluation.evaluate.EPISODE_CHUNK`).
+        seed: the evaluation seed (the attackers' training seeds are ``seed + 7 run.seed + 1``, plus
+            1000 per restart, as the evaluation's single attacker).
+        out: folder for ``attackers.csv``, ``attack_episodes.csv`` and ``attackers.pt`` (the trained
+            attackers: a rerun with the same settings evaluates them without training again).
+
+    Returns:
+        ``{"attackers": rows (ATTACKER_COLUMNS), "episodes": rows (EPISODE_COLUMNS),
+        "train_seconds", "eval_seconds"}``.
+    """
+    from torchrl_tg.evaluation.evaluate import EPISODE_CHUNK, run_episodes
+
+    log = log or (lambda line: print(line, file=sys.stderr, flush=True))
+    base = base or AttackConfig(beta=0.05, gamma=1.0, lmbda=1.0, frames_per_batch=min(1_000, condition.frames),
+                                minibatch=min(100, condition.frames))
+    base = AttackConfig(**{**base.__dict__, "frames": int(condition.frames)})
+    if not runs:
+        raise ValueError("strongest_attack: no runs")
+    stds = {attack_std(r.cfg, condition.std) for r in runs}
+    if len(stds) != 1:
+        raise ValueError(f"strongest_attack: the runs' attack stds differ ({sorted(stds)}); give condition.std")
+    std = stds.pop()
+    env_cfgs = [OmegaConf.merge(r.cfg.env, {"noise": {"distribution": "gaussian", "std": std}}) for r in runs]
+    saved = Path(out) / "attackers.pt" if out is not None else None
+    settings = {"condition": condition, "base": base.__dict__, "families": tuple(families), "restarts": restarts,
+                "project": project, "seed": seed, "runs": [r.run for r in runs]}
+    t0 = time.perf_counter()
+    attackers = None
+    if saved is not None and saved.is_file():
+        stored = torch.load(saved, weights_only=False)
+        if stored["settings"] == settings:
+            attackers = stored["attackers"]
+            log(f"strongest_attack: {len(attackers)} trained attackers read from {saved}")
+    if attackers is None:
+        attackers = train_attackers(
+            [r.models.actor for r in runs], env_cfgs, [int(seed) + 7 * int(r.seed) + 1 for r in runs],
+            radii=[condition.kl_radius], std=std, base=base, families=tuple(families), restarts=restarts,
+            project=project)
+        if saved is not None:
+            saved.parent.mkdir(parents=True, exist_ok=True)
+            torch.save({"settings": settings, "attackers": attackers}, saved)
+    train_seconds = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    attacker_rows, episode_rows = [], []
+    name = condition.name
+    seeds = [episode_seed(seed, name, i) for i in range(episodes)]
+    for a in attackers:
+        run = runs[a.agent]
+        results: list[tuple[float, int]] = []
+        for start in range(0, episodes, EPISODE_CHUNK):
+            chunk = [episode_seed(seed, name, i) for i in range(start, start + EPISODE_CHUNK)]
+            results += run_episodes(env_cfgs[a.agent], run.models.actor, chunk, max_steps=int(run.cfg.eval.max_steps),
+                                    noise_source=a.noise_source())
+        results = results[:episodes]
+        stats = sample_stats([ret for ret, _ in results])
+        ident = {"run": run.run, "algorithm": run.algorithm, "env": run.env, "seed": run.seed}
+        attacker_rows.append({
+            **ident, "condition": name, "family": a.family, "restart": a.restart, "attacker_seed": a.seed,
+            "kl_radius": a.radius, "std": a.std, "attack_frames": condition.frames, "kl_dual": a.kl_dual,
+            "kl_trained": a.kl_trained, "projection_scale": a.scale, "kl_projected": a.kl_projected,
+            "kl_check": a.kl_check, "attack_beta": a.beta, "episodes": episodes, "return_mean": stats.mean,
+            "return_se": stats.sem if math.isfinite(stats.sem) else ""})
+        for i, (s, (ret, length)) in enumerate(zip(seeds, results)):
+            episode_rows.append({"run": run.run, "condition": name, "family": a.family, "restart": a.restart,
+                                 "episode": i, "episode_seed": s, "return": ret, "length": length})
+        log(f"{run.algorithm} s{run.seed} {a.family} r{a.restart}: return {stats.mean:.1f}, KL dual {a.kl_dual:.4f} "
+            f"trained {a.kl_trained:.4f} projected {a.kl_projected:.4f} check {a.kl_check:.4f}")
+        if out is not None:
+            write_csv(Path(out) / "attackers.csv", attacker_rows, ATTACKER_COLUMNS)
+    eval_seconds = time.perf_counter() - t1
+    if out is not None:
+        write_csv(Path(out) / "attack_episodes.csv", episode_rows, EPISODE_COLUMNS)
+    return {"attackers": attacker_rows, "episodes": episode_rows, "train_seconds": train_seconds,
+            "eval_seconds": eval_seconds}
