@@ -39,7 +39,7 @@ from omegaconf import OmegaConf
 from torchrl_tg import run_folder as rf
 from torchrl_tg.run_folder import RunFolder
 from torchrl_tg.training.config import has_adversary, method_label
-from torchrl_tg.training.factories import make_env, make_models
+from torchrl_tg.training.factories import check_env_id, make_env, make_models
 
 #: Suffix of a baseline's label per training-noise distribution (DR-G, DR-U, DR over TG's KL ball;
 #: none is vanilla).
@@ -281,7 +281,8 @@ def load_run(run: str | Path, *, selection: str = "final", threshold: float = 50
     """Loads the selected policy of ``run`` (weights only) and its identity.
 
     Raises:
-        RunError: missing or corrupt checkpoint, or no kept checkpoints for ``cartpole_rule``.
+        RunError: missing or corrupt checkpoint, no kept checkpoints for ``cartpole_rule``, or an
+            ``env.id`` that names a module to import (``"this:Foo-v0"``) or no registered env.
     """
     run = Path(run)
     if run.is_file():  # an explicit checkpoint file
@@ -296,6 +297,10 @@ def load_run(run: str | Path, *, selection: str = "final", threshold: float = 50
     except Exception as err:  # noqa: BLE001  (a checkpoint from another version of the code)
         raise RunError(f"{str(path)!r}: cannot rebuild the policy ({type(err).__name__}: "
                        f"{(str(err).splitlines() or [''])[0][:160]})") from None
+    try:  # the checkpoint's env.id is what the evaluation builds: no "module:" import from it
+        check_env_id(cfg.env.id)
+    except ValueError as err:
+        raise RunError(f"{str(path)!r}: {err}") from None
     final_frames = payload["frames"]
     summary = RunFolder(run).summary
     if selection != "final" and summary.is_file():

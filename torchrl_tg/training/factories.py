@@ -49,6 +49,39 @@ _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
 
 # ----------------------------------------------------------------------------------------- env
+def check_env_id(env_id: Any, *, field: str = "env.id") -> str:
+    """Returns ``env_id`` if it names a registered gymnasium env without a module to import.
+
+    gymnasium reads ``"module:Env-v0"`` as "import ``module``, then make ``Env-v0``", so an id
+    taken from a checkpoint or a command line would run an import of its choosing; ``train.py``'s
+    config check refuses such ids and so does every factory here (the evaluation CLI builds its envs
+    from a checkpoint's config through them).
+
+    Raises:
+        ValueError: naming ``field``, for an id with a ``module:`` part or one gymnasium does not know.
+
+    Examples:
+        >>> check_env_id("CartPole-v1")
+        'CartPole-v1'
+        >>> check_env_id("this:Foo-v0")
+        Traceback (most recent call last):
+        ...
+        ValueError: env.id='this:Foo-v0' names a module to import ('this'); give a registered gymnasium id (register your env in your own code before building it).
+    """
+    import gymnasium
+
+    env_id = str(env_id)
+    if ":" in env_id:
+        module = env_id.split(":", 1)[0]
+        raise ValueError(
+            f"{field}={env_id!r} names a module to import ({module!r}); give a registered gymnasium id "
+            "(register your env in your own code before building it)."
+        )
+    if env_id not in gymnasium.envs.registry:
+        raise ValueError(f"{field}={env_id!r} is not a registered gymnasium env id.")
+    return env_id
+
+
 def kl_ball_kwargs(noise_cfg: Any) -> dict[str, Any]:
     """``kl_radius`` and ``num_sigma_points`` of an ``env.noise`` node for ``distribution=kl_ball``;
     ``{}`` otherwise (a run stored before these fields existed builds as it did)."""
@@ -75,7 +108,7 @@ def make_single_env(
     kwargs = {}
     if env_cfg.max_episode_steps is not None:
         kwargs["max_episode_steps"] = int(env_cfg.max_episode_steps)
-    base = GymEnv(env_cfg.id, categorical_action_encoding=True, device="cpu", **kwargs)
+    base = GymEnv(check_env_id(env_cfg.id), categorical_action_encoding=True, device="cpu", **kwargs)
     noise = env_cfg.noise
     indices = list(noise.velocity_indices) if noise.velocity_indices is not None else None
     transforms = [
@@ -326,7 +359,7 @@ def vector_collector(env_cfg: Any, policy: nn.Module, *, num_envs: int, **kwargs
         make_kwargs["max_episode_steps"] = int(env_cfg.max_episode_steps)
     noise = env_cfg.noise
     return VectorCollector(
-        [functools.partial(gym.make, env_cfg.id, **make_kwargs)] * num_envs,
+        [functools.partial(gym.make, check_env_id(env_cfg.id), **make_kwargs)] * num_envs,
         policy,
         noise_std=noise.std,
         noise_distribution=noise.distribution,
