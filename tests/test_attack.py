@@ -152,3 +152,153 @@ def test_attack_collects_from_the_adversary_or_the_nominal_kernel(policy, collec
 def test_attack_names_a_bad_collection(policy):
     with pytest.raises(ValueError, match="collection"):
         train_adversary(policy, _make_env_fn(STD), AttackConfig(std=STD, collection="both"))
+
+
+# --- attackers as one group, projection onto the radius (issue 25, items 3 and 4) ---------------
+
+def _cartpole_env_cfg(std=STD):
+    return OmegaConf.create({"id": "CartPole-v1", "max_episode_steps": None,
+                             "noise": {"distribution": "gaussian", "std": std, "velocity_indices": None}})
+
+
+def _nan_free(history):
+    """History rows with NaN (no episode ended in the batch) as None, so that == compares them."""
+    return [{k: (None if v != v else v) for k, v in row.items()} for row in history]
+
+
+def _group_case():
+    """Three attackers on two controllers: families and seeds differ, as in the protocol."""
+    other = LinearController()
+    with torch.no_grad():
+        other.w.mul_(torch.tensor([1.0, 0.8, 1.2, 1.0]))
+    policies = [TensorDictModule(LinearController(), ["observation"], ["action"]),
+                TensorDictModule(other, ["observation"], ["action"])]
+    small = dict(std=STD, beta=0.5, kl_target=0.1, frames=200, frames_per_batch=100, epochs=1, minibatch=50)
+    cfgs = [AttackConfig(**small, seed=0, state_independent=True), AttackConfig(**small, seed=1),
+            AttackConfig(**small, seed=2, gamma=1.0, lmbda=1.0)]
+    return [policies[0], policies[0], policies[1]], cfgs
+
+
+def test_attack_group_equals_its_single_attacks():
+    """batch_policy=False: every attacker of the group is its single attack (VectorCollector path),
+    bit for bit, parameters and history; batch_policy=True (the stacked adversary call): the same
+    histories to float32 rounding. Measured on this case: identical (KL, beta and ratio differ by
+    0.0); the bound allowed, 1e-5 relative, is for other BLAS paths (the seed groups' stacked calls
+    differ by up to 7.7e-7 of a tensor's scale on a first batch, tests/test_seeds.py)."""
+    from torchrl_tg.evaluation.attack import train_attack_group
+    from torchrl_tg.training.factories import make_env
+
+    policies, cfgs = _group_case()
+    env_cfg = _cartpole_env_cfg()
+    singles = []
+    for policy, cfg in zip(policies, cfgs):
+        def mk(noise_source=None, seed=cfg.seed):
+            return make_env(env_cfg, seed=seed, noise_source=noise_source)
+        singles.append(train_adversary(policy, mk, cfg, env_cfg=env_cfg))
+    advs, hists, _ = train_attack_group(policies, [env_cfg] * 3, cfgs, batch_policy=False)
+    for (ref, h_ref), adv, h in zip(singles, advs, hists):
+        for (k, a), b in zip(ref.state_dict().items(), adv.state_dict().values()):
+            assert torch.equal(a, b), k
+        assert _nan_free(h) == _nan_free(h_ref)
+    _, stacked, _ = train_attack_group(policies, [env_cfg] * 3, cfgs, batch_policy=True)
+    for (_, h_ref), h in zip(singles, stacked):
+        for a, b in zip(h_ref, h):
+            assert a["frames"] == b["frames"]
+            assert a["episode_return"] == pytest.approx(b["episode_return"], nan_ok=True)
+            assert a["kl"] == pytest.approx(b["kl"], rel=1e-5, abs=1e-9)
+            assert a["beta"] == pytest.approx(b["beta"], rel=1e-5)
+
+
+def test_attack_group_names_what_its_members_must_share():
+    from torchrl_tg.evaluation.attack import train_attack_group
+
+    policies, cfgs = _group_case()
+    env_cfg = _cartpole_env_cfg()
+    with pytest.raises(ValueError, match=r"cfgs\[1\].frames=300 differs"):
+        train_attack_group(policies[:2], [env_cfg] * 2, [cfgs[0], AttackConfig(std=STD, frames=300)])
+    with pytest.raises(ValueError, match="collection must be 'adversarial'"):
+        train_attack_group(policies[:1], [env_cfg], [AttackConfig(std=STD, collection="nominal")])
+    with pytest.raises(ValueError, match="one equal length"):
+        train_attack_group(policies, [env_cfg], cfgs)
+
+
+def _moved_adversary(state_independent: bool):
+    from torchrl_tg.modules import make_transition_adversary
+
+    torch.manual_seed(0)
+    adv = make_transition_adversary(4, 2, velocity_dim=2, std=STD)
+    layers = [m for m in adv.network.modules() if isinstance(m, torch.nn.Linear)]
+    with torch.no_grad():
+        layers[-1].bias.add_(torch.randn(18))
+        if state_independent:
+            for m in layers:
+                m.weight.zero_()
+        else:
+            layers[-1].weight.normal_(0, 0.5)
+    return adv
+
+
+@pytest.mark.parametrize("radius", [0.03, 0.1, 3.0])
+def test_projection_state_independent_is_the_closed_form(radius):
+    """One kernel for every state: after the projection its cell weights' KL (closed form,
+    sum_d sum_k w log(w / P_nom) in float64) is the radius for any state, and it lies on the
+    segment from the nominal kernel: logits = log P_nom + s (logits_before - log P_nom)."""
+    from tensordict import TensorDict
+
+    from torchrl_tg.evaluation.attack import project_to_radius
+
+    adv = _moved_adversary(True)
+    td = TensorDict({"observation": torch.randn(1, 4), "action": torch.zeros(1, 2)}, [1])
+    before = adv.logits(td).double()
+    out = project_to_radius(adv, radius, td)
+    other = TensorDict({"observation": torch.randn(7, 4), "action": torch.ones(7, 2)}, [7])
+    w = torch.softmax(adv.logits(other).double(), -1)
+    p = torch.softmax(adv.nominal_logits.double(), -1)
+    kl = (w * (w.log() - p.log())).sum((-1, -2))
+    assert torch.allclose(kl, torch.full_like(kl, radius), rtol=2e-5)
+    # kl_after is read back from the float32 weights written: measured within 4.5e-6 relative
+    assert out["kl_after"] == pytest.approx(radius, rel=2e-5)
+    nominal = adv.nominal_logits.double()
+    expected = nominal + out["scale"] * (before - nominal)
+    assert torch.allclose(adv.logits(td).double(), expected, atol=1e-5)
+
+
+def test_projection_state_dependent_matches_the_batch_mean():
+    from tensordict import TensorDict
+
+    from torchrl_tg.evaluation.attack import batch_kl, project_to_radius, scale_deviation
+
+    adv = _moved_adversary(False)
+    g = torch.Generator().manual_seed(1)
+    td = TensorDict({"observation": torch.randn(64, 4, generator=g),
+                     "action": torch.randn(64, 2, generator=g)}, [64])
+    out = project_to_radius(adv, 0.05, td)
+    batch = td.clone()
+    batch.set(("next", "done"), torch.zeros(64, 1, dtype=torch.bool))
+    assert batch_kl(adv, batch) == pytest.approx(0.05, rel=1e-5)  # the adversary's own KL
+    assert out["kl_before"] > 0.05 > 0 and 0 < out["scale"] < 1
+    scale_deviation(adv, 0.0)  # the nominal kernel
+    assert batch_kl(adv, batch) == pytest.approx(0.0, abs=1e-7)
+    with pytest.raises(ValueError, match="radius must be finite and > 0"):
+        project_to_radius(adv, 0.0, td)
+
+
+def test_train_attackers_projects_every_attacker_onto_its_radius():
+    """Agents x families x restarts, one group; every attacker ends on its radius over the batch it
+    was projected on; a state-independent one also on a fresh batch (kl_check)."""
+    from torchrl_tg.evaluation.attack import train_attackers
+
+    policies, _ = _group_case()
+    base = AttackConfig(std=STD, beta=0.5, frames=100, frames_per_batch=100, epochs=1, minibatch=50)
+    out = train_attackers([policies[0], policies[2]], [_cartpole_env_cfg()] * 2, [3, 5], radii=[0.05], std=STD,
+                          base=base, restarts=2)
+    assert [(a.agent, a.family, a.restart, a.seed) for a in out] == [
+        (0, "si", 0, 3), (0, "si", 1, 1003), (0, "sd", 0, 3), (0, "sd", 1, 1003),
+        (1, "si", 0, 5), (1, "si", 1, 1005), (1, "sd", 0, 5), (1, "sd", 1, 1005)]
+    for a in out:
+        assert a.kl_projected == pytest.approx(0.05, rel=1e-5), a
+        if a.family == "si":
+            assert a.kl_check == pytest.approx(0.05, rel=1e-5)
+        assert len(a.history) == 1 and a.beta == a.history[-1]["beta"]
+    with pytest.raises(ValueError, match="families must be"):
+        train_attackers(policies[:1], [_cartpole_env_cfg()], [0], radii=[0.1], std=STD, base=base, families=("x",))

@@ -470,7 +470,7 @@ def _mean_kl_at_scales(adversary: nn.Module, inputs) -> Callable[[float], float]
     return kl
 
 
-def project_to_radius(adversary: nn.Module, radius: float, inputs, *, max_scale: float = 16.0,
+def project_to_radius(adversary: nn.Module, radius: float, inputs, *, max_scale: float = 1e3,
                       rtol: float = 1e-6) -> dict[str, float]:
     """Moves the adversary onto the KL sphere of ``radius`` around the nominal kernel, in place, by
     :func:`scale_deviation` with the scale found by bisection.
