@@ -9,7 +9,10 @@
 
 or ``--config FILE.yaml`` with the fields of
 :class:`~torchrl_tg.evaluation.conditions.EvaluationConfig` (flags given on the command line win).
-Writes into ``--out``: ``episodes.csv`` (resumed when present), ``problems.txt``, ``summary.csv``,
+The runs of one experiment (same config, other seeds) are evaluated together where that applies
+(noise and parameter-shift conditions: the same rows, faster); ``--per-policy`` evaluates each run on
+its own. Writes into ``--out``: ``episodes.csv`` (resumed when present), ``cost.csv`` (wall time and
+steps per evaluated block), ``problems.txt``, ``summary.csv``,
 ``poi.csv``, ``shift.csv``, ``summary.md`` and the figures (``figures/*.png|pdf``); with ``--wandb``,
 each run's results also go into its training wandb run (offline, ``--out``/wandb). The library
 functions behind it: :func:`~torchrl_tg.evaluation.evaluate.evaluate`,
@@ -39,14 +42,17 @@ _FLAGS = {"episodes": "episodes", "noise": "noise", "std": "stds", "mass": "mass
 
 
 def evaluate_and_report(paths: Sequence[str | Path], cfg: EvaluationConfig, *, out: str | Path,
-                        reps: int = 2000, figures: bool = True, wandb: bool = False) -> dict[str, Any]:
+                        reps: int = 2000, figures: bool = True, wandb: bool = False,
+                        group: bool = True) -> dict[str, Any]:
     """:func:`evaluate`, then the tables and the figures from the whole CSV (resumed rows included).
+
+    ``group=False`` evaluates every run on its own (the per-policy path; the same rows, slower).
 
     With ``wandb=True`` each run trained with ``logger=wandb`` also gets its results in its own
     wandb run, offline (:func:`~torchrl_tg.evaluation.wandb_results.attach_results`; returned
     under ``"wandb"``, runs without a wandb run added to ``problems``).
     """
-    result = evaluate(paths, cfg, out=out)
+    result = evaluate(paths, cfg, out=out, group=group)
     tables = aggregate(result["rows"], reps=reps) if result["rows"] else {"summary": [], "poi": [], "shift": []}
     write_tables(tables, out)
     written = write_figures(result["rows"], Path(out) / "figures") if figures and result["rows"] else []
@@ -82,6 +88,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--selection", choices=SELECTIONS, help="which checkpoint: final (default) or cartpole_rule")
     p.add_argument("--threshold", type=float, help="cartpole_rule threshold (default 500)")
     p.add_argument("--seed", type=int, help="base evaluation seed (default 12345)")
+    p.add_argument("--per-policy", action="store_true",
+                   help="evaluate every run on its own (default: the runs of one experiment together, "
+                        "for noise and shift conditions; the same rows)")
     p.add_argument("--reps", type=int, default=2000, help="bootstrap replications (default 2000)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--wandb", action="store_true",
@@ -109,7 +118,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(1)
     try:
         report = evaluate_and_report(a.paths, cfg, out=a.out, reps=a.reps, figures=not a.no_figures,
-                                     wandb=a.wandb)
+                                     wandb=a.wandb, group=not a.per_policy)
     except ValueError as err:
         p.exit(2, f"{p.prog}: error: {err}\n")
     print(f"{len(report['rows'])} episode rows in {report['csv']}; {len(report['problems'])} problem(s)"

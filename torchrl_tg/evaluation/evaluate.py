@@ -11,6 +11,17 @@ rerunning the same command skips the (run, condition, episode) keys already in t
 file is finally rewritten in canonical order, so an interrupted and resumed evaluation ends with
 the same CSV as an uninterrupted one.
 
+**Group evaluation** (default, ``group=True``): the runs of one experiment (same config, other
+seeds; :func:`~torchrl_tg.evaluation.group_episodes.experiment_key`) are evaluated together, every
+noise and parameter-shift condition's episodes of all of them stepped as one batch of envs
+(:func:`~torchrl_tg.evaluation.group_episodes.run_group_episodes`), each episode bit for bit the
+per-policy path's (:func:`run_episodes`, still used for attackers, for noise distributions the
+group path does not draw, and everywhere with ``group=False``).
+
+**Cost on record.** Each block (a group or a run, and a condition) appends one row to ``cost.csv``
+(:data:`COST_COLUMNS`): the path, its runs, episodes, episode steps, simulator steps and wall
+time (attacker training included), so a campaign's evaluation can be planned from measurements.
+
 A run that cannot be evaluated (missing or corrupt checkpoint, a crashed job) is reported in
 ``problems.txt`` and in the returned ``problems`` (one line each) and the other runs still
 evaluate; so is each job of a Hydra sweep (its ``multirun.yaml``) that has no folder at all (never
@@ -22,6 +33,7 @@ from __future__ import annotations
 import csv
 import math
 import sys
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -41,7 +53,13 @@ from torchrl_tg.evaluation.conditions import (
     episode_seed,
     make_conditions,
 )
-from torchrl_tg.evaluation.parameter_shift import ParameterShift, mujoco_model
+from torchrl_tg.evaluation.group_episodes import (
+    EnvPool,
+    group_by_experiment,
+    run_group_episodes,
+    supports,
+)
+from torchrl_tg.evaluation.parameter_shift import mujoco_model
 from torchrl_tg.evaluation.runs import LoadedRun, RunError, discover_runs, load_run, missing_jobs
 from torchrl_tg.training.factories import make_env
 
@@ -49,6 +67,14 @@ IDENTITY_COLUMNS = ("run", "algorithm", "env", "seed", "frames", "commit", "sele
 EPISODE_COLUMNS = ("episode", "episode_seed", "return", "length")
 COLUMNS = IDENTITY_COLUMNS + CONDITION_COLUMNS + EPISODE_COLUMNS
 CSV_NAME = "episodes.csv"
+#: ``cost.csv``: one row per evaluated block; ``path`` is ``group`` or ``per_policy``, ``runs`` the
+#: runs evaluated in it, ``steps`` the episode steps counted (the sum of the lengths), ``env_steps``
+#: the simulator steps taken (the per-policy path steps finished envs until its chunk's last
+#: episode ends), ``wall_s`` the block's wall time (attacker training included), ``started`` its
+#: start (UTC). A resumed evaluation appends the rows of what it computed.
+COST_COLUMNS = ("started", "path", "env", "algorithm", "runs", "condition", "kind", "episodes", "steps",
+                "env_steps", "wall_s", "steps_per_s")
+COST_NAME = "cost.csv"
 
 
 #: episodes stepped together, one batched policy call per step. Each block of a (run, condition)
@@ -63,7 +89,7 @@ EPISODE_CHUNK = 10
 @torch.no_grad()
 def run_episodes(env_cfg: Any, policy: torch.nn.Module, seeds: Sequence[int], *, max_steps: int,
                  noise_source: Callable | None = None, shift: Callable[[Any], Any] | None = None,
-                 ) -> list[tuple[float, int]]:
+                 stats: dict[str, int] | None = None) -> list[tuple[float, int]]:
     """``(return, length)`` of one deterministic (mean-action) episode per seed, stepped together.
 
     Why not ``env.rollout`` per episode (what this replaced): TorchRL's per-step TensorDict and
@@ -86,6 +112,7 @@ def run_episodes(env_cfg: Any, policy: torch.nn.Module, seeds: Sequence[int], *,
             with ``seeds[0]`` for its draws.
         shift (callable, optional): ``gym_env -> context manager`` entered for every env for the
             whole rollout (a :class:`~torchrl_tg.evaluation.parameter_shift.ParameterShift`).
+        stats (dict, optional): receives ``env_steps`` (added), the simulator steps taken.
     """
     from contextlib import ExitStack
 
@@ -118,6 +145,8 @@ def run_episodes(env_cfg: Any, policy: torch.nn.Module, seeds: Sequence[int], *,
                     lengths[i] += t
                     open_[i] = not ends.size
                 steps += T
+                if stats is not None:
+                    stats["env_steps"] = stats.get("env_steps", 0) + n * reward.shape[1]
     finally:
         col.shutdown()
     return [(float(r), int(length)) for r, length in zip(totals, lengths)]
@@ -156,9 +185,10 @@ def _attack(run: LoadedRun, cond: AdversaryCondition, cfg: EvaluationConfig) -> 
     return env_cfg, adversary.noise_source(), report
 
 
-def evaluate_block(run: LoadedRun, cond: Condition, cfg: EvaluationConfig, episodes: Sequence[int]) -> list[dict]:
-    """The rows of ``episodes`` (indices) of ``run`` under ``cond``, in chunks of :data:`EPISODE_CHUNK`."""
-    max_steps = int(run.cfg.eval.max_steps)
+def _condition(run: LoadedRun, cond: Condition, cfg: EvaluationConfig) -> tuple[Any, Callable | None, Callable | None,
+                                                                             dict[str, Any]]:
+    """``(env config, shift, noise source, extra columns)`` of ``run`` under ``cond`` (trains the
+    attacker of an adversary condition)."""
     extra: dict[str, Any] = cond.columns()
     env_cfg, shift, noise_source = run.cfg.env, None, None
     if isinstance(cond, NoiseCondition):
@@ -166,26 +196,68 @@ def evaluate_block(run: LoadedRun, cond: Condition, cfg: EvaluationConfig, episo
         if cond.std == 0:
             extra["noise"] = "none"  # std 0: the noiseless simulator, whatever the distribution
     elif isinstance(cond, ShiftCondition):
-        noise = run.cfg.env.noise
-        extra.update({"noise": noise.distribution, "std": float(noise.std)})
-
-        def shift(env):
-            return ParameterShift(env, mass_scale=cond.mass_scale, friction_scale=cond.friction_scale)
+        noise = cond.env_noise(run.cfg.env.noise)  # the condition's noise (every method's), or the run's
+        env_cfg = OmegaConf.merge(run.cfg.env, {"noise": noise})
+        extra.update({"noise": noise["distribution"], "std": noise["std"]})
+        shift = cond.parameter_shift
     else:
         env_cfg, noise_source, report = _attack(run, cond, cfg)
         extra.update(report)
+    return env_cfg, shift, noise_source, extra
+
+
+def _row(run: LoadedRun, cond: Condition, extra: dict[str, Any], i: int, s: int, ret: float, length: int) -> dict:
+    r = {**run.identity(), "condition": cond.name, "kind": cond.kind, **extra,
+         "episode": i, "episode_seed": s, "return": ret, "length": length}
+    return {c: r.get(c, "") for c in COLUMNS}
+
+
+def evaluate_block(run: LoadedRun, cond: Condition, cfg: EvaluationConfig, episodes: Sequence[int],
+                   stats: dict[str, int] | None = None) -> list[dict]:
+    """The rows of ``episodes`` (indices) of ``run`` under ``cond``, in chunks of :data:`EPISODE_CHUNK`
+    (the per-policy path); ``stats`` receives ``env_steps``."""
+    max_steps = int(run.cfg.eval.max_steps)
+    env_cfg, shift, noise_source, extra = _condition(run, cond, cfg)
     wanted = set(episodes)
     rows = []
     for start in sorted({i - i % EPISODE_CHUNK for i in wanted}):
         indices = range(start, start + EPISODE_CHUNK)
         seeds = [episode_seed(cfg.seed, cond.name, i) for i in indices]
         results = run_episodes(env_cfg, run.models.actor, seeds, max_steps=max_steps,
-                               noise_source=noise_source, shift=shift)
+                               noise_source=noise_source, shift=shift, stats=stats)
         for i, s, (ret, length) in zip(indices, seeds, results):
             if i in wanted:
-                rows.append({**run.identity(), "condition": cond.name, "kind": cond.kind, **extra,
-                             "episode": i, "episode_seed": s, "return": ret, "length": length})
-    return [{c: r.get(c, "") for c in COLUMNS} for r in rows]
+                rows.append(_row(run, cond, extra, i, s, ret, length))
+    return rows
+
+
+def group_applies(run: LoadedRun, cond: Condition, cfg: EvaluationConfig) -> bool:
+    """Whether ``cond`` of ``run``'s experiment goes through the group path: a noise or shift
+    condition whose noise the group path draws (:func:`~torchrl_tg.evaluation.group_episodes.supports`)."""
+    if isinstance(cond, NoiseCondition):
+        return supports(_noise_env_cfg(run, cond.distribution, cond.std))
+    return isinstance(cond, ShiftCondition) and supports(run.cfg.env)
+
+
+def evaluate_group_block(members: Sequence[tuple[LoadedRun, Sequence[int]]], cond: Condition,
+                         cfg: EvaluationConfig, *, pool: EnvPool | None = None,
+                         stats: dict[str, int] | None = None) -> list[dict]:
+    """The rows of every ``(run, episode indices)`` of one experiment under ``cond`` (a noise or shift
+    condition), all stepped together (:func:`~torchrl_tg.evaluation.group_episodes.run_group_episodes`):
+    the rows :func:`evaluate_block` writes for each run, bit for bit. ``stats`` receives ``env_steps``."""
+    first = members[0][0]
+    env_cfg, shift, _, extra = _condition(first, cond, cfg)
+
+    def seed_of(i: int) -> int:
+        return episode_seed(cfg.seed, cond.name, i)
+
+    result = run_group_episodes(env_cfg, [run.models.actor for run, _ in members], [eps for _, eps in members],
+                                seed_of, max_steps=int(first.cfg.eval.max_steps), chunk=EPISODE_CHUNK,
+                                shift=shift, pool=pool)
+    if stats is not None:
+        stats["env_steps"] = stats.get("env_steps", 0) + result.env_steps
+    return [_row(run, cond, extra, i, seed_of(i), *result.episodes[a][i])
+            for a, (run, eps) in enumerate(members) for i in sorted(set(eps))]
 
 
 def read_rows(path: Path) -> list[dict[str, str]]:
@@ -216,12 +288,31 @@ def _canonical(rows: list[dict[str, str]], run_order: list[str], cond_order: lis
                                        r["condition"], int(r["episode"])))
 
 
+def _append_cost(path: Path, row: dict[str, Any]) -> None:
+    new = not path.is_file()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(COST_COLUMNS))
+        if new:
+            w.writeheader()
+        w.writerow({c: row.get(c, "") for c in COST_COLUMNS})
+
+
+def _cost_row(path: str, runs: Sequence[LoadedRun], cond: Condition, rows: list[dict], env_steps: int,
+              started: float, wall: float) -> dict[str, Any]:
+    steps = sum(int(r["length"]) for r in rows)
+    return {"started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started)), "path": path,
+            "env": runs[0].env, "algorithm": runs[0].algorithm, "runs": len(runs), "condition": cond.name,
+            "kind": cond.kind, "episodes": len(rows), "steps": steps, "env_steps": env_steps,
+            "wall_s": f"{wall:.3f}", "steps_per_s": f"{steps / wall:.1f}" if wall > 0 else ""}
+
+
 def evaluate(
     paths: Sequence[str | Path],
     cfg: EvaluationConfig | None = None,
     *,
     out: str | Path,
     log: Callable[[str], None] | None = None,
+    group: bool = True,
 ) -> dict[str, Any]:
     """Evaluates every run under ``paths`` over ``cfg``'s conditions into ``out/episodes.csv``.
 
@@ -232,10 +323,14 @@ def evaluate(
     Keyword Args:
         out: the output folder (created); an existing ``episodes.csv`` there is resumed.
         log: receives one line per finished block and per problem (default: stderr).
+        group: evaluate the runs of one experiment together where the group path applies
+            (:func:`group_applies`; the same rows, faster); ``False``: every run on its own (the
+            per-policy path).
 
     Returns:
         ``{"rows": [...] (all rows of the CSV, strings), "problems": [one line per run or
-        condition that could not be evaluated], "runs": [run folders found], "csv": path}``.
+        condition that could not be evaluated], "runs": [run folders found], "csv": path,
+        "cost": [this call's cost.csv rows]}``.
 
     Raises:
         ValueError: no run folder found under ``paths``, or a path that does not exist.
@@ -256,6 +351,7 @@ def evaluate(
     problems: list[str] = [line for p in dict.fromkeys(Path(p) for p in paths) for line in missing_jobs(p)]
     for line in problems:
         log(line)
+    loaded: list[tuple[LoadedRun, dict[str, list[int]]]] = []
     for run_dir in runs:
         todo = {c.name: [i for i in range(cfg.episodes) if (str(run_dir), c.name, i) not in done]
                 for c in conditions}
@@ -267,24 +363,56 @@ def evaluate(
             problems.append(f"run {str(run_dir)!r} not evaluated: {err}")
             log(problems[-1])
             continue
-        for cond in conditions:
-            if not todo[cond.name]:
-                continue
-            if isinstance(cond, ShiftCondition):
-                try:
-                    probe = make_env(run.cfg.env)
-                    mujoco_model(probe)
-                    probe.close()
-                except ValueError as err:
-                    problems.append(f"run {str(run_dir)!r}, condition {cond.name}: skipped ({err})")
-                    log(problems[-1])
+        loaded.append((run, todo))
+    costs: list[dict[str, Any]] = []
+
+    def record(rows: list[dict], path: str, block_runs: Sequence[LoadedRun], cond: Condition,
+               stats: dict[str, int], started: float, t0: float) -> None:
+        wall = time.perf_counter() - t0
+        _append(csv_path, rows)
+        costs.append(_cost_row(path, block_runs, cond, rows, stats.get("env_steps", 0), started, wall))
+        _append_cost(out / COST_NAME, costs[-1])
+        for run in block_runs:
+            mine = [r for r in rows if r["run"] == run.run]
+            mean = sum(r["return"] for r in mine) / len(mine)
+            log(f"{run.algorithm} {run.env} s{run.seed} {cond.name}: {len(mine)} episodes, mean return {mean:.1f}")
+
+    groups = group_by_experiment(loaded, lambda m: m[0].cfg) if group else [[m] for m in loaded]
+    for members in groups:
+        pool: EnvPool | None = None
+        try:
+            for cond in conditions:
+                block = [(run, todo[cond.name]) for run, todo in members if todo[cond.name]]
+                if not block:
                     continue
-            rows = evaluate_block(run, cond, cfg, todo[cond.name])
-            _append(csv_path, rows)
-            mean = sum(r["return"] for r in rows) / len(rows)
-            log(f"{run.algorithm} {run.env} s{run.seed} {cond.name}: {len(rows)} episodes, mean return {mean:.1f}")
+                if isinstance(cond, ShiftCondition):
+                    try:
+                        probe = make_env(block[0][0].cfg.env)
+                        mujoco_model(probe)
+                        probe.close()
+                    except ValueError as err:
+                        for run, _ in block:
+                            problems.append(f"run {run.run!r}, condition {cond.name}: skipped ({err})")
+                            log(problems[-1])
+                        continue
+                if group and group_applies(block[0][0], cond, cfg):
+                    pool = pool or EnvPool(block[0][0].cfg.env)
+                    stats: dict[str, int] = {}
+                    started, t0 = time.time(), time.perf_counter()
+                    rows = evaluate_group_block(block, cond, cfg, pool=pool, stats=stats)
+                    record(rows, "group", [run for run, _ in block], cond, stats, started, t0)
+                    continue
+                for run, episodes in block:
+                    stats = {}
+                    started, t0 = time.time(), time.perf_counter()
+                    rows = evaluate_block(run, cond, cfg, episodes, stats=stats)
+                    record(rows, "per_policy", [run], cond, stats, started, t0)
+        finally:
+            if pool is not None:
+                pool.close()
     rows = _canonical(read_rows(csv_path), [str(r) for r in runs], [c.name for c in conditions])
     if rows:
         write_csv(csv_path, rows, COLUMNS)
     (out / "problems.txt").write_text("".join(p + "\n" for p in problems))
-    return {"rows": rows, "problems": problems, "runs": [str(r) for r in runs], "csv": str(csv_path)}
+    return {"rows": rows, "problems": problems, "runs": [str(r) for r in runs], "csv": str(csv_path),
+            "cost": costs}

@@ -1,0 +1,126 @@
+"""Evaluation speed: group evaluation vs per-policy evaluation vs raw gymnasium stepping, interleaved.
+
+For each env, each repetition runs, in turn: raw single-env ``env.step`` (random actions, resets
+on done; ``gym.make`` excluded), :func:`torchrl_tg.evaluation.evaluate` with ``group=True`` and
+with ``group=False`` on the same runs and condition (Gaussian velocity noise, std 0.1), each into a
+fresh folder, everything included (loading the runs, building envs, writing the CSVs). Speeds are
+episode steps (the sum of the episode lengths) per second of wall time, one process, one torch
+thread; the ratios to the raw rate of the same repetition are the result. The two paths' CSVs are
+checked equal.
+
+Runs: Hopper, the 12 committed agents (``experiments/state/evaluation/hopper``: four methods x
+three seeds, four experiments of three); HalfCheetah and Walker2d, three untrained agents (one
+experiment; random-init actors: HalfCheetah episodes always run 1,000 steps, Walker2d's fall early).
+
+    .venv/bin/python benchmarks/evaluation_speed.py --out docs/results/evaluation_speed
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+IDS = {"hopper": "Hopper-v5", "halfcheetah": "HalfCheetah-v5", "walker2d": "Walker2d-v5"}
+
+
+def raw_rate(env_id: str, steps: int, seed: int = 0) -> float:
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    actions = [env.action_space.sample() for _ in range(1000)]
+    t = time.perf_counter()
+    for k in range(steps):
+        _, _, term, trunc, _ = env.step(actions[k % 1000])
+        if term or trunc:
+            env.reset()
+    rate = steps / (time.perf_counter() - t)
+    env.close()
+    return rate
+
+
+def untrained_runs(name: str, folder: Path, seeds=(0, 1, 2)) -> Path:
+    from omegaconf import OmegaConf
+
+    from torchrl_tg.evaluation.runs import rebuild_models
+    from torchrl_tg.training.config import compose_config
+    from torchrl_tg.training.factories import make_env, make_models
+
+    for s in seeds:
+        cfg = compose_config([f"env={name}", f"seed={s}"])
+        torch.manual_seed(s)
+        env = make_env(cfg.env, seed=0)
+        n = cfg.collector.num_envs * cfg.collector.num_workers
+        models = make_models(cfg.algo, cfg.adversary, cfg.env, env, env_batch_shape=(n,) if n > 1 else ())
+        env.close()
+        plain = OmegaConf.to_container(cfg, resolve=True)
+        rebuild_models(plain, models.state_dict())  # loads as the evaluation will
+        (folder / f"s{s}" / "checkpoints").mkdir(parents=True)
+        torch.save({"config": plain, "models": models.state_dict(), "frames": 0},
+                   folder / f"s{s}" / "checkpoints" / "last.pt")
+    return folder
+
+
+def timed_evaluate(runs: Path, episodes: int, group: bool) -> tuple[float, int, str]:
+    from torchrl_tg.evaluation import EvaluationConfig
+    from torchrl_tg.evaluation.evaluate import evaluate
+
+    cfg = EvaluationConfig(episodes=episodes, noise=["gaussian"], stds=[0.1], seed=12345)
+    with tempfile.TemporaryDirectory() as out:
+        t = time.perf_counter()
+        report = evaluate(runs, cfg, out=out, log=lambda _: None, group=group)
+        wall = time.perf_counter() - t
+        text = (Path(out) / "episodes.csv").read_text()
+    return wall, sum(int(r["length"]) for r in report["rows"]), text
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--envs", nargs="+", default=list(IDS), choices=list(IDS))
+    p.add_argument("--episodes", type=int, nargs="+", default=[10, 4, 4],
+                   help="episodes per agent, per env in --envs order (default 10 4 4)")
+    p.add_argument("--reps", type=int, default=2)
+    p.add_argument("--raw-steps", type=int, default=5000)
+    p.add_argument("--out", help="folder for results.json")
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    results = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, episodes in zip(a.envs, a.episodes + [a.episodes[-1]] * len(a.envs)):
+            runs = (ROOT / "experiments/state/evaluation/hopper" if name == "hopper"
+                    else untrained_runs(name, Path(tmp) / name))
+            for rep in range(a.reps):
+                row = {"env": name, "rep": rep, "episodes_per_agent": episodes}
+                raw_before = raw_rate(IDS[name], a.raw_steps)
+                g_wall, g_steps, g_csv = timed_evaluate(runs, episodes, True)
+                raw_mid = raw_rate(IDS[name], a.raw_steps)
+                p_wall, p_steps, p_csv = timed_evaluate(runs, episodes, False)
+                raw_after = raw_rate(IDS[name], a.raw_steps)
+                raw = statistics.mean([raw_before, raw_mid, raw_after])
+                row.update(raw_steps_per_s=raw, raw_spread=[raw_before, raw_mid, raw_after],
+                           group_wall_s=g_wall, per_policy_wall_s=p_wall, steps=g_steps,
+                           group_steps_per_s=g_steps / g_wall, per_policy_steps_per_s=p_steps / p_wall,
+                           group_over_raw=g_steps / g_wall / raw, per_policy_over_raw=p_steps / p_wall / raw,
+                           group_over_per_policy=p_wall / g_wall, same_csv=g_csv == p_csv)
+                results.append(row)
+                print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()
+                                  if k != "raw_spread"}), flush=True)
+    if a.out:
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "results.json").write_text(json.dumps({"command": " ".join(["benchmarks/evaluation_speed.py", *sys.argv[1:]]),
+                                                      "results": results}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
