@@ -22,7 +22,7 @@ from torchrl_tg.evaluation.aggregate import (
     probability_of_improvement,
 )
 from torchrl_tg.evaluation.cli import evaluate_and_report, main
-from torchrl_tg.evaluation.conditions import EvaluationConfig, make_conditions
+from torchrl_tg.evaluation.conditions import EvaluationConfig, ShiftCondition, make_conditions
 from torchrl_tg.evaluation.evaluate import COLUMNS, evaluate
 from torchrl_tg.evaluation.figures import write_figures
 from torchrl_tg.evaluation.parameter_shift import ParameterShift, model_parameters, mujoco_model
@@ -98,6 +98,53 @@ def test_parameter_shift_reaches_the_torchrl_env_simulation():
     env.close()
 
 
+def test_parameter_shift_damping_gravity_and_gear_through_the_same_interface():
+    env = gym.make("Hopper-v5")
+    model = mujoco_model(env)
+    nominal = model_parameters(env)
+    gear1 = model.actuator_gear[:, 1:].copy()
+    with ParameterShift(env, damping_scale=2.0, gravity_scale=0.8, gear_scale=1.25) as shift:
+        read = model_parameters(env)
+        np.testing.assert_allclose(read["damping"], 2.0 * nominal["damping"])
+        np.testing.assert_allclose(read["gravity"], 0.8 * nominal["gravity"])
+        np.testing.assert_allclose(read["gear"], 1.25 * nominal["gear"])
+        np.testing.assert_array_equal(read["body_mass"], nominal["body_mass"])  # scale 1: left alone
+        np.testing.assert_array_equal(model.actuator_gear[:, 1:], gear1)
+        assert shift.applied["gear"].sum() > 0 and nominal["damping"].sum() > 0
+    for k, v in model_parameters(env).items():
+        np.testing.assert_array_equal(v, nominal[k])  # all restored
+    with pytest.raises(ValueError, match="gravity_scale: must be a finite number > 0"):
+        ParameterShift(env, gravity_scale=-1.0)
+    env.close()
+
+
+def test_shift_grid_runs_every_method_under_one_noise():
+    """Issue 25, item 5: the grid's noise is the condition's, the same for a run trained without
+    noise (vanilla PPO) as for a DR/TG run; shift_noise='training' keeps each run's own."""
+    cfg = EvaluationConfig(noise=["gaussian"], stds=[0.1], mass_scales=[1.5], friction_scales=[1],
+                           gravity_scales=[1.2], gear_scales=[0.8])
+    conds = [c for c in make_conditions(cfg) if isinstance(c, ShiftCondition)]
+    assert [c.name for c in conds] == ["shift_m1.5_f1_gaussian_std0.01", "shift_m1_f1_g1.2_gaussian_std0.01",
+                                       "shift_m1_f1_a0.8_gaussian_std0.01"]
+    ppo, dr = {"distribution": "none", "std": 0.0}, {"distribution": "uniform", "std": 0.01}  # runs' own noise
+    for run_noise in (ppo, dr):  # what evaluate's shift episodes run with
+        assert conds[1].env_noise(run_noise) == {"distribution": "gaussian", "std": 0.01}
+    env = gym.make("Hopper-v5")
+    with conds[1].parameter_shift(env) as shift:
+        assert (shift.mass_scale, shift.friction_scale, shift.gravity_scale, shift.gear_scale) == (1, 1, 1.2, 1)
+    env.close()
+    legacy = make_conditions(EvaluationConfig(noise=["gaussian"], stds=[0.1], mass_scales=[1.5],
+                                              friction_scales=[1], shift_noise="training"))[1]
+    assert legacy.name == "shift_m1.5_f1"
+    assert legacy.env_noise(ppo) == ppo and legacy.env_noise(dr) == dr
+    zero = ShiftCondition(1.0, 1.0, "gaussian", 0.0)
+    assert zero.env_noise(dr) == {"distribution": "none", "std": 0.0}
+    with pytest.raises(ValueError, match="shift_noise: expected"):
+        EvaluationConfig(shift_noise="none")
+    with pytest.raises(ValueError, match="damping_scales: every value must be finite and > 0"):
+        EvaluationConfig(damping_scales=[0.0])
+
+
 def test_parameter_shift_refuses_clearly():
     env = gym.make("CartPole-v1")
     with pytest.raises(ValueError, match="CartPole-v1 is not a MuJoCo env"):
@@ -116,8 +163,8 @@ def test_conditions_grid_and_config_errors_name_the_field():
     cfg = EvaluationConfig(noise=["gaussian", "uniform"], stds=[0, 0.1], mass_scales=[0.5], friction_scales=[1, 2],
                            attack_kl=[0.01])
     assert [c.name for c in make_conditions(cfg)] == [
-        "gaussian_std0", "gaussian_std0.1", "uniform_std0.1", "shift_m0.5_f1", "shift_m0.5_f2",
-        "adversary_kl0.01_g1_l1_si"]
+        "gaussian_std0", "gaussian_std0.1", "uniform_std0.1", "shift_m0.5_f1_gaussian_std0.01",
+        "shift_m0.5_f2_gaussian_std0.01", "adversary_kl0.01_g1_l1_si"]
     # attackers centred on stated nominal stds: one per radius and std, named by both
     cfg = EvaluationConfig(stds=[0.1], noise=["gaussian"], attack_kl=[0.01, 0.1], attack_stds=[0.1])
     assert [c.name for c in make_conditions(cfg)][1:] == ["adversary_kl0.01_std0.1_g1_l1_si",
@@ -161,6 +208,10 @@ def test_aggregation_against_a_hand_computed_table():
     assert a["iqm"] == pytest.approx(3.5)
     assert a["iqm_low"] <= 3.5 <= a["iqm_high"]
     assert (b["mean"], b["se_agents"], b["iqm"]) == (pytest.approx(1.5), pytest.approx(1.5), pytest.approx(1.5))
+    # the median agent (SA-PPO/ATLA): agent means 2, 2, 5, 10 -> 3.5; 95% t interval, t_{0.975, 3} = 3.18245
+    assert a["median_agent"] == pytest.approx(3.5)
+    half = 3.182446305284263 * a["se_agents"]
+    assert (a["ci_low"], a["ci_high"]) == (pytest.approx(4.75 - half), pytest.approx(4.75 + half))
     # P(A > B): pairs (2,0) (2,3) (2,0) (2,3) (5,*) (5,*) (10,*) (10,*) -> (1+0+1+0+1+1+1+1) / 8
     pab = next(p for p in t["poi"] if p["algorithm_x"] == "A")
     assert pab["poi"] == pytest.approx(6 / 8)

@@ -9,7 +9,8 @@ A condition is one cell of the robustness grid. Each has a stable :attr:`name` (
   "10x" tables use Gaussian 0.01 and 0.1 on MuJoCo; its CartPole grid runs 0.001-0.02). std 0 is
   the noiseless simulator.
 - :class:`ShiftCondition`: body masses x ``mass_scale`` and sliding friction x ``friction_scale``
-  (:mod:`torchrl_tg.evaluation.parameter_shift`), under the run's own training noise.
+  (optionally damping, gravity, actuator gain; :mod:`torchrl_tg.evaluation.parameter_shift`), under
+  one velocity noise for every method (default Gaussian 0.01) or each run's own training noise.
 - :class:`AdversaryCondition`: a fresh transition adversary trained against the frozen policy for
   ``frames`` frames with its KL per step held at ``kl_radius`` by dual ascent on ``beta``
   (:func:`torchrl_tg.evaluation.attack.train_adversary`), then the policy evaluated under it.
@@ -19,7 +20,7 @@ Examples:
     >>> cfg = EvaluationConfig(noise=["gaussian"], stds=[0.0, 0.1], mass_scales=[0.5, 1.0],
     ...                        friction_scales=[1.0], attack_kl=[0.01])
     >>> [c.name for c in make_conditions(cfg)]
-    ['gaussian_std0', 'gaussian_std0.1', 'shift_m0.5_f1', 'shift_m1_f1', 'adversary_kl0.01_g1_l1_si']
+    ['gaussian_std0', 'gaussian_std0.1', 'shift_m0.5_f1_gaussian_std0.01', 'shift_m1_f1_gaussian_std0.01', 'adversary_kl0.01_g1_l1_si']
 """
 
 from __future__ import annotations
@@ -60,18 +61,55 @@ class NoiseCondition:
 
 @dataclass(frozen=True)
 class ShiftCondition:
-    """Body masses x ``mass_scale``, sliding friction x ``friction_scale``, training noise kept."""
+    """Body masses x ``mass_scale``, sliding friction x ``friction_scale`` (and optionally joint
+    damping, gravity and actuator gain, :class:`~torchrl_tg.evaluation.parameter_shift.ParameterShift`),
+    under velocity noise ``noise`` of std ``std`` for every method, or (``noise=None``) under each
+    run's own training noise (the first grid's: vanilla PPO then ran it noise-free and the DR and TG
+    runs at their std 0.01, which confounded the comparison).
+
+    Examples:
+        >>> ShiftCondition(0.5, 1.0).name, ShiftCondition(0.5, 1.0, "gaussian", 0.01).name
+        ('shift_m0.5_f1', 'shift_m0.5_f1_gaussian_std0.01')
+        >>> ShiftCondition(1.0, 1.0, "gaussian", 0.01, gravity_scale=1.2).name
+        'shift_m1_f1_g1.2_gaussian_std0.01'
+        >>> ShiftCondition(1.0, 1.0, "gaussian", 0.01).env_noise({"distribution": "none", "std": 0.0})
+        {'distribution': 'gaussian', 'std': 0.01}
+    """
 
     mass_scale: float
     friction_scale: float
+    noise: str | None = None
+    std: float | None = None
+    damping_scale: float = 1.0
+    gravity_scale: float = 1.0
+    gear_scale: float = 1.0
     kind = "shift"
 
     @property
     def name(self) -> str:
-        return f"shift_m{_num(self.mass_scale)}_f{_num(self.friction_scale)}"
+        name = f"shift_m{_num(self.mass_scale)}_f{_num(self.friction_scale)}"
+        for tag, v in (("d", self.damping_scale), ("g", self.gravity_scale), ("a", self.gear_scale)):
+            if v != 1.0:
+                name += f"_{tag}{_num(v)}"
+        return name if self.noise is None else name + f"_{self.noise}_std{_num(self.std or 0.0)}"
 
     def columns(self) -> dict[str, Any]:
         return {"mass_scale": self.mass_scale, "friction_scale": self.friction_scale}
+
+    def env_noise(self, run_noise: Any) -> dict[str, Any]:
+        """The velocity-noise block the shifted episodes run with (``run_noise``: the run's own)."""
+        if self.noise is None:
+            return {"distribution": run_noise["distribution"], "std": float(run_noise["std"])}
+        std = float(self.std or 0.0)
+        return {"distribution": self.noise if std > 0 else "none", "std": std}
+
+    def parameter_shift(self, env: Any) -> Any:
+        """The :class:`~torchrl_tg.evaluation.parameter_shift.ParameterShift` of this condition on ``env``."""
+        from torchrl_tg.evaluation.parameter_shift import ParameterShift
+
+        return ParameterShift(env, mass_scale=self.mass_scale, friction_scale=self.friction_scale,
+                              damping_scale=self.damping_scale, gravity_scale=self.gravity_scale,
+                              gear_scale=self.gear_scale)
 
 
 @dataclass(frozen=True)
@@ -140,6 +178,12 @@ class EvaluationConfig:
         stds: the noise grid's standard deviations (``>= 0``).
         mass_scales, friction_scales: the parameter-shift grid (their product; MuJoCo envs only,
             skipped with a note for others). Empty: no shift conditions.
+        shift_noise, shift_std: the velocity noise every method runs the shift grid under
+            (default Gaussian 0.01, the training std of the DR and TG runs, for all methods alike);
+            ``shift_noise="training"``: each run's own training noise (the first grid's setting).
+        damping_scales, gravity_scales, gear_scales: further shifts, each value one condition at
+            the nominal mass and friction (joint damping, gravity, actuator gain), under the same
+            noise as the grid.
         attack_kl: KL radii (nats per step, summed over velocity dims) of the worst-case adversary.
             Empty: no adversary conditions.
         attack_stds: the nominal noise std each attacker's KL ball is centred on (one attacker per
@@ -171,6 +215,11 @@ class EvaluationConfig:
     stds: list[float] = field(default_factory=lambda: [0.0, 0.01, 0.02, 0.05, 0.1])
     mass_scales: list[float] = field(default_factory=list)
     friction_scales: list[float] = field(default_factory=list)
+    shift_noise: str = "gaussian"
+    shift_std: float = 0.01
+    damping_scales: list[float] = field(default_factory=list)
+    gravity_scales: list[float] = field(default_factory=list)
+    gear_scales: list[float] = field(default_factory=list)
     attack_kl: list[float] = field(default_factory=list)
     attack_stds: list[float] = field(default_factory=list)
     attack_frames: int = 50_000
@@ -189,7 +238,14 @@ class EvaluationConfig:
         for d in self.noise:
             if d not in ("gaussian", "uniform"):
                 raise ValueError(f"noise: unknown distribution {d!r}; expected 'gaussian' or 'uniform'")
-        for name in ("stds", "mass_scales", "friction_scales", "attack_kl", "attack_stds"):
+        if self.shift_noise not in ("gaussian", "uniform", "training"):
+            raise ValueError(f"shift_noise: expected 'gaussian', 'uniform' or 'training', got {self.shift_noise!r}")
+        shift_std = float(self.shift_std)
+        if not (math.isfinite(shift_std) and shift_std >= 0):
+            raise ValueError(f"shift_std: must be finite and >= 0, got {self.shift_std!r}")
+        self.shift_std = shift_std
+        for name in ("stds", "mass_scales", "friction_scales", "attack_kl", "attack_stds", "damping_scales",
+                     "gravity_scales", "gear_scales"):
             values = [float(v) for v in getattr(self, name)]
             low_ok = (lambda v: v >= 0) if name == "stds" else (lambda v: v > 0)
             bad = [v for v in values if not (math.isfinite(v) and low_ok(v))]
@@ -230,9 +286,14 @@ def make_conditions(cfg: EvaluationConfig) -> list[Condition]:
     for d in cfg.noise:
         for s in cfg.stds:
             out.append(NoiseCondition(d, float(s)))
+    noise = {} if cfg.shift_noise == "training" else {"noise": cfg.shift_noise, "std": cfg.shift_std}
     for m in cfg.mass_scales:
         for f in cfg.friction_scales:
-            out.append(ShiftCondition(float(m), float(f)))
+            out.append(ShiftCondition(float(m), float(f), **noise))
+    for field_name, values in (("damping_scale", cfg.damping_scales), ("gravity_scale", cfg.gravity_scales),
+                               ("gear_scale", cfg.gear_scales)):
+        for v in values:
+            out.append(ShiftCondition(1.0, 1.0, **noise, **{field_name: float(v)}))
     for kl in cfg.attack_kl:
         for std in cfg.attack_stds or [None]:
             out.append(AdversaryCondition(float(kl), int(cfg.attack_frames), std, gamma=cfg.attack_gamma,
