@@ -234,9 +234,9 @@ def evaluate_block(run: LoadedRun, cond: Condition, cfg: EvaluationConfig, episo
 def group_applies(run: LoadedRun, cond: Condition, cfg: EvaluationConfig) -> bool:
     """Whether ``cond`` of ``run``'s experiment goes through the group path: a noise or shift
     condition whose noise the group path draws (:func:`~torchrl_tg.evaluation.group_episodes.supports`)."""
-    if isinstance(cond, NoiseCondition):
-        return supports(_noise_env_cfg(run, cond.distribution, cond.std))
-    return isinstance(cond, ShiftCondition) and supports(run.cfg.env)
+    if not isinstance(cond, (NoiseCondition, ShiftCondition)):
+        return False
+    return supports(_condition(run, cond, cfg)[0])  # the env config its episodes run with
 
 
 def evaluate_group_block(members: Sequence[tuple[LoadedRun, Sequence[int]]], cond: Condition,
