@@ -1,0 +1,201 @@
+"""Every number of docs/results/mujoco/README.md from the tidy per-episode CSV (PLAN.md, "Statistics").
+
+    python docs/results/mujoco/analyze.py docs/results/mujoco/episodes.csv --out docs/results/mujoco
+
+Reads ``episodes.csv`` (``torchrl-tg-evaluate``'s schema) over the campaign's runs
+(``<runs>/<env>/<method>/s<seed>``: the method is the run folder's parent, since both TG-PPO
+variants are labelled ``tg_ppo``), and writes:
+
+- ``cells.csv``: per (env, condition, method) the agents, mean +- SE across agents, the pooled SE
+  over episodes (the thesis's), IQM with its stratified-bootstrap 95% CI, the median agent;
+- ``tests.csv``: every pre-registered comparison (claims C1-C4): one-sided Mann-Whitney U on the
+  agents' mean returns, P(X > Y) with its bootstrap CI, the Holm-adjusted p within the claim's
+  family, and the verdict (*agrees* / *disagrees* / *unresolved*);
+- ``thesis.csv``: each cell of the thesis's Tables 5.2-5.3 beside ours, with its verdict;
+- ``analysis.md``: the same as Markdown tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[3]
+
+ENV_NAMES = {"Walker2d-v4": "Walker2d", "Hopper-v4": "Hopper", "HalfCheetah-v4": "HalfCheetah"}
+#: the thesis's Tables 5.2 (weak, std 0.01) and 5.3 (strong, std 0.1): mean, pooled SE
+THESIS = {
+    "weak": {"ppo-U": {"Walker2d": (2473, 75), "Hopper": (1310, 33), "HalfCheetah": (1888, 37)},
+             "ppo-G": {"Walker2d": (2214, 66), "Hopper": (1438, 31), "HalfCheetah": (1729, 23)},
+             "tg_thesis": {"Walker2d": (2200, 35), "Hopper": (1698, 24), "HalfCheetah": (2101, 28)}},
+    "strong": {"ppo-U": {"Walker2d": (1815, 64), "Hopper": (1061, 27), "HalfCheetah": (1271, 19)},
+               "ppo-G": {"Walker2d": (1850, 62), "Hopper": (1204, 26), "HalfCheetah": (1154, 15)},
+               "tg_thesis": {"Walker2d": (1878, 31), "Hopper": (1392, 21), "HalfCheetah": (1288, 14)}},
+}
+BASELINES = ("ppo", "ppo-G", "ppo-U")
+ALPHA = 0.05
+
+
+def holm(pvalues: Sequence[float]) -> list[float]:
+    """Holm's step-down adjusted p-values (family-wise error control), in the input's order.
+
+    Examples:
+        >>> [round(p, 3) for p in holm([0.01, 0.04, 0.03])]
+        [0.03, 0.06, 0.06]
+    """
+    order = sorted(range(len(pvalues)), key=lambda i: pvalues[i])
+    out = [0.0] * len(pvalues)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (len(pvalues) - rank) * pvalues[i]))
+        out[i] = running
+    return out
+
+
+def one_sided_mwu(x: Sequence[float], y: Sequence[float]) -> tuple[float, float]:
+    """``(p greater, p less)``: one-sided Mann-Whitney U tests of H1 ``X > Y`` and of H1 ``X < Y``."""
+    from scipy.stats import mannwhitneyu
+
+    return (float(mannwhitneyu(x, y, alternative="greater").pvalue),
+            float(mannwhitneyu(x, y, alternative="less").pvalue))
+
+
+def verdict(p_greater_adj: float, p_less_adj: float) -> str:
+    """*agrees* if the claimed direction (X > Y) is resolved, *disagrees* if the opposite is, else
+    *unresolved* (PLAN.md, "Statistics").
+
+    Examples:
+        >>> verdict(0.01, 1.0), verdict(1.0, 0.01), verdict(0.2, 0.3)
+        ('agrees', 'disagrees', 'unresolved')
+    """
+    if p_greater_adj < ALPHA:
+        return "agrees"
+    if p_less_adj < ALPHA:
+        return "disagrees"
+    return "unresolved"
+
+
+def method_of(run: str) -> str:
+    """The campaign method of a run path ``.../<env>/<method>/s<seed>``."""
+    parts = Path(run).parts
+    return parts[-2] if parts[-1].startswith("s") and parts[-1][1:].isdigit() else parts[-1]
+
+
+def read_agents(path: Path) -> dict[tuple[str, str, str], dict[str, list[float]]]:
+    """``(env, condition, method) -> {run: [episode returns]}``."""
+    out: dict[tuple[str, str, str], dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    with path.open() as f:
+        for row in csv.DictReader(f):
+            out[(row["env"], row["condition"], method_of(row["run"]))][row["run"]].append(float(row["return"]))
+    return out
+
+
+def comparisons(conditions: dict[str, str]) -> list[tuple[str, str, str, str, str]]:
+    """The pre-registered comparisons ``(claim, env, condition, method X, method Y)``; ``conditions``
+    maps ``weak``/``strong``/``attack`` to the evaluation's condition names."""
+    out = []
+    for env in ENV_NAMES:
+        for base in BASELINES:
+            out.append(("C1", env, conditions["strong"], "tg_thesis", base))
+            out.append(("C2", env, conditions["weak"], "tg_thesis", base))
+            for cond in ("weak", "strong"):
+                out.append(("C3", env, conditions[cond], "tg_default", base))
+        for cond in ("strong", "attack"):
+            if conditions.get(cond):
+                out.append(("C4", env, conditions[cond], "tg_default", "kl_ball"))
+    return out
+
+
+def analyze(episodes: Path, conditions: dict[str, str], *, reps: int = 2000) -> dict[str, list[dict]]:
+    from torchrl_tg.evaluation.aggregate import agent_stats, iqm_interval, probability_of_improvement
+
+    agents = read_agents(episodes)
+    cells = []
+    for (env, cond, method), per in sorted(agents.items()):
+        means = [sum(v) / len(v) for v in per.values()]
+        iqm, low, high = iqm_interval(means, reps=reps)
+        cells.append({"env": env, "condition": cond, "method": method, **agent_stats(per),
+                      "iqm": iqm, "iqm_low": low, "iqm_high": high})
+    means_of = {(c["env"], c["condition"], c["method"]): [sum(v) / len(v) for v in agents[(c["env"], c["condition"], c["method"])].values()]
+                for c in cells}
+    tests = []
+    for claim, env, cond, x, y in comparisons(conditions):
+        if (env, cond, x) not in means_of or (env, cond, y) not in means_of:
+            continue
+        a, b = means_of[(env, cond, x)], means_of[(env, cond, y)]
+        p_gt, p_lt = one_sided_mwu(a, b)
+        poi, poi_low, poi_high = probability_of_improvement(a, b, reps=reps)
+        tests.append({"claim": claim, "env": env, "condition": cond, "x": x, "y": y, "n_x": len(a), "n_y": len(b),
+                      "mean_x": sum(a) / len(a), "mean_y": sum(b) / len(b), "p_greater": p_gt, "p_less": p_lt,
+                      "poi": poi, "poi_low": poi_low, "poi_high": poi_high})
+    for claim in sorted({t["claim"] for t in tests}):
+        family = [t for t in tests if t["claim"] == claim]
+        for t, pg, pl in zip(family, holm([t["p_greater"] for t in family]), holm([t["p_less"] for t in family])):
+            t["p_greater_holm"], t["p_less_holm"] = pg, pl
+            t["verdict"] = verdict(pg, pl)
+    thesis = []
+    by_cell = {(c["env"], c["condition"], c["method"]): c for c in cells}
+    for level, table in THESIS.items():
+        for method, per_env in table.items():
+            for env_id, name in ENV_NAMES.items():
+                mean, se = per_env[name]
+                ours = by_cell.get((env_id, conditions[level], method))
+                row = {"table": "5.2" if level == "weak" else "5.3", "env": name, "method": method,
+                       "thesis_mean": mean, "thesis_se_pooled": se}
+                if ours is not None:
+                    inside = ours["ci_low"] <= mean <= ours["ci_high"]
+                    row.update(ours_mean=ours["mean"], ours_ci_low=ours["ci_low"], ours_ci_high=ours["ci_high"],
+                               ours_se_agents=ours["se_agents"], ours_se_pooled=ours["se_pooled"],
+                               verdict="agrees" if inside else ("ours lower" if ours["mean"] < mean else "ours higher"))
+                thesis.append(row)
+    return {"cells": cells, "tests": tests, "thesis": thesis}
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return "" if math.isnan(v) else (f"{v:.3g}" if abs(v) < 1 else f"{v:.1f}")
+    return str(v)
+
+
+def markdown(tables: dict[str, list[dict]]) -> str:
+    lines = ["# MuJoCo experiment: analysis (generated by analyze.py)", ""]
+    for name, rows in tables.items():
+        if not rows:
+            continue
+        cols = list(rows[0])
+        lines += [f"## {name}", "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+        lines += ["| " + " | ".join(_fmt(r.get(c, "")) for c in cols) + " |" for r in rows]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import sys
+
+    sys.path.insert(0, str(ROOT))
+    from torchrl_tg.evaluation.aggregate import write_csv
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("episodes", type=Path)
+    p.add_argument("--out", type=Path, default=Path(__file__).parent)
+    p.add_argument("--weak", default="gaussian_std0.01", help="the weak condition's name in episodes.csv")
+    p.add_argument("--strong", default="gaussian_std0.1", help="the strong condition's name")
+    p.add_argument("--attack", default="", help="the worst-case attack condition's name (C4)")
+    p.add_argument("--reps", type=int, default=2000)
+    a = p.parse_args(argv)
+    tables = analyze(a.episodes, {"weak": a.weak, "strong": a.strong, "attack": a.attack}, reps=a.reps)
+    a.out.mkdir(parents=True, exist_ok=True)
+    for name, rows in tables.items():
+        if rows:
+            write_csv(a.out / f"{name}.csv", rows, list(rows[0]))
+    (a.out / "analysis.md").write_text(markdown(tables))
+    print(markdown(tables))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,77 @@
+"""The MuJoCo experiment's analysis script (docs/results/mujoco/analyze.py) on synthetic episodes.
+
+Its statistics are the package's (``evaluation.aggregate``); what is new there is tested here:
+Holm's correction against a hand-computed case, the method read from a run's folder, the verdicts
+per pre-registered claim and per thesis cell, on an ``episodes.csv`` whose answer is known.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("scipy")
+pytest.importorskip("rliable")
+
+SCRIPT = Path(__file__).resolve().parents[1] / "docs" / "results" / "mujoco" / "analyze.py"
+
+
+@pytest.fixture(scope="module")
+def analyze():
+    spec = importlib.util.spec_from_file_location("mujoco_analyze", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_holm_against_a_hand_computed_case(analyze):
+    # sorted p: 0.01 (x4 = 0.04), 0.02 (x3 = 0.06), 0.03 (x2 = 0.06, kept monotone), 0.5 (x1 = 0.5)
+    assert analyze.holm([0.03, 0.5, 0.01, 0.02]) == pytest.approx([0.06, 0.5, 0.04, 0.06])
+    assert analyze.holm([0.9, 0.9]) == [1.0, 1.0]
+
+
+def test_method_is_the_run_folders_parent(analyze):
+    assert analyze.method_of("/work/runs/mujoco/hopper_v4/tg_thesis/s3") == "tg_thesis"
+    assert analyze.method_of("runs/hopper_v4/ppo-G/s12") == "ppo-G"
+
+
+def _write(path: Path, returns: dict[tuple[str, str], float]) -> None:
+    """15 agents x 4 episodes per (method, condition) on Hopper-v4; agent i returns base + i."""
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["run", "env", "condition", "return"])
+        for (method, cond), base in returns.items():
+            for seed in range(15):
+                for ep in range(4):
+                    w.writerow([f"runs/hopper_v4/{method}/s{seed}", "Hopper-v4", cond, base + seed + 0.1 * ep])
+
+
+def test_verdicts_on_known_answers(analyze, tmp_path):
+    weak, strong = "gaussian_std0.01", "gaussian_std0.1"
+    returns = {}
+    for method, (w, s) in {"tg_thesis": (1698, 2000), "ppo": (1000, 1000), "ppo-G": (1700, 1000),
+                           "ppo-U": (5000, 1000), "tg_default": (1500, 1500), "kl_ball": (1500, 1499)}.items():
+        returns[(method, weak)], returns[(method, strong)] = w, s
+    _write(tmp_path / "episodes.csv", returns)
+    out = analyze.analyze(tmp_path / "episodes.csv", {"weak": weak, "strong": strong, "attack": ""}, reps=200)
+    by = {(t["claim"], t["condition"], t["x"], t["y"]): t for t in out["tests"]}
+    # strong: TG-PPO (thesis) 2000 + i vs 1000 + i: resolved for all three baselines
+    assert all(by[("C1", strong, "tg_thesis", b)]["verdict"] == "agrees" for b in ("ppo", "ppo-G", "ppo-U"))
+    assert by[("C1", strong, "tg_thesis", "ppo")]["poi"] == pytest.approx(1.0)
+    # weak: better than PPO, overlapping with DR-G (1698 vs 1700 + i: unresolved), far below DR-U
+    assert by[("C2", weak, "tg_thesis", "ppo")]["verdict"] == "agrees"
+    assert by[("C2", weak, "tg_thesis", "ppo-G")]["verdict"] == "unresolved"
+    assert by[("C2", weak, "tg_thesis", "ppo-U")]["verdict"] == "disagrees"
+    # the control differs by 1 out of a spread of 15: unresolved
+    assert by[("C4", strong, "tg_default", "kl_ball")]["verdict"] == "unresolved"
+    # the Holm family of C1 has 3 comparisons on one env (the others have no data)
+    assert sum(t["claim"] == "C1" for t in out["tests"]) == 3
+    # thesis cells: Hopper TG-PPO weak (1698) vs ours 1698 + 7.15 mean, CI ~ +-4.4: below ours
+    cell = next(r for r in out["thesis"] if r["table"] == "5.2" and r["env"] == "Hopper" and r["method"] == "tg_thesis")
+    assert cell["ours_mean"] == pytest.approx(1698 + 7 + 0.15)
+    assert cell["verdict"] == "ours higher"
+    missing = next(r for r in out["thesis"] if r["env"] == "Walker2d")
+    assert "verdict" not in missing  # no Walker2d data: no verdict
