@@ -302,3 +302,37 @@ def test_train_attackers_projects_every_attacker_onto_its_radius():
         assert len(a.history) == 1 and a.beta == a.history[-1]["beta"]
     with pytest.raises(ValueError, match="families must be"):
         train_attackers(policies[:1], [_cartpole_env_cfg()], [0], radii=[0.1], std=STD, base=base, families=("x",))
+
+
+def test_strongest_attack_keeps_every_attacker_and_the_minimum(tmp_path):
+    """Two CartPole 'agents' x 2 families x 1 restart: one row per attacker with its KLs, every
+    attacker on the condition's episode seeds, the worst case the minimum; a rerun reads the saved
+    attackers instead of training (same rows)."""
+    from types import SimpleNamespace
+
+    from torchrl_tg.evaluation.aggregate import strongest_of
+    from torchrl_tg.evaluation.conditions import episode_seed
+    from torchrl_tg.evaluation.strongest_attack import StrongestAttackCondition, strongest_attack
+
+    policies, _ = _group_case()
+    env = _cartpole_env_cfg()
+    runs = [SimpleNamespace(cfg=OmegaConf.create({"env": env, "eval": {"max_steps": 60}}),
+                            models=SimpleNamespace(actor=p), run=f"r{i}", algorithm="A", env="CartPole-v1", seed=i)
+            for i, p in enumerate([policies[0], policies[2]])]
+    cond = StrongestAttackCondition(0.05, 100)
+    base = AttackConfig(beta=0.5, gamma=1.0, lmbda=1.0, frames_per_batch=100, epochs=1, minibatch=50)
+    lines = []
+    res = strongest_attack(runs, cond, base=base, restarts=1, episodes=3, out=tmp_path, log=lines.append)
+    rows = res["attackers"]
+    assert [(r["run"], r["family"], r["restart"]) for r in rows] == [
+        ("r0", "si", 0), ("r0", "sd", 0), ("r1", "si", 0), ("r1", "sd", 0)]
+    assert all(r["kl_projected"] == pytest.approx(0.05, rel=1e-4) for r in rows)
+    assert all(r["std"] == STD and r["attacker_seed"] == 12345 + 7 * int(r["run"][1]) + 1 for r in rows)
+    seeds = {(e["episode"], e["episode_seed"]) for e in res["episodes"]}
+    assert seeds == {(i, episode_seed(12345, "strongest_kl0.05", i)) for i in range(3)}  # shared by all
+    worst = strongest_of(rows)["agents"]
+    assert [w["worst"] for w in worst] == [min(r["return_mean"] for r in rows if r["run"] == run) for run in ("r0", "r1")]
+    again = strongest_attack(runs, cond, base=base, restarts=1, episodes=3, out=tmp_path, log=lines.append)
+    assert "read from" in lines[-len(rows) - 1]
+    assert again["attackers"] == rows
+    assert (tmp_path / "attackers.csv").read_text().count("\n") == 5
