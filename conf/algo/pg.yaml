@@ -19,4 +19,4 @@ hidden_sizes: [64, 64]
 activation: tanh
 normalize_observations: true
 normalize_rewards: true
-fused_update: true             # tensor-level minibatch loss, equal to TorchRL's (tests/test_fused.py), ~4x faster
+fused_update: true             # tensor-level minibatch loss, equal to TorchRL's (tests/test_fused.py), faster (docs/results/throughput.md)

@@ -22,4 +22,4 @@ hidden_sizes: [64, 64]
 activation: tanh
 normalize_observations: true   # running mean/std, clipped to +-10 (CleanRL NormalizeObservation)
 normalize_rewards: true        # divide by running std of the discounted return (NormalizeReward)
-fused_update: true             # tensor-level minibatch loss, equal to TorchRL's (tests/test_fused.py), ~4x faster
+fused_update: true             # tensor-level minibatch loss, equal to TorchRL's (tests/test_fused.py), faster (docs/results/throughput.md)

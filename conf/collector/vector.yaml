@@ -3,7 +3,7 @@ defaults:
   - _self_
 
 # torchrl_tg's VectorCollector: one process stepping gymnasium directly (same keys, values and
-# random draws as `single` for a fixed seed, 2-3x faster). CPU policy only; num_workers must be 1.
+# random draws as `single` for a fixed seed, faster: docs/results/throughput.md). CPU policy only; num_workers must be 1.
 backend: vector
 num_envs: 1
 num_workers: 1

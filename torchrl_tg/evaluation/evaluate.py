@@ -93,7 +93,7 @@ def run_episodes(env_cfg: Any, policy: torch.nn.Module, seeds: Sequence[int], *,
     """``(return, length)`` of one deterministic (mean-action) episode per seed, stepped together.
 
     Why not ``env.rollout`` per episode (what this replaced): TorchRL's per-step TensorDict and
-    transform plumbing costs ~2 ms a step on these machines, 20-40x the simulator; the
+    transform plumbing costs many times the simulator's step (``docs/results/overheads.md``); the
     :class:`~torchrl_tg.collectors.VectorCollector` steps ``len(seeds)`` gymnasium envs with the
     same velocity noise (``env_cfg.noise``, or ``noise_source``) and one batched policy call per
     step. Env ``i``'s simulator and noise generator are seeded with ``seeds[i]``; an episode ends at

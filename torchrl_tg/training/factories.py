@@ -95,6 +95,7 @@ def make_single_env(
     *,
     seed: int | None = None,
     noise_source: Callable | None = None,
+    from_pixels: bool = False,
 ) -> TransformedEnv:
     """One TorchRL env: ``GymEnv`` + ``NoisyVelocity`` + dtype cast, action clip and episode stats.
 
@@ -104,10 +105,14 @@ def make_single_env(
     Keyword Args:
         seed: seeds the simulator (``set_seed``) and NoisyVelocity's own generator.
         noise_source: optional callable replacing the nominal noise draw (see ``NoisyVelocity``).
+        from_pixels: also render each step to ``"pixels"`` (``rgb_array``; for videos, see
+            :mod:`torchrl_tg.evaluation.record`); the observation is unchanged.
     """
-    kwargs = {}
+    kwargs: dict[str, Any] = {}
     if env_cfg.max_episode_steps is not None:
         kwargs["max_episode_steps"] = int(env_cfg.max_episode_steps)
+    if from_pixels:
+        kwargs.update(from_pixels=True, pixels_only=False)
     base = GymEnv(check_env_id(env_cfg.id), categorical_action_encoding=True, device="cpu", **kwargs)
     noise = env_cfg.noise
     indices = list(noise.velocity_indices) if noise.velocity_indices is not None else None
@@ -385,7 +390,7 @@ def make_collector(
     Collection runs on CPU; the policy runs on ``device``, except for ``vector``, which steps a
     CPU copy of the policy whose weights ``update_policy_weights_()`` refreshes from ``policy``
     (batches are then moved to ``device`` by the trainer). ``vector`` yields the same keys, values
-    and random draws as ``single`` for a fixed seed, 2-3x faster.
+    and random draws as ``single`` for a fixed seed, faster (``docs/results/throughput.md``).
     """
     if collector_cfg.backend == "vector":
         weights_from = None
@@ -489,7 +494,7 @@ def make_fused_objective(
 def make_optimizers(optim_cfg: Any, adversary_cfg: Any, models: Models) -> dict[str, torch.optim.Optimizer]:
     """One Adam per player: ``agent`` (actor + critic) and, with an adversary, ``adversary``."""
     agent_params = list({id(p): p for p in [*models.actor.parameters(), *models.critic.parameters()]}.values())
-    # fused=True: one C++ kernel for the whole step, ~0.5 ms faster per minibatch on CPU
+    # fused=True: one C++ kernel for the whole step (docs/results/overheads.md)
     opts = {"agent": torch.optim.Adam(agent_params, lr=optim_cfg.lr, eps=optim_cfg.eps, fused=True)}
     if models.adversary is not None:
         opts["adversary"] = torch.optim.Adam(
@@ -538,8 +543,37 @@ def wandb_credentials_available() -> bool:
     return bool(entry and entry[2])
 
 
+def _mlflow_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict | None):
+    from torchrl.record.loggers.mlflow import MLFlowLogger
+
+    uri = os.environ.get("MLFLOW_TRACKING_URI") or RunFolder(log_dir).mlruns.resolve().as_uri()
+    logger = MLFlowLogger(exp_name=str(logger_cfg.project), tracking_uri=uri,
+                          tags={"mlflow.runName": run_name, "job_type": str(logger_cfg.job_type)})
+    if config:
+        flat: dict[str, Any] = {}
+
+        def walk(node: Any, prefix: str) -> None:
+            if isinstance(node, dict):
+                for k, v in node.items():
+                    walk(v, f"{prefix}{k}.")
+            else:
+                flat[prefix[:-1]] = node
+
+        walk(config, "")
+        import mlflow
+
+        mlflow.log_params({k: str(v)[:500] for k, v in flat.items()})
+    return logger
+
+
 def make_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict | None = None):
-    """TorchRL ``CSVLogger`` / ``WandbLogger`` (offline by default), or ``None``.
+    """TorchRL ``CSVLogger`` / ``TensorboardLogger`` / ``MLFlowLogger`` / ``WandbLogger`` (offline by
+    default), or ``None``.
+
+    CSV and TensorBoard write under ``<log_dir>/logs/<run name>/`` (TensorBoard: one event file,
+    ``tensorboard --logdir`` on a sweep's folder shows every run). MLflow logs a run named
+    ``run_name`` in experiment ``logger.project`` of ``$MLFLOW_TRACKING_URI``, else of the file store
+    ``<log_dir>/mlruns``, with the flattened config as its parameters.
 
     wandb never prompts: ``WANDB_MODE`` is forced to ``offline`` unless ``mode=online``, and
     ``WANDB_SILENT``/``WANDB_DISABLE_CODE`` keep it quiet and local. ``logger.group`` and
@@ -555,6 +589,12 @@ def make_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict | 
         from torchrl.record.loggers import CSVLogger
 
         return CSVLogger(exp_name=run_name, log_dir=str(RunFolder(log_dir).logs))
+    if logger_cfg.backend == "tensorboard":
+        from torchrl.record.loggers import TensorboardLogger
+
+        return TensorboardLogger(exp_name=run_name, log_dir=str(RunFolder(log_dir).logs))
+    if logger_cfg.backend == "mlflow":
+        return _mlflow_logger(logger_cfg, run_name=run_name, log_dir=log_dir, config=config)
     import json
 
     from torchrl.record.loggers import WandbLogger

@@ -353,8 +353,8 @@ class GroupAdvantage:
 
     Why: the single run's estimator is TorchRL's ``GAE`` (``vectorized=None``: the loop form of
     ``generalized_advantage_estimate``), a Python loop over the batch's ``T`` steps whose cost
-    hardly depends on the batch's width: ~28 ms for 2,048 frames. Per seed, the group's value
-    estimation was ~8 % of an S = 8 Hopper PPO batch. The recursion is elementwise across rows,
+    hardly depends on the batch's width, so per seed it was a visible share of a group's batch
+    (``docs/results/overheads.md``). The recursion is elementwise across rows,
     so one call on ``[S, *B, T]`` gives each seed the bits of its own call. The values still
     come from each seed's own critic, through the estimator's own value-network call
     (``_call_value_nets``, as ``GAE.forward`` makes it). ``tests/test_seeds.py`` checks every key
