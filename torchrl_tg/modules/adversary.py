@@ -386,14 +386,6 @@ class TransitionAdversary(TensorDictModuleBase):
     default_keys = _AcceptedKeys
     _OUT_FIELDS = ("logits", "log_prob", "nominal_log_prob", "log_ratio", "log_ratio_per_dim", "kl")
 
-    # default key names (the defaults of _AcceptedKeys; an instance's keys are in tensor_keys)
-    LOGITS_KEY: NestedKey = "transition_logits"
-    LOG_PROB_KEY: NestedKey = "transition_log_prob"
-    NOMINAL_LOG_PROB_KEY: NestedKey = "nominal_transition_log_prob"
-    LOG_RATIO_KEY: NestedKey = "log_transition_ratio"
-    LOG_RATIO_PER_DIM_KEY: NestedKey = "log_transition_ratio_per_dim"
-    KL_KEY: NestedKey = "transition_kl"
-
     @strict_kwargs()
     def __init__(
         self,
