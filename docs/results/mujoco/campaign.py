@@ -11,6 +11,13 @@ session's new checkout keeps it). A worker takes the next job, in :data:`JOBS` o
 neither complete nor held by a live worker (a lock file with its pid), and runs it to the end;
 rerunning the same command continues a group from its checkpoints. Workers log to
 ``RUNS/<env>/<method>.log``.
+
+Run the workers from a git worktree at a fixed commit, so that work in progress in a developer's
+checkout never reaches a training run (each job starts ``train.py`` of the tree ``campaign.py``
+lives in)::
+
+    git worktree add /work/campaign <commit>
+    cd /work/campaign && nohup /work/main/.venv/bin/python docs/results/mujoco/campaign.py train --worker 0 --workers 2 &
 """
 
 from __future__ import annotations
@@ -136,6 +143,9 @@ def train(worker: int, workers: int, only: list[str] | None) -> None:
 
 
 def status() -> None:
+    import signal
+
+    signal.signal(signal.SIGPIPE, signal.SIG_DFL)  # `status | head` ends quietly
     for env, method in JOBS:
         d = job_dir(env, method)
         state = "complete" if complete(env, method) else ("running" if d.with_suffix(".lock").exists() else "")
