@@ -10,7 +10,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_tg.envs.noise import noise_from_source
+from torchrl_tg.envs.noise import draw_velocity_noise, noise_from_source, noise_scales
 
 
 def _failing(message):
@@ -43,5 +43,22 @@ def test_wrong_shape_message_names_the_batch():
     td = TensorDict({"observation": torch.zeros(2, 3)}, [2])
     with pytest.raises(ValueError, match=r"\(\[\*batch, D\] with D=1 velocity dims\)"):
         noise_from_source(lambda td: torch.zeros(2, 2), td, (2, 1), owner="NoisyVelocity")
+    with pytest.raises(ValueError, match=r"got \(2, 2\)\.$"):
+        noise_from_source(lambda td: torch.zeros(2, 2), td, (2, 1), owner="NoisyVelocity")
+    with pytest.raises(ValueError, match=r"got <class 'list'>\.$"):
+        noise_from_source(lambda td: [0.0, 0.0], td, (2, 1), owner="NoisyVelocity")
     out = noise_from_source(lambda td: torch.ones(2, 1, dtype=torch.float64), td, (2, 1), owner="x")
     assert out.dtype == torch.float32 and torch.equal(out, torch.ones(2, 1))
+
+
+@pytest.mark.parametrize("distribution", ["gaussian", "uniform"])
+def test_draws_are_float32_whatever_the_default_dtype(distribution):
+    std, half_width = noise_scales(0.1)
+    ref = draw_velocity_noise(distribution, std, half_width, (4, 2), torch.Generator().manual_seed(3))
+    default = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    try:
+        out = draw_velocity_noise(distribution, std, half_width, (4, 2), torch.Generator().manual_seed(3))
+    finally:
+        torch.set_default_dtype(default)
+    assert out.dtype == torch.float32 and torch.equal(out, ref)

@@ -59,3 +59,10 @@ def test_value_estimate_is_forward_with_the_same_params_and_time_dim():
     data_t = data.clone().transpose(0, 1).contiguous()
     out_t = est.value_estimate(data_t, params=params, target_params=target, time_dim=0)
     torch.testing.assert_close(out_t.transpose(0, 1), ref)
+
+
+def test_kl_controller_accepts_the_edges_of_its_arguments():
+    beta = torch.tensor(0.5)
+    ctl = KLBudgetController(beta, kl_target=0.01, lr=0.1, max_error_ratio=1.5, beta_min=0.5, beta_max=0.5)
+    assert ctl.max_log_error == pytest.approx(math.log(1.5))
+    assert ctl.step(1.0) == 0.5  # beta_min == beta_max: beta is fixed

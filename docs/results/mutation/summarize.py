@@ -6,7 +6,7 @@ surviving mutants judged equivalent, one line of reason each). Writes ``counts.j
 ``counts.csv`` beside this script, prints a Markdown table, and lists every surviving mutant that
 the triage list does not explain (exit status 1 when there is one, so a new survivor is noticed).
 
-Run from the repository root: ``.venv/bin/python docs/results/mutation/summarize.py``.
+Run from the repository root: ``.venv/bin/python docs/results/mutation/summarize.py [ROOT]``.
 """
 
 from __future__ import annotations
@@ -47,7 +47,13 @@ def _status(code) -> str:
 
 
 def load_triage(path: Path = HERE / "equivalent.csv") -> dict[str, tuple[str, str]]:
-    """``{mutant: (kind, reason)}``; kind is ``equivalent`` or ``message``."""
+    """``{mutant: (kind, reason)}``.
+
+    kind is ``equivalent`` (no test can tell it apart; left out of the score), ``message`` (changes
+    only an error message's text; counted as not detected) or ``killed_later`` (killed by a test
+    written after the recorded run, checked by applying the mutant to a clean copy and running
+    that test: ``mutmut show NAME | patch``; counted as detected).
+    """
     if not path.exists():
         return {}
     with path.open(newline="") as f:
@@ -63,18 +69,23 @@ def summarize(root: Path = ROOT) -> tuple[list[dict], list[str]]:
     for rel in conf["only_mutate"]:
         meta = mutants_dir / (rel + ".meta")
         counts = dict(module=rel.removeprefix("torchrl_tg/"), mutants=0, killed=0, timeout=0,
-                      survived=0, equivalent=0, message=0, no_tests=0, not_checked=0, suspicious=0)
+                      survived=0, timeout_0s=0, killed_later=0, equivalent=0, message=0, no_tests=0, not_checked=0, suspicious=0)
         if meta.exists():
-            for name, code in json.loads(meta.read_text())["exit_code_by_key"].items():
+            data = json.loads(meta.read_text())
+            for name, code in data["exit_code_by_key"].items():
                 status = _status(code)
+                if status == "timeout" and not data.get("durations_by_key", {}).get(name):
+                    status = "timeout_0s"  # not a real timeout (README): not counted as detected
                 counts["mutants"] += 1
-                if status == "survived" and name in triage:
+                # a triage line also overrides a timeout: mutmut 3.10 reported some mutants of
+                # envs/noise.py as timeouts after 0 s (README), so those were checked by hand
+                if status in ("survived", "timeout", "timeout_0s") and name in triage:
                     counts[triage[name][0]] += 1
                     continue
                 counts[status] += 1
-                if status in ("survived", "no_tests", "suspicious"):
+                if status in ("survived", "timeout_0s", "no_tests", "suspicious"):
                     unexplained.append(f"{name}: {status}")
-        detected = counts["killed"] + counts["timeout"]
+        detected = counts["killed"] + counts["timeout"] + counts["killed_later"]
         # the score leaves out the equivalent mutants (no test can tell them apart) and counts the
         # message-only ones as not detected
         scored = counts["mutants"] - counts["equivalent"] - counts["not_checked"]
@@ -92,7 +103,8 @@ def write(rows: list[dict]) -> None:
 
 
 def markdown(rows: list[dict]) -> str:
-    cols = ["module", "mutants", "killed", "timeout", "survived", "equivalent", "message", "no_tests",
+    cols = ["module", "mutants", "killed", "timeout", "killed_later", "survived", "timeout_0s",
+            "equivalent", "message", "no_tests",
             "not_checked", "score"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
@@ -100,8 +112,10 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main() -> int:
-    rows, unexplained = summarize()
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    # optional: the root of another checkout whose mutants/ to read (the triage list stays this one)
+    rows, unexplained = summarize(Path(argv[0]).resolve() if argv else ROOT)
     write(rows)
     print(markdown(rows))
     for line in unexplained:
