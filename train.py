@@ -49,6 +49,8 @@ def main(cfg: DictConfig) -> None:
             raise SystemExit(f"config error: {err}") from None
         if isinstance(err, (CheckpointError, NonFiniteError)):
             raise SystemExit(str(err)) from None
+        if isinstance(err, OSError):  # a full disk, a read-only folder: one line, not a traceback
+            raise SystemExit(f"I/O error: {err}") from None
         raise
     done = " (already complete: nothing to train)" if summary.get("already_complete") else ""
     print(f"{summary['status']}: {summary['frames']} frames{done}; outputs in {output_dir}")

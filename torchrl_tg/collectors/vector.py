@@ -46,6 +46,7 @@ state (MuJoCo ``mj_getState(mjSTATE_INTEGRATION)``, CartPole ``state``), its ``n
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any, Literal
 
@@ -210,6 +211,7 @@ class VectorCollector:
         self.weights_from = weights_from
         self.noise_distribution = noise_distribution
         self._noise_source = None
+        self._nominal_std = float(noise_std)
         self.set_noise_source(noise_source)
         self.track_traj_ids = track_traj_ids
         self.batched_step = batched_step
@@ -258,6 +260,13 @@ class VectorCollector:
             seed = [int(x) for x in seed]
             if len(seed) != self.num_envs:
                 raise ValueError(f"VectorCollector: {len(seed)} seeds for {self.num_envs} envs; give one per env")
+            if len(set(seed)) < len(seed):
+                warnings.warn(
+                    f"VectorCollector: the seeds {seed} repeat, so envs with one seed run the same "
+                    "episodes with the same noise; give distinct seeds (or one int: env i gets seed + i).",
+                    UserWarning,
+                    stacklevel=2,
+                )
         self._seed = seed
         for i, g in enumerate(self._generators):
             if seed is None:
@@ -549,7 +558,8 @@ class VectorCollector:
 
     def set_noise_source(self, fn: NoiseSource | None) -> None:
         """Sets (or removes, with ``None``) the callable replacing the nominal noise draw."""
-        self._noise_source = check_noise_source(fn, owner="VectorCollector")
+        self._noise_source = check_noise_source(fn, owner="VectorCollector", std=self._nominal_std,
+                                                std_name="noise_std")
 
     # ------------------------------------------------------------------ checkpointing
     def state_dict(self) -> dict[str, Any]:

@@ -123,14 +123,21 @@ def check_noise_config(
     return std
 
 
-def check_noise_source(fn: Any, *, owner: str) -> NoiseSource | None:
+def check_noise_source(fn: Any, *, owner: str, std: float | None = None,
+                       std_name: str = "std") -> NoiseSource | None:
     """Returns ``fn`` if it can serve as a ``noise_source`` (a callable, or ``None`` for the draw).
+
+    A source that states its nominal ``std`` (a trained adversary's
+    :meth:`~torchrl_tg.modules.TransitionAdversary.noise_source`) reweights the nominal noise of
+    that std: its log-ratios are only right if it equals the env's own ``std``.
 
     Keyword Args:
         owner: the class named in the error message.
+        std: the env's (or collector's) nominal noise std, compared with ``fn.std`` if both are set.
+        std_name: how ``std`` is called in ``owner``'s arguments.
 
     Raises:
-        ValueError: ``fn`` is neither callable nor ``None``.
+        ValueError: ``fn`` is neither callable nor ``None``, or states a ``std`` other than ``std``.
 
     Examples:
         >>> from torchrl_tg.envs.noise import check_noise_source
@@ -140,9 +147,24 @@ def check_noise_source(fn: Any, *, owner: str) -> NoiseSource | None:
         Traceback (most recent call last):
             ...
         ValueError: Demo: noise_source must be callable or None, got int.
+        >>> from torchrl_tg.modules import make_transition_adversary
+        >>> adv = make_transition_adversary(3, 1, velocity_dim=1, std=0.1)
+        >>> check_noise_source(adv.noise_source(), owner="Demo", std=0.01)
+        Traceback (most recent call last):
+            ...
+        ValueError: Demo: the noise_source's adversary has std=0.1 but std=0.01; the adversary reweights the nominal noise of its own std, so they must be equal (build the adversary with std=0.01).
     """
     if fn is not None and not callable(fn):
         raise ValueError(f"{owner}: noise_source must be callable or None, got {type(fn).__name__}.")
+    source_std = getattr(fn, "std", None)
+    if std is not None and isinstance(source_std, (int, float)) and not math.isclose(
+        float(source_std), float(std), rel_tol=1e-6, abs_tol=0.0
+    ):
+        raise ValueError(
+            f"{owner}: the noise_source's adversary has std={float(source_std):.6g} but "
+            f"{std_name}={float(std):.6g}; the adversary reweights the nominal noise of its own std, so "
+            f"they must be equal (build the adversary with std={float(std):.6g})."
+        )
     return fn
 
 

@@ -37,6 +37,7 @@ Adding a simulator: see :mod:`torchrl_tg.envs.simulators` (:func:`register_simul
 
 from __future__ import annotations
 
+import warnings
 import weakref
 from collections.abc import Sequence
 from typing import Any, Literal
@@ -64,6 +65,9 @@ from torchrl_tg.envs.noise import (
 from torchrl_tg.envs.simulators import SimulatorProtocol, find_simulator
 
 __all__ = ["NoisyVelocity", "NoiseSource", "find_noisy_velocity"]
+
+#: the live transforms built with a fixed seed (to warn when two workers share one, see _env_seeded)
+_FIXED_SEED_TRANSFORMS: weakref.WeakSet = weakref.WeakSet()
 
 _F32 = NOISE_DTYPE  # transition_noise dtype, whatever torch's default dtype is
 
@@ -206,7 +210,7 @@ class NoisyVelocity(Transform):
             velocity_indices = tuple(int(i) for i in velocity_indices)
             if not velocity_indices:
                 raise ValueError("NoisyVelocity: velocity_indices must not be empty.")
-        check_noise_source(noise_source, owner="NoisyVelocity")
+        check_noise_source(noise_source, owner="NoisyVelocity", std=std)
         super().__init__(
             in_keys=[], out_keys=[observation_key, nominal_observation_key, noise_key]
         )
@@ -240,9 +244,13 @@ class NoisyVelocity(Transform):
         """
         if seed is None:
             self._generator.seed()
+            _FIXED_SEED_TRANSFORMS.discard(self)
         else:
             self._generator.manual_seed(int(seed))
+            _FIXED_SEED_TRANSFORMS.add(self)
         self.__dict__["_follows_env_seed"] = seed is None
+        self.__dict__["_own_seed"] = None if seed is None else int(seed)
+        self.__dict__["_env_seed"] = None
 
     @property
     def follows_env_seed(self) -> bool:
@@ -250,8 +258,28 @@ class NoisyVelocity(Transform):
         return self.__dict__["_follows_env_seed"]
 
     def _env_seeded(self, seed: int | None) -> None:
-        """Called when the base env is seeded (``env.set_seed``): seeds the noise the same way."""
+        """Called when the base env is seeded (``env.set_seed``): seeds the noise the same way.
+
+        With a fixed ``seed`` the noise is left alone; if another live transform has the same fixed
+        seed while its env was seeded differently (the workers of a ``SerialEnv`` built from one
+        factory with ``NoisyVelocity(seed=s)``), the two draw the same noise: warned once.
+        """
         if not self.__dict__["_follows_env_seed"]:
+            self.__dict__["_env_seed"] = seed
+            own = self.__dict__["_own_seed"]
+            twins = [t for t in list(_FIXED_SEED_TRANSFORMS) if t is not self
+                     and t.__dict__.get("_own_seed") == own and t.__dict__.get("_env_seed") not in (None, seed)]
+            if seed is not None and twins and not self.__dict__.get("_warned_twins", False):
+                self.__dict__["_warned_twins"] = True
+                warnings.warn(
+                    f"NoisyVelocity(seed={own}) is in envs seeded differently ({twins[0].__dict__['_env_seed']} "
+                    f"and {seed}) but draws the same noise stream as another NoisyVelocity(seed={own}): "
+                    "workers of a batched env built from one factory with a fixed seed all draw the same "
+                    "noise. Build it with seed=None (the batched env's set_seed then gives each worker its "
+                    "own stream) or with one seed per worker.",
+                    UserWarning,
+                    stacklevel=3,
+                )
             return
         if seed is None:
             self._generator.seed()
@@ -278,7 +306,7 @@ class NoisyVelocity(Transform):
         The callable is kept as a plain reference, never registered as a submodule, so an
         adversary module passed here stays out of this transform's ``state_dict``.
         """
-        self.__dict__["_noise_source"] = check_noise_source(fn, owner="NoisyVelocity")
+        self.__dict__["_noise_source"] = check_noise_source(fn, owner="NoisyVelocity", std=float(self.std))
 
     @property
     def kernel_logits(self) -> torch.Tensor | None:

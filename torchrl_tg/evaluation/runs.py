@@ -290,6 +290,10 @@ def load_run(run: str | Path, *, selection: str = "final", threshold: float = 50
         run = RunFolder.of_checkpoint(run).path
     else:
         path, payload = select_checkpoint(run, selection, threshold)
+    try:  # the checkpoint's env.id is what the evaluation builds: no "module:" import from it
+        check_env_id(OmegaConf.select(OmegaConf.create(payload["config"]), "env.id"))
+    except ValueError as err:
+        raise RunError(f"{str(path)!r}: {err}") from None
     try:
         cfg, models = rebuild_models(payload["config"], payload["models"])
     except RunError:
@@ -297,10 +301,6 @@ def load_run(run: str | Path, *, selection: str = "final", threshold: float = 50
     except Exception as err:  # noqa: BLE001  (a checkpoint from another version of the code)
         raise RunError(f"{str(path)!r}: cannot rebuild the policy ({type(err).__name__}: "
                        f"{(str(err).splitlines() or [''])[0][:160]})") from None
-    try:  # the checkpoint's env.id is what the evaluation builds: no "module:" import from it
-        check_env_id(cfg.env.id)
-    except ValueError as err:
-        raise RunError(f"{str(path)!r}: {err}") from None
     final_frames = payload["frames"]
     summary = RunFolder(run).summary
     if selection != "final" and summary.is_file():

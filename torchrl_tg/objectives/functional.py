@@ -83,7 +83,7 @@ __all__ = [
     "effective_sample_size",
 ]
 
-SHAPE_ERR = "state_value, next_state_value, reward, done, terminated and log_ratio must share one shape, got {}."
+SHAPE_ERR = "state_value, next_state_value, reward, done, terminated and log_ratio must share one shape [*B, T, F], got {}."
 
 
 class RatioWeightedGAEOutput(NamedTuple):
@@ -129,16 +129,84 @@ def _shift_left(x: torch.Tensor) -> torch.Tensor:
     return torch.cat([x[..., 1:, :], torch.zeros_like(x[..., :1, :])], dim=-2)
 
 
-def _check(state_value, next_state_value, reward, done, terminated, log_ratio):
-    shapes = {
-        tuple(t.shape) for t in (state_value, next_state_value, reward, done, terminated, log_ratio)
-    }
-    if len(shapes) != 1:
-        raise RuntimeError(SHAPE_ERR.format(sorted(shapes)))
-    if state_value.ndim < 2:
-        raise RuntimeError(
-            f"Expected tensors with at least 2 dims [*B, T, F], got shape {tuple(state_value.shape)}."
+_TENSOR_ARGS = ("state_value", "next_state_value", "reward", "done", "terminated", "log_ratio")
+
+
+def _legacy_positional(owner: str, extra: tuple, terminated, log_ratio):
+    """``(terminated, log_ratio)`` from the keywords, or from the 8-positional form of earlier versions.
+
+    ``terminated`` and ``log_ratio`` are keyword arguments. The full positional form
+    ``(gamma, lmbda, v, nv, r, done, terminated, log_ratio)`` of earlier versions is unambiguous and
+    still accepted; seven positional arguments are refused: the seventh could be either, and a
+    log-ratio read as ``terminated`` gives finite, silently wrong advantages.
+    """
+    if not extra:
+        return terminated, log_ratio
+    if len(extra) == 2 and terminated is None and log_ratio is None:
+        return extra
+    if len(extra) == 1:
+        raise ValueError(
+            f"{owner}: a 7th positional argument is ambiguous (terminated or log_ratio?); pass "
+            "terminated= and log_ratio= by keyword."
         )
+    if len(extra) == 2:
+        raise TypeError(f"{owner}: terminated/log_ratio given both by position and by keyword.")
+    raise TypeError(
+        f"{owner} takes at most 8 positional arguments (gamma, lmbda, state_value, "
+        f"next_state_value, reward, done, terminated, log_ratio), got {6 + len(extra)}."
+    )
+
+
+def _check_unit_interval(name: str, x) -> None:
+    """``0 <= x <= 1`` for a discount or a GAE lambda (a float or a tensor of them; NaN fails)."""
+    if torch.is_tensor(x):
+        ok = bool(((x >= 0) & (x <= 1)).all())
+        shown = x if x.numel() == 1 else f"a tensor with values in [{float(x.min())}, {float(x.max())}]"
+    else:
+        ok = 0 <= x <= 1
+        shown = x
+    if not ok:
+        raise ValueError(f"{name} must be in [0, 1], got {shown}.")
+
+
+def _check_flag(name: str, x: torch.Tensor) -> None:
+    """``done``/``terminated`` hold booleans (bool dtype, or numbers that are all 0 or 1)."""
+    if x.dtype == torch.bool or bool(((x == 0) | (x == 1)).all()):
+        return
+    hint = " (a log-ratio passed as terminated? pass log_ratio= by keyword)" if name == "terminated" else ""
+    raise ValueError(
+        f"{name} must be boolean (or 0/1 numbers), got {x.dtype} values other than 0 and 1{hint}."
+    )
+
+
+def _check(gamma, lmbda, tensors, *, time_dim, ratio_clip, state_ratio_clip) -> None:
+    """Every argument of the estimator checked before any maths, each error naming its argument."""
+    _check_unit_interval("gamma", gamma)
+    _check_unit_interval("lmbda", lmbda)
+    for name, clip in (("ratio_clip", ratio_clip), ("state_ratio_clip", state_ratio_clip)):
+        if clip is not None and not clip > 0:
+            raise ValueError(f"{name} must be > 0 or None, got {clip}.")
+    shapes = {name: tuple(t.shape) for name, t in zip(_TENSOR_ARGS, tensors)}
+    if len(set(shapes.values())) != 1:
+        raise ValueError(SHAPE_ERR.format(", ".join(f"{k}={list(v)}" for k, v in shapes.items())))
+    shape = shapes["state_value"]
+    if len(shape) < 2:
+        raise ValueError(
+            f"state_value and the other tensors must be [*B, T, F] (at least 2 dims), got {list(shape)}."
+        )
+    if not -len(shape) <= time_dim < len(shape):
+        raise ValueError(f"time_dim={time_dim} is out of range for tensors of shape {list(shape)}.")
+    if len(shape) == 2:
+        t_dim = time_dim % 2
+        if shape[1 - t_dim] != 1:
+            raise ValueError(
+                f"state_value has shape {list(shape)} with time at time_dim={time_dim}, read as "
+                f"[T={shape[t_dim]}, F={shape[1 - t_dim]}]: a [B, T] tensor without its trailing "
+                "feature dim is read with its batch as time. Add the feature dim (x.unsqueeze(-1), "
+                "shape [B, T, 1]); a true [T, F] input with F > 1 takes a leading batch dim ([1, T, F])."
+            )
+    _check_flag("done", tensors[3])
+    _check_flag("terminated", tensors[4])
 
 
 def _prefix_log_ratio(log_ratio: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
@@ -160,9 +228,9 @@ def ratio_weighted_gae_terms(
     next_state_value: torch.Tensor,
     reward: torch.Tensor,
     done: torch.Tensor,
+    *legacy: torch.Tensor,
     terminated: torch.Tensor | None = None,
     log_ratio: torch.Tensor | None = None,
-    *,
     ratio_clip: float | None = None,
     state_correction: bool = False,
     state_ratio_clip: float | None = 2.0,
@@ -182,31 +250,35 @@ def ratio_weighted_gae_terms(
         >>> T = 4
         >>> v, nv, r = torch.zeros(T, 1), torch.zeros(T, 1), torch.ones(T, 1)
         >>> done = torch.zeros(T, 1, dtype=torch.bool)
-        >>> out = ratio_weighted_gae_terms(0.5, 1.0, v, nv, r, done, done, torch.zeros(T, 1))
+        >>> out = ratio_weighted_gae_terms(0.5, 1.0, v, nv, r, done, log_ratio=torch.zeros(T, 1))
         >>> out.advantage.squeeze(-1)
         tensor([1.8750, 1.7500, 1.5000, 1.0000])
         >>> torch.equal(out.advantage, out.transition_advantage)  # rho = 1
         True
     """
+    terminated, log_ratio = _legacy_positional("ratio_weighted_gae_terms", legacy, terminated, log_ratio)
     if terminated is None:
         terminated = done
     if log_ratio is None:
         log_ratio = torch.zeros_like(reward)
-    if time_dim != -2:
-        move = lambda t: t.movedim(time_dim, -2)  # noqa: E731
-        out = ratio_weighted_gae_terms(
-            gamma,
-            lmbda,
-            *(
-                move(t)
-                for t in (state_value, next_state_value, reward, done, terminated, log_ratio)
-            ),
-            ratio_clip=ratio_clip,
-            state_correction=state_correction,
-            state_ratio_clip=state_ratio_clip,
-        )
-        return RatioWeightedGAEOutput(*(t.movedim(-2, time_dim) for t in out))
-    _check(state_value, next_state_value, reward, done, terminated, log_ratio)
+    tensors = (state_value, next_state_value, reward, done, terminated, log_ratio)
+    _check(gamma, lmbda, tensors, time_dim=time_dim, ratio_clip=ratio_clip,
+           state_ratio_clip=state_ratio_clip)
+    if time_dim != -2 and time_dim != state_value.ndim - 2:
+        return _terms_time_moved(gamma, lmbda, tensors, time_dim=time_dim, ratio_clip=ratio_clip,
+                                 state_correction=state_correction, state_ratio_clip=state_ratio_clip)
+    return _terms(gamma, lmbda, *tensors, ratio_clip=ratio_clip, state_correction=state_correction,
+                  state_ratio_clip=state_ratio_clip)
+
+
+def _terms_time_moved(gamma, lmbda, tensors, *, time_dim, **kwargs) -> RatioWeightedGAEOutput:
+    out = _terms(gamma, lmbda, *(t.movedim(time_dim, -2) for t in tensors), **kwargs)
+    return RatioWeightedGAEOutput(*(t.movedim(-2, time_dim) for t in out))
+
+
+def _terms(gamma, lmbda, state_value, next_state_value, reward, done, terminated, log_ratio, *,
+           ratio_clip, state_correction, state_ratio_clip) -> RatioWeightedGAEOutput:
+    """The estimator on checked tensors with time at dim -2."""
     done = done.bool()
     terminated = terminated.bool()
     dtype = state_value.dtype
@@ -242,9 +314,9 @@ def ratio_weighted_gae(
     next_state_value: torch.Tensor,
     reward: torch.Tensor,
     done: torch.Tensor,
+    *legacy: torch.Tensor,
     terminated: torch.Tensor | None = None,
     log_ratio: torch.Tensor | None = None,
-    *,
     ratio_clip: float | None = None,
     state_correction: bool = False,
     state_ratio_clip: float | None = 2.0,
@@ -263,15 +335,15 @@ def ratio_weighted_gae(
         state_value (Tensor): ``V(s_t)``.
         next_state_value (Tensor): ``V(s_{t+1})``.
         reward (Tensor): ``r_t``.
-        done (Tensor): end of a trajectory (terminated or truncated): the trace and the state
-            correction restart after it, and the step's ratio is taken as 1 (``log_ratio`` is
-            masked to 0 there *by this function*: no noise is applied on a done step).
-        terminated (Tensor, optional): true end of the episode: no bootstrapping from
+        done (Tensor): end of a trajectory (terminated or truncated), boolean: the trace and the
+            state correction restart after it, and the step's ratio is taken as 1 (``log_ratio``
+            is masked to 0 there *by this function*: no noise is applied on a done step).
+
+    Keyword Args:
+        terminated (Tensor, optional): true end of the episode, boolean: no bootstrapping from
             ``V(s_{t+1})``. Defaults to ``done``.
         log_ratio (Tensor, optional): ``log rho_t = log p~(s_{t+1}|s_t,a_t) - log p(s_{t+1}|s_t,a_t)``;
             entries on done steps are ignored. Defaults to zeros (every ``rho_t = 1``: plain GAE).
-
-    Keyword Args:
         ratio_clip (float, optional): per-step truncation ``rho -> min(rho, ratio_clip)``
             (V-trace style). Defaults to ``None`` (no truncation, unbiased).
         state_correction (bool): also return the state-distribution weight
@@ -279,7 +351,19 @@ def ratio_weighted_gae(
         state_ratio_clip (float, optional): cap of the state weight. Defaults to ``2.0``.
         time_dim (int): time dimension. Defaults to ``-2``.
 
-    All tensors are ``[*B, T, F]`` (usually ``F = 1``).
+    All tensors are ``[*B, T, F]`` (usually ``F = 1``), of one shape.
+
+    ``terminated`` and ``log_ratio`` are keyword arguments. The 8-positional form of earlier
+    versions, ``(gamma, lmbda, v, nv, r, done, terminated, log_ratio)``, is still accepted; a 7th
+    positional argument alone is refused (it could be either, and a log-ratio read as
+    ``terminated`` gives silently wrong advantages).
+
+    Raises:
+        ValueError: naming the argument: ``gamma`` or ``lmbda`` outside ``[0, 1]``, tensors of
+            different shapes or with fewer than 2 dims, a 2-dim ``[B, T]`` tensor without its
+            feature dim (it would read the batch as time), ``done``/``terminated`` holding values
+            other than 0 and 1, ``ratio_clip``/``state_ratio_clip`` ``<= 0``, or 7 positional
+            arguments.
 
     Returns:
         ``(advantage, value_target)``, or ``(advantage, value_target, state_weight)`` when
@@ -291,12 +375,13 @@ def ratio_weighted_gae(
         >>> B, T = 3, 7
         >>> v, nv, r = torch.randn(3, B, T, 1)
         >>> done = torch.rand(B, T, 1) < 0.2
-        >>> adv, target = ratio_weighted_gae(0.9, 0.8, v, nv, r, done, done, torch.zeros(B, T, 1))
+        >>> adv, target = ratio_weighted_gae(0.9, 0.8, v, nv, r, done, log_ratio=torch.zeros(B, T, 1))
         >>> ref, _ = generalized_advantage_estimate(0.9, 0.8, v, nv, r, done, done)
         >>> torch.allclose(adv, ref, atol=1e-6)
         True
         >>> adv, target, w = ratio_weighted_gae(
-        ...     0.9, 0.8, v, nv, r, done, done, torch.full((B, T, 1), 0.1), state_correction=True
+        ...     0.9, 0.8, v, nv, r, done, terminated=done, log_ratio=torch.full((B, T, 1), 0.1),
+        ...     state_correction=True,
         ... )
         >>> w[:, 0].squeeze(-1)  # the first step of the batch has weight 1
         tensor([1., 1., 1.])
@@ -306,6 +391,7 @@ def ratio_weighted_gae(
         >>> torch.equal(adv_d, adv_0)  # done steps are masked here: the caller need not
         True
     """
+    terminated, log_ratio = _legacy_positional("ratio_weighted_gae", legacy, terminated, log_ratio)
     out = ratio_weighted_gae_terms(
         gamma,
         lmbda,
@@ -313,8 +399,8 @@ def ratio_weighted_gae(
         next_state_value,
         reward,
         done,
-        terminated,
-        log_ratio,
+        terminated=terminated,
+        log_ratio=log_ratio,
         ratio_clip=ratio_clip,
         state_correction=state_correction,
         state_ratio_clip=state_ratio_clip,
@@ -332,9 +418,9 @@ def ratio_weighted_gae_loop(
     next_state_value: torch.Tensor,
     reward: torch.Tensor,
     done: torch.Tensor,
+    *legacy: torch.Tensor,
     terminated: torch.Tensor | None = None,
     log_ratio: torch.Tensor | None = None,
-    *,
     ratio_clip: float | None = None,
     state_correction: bool = False,
     state_ratio_clip: float | None = 2.0,
@@ -349,11 +435,12 @@ def ratio_weighted_gae_loop(
         >>> import torch
         >>> v, nv, r, lr = torch.randn(4, 2, 5, 1)
         >>> d = torch.rand(2, 5, 1) < 0.3
-        >>> a = ratio_weighted_gae_loop(0.9, 0.7, v, nv, r, d, d, lr)
-        >>> b = ratio_weighted_gae_terms(0.9, 0.7, v, nv, r, d, d, lr)
+        >>> a = ratio_weighted_gae_loop(0.9, 0.7, v, nv, r, d, terminated=d, log_ratio=lr)
+        >>> b = ratio_weighted_gae_terms(0.9, 0.7, v, nv, r, d, terminated=d, log_ratio=lr)
         >>> all(torch.allclose(x, y, atol=1e-5) for x, y in zip(a, b))
         True
     """
+    terminated, log_ratio = _legacy_positional("ratio_weighted_gae_loop", legacy, terminated, log_ratio)
     if terminated is None:
         terminated = done
     if log_ratio is None:
@@ -432,8 +519,8 @@ def ratio_weighted_return(
         zeros,
         reward,
         done,
-        done,
-        log_ratio,
+        terminated=done,
+        log_ratio=log_ratio,
         ratio_clip=ratio_clip,
         time_dim=time_dim,
     )

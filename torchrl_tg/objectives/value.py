@@ -318,7 +318,7 @@ class RatioWeightedGAE(GAE):
         if self.monte_carlo:
             zeros = torch.zeros_like(reward)
             out = ratio_weighted_gae_terms(
-                gamma, 1.0, zeros, zeros, reward, done, done, log_ratio, **kwargs
+                gamma, 1.0, zeros, zeros, reward, done, terminated=done, log_ratio=log_ratio, **kwargs
             )
             baseline = value.detach() if not self.differentiable else value
             advantage = out.advantage - baseline
@@ -326,7 +326,8 @@ class RatioWeightedGAE(GAE):
             transition_advantage = out.transition_advantage - value.detach()
         else:
             out = ratio_weighted_gae_terms(
-                gamma, lmbda, value, next_value, reward, done, terminated, log_ratio, **kwargs
+                gamma, lmbda, value, next_value, reward, done, terminated=terminated,
+                log_ratio=log_ratio, **kwargs
             )
             advantage, value_target = out.advantage, out.value_target
             transition_advantage = out.transition_advantage.detach()

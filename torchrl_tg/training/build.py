@@ -146,10 +146,9 @@ def from_config(cfg: Any, output_dir: str | os.PathLike, *, payload: dict | None
         if cfg.get("keep_checkpoints", False):  # the policy along training (torchrl_tg.evaluation.runs)
             r = t.recent_returns
             kept = folder.history_checkpoint(t.frames)
-            kept.parent.mkdir(parents=True, exist_ok=True)
-            torch.save({"format_version": ckpt.FORMAT_VERSION, "config": plain_cfg, "models": models.state_dict(),
-                        "frames": int(t.frames), "iteration": int(t.iteration),
-                        "extra": {"train_return_last100": (sum(r) / len(r)) if r else None}}, kept)
+            ckpt.save_atomic({"format_version": ckpt.FORMAT_VERSION, "config": plain_cfg, "models": models.state_dict(),
+                              "frames": int(t.frames), "iteration": int(t.iteration),
+                              "extra": {"train_return_last100": (sum(r) / len(r)) if r else None}}, kept)
 
     trainer.save_fn = save
     trainer.checkpoint_path = ckpt_path

@@ -105,9 +105,52 @@ def save_checkpoint(
         "extra": extra or {},
     }
     payload.update(collector_checkpoint_state(collector))
+    return save_atomic(payload, path)
+
+
+def _write_failure(err: BaseException, folder: Path) -> str | None:
+    """One line for a failed write (an ``OSError``, or the error torch's C++ zip writer raises as a
+    ``RuntimeError`` with its traceback), with the free space left; ``None`` for any other error."""
+    if isinstance(err, OSError):
+        reason = err.strerror or str(err) or type(err).__name__
+    elif isinstance(err, RuntimeError) and ("inline_container" in str(err) or "PytorchStreamWriter" in str(err)):
+        # "[enforce fail at inline_container.cc:672] . PytorchStreamWriter failed writing file data/0: file write failed"
+        reason = "write failed: " + str(err).split("] . ", 1)[-1].splitlines()[0].strip()
+    else:
+        return None
+    try:
+        import shutil
+
+        reason += f"; {shutil.disk_usage(folder).free / 2**20:.0f} MiB free there"
+    except OSError:
+        pass
+    return reason
+
+
+def save_atomic(payload: Any, path: str | os.PathLike) -> Path:
+    """``torch.save`` to a temporary file renamed over ``path``: a crash or a full disk leaves the
+    file that was there before intact.
+
+    Raises:
+        CheckpointError: the write failed (disk full, permissions, ...), in one line; the
+            temporary file is removed and ``path`` keeps its previous content.
+    """
+    path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    except (OSError, RuntimeError) as err:
+        reason = _write_failure(err, path.parent)
+        if reason is None:
+            raise
+        tmp.unlink(missing_ok=True)
+        kept = f"the previous {path.name} is kept" if path.is_file() else f"no {path.name} was written"
+        raise CheckpointError(
+            f"cannot write {str(path)!r} ({reason}); {kept}. Free disk space (or fix the cause) and "
+            "run the same command again to continue from it."
+        ) from None
     return path
 
 

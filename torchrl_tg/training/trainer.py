@@ -37,6 +37,7 @@ import math
 import signal
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -536,15 +537,24 @@ class Trainer:
         for k, v in means.items():
             if (k.startswith("loss_") or k == "grad_norm") and not math.isfinite(v):
                 raise NonFiniteError(
-                    f"non-finite {k} ({v}) {where}; stopped before checkpointing this batch, so the "
-                    "last checkpoint is the last good state (lower the learning rates or check the inputs)"
+                    f"non-finite {k} ({v}) {where}; stopped before checkpointing this batch, so "
+                    f"{self._last_good_state()} (lower the learning rates or check the inputs)"
                 )
         flat = torch.cat([p.detach().reshape(-1) for p in self._all_params])
         if not bool(torch.isfinite(flat).all()):
             raise NonFiniteError(
-                f"non-finite parameter values {where}; stopped before checkpointing this batch, so the "
-                "last checkpoint is the last good state"
+                f"non-finite parameter values {where}; stopped before checkpointing this batch, so "
+                f"{self._last_good_state()}"
             )
+
+    def _last_good_state(self) -> str:
+        """What a user can go back to after a non-finite stop: the checkpoint, if one was written."""
+        paths = [m.checkpoint_path for m in self.members]
+        written = [Path(p) for p in paths if p is not None and Path(p).is_file()]
+        if written and len(written) == len(paths):
+            where = str(written[0]) if len(written) == 1 else f"{written[0]} and the other members'"
+            return f"the last checkpoint ({where}) is the last good state"
+        return "no checkpoint had been written yet: nothing to go back to, start the run afresh"
 
     def step(self) -> Any:
         """One batch: collect, prepare, update, refresh the collector's weights, run the hooks.
