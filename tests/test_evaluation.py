@@ -221,6 +221,7 @@ def test_aggregation_against_a_hand_computed_table():
     assert ("| condition | algorithm | agents x episodes | mean +- SE (agents) | mean +- SE (pooled episodes) "
             "| IQM [95% CI] |") in md  # both standard errors, labelled
     assert "| gaussian_std0.1 | A | 4 x 2 | 4.8 +- 1.9 | 4.8 +- 1.3 | 3.5 [" in md
+    assert "| median agent | attacker KL reached |" in md and "] | 3.5 |  |" in md  # A's median agent
     # ties count one half
     assert probability_of_improvement([1.0, 2.0], [1.0, 2.0], reps=50)[0] == pytest.approx(0.5)
 

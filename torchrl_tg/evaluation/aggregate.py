@@ -199,8 +199,8 @@ def markdown(tables: Mapping[str, list[dict]]) -> str:
         sel = ", ".join(sorted({str(s["selection"]) for s in tables["summary"] if s["env"] == env}))
         lines += [f"## {env}", "", f"Policy selection: {sel}.", "",
                   "| condition | algorithm | agents x episodes | mean +- SE (agents) | mean +- SE (pooled episodes) "
-                  "| IQM [95% CI] | attacker KL reached |",
-                  "|---|---|---|---|---|---|---|"]
+                  "| IQM [95% CI] | median agent | attacker KL reached |",
+                  "|---|---|---|---|---|---|---|---|"]
         for s in tables["summary"]:
             if s["env"] != env:
                 continue
@@ -208,7 +208,7 @@ def markdown(tables: Mapping[str, list[dict]]) -> str:
             lines.append(
                 f"| {s['condition']} | {s['algorithm']} | {s['agents']} x {s['episodes'] // max(s['agents'], 1)} "
                 f"| {_fmt(s['mean'])} +- {_fmt(s['se_agents'])} | {_fmt(s['pooled_mean'])} +- {_fmt(s['se_pooled'])} "
-                f"| {_fmt(s['iqm'])} [{_fmt(s['iqm_low'])}, {_fmt(s['iqm_high'])}] | {kl} |")
+                f"| {_fmt(s['iqm'])} [{_fmt(s['iqm_low'])}, {_fmt(s['iqm_high'])}] | {_fmt(s['median_agent'])} | {kl} |")
         lines.append("")
     if tables["poi"]:
         lines += ["## Probability of improvement P(X > Y) [95% CI]", "",
