@@ -4,7 +4,10 @@ A single run (``train.py``, :func:`torchrl_tg.training.job.run`) writes::
 
     <run>/
       logs/<run name>/scalars/*.csv   CSV logger (one file per metric)
+      logs/<run name>/events.out.*    TensorBoard event file (``logger=tensorboard``)
+      mlruns/                         MLflow's file store (``logger=mlflow`` without $MLFLOW_TRACKING_URI)
       wandb/                          wandb's own folder (``logger=wandb``: offline-run-*/)
+      videos/*.mp4                    recorded episodes (``torchrl-tg-record``)
       checkpoints/last.pt             the resumable state (models, optimisers, collector, RNG)
       checkpoints/previous.pt         the one before it (a seed group's members: a kill between two
                                       members' saves is undone from it)
@@ -48,6 +51,8 @@ GROUP_INDEX_FILE = "seed_group.json"
 WANDB_RUN_FILE = "wandb_run.json"
 LOGS_DIR = "logs"
 WANDB_DIR = "wandb"
+MLRUNS_DIR = "mlruns"
+VIDEOS_DIR = "videos"
 HYDRA_DIR = ".hydra"
 
 
@@ -122,6 +127,16 @@ class RunFolder:
     def wandb_dir(self) -> Path:
         """``wandb/``: where wandb writes the run (its ``save_dir`` is the run folder)."""
         return self.path / WANDB_DIR
+
+    @property
+    def mlruns(self) -> Path:
+        """``mlruns/``: MLflow's file store (``logger=mlflow``, unless ``$MLFLOW_TRACKING_URI`` is set)."""
+        return self.path / MLRUNS_DIR
+
+    @property
+    def videos(self) -> Path:
+        """``videos/``: episodes recorded from the run's policy (``torchrl-tg-record``)."""
+        return self.path / VIDEOS_DIR
 
     @property
     def hydra(self) -> Path:

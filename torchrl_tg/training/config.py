@@ -35,7 +35,7 @@ RATIO_MODES = ("exact", "thesis")
 COLLECTION_MODES = ("nominal", "adversarial")
 ESTIMATE_REFRESH = ("batch", "epoch")
 ALTERNATIONS = ("simultaneous", "strict")
-LOGGER_BACKENDS = ("csv", "wandb", "none")
+LOGGER_BACKENDS = ("csv", "tensorboard", "mlflow", "wandb", "none")
 COLLECTOR_BACKENDS = ("single", "multisync", "vector")
 
 
@@ -143,7 +143,8 @@ class OptimConfig:
 
 @dataclass
 class LoggerConfig:
-    """Metrics backend: CSV (``conf/config.yaml``'s choice, no account), wandb (offline unless
+    """Metrics backend: CSV (``conf/config.yaml``'s choice, no account), TensorBoard or MLflow
+    (TorchRL's loggers; the ``tensorboard`` / ``mlflow`` extras), wandb (offline unless
     ``mode=online``) or none.
 
     ``group`` and ``job_type`` are wandb's (the other backends ignore them). ``conf/logger/wandb.yaml``
@@ -497,6 +498,15 @@ def validate_config(cfg: Any) -> None:
         cfg.logger.backend in LOGGER_BACKENDS, "logger.backend", f"one of {LOGGER_BACKENDS}"
     )
     _check(cfg.logger.mode in ("offline", "online", "disabled"), "logger.mode", "offline|online|disabled")
+    import importlib.util
+
+    for backend, module in (("tensorboard", "tensorboard"), ("mlflow", "mlflow")):
+        if cfg.logger.backend == backend:
+            _check(importlib.util.find_spec(module) is not None, "logger.backend",
+                   f"logger={backend} needs the {module} package (pip install -e \".[{backend}]\")")
+    _check(not (cfg.logger.backend == "mlflow" and int(cfg.get("num_seeds", 1)) > 1), "logger.backend",
+           "logger=mlflow logs one active MLflow run per process, and num_seeds > 1 trains several "
+           "seeds in one process: use logger=tensorboard, csv or wandb for a seed group")
     _check(bool(str(cfg.logger.get("job_type", "train") or "")), "logger.job_type", "must be a non-empty string")
     _check(cfg.device.split(":")[0] in ("cpu", "cuda", "mps"), "device", f"unknown {cfg.device!r}")
     _check(int(cfg.get("num_seeds", 1)) >= 1, "num_seeds", f"must be >= 1, got {cfg.get('num_seeds')}")

@@ -546,9 +546,15 @@ def wandb_credentials_available() -> bool:
 def _mlflow_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict | None):
     from torchrl.record.loggers.mlflow import MLFlowLogger
 
-    uri = os.environ.get("MLFLOW_TRACKING_URI") or RunFolder(log_dir).mlruns.resolve().as_uri()
-    logger = MLFlowLogger(exp_name=str(logger_cfg.project), tracking_uri=uri,
-                          tags={"mlflow.runName": run_name, "job_type": str(logger_cfg.job_type)})
+    uri = os.environ.get("MLFLOW_TRACKING_URI")
+    if not uri:  # the run folder's own file store (MLflow 3 asks for an opt-in to write one)
+        uri = RunFolder(log_dir).mlruns.resolve().as_uri()
+        os.environ.setdefault("MLFLOW_ALLOW_FILE_STORE", "true")
+    logger = MLFlowLogger(exp_name=str(logger_cfg.project), tracking_uri=uri)
+    import mlflow
+
+    # TorchRL's MLFlowLogger starts the run (its tags go to the experiment): name it here
+    mlflow.set_tags({"mlflow.runName": run_name, "job_type": str(logger_cfg.job_type)})
     if config:
         flat: dict[str, Any] = {}
 
@@ -560,8 +566,6 @@ def _mlflow_logger(logger_cfg: Any, *, run_name: str, log_dir: str, config: dict
                 flat[prefix[:-1]] = node
 
         walk(config, "")
-        import mlflow
-
         mlflow.log_params({k: str(v)[:500] for k, v in flat.items()})
     return logger
 

@@ -75,7 +75,7 @@ def written_outputs(output_dir: str | os.PathLike) -> dict[str, list[Path]]:
     folder = RunFolder(output_dir)
     runs = [folder.seed(s) for s in json.loads(folder.group_index.read_text())["seeds"]] if folder.is_group() else [folder]
     summaries = ([folder.group_index] if folder.is_group() else []) + [f.summary for f in runs]
-    logs = [p for f in runs for p in (f.logs, f.wandb_dir, f.wandb_run)]
+    logs = [p for f in runs for p in (f.logs, f.mlruns, f.wandb_dir, f.wandb_run)]
     return {"summary": [p for p in summaries if p.is_file()], "logs": [p for p in logs if p.exists()]}
 
 
@@ -113,7 +113,7 @@ def discard_failed(output_dir: str | os.PathLike, *, also: tuple[str, ...] = ())
     if any(f.checkpoint.is_file() for f in runs):
         return False
     for f in runs:
-        for p in (f.hydra, f.logs, f.wandb_dir, f.checkpoints):
+        for p in (f.hydra, f.logs, f.mlruns, f.wandb_dir, f.checkpoints):
             shutil.rmtree(p, ignore_errors=True)
         for p in (f.wandb_run, f.preempted, f.summary, f.group_index):
             p.unlink(missing_ok=True)
