@@ -101,9 +101,11 @@ _NO_TIME_DIM = (
     "per collected batch, before flattening it:\n"
     "  - hand-written loop: call loss.value_estimator(batch) on the [env, time] batch, then "
     "flatten and minibatch;\n"
-    "  - TorchRL trainer (torchrl.trainers.algorithms.PPOTrainer): pass gae=loss.value_estimator, "
-    "or build it with add_gae=False and register torchrl_tg.adapters.torchrl_trainers.TGValueEstimatorHook(loss), "
-    "which runs it on each collected batch;\n"
+    "  - TorchRL trainer (torchrl.trainers.algorithms.PPOTrainer): build it with "
+    "torchrl_tg.adapters.torchrl_trainers.make_tg_ppo_trainer, or with add_gae=False and "
+    "torchrl_tg.adapters.torchrl_trainers.TGValueEstimatorHook(loss) registered, which runs it once per "
+    "collected batch (not gae=loss.value_estimator: PPOTrainer runs that once per epoch, on ratios and "
+    "values that moved since the batch was collected; docs/compose.md);\n"
     "  - TorchRL config system: bind the RatioWeightedGAE node to the loss's own modules "
     "(RatioWeightedGAE.for_loss(loss) / loss.value_estimator), not to copies of the critic and "
     "adversary.\n"
@@ -185,7 +187,9 @@ class TGPPOLoss(ClipPPOLoss):
     The value estimator (default :class:`~torchrl_tg.objectives.RatioWeightedGAE`, ``gamma=0.99``,
     ``lmbda=0.95``) is configured with :meth:`make_value_estimator`; run it on the whole batch
     ``[*B, T]`` before minibatching: ``loss.value_estimator(batch)`` in a hand-written loop,
-    ``gae=loss.value_estimator`` in TorchRL's ``PPOTrainer``. If ``"advantage"`` is missing at
+    :func:`~torchrl_tg.adapters.torchrl_trainers.make_tg_ppo_trainer` for TorchRL's ``PPOTrainer``
+    (``add_gae=False`` and ``TGValueEstimatorHook(loss)``: once per collected batch; TorchRL's own
+    ``gae=`` hook would run it once per epoch, docs/compose.md). If ``"advantage"`` is missing at
     ``forward`` it is run there, but only on data that still has its time dimension (at least two
     batch dims, or a 1-D batch whose dim is named ``"time"``, as collectors name it): on a flat or
     shuffled minibatch the ratios would chain across unrelated steps, so that raises
@@ -583,9 +587,11 @@ class TGPPOLoss(ClipPPOLoss):
                     "of the loss's own RatioWeightedGAE estimator, run once per collected batch "
                     "(with its time dimension) before minibatching. Hand-written loop: call "
                     "loss.value_estimator(batch) on the [env, time] batch. TorchRL trainer "
-                    "(e.g. torchrl.trainers.algorithms.PPOTrainer): pass gae=loss.value_estimator, "
-                    "or add_gae=False with torchrl_tg.adapters.torchrl_trainers.TGValueEstimatorHook(loss) (a plain "
-                    "GAE writes 'advantage' but not this key). If the estimator is not "
+                    "(torchrl.trainers.algorithms.PPOTrainer): build it with "
+                    "torchrl_tg.adapters.torchrl_trainers.make_tg_ppo_trainer, or add_gae=False with "
+                    "TGValueEstimatorHook(loss), once per collected batch (not gae=loss.value_estimator, "
+                    "which PPOTrainer runs once per epoch on stale ratios; a plain GAE writes 'advantage' "
+                    "but not this key). If the estimator is not "
                     "ratio-weighted, call loss.make_value_estimator('ratio_weighted_gae') first."
                 )
         adversary = self.adversary_network
