@@ -66,3 +66,24 @@ def test_kl_controller_accepts_the_edges_of_its_arguments():
     ctl = KLBudgetController(beta, kl_target=0.01, lr=0.1, max_error_ratio=1.5, beta_min=0.5, beta_max=0.5)
     assert ctl.max_log_error == pytest.approx(math.log(1.5))
     assert ctl.step(1.0) == 0.5  # beta_min == beta_max: beta is fixed
+
+
+def test_kl_controller_default_step_and_beta_precision():
+    beta = torch.tensor(0.5, dtype=torch.float64)
+    ctl = KLBudgetController(beta, kl_target=0.01)
+    assert ctl.lr == 1e-3
+    new = ctl.step(0.1)  # error log(10), inside the default cap log(10)
+    expected = 0.5 * math.exp(1e-3 * math.log(10.0))
+    assert new == pytest.approx(expected, rel=1e-15)
+    assert float(beta) == pytest.approx(expected, rel=1e-15)  # written in beta's own float64
+
+
+@pytest.mark.parametrize("name", ["lr", "beta_min", "beta_max", "max_error_ratio"])
+def test_kl_controller_names_the_bad_argument(name):
+    with pytest.raises(ValueError, match=f"^{name} must be a finite number > 0"):
+        KLBudgetController(torch.tensor(1.0), kl_target=0.01, **{name: -1.0})
+
+
+def test_kl_controller_refuses_an_integer_beta():
+    with pytest.raises(TypeError, match="floating-point scalar buffer"):
+        KLBudgetController(torch.tensor(1), kl_target=0.01)

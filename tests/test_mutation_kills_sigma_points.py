@@ -19,6 +19,7 @@ from torchrl_tg.modules.sigma_points import (
     log_nominal_cell_probs,
     log_standard_normal_interval_mass,
     nominal_cell_probs,
+    sample_truncated_normal_in_cell,
     sigma_point_offsets,
     thesis_epsilon,
     thesis_log_nominal_prob,
@@ -93,3 +94,19 @@ def test_cell_noise_dtype_and_cells(dtype, ratio_mode):
         assert torch.equal(kernel.cells(out), torch.arange(5).expand(3, 2, 5))
         # a float32 uniform is widened before the inverse CDF: the same draws as from its float64 value
         assert torch.equal(kernel.cell_noise(u.float()), kernel.cell_noise(u.float().double()))
+
+
+def test_truncated_normal_draws_default_to_the_default_dtype():
+    cells = torch.tensor([0, 1, 2, 2, 0])
+    out = sample_truncated_normal_in_cell(cells, 3, 0.1, generator=torch.Generator().manual_seed(1))
+    ref = sample_truncated_normal_in_cell(cells, 3, 0.1, generator=torch.Generator().manual_seed(1),
+                                          dtype=torch.get_default_dtype())
+    assert out.dtype == torch.get_default_dtype() and torch.equal(out, ref)
+
+
+def test_truncated_normal_draws_use_float64_uniforms_from_the_generator():
+    cells = torch.tensor([0, 1, 2, 2, 0, 1])
+    u = torch.rand(cells.shape, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
+    torch.manual_seed(123)  # the global generator must not matter
+    out = sample_truncated_normal_in_cell(cells, 3, 0.1, generator=torch.Generator().manual_seed(4))
+    assert torch.equal(out, sample_truncated_normal_in_cell(cells, 3, 0.1, uniform=u))
