@@ -101,16 +101,10 @@ def test_logger_mlflow_logs_metrics_and_params_to_the_run_folder(tmp_path, monke
 
 # ------------------------------------------------------------------ videos
 def _render_env() -> dict[str, str]:
-    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), PYTHONPATH=str(ROOT))
-    probe = subprocess.run(
-        [sys.executable, "-c", "import gymnasium as gym; e = gym.make('InvertedPendulum-v5', "
-         "render_mode='rgb_array'); e.reset(seed=0); assert e.render().shape[-1] == 3"],
-        env=env, capture_output=True, text=True, timeout=120)
-    if probe.returncode != 0:
-        pytest.skip(f"no offscreen GL for MuJoCo (MUJOCO_GL={env['MUJOCO_GL']}: "
-                    f"{(probe.stderr.strip().splitlines() or ['?'])[-1]}); apt-get install libegl1 "
-                    "(MUJOCO_GL=egl) or libosmesa6 (MUJOCO_GL=osmesa)")
-    return env
+    return dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), PYTHONPATH=str(ROOT))
+
+
+_NO_GL = "NO-GL:"
 
 
 def test_record_writes_a_video_deterministic_with_and_without_the_adversary(tb_run):
@@ -120,13 +114,21 @@ def test_record_writes_a_video_deterministic_with_and_without_the_adversary(tb_r
     env = _render_env()
     fmt = "mp4" if importlib.util.find_spec("imageio_ffmpeg") is not None else "gif"
     script = f"""
-import json, torch
+import json, sys, torch
+try:  # an offscreen GL backend for MuJoCo, or a clean skip naming what to install
+    import gymnasium as gym
+    e = gym.make("InvertedPendulum-v5", render_mode="rgb_array", width=8, height=8)
+    e.reset(seed=0)
+    assert e.render().shape[-1] == 3
+except Exception as err:
+    print({_NO_GL!r}, type(err).__name__, str(err).splitlines()[0] if str(err) else "")
+    sys.exit(0)
 from torchrl_tg.evaluation.record import main, record
 run = {str(tb_run)!r}
-main([run, "--noise", "adversary", "--max-steps", "20", "--format", {fmt!r}])
-a = record(run, noise="none", max_steps=20)
-b = record(run, noise="none", max_steps=20)
-c = record(run, noise="adversary", max_steps=20, seed=1)
+main([run, "--noise", "adversary", "--max-steps", "20", "--format", {fmt!r}, "--size", "64"])
+a = record(run, noise="none", max_steps=20, size=64)
+b = record(run, noise="none", max_steps=20, size=64)
+c = record(run, noise="adversary", max_steps=20, seed=1, size=64)
 n = min(len(a["observations"]), len(c["observations"]))
 print(json.dumps(dict(same=torch.equal(a["observations"], b["observations"]),
                       differ=not torch.equal(a["observations"][:n], c["observations"][:n]),
@@ -137,8 +139,11 @@ print(json.dumps(dict(same=torch.equal(a["observations"], b["observations"]),
                          timeout=300, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-2000:]
     lines = out.stdout.strip().splitlines()
+    if lines and lines[-1].startswith(_NO_GL):
+        pytest.skip(f"no offscreen GL for MuJoCo (MUJOCO_GL={env['MUJOCO_GL']}: {lines[-1]}); "
+                    "apt-get install libegl1 libgl1-mesa-dri (MUJOCO_GL=egl) or libosmesa6 (MUJOCO_GL=osmesa)")
     res = json.loads(lines[-1])
-    assert res["same"] and res["differ"] and res["video"] is None and res["shape"][-1] == 3
+    assert res["same"] and res["differ"] and res["video"] is None and res["shape"][1:] == [64, 64, 3]
     assert res["frames"][0] == res["frames"][1] + 1  # the reset frame, then one per step
     cli = json.loads("\n".join(lines[:-1]))
     video = Path(cli["video"])

@@ -97,6 +97,7 @@ def record(
     selection: str = "final",
     video_format: str | None = None,
     fps: int = 30,
+    size: int | None = None,
     out: str | os.PathLike | None = None,
 ) -> dict[str, Any]:
     """Plays ``episodes`` deterministic episodes of ``run``'s policy and records them as one video.
@@ -112,6 +113,8 @@ def record(
         seed: seeds the env, its noise and the adversary's draws.
         selection: which checkpoint (as ``torchrl-tg-evaluate``: ``final``, ...).
         video_format, fps: as :class:`VideoFileWriter`.
+        size: frame width and height in pixels (MuJoCo envs' ``width``/``height``); ``None``: the
+            env's default (480 for MuJoCo).
         out: the folder the video goes to (``<run>/videos`` from the command line); ``None`` writes
             nothing and returns the frames only.
 
@@ -127,6 +130,7 @@ def record(
         ValueError: an unknown ``noise``, ``noise="adversary"`` for a run without an adversary, or a
             bad count.
     """
+    from omegaconf import OmegaConf
     from torchrl.envs.utils import ExplorationType, set_exploration_type
     from torchrl.record import VideoRecorder
 
@@ -143,8 +147,6 @@ def record(
     env_cfg = loaded.cfg.env
     noise_source = None
     if noise == "none":
-        from omegaconf import OmegaConf
-
         env_cfg = OmegaConf.merge(env_cfg, {"noise": {"distribution": "none", "std": 0.0}})
     elif noise == "adversary":
         if models.adversary is None:
@@ -153,7 +155,9 @@ def record(
         noise_source = models.adversary.noise_source(torch.Generator().manual_seed(int(seed)))
     writer = _FrameCapture() if out is None else VideoFileWriter(out, video_format=video_format, fps=fps)
     tag = f"{Path(loaded.run).name}_{noise}_seed{seed}"
-    env = make_single_env(env_cfg, seed=int(seed), noise_source=noise_source, from_pixels=True)
+    check_positive_int("size", size, allow_none=True)
+    env = make_single_env(env_cfg, seed=int(seed), noise_source=noise_source, from_pixels=True,
+                          render_size=size)
     recorder = VideoRecorder(logger=writer, tag=tag, in_keys=["pixels"], skip=1)
     env.append_transform(recorder)
     returns, lengths, observations = [], [], []
@@ -202,6 +206,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--format", dest="video_format", choices=("mp4", "gif"), default=None,
                    help="default: mp4 if imageio-ffmpeg is installed, else gif")
     p.add_argument("--fps", type=int, default=30)
+    p.add_argument("--size", type=int, default=None, help="frame width and height (MuJoCo; default 480)")
     p.add_argument("--out", default=None, help="folder for the video (default: <run>/videos)")
     a = p.parse_args(argv)
     from torchrl_tg.run_folder import RunFolder
@@ -212,7 +217,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         out = (RunFolder.of_checkpoint(run) if run.is_file() else RunFolder(run)).videos
     try:
         result = record(a.run, noise=a.noise, episodes=a.episodes, max_steps=a.max_steps, seed=a.seed,
-                        video_format=a.video_format, fps=a.fps, out=out)
+                        video_format=a.video_format, fps=a.fps, size=a.size, out=out)
     except ValueError as err:
         p.exit(2, f"{p.prog}: error: {err}\n")
     except Exception as err:  # noqa: BLE001  (no GL backend: one line that says what to install)

@@ -96,6 +96,7 @@ def make_single_env(
     seed: int | None = None,
     noise_source: Callable | None = None,
     from_pixels: bool = False,
+    render_size: int | None = None,
 ) -> TransformedEnv:
     """One TorchRL env: ``GymEnv`` + ``NoisyVelocity`` + dtype cast, action clip and episode stats.
 
@@ -107,12 +108,16 @@ def make_single_env(
         noise_source: optional callable replacing the nominal noise draw (see ``NoisyVelocity``).
         from_pixels: also render each step to ``"pixels"`` (``rgb_array``; for videos, see
             :mod:`torchrl_tg.evaluation.record`); the observation is unchanged.
+        render_size: with ``from_pixels``, the frames' width and height (MuJoCo envs); ``None``: the
+            env's default.
     """
     kwargs: dict[str, Any] = {}
     if env_cfg.max_episode_steps is not None:
         kwargs["max_episode_steps"] = int(env_cfg.max_episode_steps)
     if from_pixels:
         kwargs.update(from_pixels=True, pixels_only=False)
+        if render_size is not None:  # a MuJoCo env's frame size (gym.make's width/height)
+            kwargs.update(width=int(render_size), height=int(render_size))
     base = GymEnv(check_env_id(env_cfg.id), categorical_action_encoding=True, device="cpu", **kwargs)
     noise = env_cfg.noise
     indices = list(noise.velocity_indices) if noise.velocity_indices is not None else None
