@@ -76,6 +76,7 @@ from torchrl.objectives import ClipPPOLoss, PPOLoss
 from torchrl.objectives.utils import dispatch_value_estimator
 
 from torchrl_tg._kwargs import strict_kwargs
+from torchrl_tg.modules.adversary import TransitionAdversary
 from torchrl_tg.objectives.functional import effective_sample_size, transition_gradient_surrogate
 from torchrl_tg.objectives.value import RATIO_WEIGHTED_GAE, RatioWeightedGAE
 
@@ -275,13 +276,14 @@ class TGPPOLoss(ClipPPOLoss):
                 ``NoisyVelocity``). Defaults to ``("next", "transition_noise")``.
         """
 
-        log_transition_ratio: NestedKey = "log_transition_ratio"
-        transition_log_prob: NestedKey = "transition_log_prob"
-        transition_kl: NestedKey = "transition_kl"
-        state_weight: NestedKey = "state_weight"
-        transition_advantage: NestedKey = "transition_advantage"
-        log_cumulative_ratio: NestedKey = "log_cumulative_transition_ratio"
-        transition_noise: NestedKey = ("next", "transition_noise")
+        # each name under its producer's default: the adversary's outputs and input, the estimator's outputs
+        log_transition_ratio: NestedKey = TransitionAdversary._AcceptedKeys.log_ratio
+        transition_log_prob: NestedKey = TransitionAdversary._AcceptedKeys.log_prob
+        transition_kl: NestedKey = TransitionAdversary._AcceptedKeys.kl
+        state_weight: NestedKey = RatioWeightedGAE._AcceptedKeys.state_weight
+        transition_advantage: NestedKey = RatioWeightedGAE._AcceptedKeys.transition_advantage
+        log_cumulative_ratio: NestedKey = RatioWeightedGAE._AcceptedKeys.log_cumulative_ratio
+        transition_noise: NestedKey = TransitionAdversary._AcceptedKeys.noise
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys

@@ -24,6 +24,7 @@ from torchrl.objectives.utils import register_value_estimator
 from torchrl.objectives.value import GAE
 
 from torchrl_tg._kwargs import strict_kwargs
+from torchrl_tg.modules.adversary import TransitionAdversary
 from torchrl_tg.objectives.functional import ratio_weighted_gae_terms
 
 __all__ = ["RATIO_WEIGHTED_GAE", "RatioWeightedGAE"]
@@ -120,8 +121,9 @@ class RatioWeightedGAE(GAE):
                 Defaults to ``"log_cumulative_transition_ratio"``.
         """
 
-        log_transition_ratio: NestedKey = "log_transition_ratio"
-        transition_log_prob: NestedKey = "transition_log_prob"
+        # the adversary's outputs under the adversary's own default names (one owner per name)
+        log_transition_ratio: NestedKey = TransitionAdversary._AcceptedKeys.log_ratio
+        transition_log_prob: NestedKey = TransitionAdversary._AcceptedKeys.log_prob
         state_weight: NestedKey = "state_weight"
         transition_advantage: NestedKey = "transition_advantage"
         log_cumulative_ratio: NestedKey = "log_cumulative_transition_ratio"
