@@ -7,6 +7,9 @@
 # adversary_kl0.1_g1_l1_si). The InvertedPendulum rows of condition adversary_kl0.1 come from the
 # first attacker (gamma 0.99, lambda 0.95, state-dependent, 20k frames: --attack-kl 0.1
 # --attack-frames 20000 in this script at commit de446c1). Resumable (episodes.csv rows are skipped).
+# The shift grid: since 63f026d every method runs it under Gaussian noise of std 0.01 (conditions
+# shift_m<m>_f<f>_gaussian_std0.01); the committed rows shift_m<m>_f<f> ran each policy under its own
+# training noise (vanilla PPO noise-free), so a rerun adds the new grid beside them.
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 export OMP_NUM_THREADS=1
