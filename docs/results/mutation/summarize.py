@@ -50,9 +50,9 @@ def load_triage(path: Path = HERE / "equivalent.csv") -> dict[str, tuple[str, st
     """``{mutant: (kind, reason)}``.
 
     kind is ``equivalent`` (no test can tell it apart; left out of the score), ``message`` (changes
-    only an error message's text; counted as not detected) or ``killed_later`` (killed by a test
-    written after the recorded run, checked by applying the mutant to a clean copy and running
-    that test: ``mutmut show NAME | patch``; counted as detected).
+    only an error message's text; counted as not detected) or ``killed_later`` (killed when checked
+    by hand: the mutant's diff, ``mutmut show NAME``, applied to a clean copy of the same code and the
+    module's subset tests run, including tests written after the recorded run; counted as detected).
     """
     if not path.exists():
         return {}
