@@ -158,8 +158,12 @@ KEEP_LOGS = ("train/episode_return.csv", "eval/return_mean.csv", "time/group_fps
              "adversary/beta.csv")
 
 
-def save_state(include_running: bool) -> None:
-    """Copies each job's state into ``experiments/state/mujoco`` (finished: policies; running: all)."""
+def save_state(include_running: bool, min_fraction: float = 0.0) -> None:
+    """Copies each job's state into ``experiments/state/mujoco``: a finished group's policies (no
+    optimiser state), a group in progress (with ``include_running``, and at least ``min_fraction``
+    of its frames done) with the full ``last.pt`` of each seed so that it resumes exactly; for both,
+    the index, summaries, markers, the stored config and the logs in :data:`KEEP_LOGS` (a restored
+    group that continues logs every metric again from there on)."""
     import torch
 
     for env, method in JOBS:
@@ -167,7 +171,7 @@ def save_state(include_running: bool) -> None:
         if not (src / "s0").is_dir():
             continue
         done = complete(env, method)
-        if not done and not include_running:
+        if not done and (not include_running or min(frames_done(env, method)) < min_fraction * FRAMES):
             continue
         dst = STATE / env / method
         shutil.rmtree(dst, ignore_errors=True)
@@ -183,8 +187,8 @@ def save_state(include_running: bool) -> None:
                 if (a / rel).is_file():
                     (b / rel).parent.mkdir(parents=True, exist_ok=True)
                     shutil.copy2(a / rel, b / rel)
-            for scalars in a.glob("logs/*/scalars"):
-                for rel in KEEP_LOGS if done else [p.relative_to(scalars) for p in scalars.rglob("*.csv")]:
+            for scalars in a.glob("logs/*/scalars"):  # the curves the results read (the rest is not kept)
+                for rel in KEEP_LOGS:
                     if (scalars / rel).is_file():
                         out = b / scalars.relative_to(a) / rel
                         out.parent.mkdir(parents=True, exist_ok=True)
@@ -233,6 +237,8 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("status")
     s = sub.add_parser("save-state")
     s.add_argument("--include-running", action="store_true", help="also groups in progress (full checkpoints)")
+    s.add_argument("--min-fraction", type=float, default=0.0,
+                   help="with --include-running: only groups with at least this fraction of their frames")
     sub.add_parser("restore-state")
     a = p.parse_args(argv)
     if a.cmd == "train":
@@ -240,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
     elif a.cmd == "status":
         status()
     elif a.cmd == "save-state":
-        save_state(a.include_running)
+        save_state(a.include_running, a.min_fraction)
     else:
         restore_state()
     return 0
