@@ -168,3 +168,18 @@ def test_gradient_validation():
         transition_gradient(np.zeros((4, 4)), lake.R, pi, 1.0, lake.initial_distribution)
     with pytest.raises(ValueError, match="entirely -inf"):
         transition_gradient(np.full((4, 4, 4), -np.inf), lake.R, pi, 1.0, lake.initial_distribution)
+
+
+def test_frozenlake_2x2_gradient_points_away_from_the_hole():
+    """The module's former doctest: on the 2x2 lake with the policy going right from 0, the exact
+    transition gradient (beta = 0, gamma = 1) at (0, right) moves mass towards state 2 and away from
+    the hole (state 1), with the values it had."""
+    import numpy as np
+
+    from torchrl_tg.tabular import make_frozenlake, nominal_logits, transition_gradient
+
+    lake = make_frozenlake("2x2")
+    pi = lake.deterministic_policy({0: 1, 2: 2})
+    grad = transition_gradient(nominal_logits(lake.P), lake.R, pi, 1.0, lake.initial_distribution,
+                               terminal=lake.terminal)
+    assert (np.round(grad[0, 1], 3) + 0.0).tolist() == [0.0, -0.277, 0.277, 0.0]

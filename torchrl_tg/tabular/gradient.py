@@ -26,17 +26,8 @@ which is unbiased for the exact gradient (of the objective truncated at ``max_st
 product ``W_{0:t-1}`` inside ``G_t`` is the thesis's state-distribution ratio
 ``d^{pi, theta}(s) / d^pi(s)`` of eq. (3.8); Algorithm 1 as printed omits it (and counts ``rho_t``
 twice), which biases the estimate; see ``docs/tabular.md``. The thesis's ``+1`` in the KL term
-(``log(q/p) + 1``) has zero mean and is dropped here.
-
-Examples:
-    >>> import numpy as np
-    >>> from torchrl_tg.tabular import make_frozenlake, nominal_logits, transition_gradient
-    >>> lake = make_frozenlake("2x2")
-    >>> pi = lake.deterministic_policy({0: 1, 2: 2})
-    >>> grad = transition_gradient(nominal_logits(lake.P), lake.R, pi, 1.0,
-    ...                            lake.initial_distribution, terminal=lake.terminal)
-    >>> (np.round(grad[0, 1], 3) + 0.0).tolist()  # ascent: towards state 2, away from the hole
-    [0.0, -0.277, 0.277, 0.0]
+(``log(q/p) + 1``) has zero mean and is dropped here. :func:`transition_gradient` and
+:func:`sample_transition_gradient` have runnable examples.
 """
 
 from __future__ import annotations

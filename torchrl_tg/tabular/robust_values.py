@@ -227,9 +227,15 @@ def robust_policy_evaluation(
     rt = check_radius(radius).to(Pt.device)
     if rt.ndim not in (0, 2) or (rt.ndim == 2 and tuple(rt.shape) != tuple(Pt.shape[:2])):
         raise ValueError(f"radius: expected a scalar or shape {list(Pt.shape[:2])}, got {list(rt.shape)}")
-    Q, q = _solve_fixed_point(
-        Pt, Rt, pit, g, term, _robust_backup(Pt, rt, maximize), maximize=maximize, tol=tol, max_iter=max_iter,
-    )
+    return _evaluate(P, Pt, Rt, pit, g, term, _robust_backup(Pt, rt, maximize), maximize=maximize, tol=tol,
+                     max_iter=max_iter, return_kernel=return_kernel)
+
+
+def _evaluate(P: Any, Pt, Rt, pit, g, term, backup, *, maximize: bool, tol: float, max_iter: int,
+              return_kernel: bool):
+    """The fixed point of ``backup`` as the caller's array type; with ``return_kernel`` also the
+    kernel it chose (the nominal one at terminal states)."""
+    Q, q = _solve_fixed_point(Pt, Rt, pit, g, term, backup, maximize=maximize, tol=tol, max_iter=max_iter)
     if return_kernel:
         q = torch.where(term[:, None, None], Pt, q)
         return like(P, Q), like(P, q)
@@ -296,13 +302,8 @@ def penalized_policy_evaluation(
     """
     Pt, Rt, pit, g, term = _prepare(P, R, pi, gamma, terminal)
     b = check_beta(beta)
-    Q, q = _solve_fixed_point(
-        Pt, Rt, pit, g, term, _penalized_backup(Pt, b, maximize), maximize=maximize, tol=tol, max_iter=max_iter,
-    )
-    if return_kernel:
-        q = torch.where(term[:, None, None], Pt, q)
-        return like(P, Q), like(P, q)
-    return like(P, Q)
+    return _evaluate(P, Pt, Rt, pit, g, term, _penalized_backup(Pt, b, maximize), maximize=maximize, tol=tol,
+                     max_iter=max_iter, return_kernel=return_kernel)
 
 
 def penalized_adversary(
