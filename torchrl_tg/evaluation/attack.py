@@ -1,5 +1,7 @@
 """Train a transition adversary against a *fixed* policy, and evaluate the policy under it.
 
+(Over 600 lines because one attacker, its group of stacked attackers and the strongest-of-attacks protocol share one training loop and its tests.)
+
 This is the inner loop of the thesis's Algorithms 1-3 with the agent frozen (section 5.1.2 on a
 grid world; here on a simulator): the adversary p~_theta descends the policy's return by the
 transition gradient while a critic learns the policy's value under p~ (ratio-weighted GAE). The
@@ -75,8 +77,8 @@ class AttackConfig:
     #: path); ``frames_per_batch`` must be a multiple of it. One env (default) collects the batches
     #: TorchRL's ``Collector`` does, bit for bit (``tests/test_attack.py``); several cut each env's
     #: trajectory to ``frames_per_batch / num_envs`` steps, which shortens the horizon a
-    #: ``gamma=1, lmbda=1`` attacker sees (measured on Hopper: 10 envs x 100 steps left the policy's
-    #: return above the nominal, 1 env x 1,000 steps lowered it by 16%).
+    #: ``gamma=1, lmbda=1`` attacker sees (on Hopper too short a horizon left the return above the
+    #: nominal: ``docs/results/kl_budget/README.md``).
     num_envs: int = 1
 
 
@@ -122,8 +124,8 @@ def train_adversary(
         env_cfg: the env config ``make_env_fn`` builds from (id, ``max_episode_steps``, noise):
             collect with a :class:`~torchrl_tg.collectors.VectorCollector` over ``cfg.num_envs``
             gymnasium envs (seeds ``cfg.seed + i``) instead of TorchRL's ``Collector`` on one
-            ``make_env_fn()`` env: ~2 ms less per frame (TorchRL's per-step TensorDict plumbing),
-            which is most of an attack's time. ``make_env_fn`` still gives the specs.
+            ``make_env_fn()`` env: TorchRL's per-step TensorDict plumbing was most of an attack's
+            time (``docs/results/overheads.md``). ``make_env_fn`` still gives the specs.
 
     Returns:
         ``(adversary, history)``: the trained adversary and per-batch diagnostics.

@@ -200,8 +200,8 @@ class EvaluationConfig:
         attack_estimator: ``score`` (default) or ``cell_sum``
             (:class:`~torchrl_tg.evaluation.attack.AttackConfig`).
         attack_state_independent: one kernel for every state, only the cells' logits trained
-            (default: measured on Hopper, it lowers the return at every radius from 0.003 with 50k
-            frames, where the state-dependent network needed 150k frames and overshot its radius).
+            (default: on Hopper it attacked at every radius with a third of the state-dependent
+            network's frames, without overshooting: ``docs/results/kl_budget/README.md``).
         selection: ``final`` (``checkpoints/last.pt``) or ``cartpole_rule`` (the thesis's: the first
             kept checkpoint whose 100-episode training average reaches ``selection_threshold``,
             else the one with the best such average).

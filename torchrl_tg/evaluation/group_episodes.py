@@ -20,9 +20,9 @@ construction, not by a tolerance:
   ``[EPISODE_CHUNK, obs_dim]`` input holding the episode's observation in row ``i % EPISODE_CHUNK``,
   as the per-policy path computes it (a GEMM's rounding can depend on its number of rows and a row's
   position; a row's result does not depend on the other rows' values). The stacked seed-group
-  forward (:class:`~torchrl_tg.modules.stacked.StackedHead`, one ``baddbmm`` per layer) was bitwise
-  with ``nn.Linear`` on 10-row Hopper inputs on the machine it was measured on (18,000 outputs, 0
-  differing), but that is a property of the BLAS kernels, not a guarantee; the policy is a few
+  forward (:class:`~torchrl_tg.modules.stacked.StackedHead`, one ``baddbmm`` per layer) can be
+  bitwise with ``nn.Linear`` on some machines (``docs/results/evaluation_speed/``), but that is a
+  property of the BLAS kernels, not a guarantee; the policy is a few
   percent of a step here (``docs/results/evaluation_speed/``), the env stepping and its Python are
   what batching saves;
 - the env: each episode starts from ``env.reset(seed=s)`` then ``env.reset()``, as the

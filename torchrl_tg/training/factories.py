@@ -1,5 +1,7 @@
 """Factories for the training graph, composed in this order by ``train.py``.
 
+(Over 600 lines because each node of the training graph has one factory here and the config's validation of it: they are read together with the config.)
+
 ``make_env`` -> ``make_models`` -> ``make_collector`` -> ``make_loss`` -> ``make_optimizers`` ->
 ``make_logger``. Each takes the matching config node (see :mod:`torchrl_tg.training.config`), so a
 user who keeps their own loop can call any one of them alone.
