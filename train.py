@@ -22,7 +22,7 @@ from omegaconf import DictConfig
 
 from torchrl_tg.training import job
 from torchrl_tg.training.checkpoint import CheckpointError, config_for_resume
-from torchrl_tg.training.config import ConfigError, register_configs
+from torchrl_tg.training.config import ConfigError, register_configs, without_same_named_schemas
 from torchrl_tg.training.trainer import NonFiniteError
 
 register_configs()
@@ -62,4 +62,6 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    # TorchRL's config registry (if something imported it) names some nodes like our files: hide them
+    with without_same_named_schemas():
+        main()

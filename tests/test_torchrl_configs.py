@@ -100,3 +100,26 @@ def test_adversary_node_refuses_an_env_without_noise():
 
     with pytest.raises(ValueError, match="no NoisyVelocity transform"):
         tg_configs.make_transition_adversary_from_env(lambda: GymEnv("InvertedPendulum-v5"))
+
+
+def test_train_py_runs_in_a_process_that_imported_torchrls_config_registry(tmp_path):
+    """TorchRL's registry stores ``logger/csv`` (and others) in Hydra's ConfigStore; Hydra 1.3 would
+    merge ``conf/logger/csv.yaml`` into that node and fail ("Key 'backend' not in
+    'CSVLoggerConfig'"). ``train.py`` hides same-named nodes while it composes, as ``compose_config``
+    does. In a fresh interpreter, so the registry's import is this test's own."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    code = (
+        "import runpy, sys\n"
+        "import torchrl_tg.adapters.torchrl_configs  # registers TorchRL's config nodes\n"
+        f"sys.argv = [{str(root / 'train.py')!r}, 'env=cartpole', 'collector.frames_per_batch=64',\n"
+        "            'collector.total_frames=64', 'eval.interval=64', 'eval.episodes=1', 'eval.max_steps=10',\n"
+        f"            'logger.progress_bar=false', 'hydra.run.dir={tmp_path / 'run'}']\n"
+        f"runpy.run_path({str(root / 'train.py')!r}, run_name='__main__')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert (tmp_path / "run" / "summary.json").is_file()

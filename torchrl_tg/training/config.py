@@ -386,14 +386,14 @@ def compose_config(overrides: Sequence[str] = (), *, config_dir: str | os.PathLi
     if GlobalHydra.instance().is_initialized():  # inside a running Hydra app or another compose
         GlobalHydra.instance().clear()
     config_dir = Path(config_dir or CONF_DIR)
-    with _without_same_named_schemas(config_dir), \
+    with without_same_named_schemas(config_dir), \
             initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
         return compose(config_name=config_name, overrides=list(overrides),
                        return_hydra_config=return_hydra_config)
 
 
 @contextlib.contextmanager
-def _without_same_named_schemas(config_dir: Path):
+def without_same_named_schemas(config_dir: str | os.PathLike = CONF_DIR):
     """Hides ConfigStore entries named like this folder's config files while composing.
 
     Why: Hydra 1.3 still merges a config file with a ConfigStore node of the same group and name
@@ -401,9 +401,11 @@ def _without_same_named_schemas(config_dir: Path):
     imported by ``torchrl_tg.adapters.torchrl_configs``) registers ``logger/csv`` and ``logger/wandb``, so in a process
     that loaded it, ``conf/logger/csv.yaml`` would be merged into TorchRL's ``CSVLoggerConfig`` and
     fail. Our files carry their schemas explicitly (``defaults: [<group>_schema, _self_]``).
+    ``train.py`` runs its Hydra app inside it too.
     """
     from hydra.core.config_store import ConfigStore
 
+    config_dir = Path(config_dir)
     repo = ConfigStore.instance().repo
     hidden = []
     for group_dir in (p for p in config_dir.iterdir() if p.is_dir()):
