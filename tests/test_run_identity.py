@@ -39,21 +39,15 @@ def _train_py(overrides, run_dir, cwd):
     return [sys.executable, str(ROOT / "train.py"), *overrides, f"hydra.run.dir={run_dir}"]
 
 
-def _train_py_here(overrides, run_dir, monkeypatch, capsys) -> tuple[int, str, str]:
-    """``python train.py <overrides> hydra.run.dir=<run_dir>`` in this process (its exit code and
-    output), without a second interpreter's start-up."""
-    import runpy
+def _train_py_here(overrides, run_dir, monkeypatch, capsys) -> tuple[int, str, str]:  # noqa: ARG001
+    """``python train.py <overrides> hydra.run.dir=<run_dir>``: its exit code and output.
 
-    monkeypatch.setattr(sys, "argv", [str(ROOT / "train.py"), *overrides, f"hydra.run.dir={run_dir}"])
-    code = 0
-    try:
-        runpy.run_path(str(ROOT / "train.py"), run_name="__main__")
-    except SystemExit as exit_:
-        code = exit_.code if isinstance(exit_.code, int) else 1
-        if not isinstance(exit_.code, int):
-            print(exit_.code, file=sys.stderr)
-    out = capsys.readouterr()
-    return code, out.out, out.err
+    In a fresh interpreter: run in this process, Hydra's job logging attaches handlers to the
+    test's captured streams, and every later test of the worker then fails on a closed file.
+    """
+    out = subprocess.run(_train_py(overrides, run_dir, run_dir.parent), capture_output=True, text=True,
+                         timeout=300, cwd=run_dir.parent)
+    return out.returncode, out.stdout, out.stderr
 
 
 def _kill_after_checkpoints(cmd, checkpoint: Path, frames: int, cwd, *, seed: int) -> int:
