@@ -29,6 +29,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import math
+import os
 import warnings
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
@@ -240,10 +241,15 @@ def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]], columns: Sequ
         ['run,return', 'a,1.5']
     """
     path = Path(path)
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(columns if columns is not None else rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    tmp = path.with_name(path.name + ".tmp")
+    try:  # written beside and renamed over: a kill mid-write leaves the old file whole
+        with tmp.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(columns if columns is not None else rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
 
 

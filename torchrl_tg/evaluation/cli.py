@@ -123,6 +123,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.exit(2, f"{p.prog}: error: {err}\n")
     print(f"{len(report['rows'])} episode rows in {report['csv']}; {len(report['problems'])} problem(s)"
           + "".join(f"\n  {line}" for line in report["problems"]), file=sys.stderr)
+    if not report["rows"]:
+        print(f"{p.prog}: error: nothing was evaluated (no run under {' '.join(a.paths)} gave an episode)",
+              file=sys.stderr)
+        return 1
     if "wandb" in report:
         w = report["wandb"]
         print(f"wandb: results attached to {len(w['attached'])} run(s), {len(w['groups'])} group evaluation "

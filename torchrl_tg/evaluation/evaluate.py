@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -261,15 +262,35 @@ def evaluate_group_block(members: Sequence[tuple[LoadedRun, Sequence[int]]], con
 
 
 def read_rows(path: Path) -> list[dict[str, str]]:
-    """The rows of an ``episodes.csv`` (strings), or ``[]`` when it does not exist."""
+    """The rows of an ``episodes.csv`` (strings), or ``[]`` when it does not exist.
+
+    A last line cut short by a kill during an append (no final newline) is removed from the file
+    first: its episode is evaluated again, and the next append starts on a line of its own.
+    """
     if not path.is_file():
         return []
+    _drop_torn_tail(path)
     with path.open(newline="") as f:
         reader = csv.DictReader(f)
         if reader.fieldnames is not None and tuple(reader.fieldnames) != COLUMNS:
             raise ValueError(f"{str(path)!r}: columns {reader.fieldnames} are not this version's "
                              f"{list(COLUMNS)}; write to a new --out folder")
         return list(reader)
+
+
+def _drop_torn_tail(path: Path) -> None:
+    """Truncates ``path`` after its last newline when the file does not end with one."""
+    with path.open("rb+") as f:
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        if size == 0:
+            return
+        f.seek(size - 1)
+        if f.read(1) == b"\n":
+            return
+        f.seek(0)
+        data = f.read()
+        f.truncate(data.rfind(b"\n") + 1)
 
 
 def _append(path: Path, rows: list[dict]) -> None:
