@@ -64,8 +64,30 @@ def seed_group(tmp_path_factory):
         assert cfg.logger.group == "ppo_cartpole_s0-1"  # resolved from the group's config
         run(cfg, root / "group")
         _finish_active_runs()
+    _wait_for_run_records(root / "group", seeds=(0, 1))
     (root / "group" / ".hydra").mkdir()
     return root / "group"
+
+
+def _wait_for_run_records(group: Path, seeds, timeout: float = 60.0) -> None:
+    """wandb's offline writer can still be flushing a run's file after ``finish`` returns on a busy
+    machine (seen under xdist with the campaign paused): wait, bounded, until every seed's file has
+    its run record, so the tests read complete files."""
+    import time
+
+    from torchrl_tg.evaluation.wandb_results import wandb_records
+
+    deadline = time.time() + timeout
+    for seed in seeds:
+        run_id = json.loads((group / f"s{seed}" / "wandb_run.json").read_text())["id"]
+        while time.time() < deadline:
+            files = sorted((group / f"s{seed}").rglob(f"offline-run-*-{run_id}/run-{run_id}.wandb"))
+            try:
+                if files and any(r.WhichOneof("record_type") == "run" for r in wandb_records(files[0])):
+                    break
+            except Exception:  # noqa: BLE001  (a file still being written)
+                pass
+            time.sleep(0.5)
 
 
 def test_default_group_single_run_seed_group_and_override():
