@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.util
+
 import pytest
 from omegaconf import MISSING, OmegaConf
 
@@ -19,6 +21,8 @@ from torchrl_tg.training.config import (
 CONF = CONF_DIR
 GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir())
 _compose = compose_config
+# config options that need a package outside the `test` extra: (group, option) -> module
+_OPTIONAL_BACKENDS = {("logger", "tensorboard"): "tensorboard", ("logger", "mlflow"): "mlflow"}
 
 
 def test_groups_present():
@@ -34,6 +38,13 @@ def test_every_option_composes_and_validates(group, option):
         validate_config(_compose([f"+experiment={option}"]))
         return
     cfg = _compose([f"{group}={option}"])
+    missing = _OPTIONAL_BACKENDS.get((group, option))
+    if missing is not None and importlib.util.find_spec(missing) is None:
+        # an optional backend that is not installed (CI's clean install has the `test` extra only):
+        # the option composes, and validation refuses it naming the package and the extra to install
+        with pytest.raises(ConfigError, match=rf"needs the {missing} package .*\[{option}\]"):
+            validate_config(cfg)
+        return
     validate_config(cfg)
     assert OmegaConf.select(cfg, group) is not None
 
