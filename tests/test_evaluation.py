@@ -625,3 +625,30 @@ def test_box_panels_are_the_stds_that_were_evaluated(tmp_path, monkeypatch):
     titles.clear()
     assert figures.boxes_figure(rows([0.05]), tmp_path, 0.01, 0.1)  # no weak std: one panel
     assert titles == ["strongest evaluated Gaussian noise\nstd 0.05"]
+
+
+def test_a_policy_only_checkpoint_evaluates_as_the_full_one_and_refuses_to_resume(runs, tmp_path):
+    """``policy_checkpoint`` (a finished campaign group's committed state) keeps what evaluation
+    reads: the same episodes as the full checkpoint, in a smaller file; resuming from it is refused."""
+    import shutil
+
+    from torchrl_tg.training.checkpoint import (
+        CheckpointError,
+        load_checkpoint,
+        policy_checkpoint,
+        save_atomic,
+    )
+
+    full = runs / "1_tg_ppo"
+    cut = tmp_path / "cut"
+    shutil.copytree(full, cut)
+    payload = torch.load(full / "checkpoints" / "last.pt", weights_only=True, map_location="cpu")
+    save_atomic(policy_checkpoint(payload), cut / "checkpoints" / "last.pt")
+    assert (cut / "checkpoints" / "last.pt").stat().st_size < 0.6 * (full / "checkpoints" / "last.pt").stat().st_size
+    cfg = EvaluationConfig(**{**SMALL, "stds": [0.1]})
+    a = evaluate([full], cfg, out=tmp_path / "a", log=lambda _: None)["rows"]
+    b = evaluate([cut], cfg, out=tmp_path / "b", log=lambda _: None)["rows"]
+    key = ("episode", "return", "length")
+    assert [tuple(r[k] for k in key) for r in a] == [tuple(r[k] for k in key) for r in b] and len(a) == 2
+    with pytest.raises(CheckpointError, match="holds only the policy"):
+        load_checkpoint(cut, config=payload["config"])

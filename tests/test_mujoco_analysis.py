@@ -75,3 +75,18 @@ def test_verdicts_on_known_answers(analyze, tmp_path):
     assert cell["verdict"] == "ours higher"
     missing = next(r for r in out["thesis"] if r["env"] == "Walker2d")
     assert "verdict" not in missing  # no Walker2d data: no verdict
+
+
+def test_the_campaigns_tidy_csv_reads_as_the_evaluations(analyze, tmp_path):
+    """``campaign.py collect``'s columns (``method``, ``seed``) give the same agents as the run paths."""
+    returns = {("tg_thesis", "gaussian_std0.1"): 1000.0, ("ppo", "gaussian_std0.1"): 990.0}
+    _write(tmp_path / "eval.csv", returns)
+    with (tmp_path / "eval.csv").open() as f, (tmp_path / "tidy.csv").open("w", newline="") as g:
+        w = csv.writer(g)
+        w.writerow(["env", "method", "seed", "condition", "return"])
+        for r in csv.DictReader(f):
+            w.writerow([r["env"], analyze.method_of(r["run"]), Path(r["run"]).name[1:], r["condition"], r["return"]])
+    a, b = analyze.read_agents(tmp_path / "eval.csv"), analyze.read_agents(tmp_path / "tidy.csv")
+    assert sorted(a) == sorted(b) and len(a) == 2
+    for key in a:
+        assert sorted(a[key].values()) == sorted(b[key].values()) and len(b[key]) == 15

@@ -154,6 +154,48 @@ def save_atomic(payload: Any, path: str | os.PathLike) -> Path:
     return path
 
 
+#: What a policy-only checkpoint keeps of ``models``: what evaluation rebuilds the policy from (the
+#: actor holds its observation normaliser's statistics; ``normalizer`` is the shared module's).
+POLICY_MODELS = ("actor", "normalizer")
+#: What it keeps of ``extra``: what evaluation reads (the training commit, the CartPole rule's score).
+POLICY_EXTRA = ("commit", "train_return_last100", "budget_extensions")
+
+
+def policy_checkpoint(payload: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint cut to the policy: ``format_version``, ``config``, ``frames``, the
+    :data:`POLICY_MODELS` and ``extra`` marked ``policy_only``.
+
+    For a finished run that is kept only to be evaluated (a campaign's committed state): about a
+    third of a full checkpoint (no critic, adversary, optimisers, RNG or env snapshot). Evaluation
+    loads it as it loads a full one (:func:`~torchrl_tg.evaluation.runs.load_run`);
+    :func:`load_checkpoint` refuses to resume from it.
+
+    Raises:
+        CheckpointError: ``payload`` is not a torchrl_tg checkpoint holding a policy.
+
+    Examples:
+        >>> full = {"format_version": FORMAT_VERSION, "config": {}, "frames": 8, "iteration": 1,
+        ...         "models": {"actor": {}, "normalizer": {}, "critic": {}}, "optimizers": {},
+        ...         "extra": {"commit": "abc", "evaluation": {}}}
+        >>> cut = policy_checkpoint(full)
+        >>> sorted(cut["models"]), cut["extra"]
+        (['actor', 'normalizer'], {'commit': 'abc', 'policy_only': True})
+    """
+    if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"policy_checkpoint: not a torchrl_tg checkpoint (format {FORMAT_VERSION})")
+    missing = [k for k in POLICY_MODELS if k not in payload.get("models", {})]
+    if missing:
+        raise CheckpointError(f"policy_checkpoint: the checkpoint's models lack {missing}")
+    extra = payload.get("extra") or {}
+    return {
+        "format_version": payload["format_version"],
+        "config": payload["config"],
+        "frames": int(payload["frames"]),
+        "models": {k: payload["models"][k] for k in POLICY_MODELS},
+        "extra": {**{k: extra[k] for k in POLICY_EXTRA if k in extra}, "policy_only": True},
+    }
+
+
 def resolve_checkpoint_path(path: str | os.PathLike) -> Path:
     """Accepts a checkpoint file or a run directory (uses ``<dir>/checkpoints/last.pt``)."""
     p = Path(path)
@@ -226,11 +268,15 @@ def load_checkpoint(path: str | os.PathLike, *, config: dict) -> dict[str, Any]:
 
     Raises:
         CheckpointError: missing, truncated or unreadable file (one line naming it), unknown
-            format, or config fields outside :data:`RESUME_FREE_FIELDS` that differ (one line, each
+            format, a policy-only checkpoint (:func:`policy_checkpoint`), or config fields outside :data:`RESUME_FREE_FIELDS` that differ (one line, each
             field with the checkpoint's and this run's value).
     """
     p = resolve_checkpoint_path(path)
     payload = _read_checkpoint(p)
+    if (payload.get("extra") or {}).get("policy_only"):
+        raise CheckpointError(
+            f"resume: {str(p)!r} holds only the policy (a policy_checkpoint, kept to be evaluated): "
+            "it has no critic, optimiser or RNG state to continue training from")
     extensions = check_same_run(payload["config"], config, frames=int(payload["frames"]),
                                 where=f"checkpoint {str(p)!r}",
                                 extensions=payload.get("extra", {}).get("budget_extensions", []))

@@ -209,6 +209,13 @@ class Models:
         return out
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Loads every network; a policy-only state (``actor`` and ``normalizer`` alone, from
+        :func:`~torchrl_tg.training.checkpoint.policy_checkpoint`) loads the policy and leaves the
+        critic, reward scaler and adversary as built (evaluation does not read them)."""
+        if set(state) == {"actor", "normalizer"}:
+            self.actor.load_state_dict(state["actor"])
+            self.normalizer.load_state_dict(state["normalizer"])
+            return
         self.actor.load_state_dict(state["actor"])
         self.critic.load_state_dict(state["critic"])
         self.normalizer.load_state_dict(state["normalizer"])

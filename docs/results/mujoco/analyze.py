@@ -2,9 +2,10 @@
 
     python docs/results/mujoco/analyze.py docs/results/mujoco/episodes.csv --out docs/results/mujoco
 
-Reads ``episodes.csv`` (``torchrl-tg-evaluate``'s schema) over the campaign's runs
-(``<runs>/<env>/<method>/s<seed>``: the method is the run folder's parent, since both TG-PPO
-variants are labelled ``tg_ppo``), and writes:
+Reads the tidy per-episode CSV that ``campaign.py collect`` writes (a ``method`` column: both TG-PPO
+variants are labelled ``tg_ppo`` by the evaluation), or ``torchrl-tg-evaluate``'s own ``episodes.csv``
+over the campaign's runs (``<runs>/<env>/<method>/s<seed>``: the method is the run folder's
+parent), and writes:
 
 - ``cells.csv``: per (env, condition, method) the agents, mean +- SE across agents, the pooled SE
   over episodes (the thesis's), IQM with its stratified-bootstrap 95% CI, the median agent;
@@ -86,11 +87,17 @@ def method_of(run: str) -> str:
 
 
 def read_agents(path: Path) -> dict[tuple[str, str, str], dict[str, list[float]]]:
-    """``(env, condition, method) -> {run: [episode returns]}``."""
+    """``(env, condition, method) -> {agent: [episode returns]}``, from the campaign's tidy CSV
+    (``campaign.py collect``: ``method`` and ``seed`` columns) or from ``torchrl-tg-evaluate``'s
+    (the method read from the ``run`` folder)."""
     out: dict[tuple[str, str, str], dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
     with path.open() as f:
         for row in csv.DictReader(f):
-            out[(row["env"], row["condition"], method_of(row["run"]))][row["run"]].append(float(row["return"]))
+            if row.get("method"):
+                method, agent = row["method"], f"{row['method']}/s{row['seed']}"
+            else:
+                method, agent = method_of(row["run"]), row["run"]
+            out[(row["env"], row["condition"], method)][agent].append(float(row["return"]))
     return out
 
 
@@ -111,7 +118,11 @@ def comparisons(conditions: dict[str, str]) -> list[tuple[str, str, str, str, st
 
 
 def analyze(episodes: Path, conditions: dict[str, str], *, reps: int = 2000) -> dict[str, list[dict]]:
-    from torchrl_tg.evaluation.aggregate import agent_stats, iqm_interval, probability_of_improvement
+    from torchrl_tg.evaluation.aggregate import (
+        agent_stats,
+        iqm_interval,
+        probability_of_improvement,
+    )
 
     agents = read_agents(episodes)
     cells = []

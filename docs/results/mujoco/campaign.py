@@ -4,6 +4,8 @@
     python docs/results/mujoco/campaign.py status                          # frames per job
     python docs/results/mujoco/campaign.py save-state                      # into experiments/state/mujoco
     python docs/results/mujoco/campaign.py restore-state                   # from it, where runs are missing
+    python docs/results/mujoco/campaign.py evaluate [--wait]               # every trained group, weak + strong
+    python docs/results/mujoco/campaign.py collect                         # -> episodes.csv, cost.csv here
 
 Each job is one 15-seed group (``train.py ... num_seeds=15``) in ``RUNS/<env>/<method>/``
 (``RUNS``: ``$TG_CAMPAIGN_RUNS``, default ``/work/runs/mujoco``, outside the work tree so that a
@@ -23,6 +25,7 @@ lives in)::
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import shutil
@@ -55,8 +58,24 @@ COMMON = [f"num_seeds={SEEDS}", "seed=0", f"collector.total_frames={FRAMES}", "c
           f"eval.interval={FRAMES}", "eval.episodes=5", "logger=csv", "logger.progress_bar=false"]
 
 
+#: the thesis's two conditions (PLAN.md, "Evaluation"): 50 deterministic episodes per agent, the same
+#: episode seeds for every agent (``--seed``), Gaussian velocity noise std 0.01 (weak) and 0.1 (strong)
+EVAL_ARGS = ["--noise", "gaussian", "--std", "0.01", "0.1", "--episodes", "50", "--seed", "12345",
+             "--no-figures"]
+HERE = Path(__file__).resolve().parent
+#: the tidy per-episode CSV every number of the results is recomputed from (analyze.py)
+EPISODES_CSV = HERE / "episodes.csv"
+EPISODE_FIELDS = ("env", "method", "seed", "frames", "condition", "noise", "std", "episode", "episode_seed",
+                  "return", "length", "commit")
+
+
 def job_dir(env: str, method: str) -> Path:
     return RUNS / env / method
+
+
+def eval_dir(env: str, method: str) -> Path:
+    """Where a group's evaluation writes (``torchrl-tg-evaluate --out``; it resumes its CSV there)."""
+    return RUNS / "eval" / env / method
 
 
 def command(env: str, method: str) -> list[str]:
@@ -96,8 +115,8 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _claim(env: str, method: str) -> bool:
-    lock = job_dir(env, method).with_suffix(".lock")
+def _claim(env: str, method: str, suffix: str = ".lock") -> bool:
+    lock = job_dir(env, method).with_suffix(suffix)
     lock.parent.mkdir(parents=True, exist_ok=True)
     if lock.exists():
         try:
@@ -142,13 +161,93 @@ def train(worker: int, workers: int, only: list[str] | None) -> None:
             return
 
 
+def evaluated(env: str, method: str) -> bool:
+    return (eval_dir(env, method) / "DONE.json").is_file()
+
+
+def evaluate(wait: bool) -> None:
+    """Evaluates every trained group not yet evaluated (:data:`EVAL_ARGS`, one group at a time,
+    with the evaluation code of the tree this file is in); with ``wait``, keeps looking until every
+    job is trained and evaluated. A killed evaluation resumes from its ``episodes.csv``."""
+    while True:
+        todo = [j for j in JOBS if complete(*j) and not evaluated(*j)]
+        job = next((j for j in todo if _claim(*j, suffix=".eval.lock")), None)
+        if job is None:
+            if not wait or all(evaluated(*j) for j in JOBS):
+                print("evaluate: nothing left to evaluate now", flush=True)
+                return
+            time.sleep(60)
+            continue
+        env, method = job
+        out = eval_dir(env, method)
+        cmd = [sys.executable, "-m", "torchrl_tg.evaluation.cli", str(job_dir(env, method)), "--out", str(out),
+               *EVAL_ARGS]
+        out.mkdir(parents=True, exist_ok=True)
+        tic = time.time()
+        print(f"evaluate: {env}/{method} -> {out}", flush=True)
+        try:
+            with open(out / "evaluate.log", "a") as f:
+                f.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(cmd)}\n")
+                f.flush()
+                rc = subprocess.call(cmd, stdout=f, stderr=subprocess.STDOUT, cwd=ROOT,
+                                     env={**os.environ, "OMP_NUM_THREADS": "1"})
+        finally:
+            job_dir(env, method).with_suffix(".eval.lock").unlink(missing_ok=True)
+        wall = time.time() - tic
+        print(f"evaluate: {env}/{method} exit {rc} after {wall:.0f} s", flush=True)
+        if rc != 0:
+            print(f"evaluate: stopping (see {out / 'evaluate.log'})", flush=True)
+            return
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+        (out / "DONE.json").write_text(json.dumps({"command": cmd, "evaluation_commit": commit,
+                                                   "wall_s": round(wall, 1)}, indent=1))
+
+
+def collect() -> None:
+    """Writes the tidy per-episode CSV (:data:`EPISODES_CSV`, one row per agent, condition and
+    episode, over every evaluated group) and ``eval_cost.csv`` (each evaluated block's wall time
+    and steps per second, from the evaluations' ``cost.csv``) beside this file."""
+    rows, cost = [], []
+    for env, method in JOBS:
+        out = eval_dir(env, method)
+        if not evaluated(env, method):
+            continue
+        with (out / "episodes.csv").open() as f:
+            for r in csv.DictReader(f):
+                seed = Path(r["run"]).name
+                rows.append({"env": r["env"], "method": method, "seed": int(seed[1:]), "frames": r["frames"],
+                             "condition": r["condition"], "noise": r["noise"], "std": r["std"],
+                             "episode": r["episode"], "episode_seed": r["episode_seed"],
+                             "return": f"{float(r['return']):.3f}", "length": r["length"],
+                             "commit": (r["commit"] or "")[:12]})
+        if (out / "cost.csv").is_file():
+            with (out / "cost.csv").open() as f:
+                cost += [{"job": f"{env}/{method}", **r} for r in csv.DictReader(f)]
+    rows.sort(key=lambda r: (r["env"], r["method"], r["seed"], r["condition"], int(r["episode"])))
+    _write(EPISODES_CSV, rows, EPISODE_FIELDS)
+    if cost:
+        _write(HERE / "eval_cost.csv", cost, list(cost[0]))
+    print(f"collect: {len(rows)} episode rows of {len({(r['env'], r['method']) for r in rows})} groups -> "
+          f"{EPISODES_CSV}")
+
+
+def _write(path: Path, rows: list[dict], fields) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(fields))
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(path)
+
+
 def status() -> None:
     import signal
 
     signal.signal(signal.SIGPIPE, signal.SIG_DFL)  # `status | head` ends quietly
     for env, method in JOBS:
         d = job_dir(env, method)
-        state = "complete" if complete(env, method) else ("running" if d.with_suffix(".lock").exists() else "")
+        state = ("evaluated" if evaluated(env, method) else "complete" if complete(env, method)
+                 else "running" if d.with_suffix(".lock").exists() else "")
         frames = frames_done(env, method) if d.exists() else [0] * SEEDS
         print(f"{env:16s} {method:11s} {state:9s} frames per seed {min(frames):>9,d}..{max(frames):>9,d}")
 
@@ -159,12 +258,15 @@ KEEP_LOGS = ("train/episode_return.csv", "eval/return_mean.csv", "time/group_fps
 
 
 def save_state(include_running: bool, min_fraction: float = 0.0) -> None:
-    """Copies each job's state into ``experiments/state/mujoco``: a finished group's policies (no
-    optimiser state), a group in progress (with ``include_running``, and at least ``min_fraction``
+    """Copies each job's state into ``experiments/state/mujoco``: a finished group's policies
+    (:func:`~torchrl_tg.training.checkpoint.policy_checkpoint`: actor and normaliser only), a group in progress (with ``include_running``, and at least ``min_fraction``
     of its frames done) with the full ``last.pt`` of each seed so that it resumes exactly; for both,
     the index, summaries, markers, the stored config and the logs in :data:`KEEP_LOGS` (a restored
     group that continues logs every metric again from there on)."""
     import torch
+
+    sys.path.insert(0, str(ROOT))
+    from torchrl_tg.training.checkpoint import policy_checkpoint
 
     for env, method in JOBS:
         src = job_dir(env, method)
@@ -198,8 +300,7 @@ def save_state(include_running: bool, min_fraction: float = 0.0) -> None:
                 (b / "checkpoints").mkdir(parents=True, exist_ok=True)
                 payload = torch.load(pt, weights_only=True, map_location="cpu")
                 if done:
-                    payload = {k: payload[k] for k in ("format_version", "config", "models", "frames", "extra")
-                               if k in payload}
+                    payload = policy_checkpoint(payload)
                 torch.save(payload, b / "checkpoints" / "last.pt")
         print(f"saved {env}/{method} ({'finished: policies' if done else 'in progress: full state'})")
 
@@ -240,6 +341,9 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--min-fraction", type=float, default=0.0,
                    help="with --include-running: only groups with at least this fraction of their frames")
     sub.add_parser("restore-state")
+    e = sub.add_parser("evaluate")
+    e.add_argument("--wait", action="store_true", help="keep waiting for groups still training")
+    sub.add_parser("collect")
     a = p.parse_args(argv)
     if a.cmd == "train":
         train(a.worker, a.workers, a.only)
@@ -247,6 +351,10 @@ def main(argv: list[str] | None = None) -> int:
         status()
     elif a.cmd == "save-state":
         save_state(a.include_running, a.min_fraction)
+    elif a.cmd == "evaluate":
+        evaluate(a.wait)
+    elif a.cmd == "collect":
+        collect()
     else:
         restore_state()
     return 0
