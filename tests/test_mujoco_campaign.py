@@ -1,0 +1,64 @@
+"""The MuJoCo campaign's bookkeeping (docs/results/mujoco/campaign.py): the job locks and the tidy
+per-episode CSV that ``collect`` writes from the groups' evaluations (what analyze.py reads)."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "docs" / "results" / "mujoco" / "campaign.py"
+
+
+@pytest.fixture()
+def campaign(tmp_path, monkeypatch):
+    monkeypatch.setenv("TG_CAMPAIGN_RUNS", str(tmp_path / "runs"))
+    spec = importlib.util.spec_from_file_location("mujoco_campaign", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    monkeypatch.setattr(module, "HERE", tmp_path / "results")
+    monkeypatch.setattr(module, "EPISODES_CSV", tmp_path / "results" / "episodes.csv")
+    (tmp_path / "results").mkdir()
+    return module
+
+
+def test_a_live_workers_lock_holds_and_a_dead_ones_is_reclaimed(campaign):
+    assert campaign._claim("hopper_v4", "ppo")
+    assert not campaign._claim("hopper_v4", "ppo")  # held by this (live) process
+    lock = campaign.job_dir("hopper_v4", "ppo").with_suffix(".lock")
+    lock.write_text("999999999")  # no such pid
+    assert campaign._claim("hopper_v4", "ppo") and lock.read_text() == str(os.getpid())
+    assert campaign._claim("hopper_v4", "ppo", suffix=".eval.lock")  # evaluation locks are separate
+
+
+def test_collect_writes_one_tidy_row_per_agent_condition_and_episode(campaign):
+    out = campaign.eval_dir("hopper_v4", "tg_thesis")
+    out.mkdir(parents=True)
+    with (out / "episodes.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["run", "env", "frames", "commit", "condition", "noise", "std",
+                                          "episode", "episode_seed", "return", "length"])
+        w.writeheader()
+        for seed in (1, 0):
+            for cond, std in (("gaussian_std0.1", "0.1"), ("gaussian_std0.01", "0.01")):
+                for ep in (1, 0):
+                    w.writerow({"run": f"/x/hopper_v4/tg_thesis/s{seed}", "env": "Hopper-v4", "frames": 1001472,
+                                "commit": "0123456789abcdef", "condition": cond, "noise": "gaussian", "std": std,
+                                "episode": ep, "episode_seed": 100 + ep, "return": 1000.123456 + seed + ep,
+                                "length": 1000})
+    campaign.eval_dir("hopper_v4", "ppo").mkdir(parents=True)  # not evaluated (no DONE.json): not collected
+    campaign.collect()
+    assert campaign.EPISODES_CSV.read_text().splitlines() == [",".join(campaign.EPISODE_FIELDS)]
+    (out / "DONE.json").write_text(json.dumps({"wall_s": 1.0}))
+    campaign.collect()
+    with campaign.EPISODES_CSV.open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 8 and list(rows[0]) == list(campaign.EPISODE_FIELDS)
+    assert {r["method"] for r in rows} == {"tg_thesis"} and {r["seed"] for r in rows} == {"0", "1"}
+    assert [(r["seed"], r["condition"], r["episode"]) for r in rows[:4]] == [
+        ("0", "gaussian_std0.01", "0"), ("0", "gaussian_std0.01", "1"),
+        ("0", "gaussian_std0.1", "0"), ("0", "gaussian_std0.1", "1")]
+    assert rows[-1]["return"] == "1002.123" and rows[0]["commit"] == "0123456789ab"
