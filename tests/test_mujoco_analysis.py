@@ -67,8 +67,12 @@ def test_verdicts_on_known_answers(analyze, tmp_path):
     assert by[("C2", weak, "tg_thesis", "ppo-U")]["verdict"] == "disagrees"
     # the control differs by 1 out of a spread of 15: unresolved
     assert by[("C4", strong, "tg_default", "kl_ball")]["verdict"] == "unresolved"
-    # the Holm family of C1 has 3 comparisons on one env (the others have no data)
-    assert sum(t["claim"] == "C1" for t in out["tests"]) == 3
+    # C1 measured 3 of its 9 planned comparisons (one env has data): Holm runs over all 9, the 6
+    # missing ones at p = 1, so the smallest p is multiplied by 9, not 3
+    c1 = [t for t in out["tests"] if t["claim"] == "C1"]
+    assert len(c1) == 3 and {(t["family_size"], t["family_measured"]) for t in c1} == {(9, 3)}
+    first = min(c1, key=lambda t: t["p_greater"])
+    assert first["p_greater_holm"] == pytest.approx(min(1.0, 9 * first["p_greater"]))
     # thesis cells: Hopper TG-PPO weak (1698) vs ours 1698 + 7.15 mean, CI ~ +-4.4: below ours
     cell = next(r for r in out["thesis"] if r["table"] == "5.2" and r["env"] == "Hopper" and r["method"] == "tg_thesis")
     assert cell["ours_mean"] == pytest.approx(1698 + 7 + 0.15)

@@ -143,9 +143,16 @@ def analyze(episodes: Path, conditions: dict[str, str], *, reps: int = 2000) -> 
         tests.append({"claim": claim, "env": env, "condition": cond, "x": x, "y": y, "n_x": len(a), "n_y": len(b),
                       "mean_x": sum(a) / len(a), "mean_y": sum(b) / len(b), "p_greater": p_gt, "p_less": p_lt,
                       "poi": poi, "poi_low": poi_low, "poi_high": poi_high})
+    planned = comparisons(conditions)
     for claim in sorted({t["claim"] for t in tests}):
         family = [t for t in tests if t["claim"] == claim]
-        for t, pg, pl in zip(family, holm([t["p_greater"] for t in family]), holm([t["p_less"] for t in family])):
+        # the correction is over the claim's whole planned family: a comparison not measured yet
+        # counts as p = 1, so an interim table never resolves what the full one would not
+        pad = [1.0] * (sum(c[0] == claim for c in planned) - len(family))
+        adj_gt = holm([t["p_greater"] for t in family] + pad)
+        adj_lt = holm([t["p_less"] for t in family] + pad)
+        for t, pg, pl in zip(family, adj_gt, adj_lt):
+            t["family_size"], t["family_measured"] = len(family) + len(pad), len(family)
             t["p_greater_holm"], t["p_less_holm"] = pg, pl
             t["verdict"] = verdict(pg, pl)
     thesis = []
