@@ -62,3 +62,14 @@ def test_collect_writes_one_tidy_row_per_agent_condition_and_episode(campaign):
         ("0", "gaussian_std0.01", "0"), ("0", "gaussian_std0.01", "1"),
         ("0", "gaussian_std0.1", "0"), ("0", "gaussian_std0.1", "1")]
     assert rows[-1]["return"] == "1002.123" and rows[0]["commit"] == "0123456789ab"
+
+
+def test_training_cost_sums_the_batches_wall_time(campaign):
+    log = campaign.job_dir("hopper_v4", "ppo") / "s0" / "logs" / "run" / "scalars" / "time" / "group_fps.csv"
+    log.parent.mkdir(parents=True)
+    per_batch = 2048 * campaign.SEEDS
+    log.write_text(f"2048,{per_batch / 2}\n4096,{per_batch / 4}\n6144,{per_batch / 6}\n")  # 2 s, 4 s, 6 s
+    cost = campaign.training_cost("hopper_v4", "ppo")
+    assert cost == {"job": "hopper_v4/ppo", "batches": 3, "frames": 3 * per_batch, "wall_s": 12.0,
+                    "group_fps": round(3 * per_batch / 12, 1), "median_batch_fps": per_batch / 4}
+    assert campaign.training_cost("hopper_v4", "ppo-U") is None

@@ -205,8 +205,9 @@ def evaluate(wait: bool) -> None:
 
 def collect() -> None:
     """Writes the tidy per-episode CSV (:data:`EPISODES_CSV`, one row per agent, condition and
-    episode, over every evaluated group) and ``eval_cost.csv`` (each evaluated block's wall time
-    and steps per second, from the evaluations' ``cost.csv``) beside this file."""
+    episode, over every evaluated group), ``eval_cost.csv`` (each evaluated block's wall time
+    and steps per second, from the evaluations' ``cost.csv``) and ``train_cost.csv`` (each trained
+    group's :func:`training_cost`) beside this file."""
     rows, cost = [], []
     for env, method in JOBS:
         out = eval_dir(env, method)
@@ -223,12 +224,32 @@ def collect() -> None:
         if (out / "cost.csv").is_file():
             with (out / "cost.csv").open() as f:
                 cost += [{"job": f"{env}/{method}", **r} for r in csv.DictReader(f)]
+    train_cost = [c for c in (training_cost(*j) for j in JOBS if complete(*j)) if c is not None]
+    if train_cost:
+        _write(HERE / "train_cost.csv", train_cost, list(train_cost[0]))
     rows.sort(key=lambda r: (r["env"], r["method"], r["seed"], r["condition"], int(r["episode"])))
     _write(EPISODES_CSV, rows, EPISODE_FIELDS)
     if cost:
         _write(HERE / "eval_cost.csv", cost, list(cost[0]))
     print(f"collect: {len(rows)} episode rows of {len({(r['env'], r['method']) for r in rows})} groups -> "
           f"{EPISODES_CSV}")
+
+
+def training_cost(env: str, method: str) -> dict | None:
+    """A trained group's measured cost from its seed 0's ``time/group_fps`` log (the group's
+    aggregate frames per second of each batch): batches, frames, wall time of the batches (setup
+    and checkpoint writes excluded), the median and the overall aggregate rate."""
+    logs = sorted(job_dir(env, method).glob("s0/logs/*/scalars/time/group_fps.csv"))
+    if not logs:
+        return None
+    with logs[0].open() as f:
+        fps = [float(r[1]) for r in csv.reader(f) if r]
+    per_batch = 2048 * SEEDS  # conf/algo/ppo.yaml: 2,048 frames per batch per seed
+    wall = sum(per_batch / x for x in fps)
+    ordered = sorted(fps)
+    return {"job": f"{env}/{method}", "batches": len(fps), "frames": per_batch * len(fps),
+            "wall_s": round(wall, 1), "group_fps": round(per_batch * len(fps) / wall, 1),
+            "median_batch_fps": round(ordered[len(ordered) // 2], 1)}
 
 
 def _write(path: Path, rows: list[dict], fields) -> None:
