@@ -1,7 +1,9 @@
 """Figures of an evaluation (matplotlib, each written as PNG and PDF).
 
 - ``curves_<env>``: training curves, the mean across seeds of the deterministic evaluation return
-  over training frames (read from each run's CSV log) with a +-1 standard-error band; frames in k/M.
+  (and of the training episodes' return) over training frames (read from each run's CSV log) with
+  a +-1 standard-error band; frames in k/M. A group whose runs share no frames is drawn run by run
+  (:func:`draw_curves`), and a group no run of which logged a curve is named in a warning.
 - ``boxes_<env>``: box plots of episode returns per algorithm under the weak and the strong
   Gaussian noise (thesis Figure 5.9; defaults std 0.01 and 0.1).
 - ``noise_<env>``: return vs evaluation noise std, one line per algorithm and distribution, mean
@@ -16,8 +18,9 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 from collections import defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -148,36 +151,68 @@ def common_grid(curves: Sequence[Mapping[float, float]], points: int = 200) -> t
     return [float(x) for x in grid], [tuple(float(h[i]) for h in held) for i in range(len(grid))]
 
 
-def curves_figure(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
+def draw_curves(ax: Any, label: str, curves: Sequence[Mapping[float, float]]) -> None:
+    """Draws one group's runs' curves on ``ax`` under one legend entry ``label``.
+
+    Where the runs share a range of frames (:func:`common_grid`: their logged frames, or at least two
+    points of their common range), the mean across them with a +-1 SE band; where they do not
+    (runs of different frames, e.g. one logged up to 2k frames, another from 4k on), each run on its
+    own in the group's colour, so that no group is lost to an empty mean and no legend entry is left
+    with nothing drawn. A curve of one or two points (an evaluation only at the end) is drawn as
+    markers.
+    """
+    n = len(curves)
+    xs, values = common_grid(curves)
+    if len(set(xs)) > 1 or (xs and all(set(c) == set(xs) for c in curves)):
+        stats = [_mean_se(list(v)) for v in values]
+        m, se = np.array([m for m, _ in stats]), np.array([e for _, e in stats])
+        (line,) = ax.plot(xs, m, marker="o" if len(xs) < 3 else None, label=f"{label} ({n} seed{'' if n == 1 else 's'})")
+        ax.fill_between(xs, m - se, m + se, alpha=0.25, color=line.get_color())
+        return
+    color = None
+    for k, c in enumerate(curves):
+        fx = sorted(c)
+        (line,) = ax.plot(fx, [c[x] for x in fx], marker="o" if len(fx) < 3 else None, color=color,
+                          label=f"{label} ({n} runs, each drawn: no frames in common)" if k == 0 else None)
+        color = line.get_color()
+
+
+def curves_figure(rows: Sequence[Mapping[str, Any]], out: Path, log: Callable[[str], None]) -> list[Path]:
+    """``curves_<env>``: per panel (:data:`CURVE_PANELS`) and group (env, ``algorithm``) the runs'
+    curves (:func:`draw_curves`). A panel is drawn when some group's runs logged its metric; ``log``
+    gets one line per drawn panel naming the groups missing from it (no run of theirs logged it),
+    and one per env where no panel could be drawn at all."""
     runs: dict[tuple[str, str], set[str]] = defaultdict(set)
     for r in rows:
         if r.get("selection") != "checkpoint":
             runs[(r["env"], r["algorithm"])].add(r["run"])
     written = []
     for env in sorted({e for e, _ in runs}):
-        panels = []  # (ylabel, [(label, xs, mean, se)])
+        panels = []  # (ylabel, [(label, curves)])
         for key, ylabel in CURVE_PANELS:
-            lines = []
+            groups, missing = [], []
             for (e, alg), dirs in sorted(runs.items()):
                 if e != env:
                     continue
                 curves = [c for c in (dict(run_curve(d, key)) for d in sorted(dirs)) if c]
-                xs, values = common_grid(curves)
-                if not xs:
-                    continue
-                stats = [_mean_se(list(v)) for v in values]
-                lines.append((f"{alg} ({len(curves)} seed{'' if len(curves) == 1 else 's'})", xs,
-                              np.array([m for m, _ in stats]), np.array([e for _, e in stats])))
-            if lines:
-                panels.append((ylabel, lines))
+                if curves:
+                    groups.append((alg, curves))
+                else:
+                    missing.append(f"{alg!r} ({', '.join(sorted(dirs))})")
+            if groups:
+                panels.append((ylabel, groups))
+                if missing:
+                    log(f"curves_{_slug(env)}: {ylabel} not drawn for {'; '.join(missing)}: no {key} log in "
+                        "these runs")
         if not panels:
+            names = [f"{alg!r}" for e, alg in sorted(runs) if e == env]
+            log(f"curves_{_slug(env)}: not written, no run of {', '.join(names)} logged "
+                f"{' or '.join(key for key, _ in CURVE_PANELS)}")
             continue
         fig, axes = _plt().subplots(1, len(panels), figsize=(6 * len(panels), 4), squeeze=False)
-        for ax, (ylabel, lines) in zip(axes[0], panels):
-            for label, xs, m, se in lines:
-                # a curve of one or two points (an evaluation only at the end) is drawn as markers
-                ax.plot(xs, m, marker="o" if len(xs) < 3 else None, label=label)
-                ax.fill_between(xs, m - se, m + se, alpha=0.25)
+        for ax, (ylabel, groups) in zip(axes[0], panels):
+            for label, curves in groups:
+                draw_curves(ax, label, curves)
             ax.xaxis.set_major_formatter(frames_formatter)
             ax.xaxis.set_major_locator(_plt().MaxNLocator(6))
             ax.set_xlabel("training frames")
@@ -360,9 +395,13 @@ def shift_figures(rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
 
 
 def write_figures(rows: Sequence[Mapping[str, Any]], out: str | Path, *, weak: float = 0.01,
-                  strong: float = 0.1) -> list[Path]:
-    """Every figure the rows have data for, into ``out`` (created); the paths written."""
+                  strong: float = 0.1, log: Callable[[str], None] | None = None) -> list[Path]:
+    """Every figure the rows have data for, into ``out`` (created); the paths written.
+
+    ``log`` receives one line per group a figure cannot draw (default: stderr).
+    """
+    log = log or (lambda line: print(f"warning: {line}", file=sys.stderr, flush=True))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    return (curves_figure(rows, out) + boxes_figure(rows, out, weak, strong) + noise_figure(rows, out)
+    return (curves_figure(rows, out, log) + boxes_figure(rows, out, weak, strong) + noise_figure(rows, out)
             + attack_figure(rows, out) + shift_figures(rows, out))
