@@ -17,12 +17,8 @@ from omegaconf import OmegaConf
 
 from torchrl_tg.evaluation.conditions import EvaluationConfig
 from torchrl_tg.evaluation.evaluate import COST_COLUMNS, evaluate, run_episodes
-from torchrl_tg.evaluation.group_episodes import (
-    EnvPool,
-    experiment_key,
-    run_group_episodes,
-    supports,
-)
+from torchrl_tg.evaluation.experiments import experiment_key
+from torchrl_tg.evaluation.group_episodes import EnvPool, run_group_episodes, supports
 from torchrl_tg.evaluation.parameter_shift import ParameterShift
 from torchrl_tg.training.config import compose_config
 from torchrl_tg.training.factories import make_env, make_models

@@ -46,6 +46,9 @@ def evaluate_and_report(paths: Sequence[str | Path], cfg: EvaluationConfig, *, o
                         group: bool = True) -> dict[str, Any]:
     """:func:`evaluate`, then the tables and the figures from the whole CSV (resumed rows included).
 
+    The report's ``warnings`` are the evaluation's (runs found twice, labels covering several
+    experiments) and the figures' (groups a figure cannot draw), each also printed to stderr.
+
     ``group=False`` evaluates every run on its own (the per-policy path; the same rows, slower).
 
     With ``wandb=True`` each run trained with ``logger=wandb`` also gets its results in its own
@@ -55,8 +58,15 @@ def evaluate_and_report(paths: Sequence[str | Path], cfg: EvaluationConfig, *, o
     result = evaluate(paths, cfg, out=out, group=group)
     tables = aggregate(result["rows"], reps=reps) if result["rows"] else {"summary": [], "poi": [], "shift": []}
     write_tables(tables, out)
-    written = write_figures(result["rows"], Path(out) / "figures") if figures and result["rows"] else []
-    report = {**result, "tables": tables, "figures": [str(p) for p in written]}
+    warnings = list(result["warnings"])
+
+    def warn(line: str) -> None:
+        warnings.append(line)
+        print(f"warning: {line}", file=sys.stderr, flush=True)
+
+    written = (write_figures(result["rows"], Path(out) / "figures", log=warn) if figures and result["rows"]
+               else [])
+    report = {**result, "warnings": warnings, "tables": tables, "figures": [str(p) for p in written]}
     if wandb and result["rows"]:
         from torchrl_tg.evaluation.wandb_results import attach_results
 
@@ -121,8 +131,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                                      wandb=a.wandb, group=not a.per_policy)
     except ValueError as err:
         p.exit(2, f"{p.prog}: error: {err}\n")
-    print(f"{len(report['rows'])} episode rows in {report['csv']}; {len(report['problems'])} problem(s)"
-          + "".join(f"\n  {line}" for line in report["problems"]), file=sys.stderr)
+    print(f"{len(report['rows'])} episode rows in {report['csv']}; {len(report['problems'])} problem(s), "
+          f"{len(report['warnings'])} warning(s)" + "".join(f"\n  {line}" for line in report["problems"])
+          + "".join(f"\n  warning: {line}" for line in report["warnings"]), file=sys.stderr)
     if not report["rows"]:
         print(f"{p.prog}: error: nothing was evaluated (no run under {' '.join(a.paths)} gave an episode)",
               file=sys.stderr)

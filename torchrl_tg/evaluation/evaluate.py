@@ -11,8 +11,18 @@ rerunning the same command skips the (run, condition, episode) keys already in t
 file is finally rewritten in canonical order, so an interrupted and resumed evaluation ends with
 the same CSV as an uninterrupted one.
 
+**Experiments, not labels.** The ``algorithm`` column is the label of the run's experiment
+(:func:`~torchrl_tg.evaluation.experiments.experiment_labels`): the method's name, followed by what
+differs where that name covers several experiments in one env (``tg_ppo kl=0.1`` and
+``tg_ppo beta=1.0``; ``frames=...`` where budgets differ), with a warning naming the folders, so the
+tables and figures pool the agents of one experiment only. Every row of the runs given is written
+with its run's label (a resumed row too). A run that is another run twice (the same experiment,
+seed and weights: a copied folder, a folder and its checkpoint, one folder under two spellings;
+:func:`~torchrl_tg.evaluation.experiments.repeated_runs`) is evaluated once, as the first, with a
+warning naming both; its rows are dropped.
+
 **Group evaluation** (default, ``group=True``): the runs of one experiment (same config, other
-seeds; :func:`~torchrl_tg.evaluation.group_episodes.experiment_key`) are evaluated together, every
+seeds; :func:`~torchrl_tg.evaluation.experiments.experiment_key`) are evaluated together, every
 noise and parameter-shift condition's episodes of all of them stepped as one batch of envs
 (:func:`~torchrl_tg.evaluation.group_episodes.run_group_episodes`), each episode bit for bit the
 per-policy path's (:func:`run_episodes`, still used for attackers, for noise distributions the
@@ -54,14 +64,17 @@ from torchrl_tg.evaluation.conditions import (
     episode_seed,
     make_conditions,
 )
-from torchrl_tg.evaluation.group_episodes import (
-    EnvPool,
-    group_by_experiment,
-    run_group_episodes,
-    supports,
-)
+from torchrl_tg.evaluation.experiments import experiment_labels, group_by_experiment, repeated_runs
+from torchrl_tg.evaluation.group_episodes import EnvPool, run_group_episodes, supports
 from torchrl_tg.evaluation.parameter_shift import mujoco_model
-from torchrl_tg.evaluation.runs import LoadedRun, RunError, discover_runs, load_run, missing_jobs
+from torchrl_tg.evaluation.runs import (
+    LoadedRun,
+    RunError,
+    discover_runs,
+    load_run,
+    missing_jobs,
+    repeated_paths,
+)
 from torchrl_tg.training.factories import make_env
 
 IDENTITY_COLUMNS = ("run", "algorithm", "env", "seed", "frames", "commit", "selection", "checkpoint_frames")
@@ -343,14 +356,16 @@ def evaluate(
 
     Keyword Args:
         out: the output folder (created); an existing ``episodes.csv`` there is resumed.
-        log: receives one line per finished block and per problem (default: stderr).
+        log: receives one line per finished block (naming its run), per problem and per warning
+            (default: stderr).
         group: evaluate the runs of one experiment together where the group path applies
             (:func:`group_applies`; the same rows, faster); ``False``: every run on its own (the
             per-policy path).
 
     Returns:
         ``{"rows": [...] (all rows of the CSV, strings), "problems": [one line per run or
-        condition that could not be evaluated], "runs": [run folders found], "csv": path,
+        condition that could not be evaluated], "warnings": [one line per run found twice and per
+        label covering several experiments], "runs": [run folders found], "csv": path,
         "cost": [this call's cost.csv rows]}``.
 
     Raises:
@@ -372,19 +387,39 @@ def evaluate(
     problems: list[str] = [line for p in dict.fromkeys(Path(p) for p in paths) for line in missing_jobs(p)]
     for line in problems:
         log(line)
+    warnings: list[str] = []
+
+    def warn(line: str) -> None:
+        warnings.append(line)
+        log(f"warning: {line}")
+
+    for line in repeated_paths(list(paths)):
+        warn(line)
     loaded: list[tuple[LoadedRun, dict[str, list[int]]]] = []
     for run_dir in runs:
         todo = {c.name: [i for i in range(cfg.episodes) if (str(run_dir), c.name, i) not in done]
                 for c in conditions}
-        if not any(todo.values()):
-            continue
-        try:
-            run = load_run(run_dir, selection=cfg.selection, threshold=cfg.selection_threshold)
+        try:  # every run, evaluated already or not: its experiment's label and its repeats need it
+            run = load_run(run_dir, selection=cfg.selection, threshold=cfg.selection_threshold,
+                           policy=any(todo.values()))
         except RunError as err:
             problems.append(f"run {str(run_dir)!r} not evaluated: {err}")
             log(problems[-1])
             continue
         loaded.append((run, todo))
+    repeats = repeated_runs([run for run, _ in loaded])
+    for i, j in repeats.items():
+        warn(f"run {loaded[i][0].run!r} is the same checkpoint as {loaded[j][0].run!r} (the same experiment, "
+             f"seed and weights): evaluated once, as {loaded[j][0].run!r}")
+    dropped = {loaded[i][0].run for i in repeats}
+    loaded = [m for i, m in enumerate(loaded) if i not in repeats]
+    labels, notes = experiment_labels([(run.run, run.cfg, run.frames) for run, _ in loaded])
+    for (run, _), label in zip(loaded, labels):
+        run.algorithm = label
+    for line in notes:
+        warn(line)
+    label_of = {run.run: run.algorithm for run, _ in loaded}
+    loaded = [(run, todo) for run, todo in loaded if any(todo.values())]
     costs: list[dict[str, Any]] = []
 
     def record(rows: list[dict], path: str, block_runs: Sequence[LoadedRun], cond: Condition,
@@ -396,7 +431,8 @@ def evaluate(
         for run in block_runs:
             mine = [r for r in rows if r["run"] == run.run]
             mean = sum(r["return"] for r in mine) / len(mine)
-            log(f"{run.algorithm} {run.env} s{run.seed} {cond.name}: {len(mine)} episodes, mean return {mean:.1f}")
+            log(f"{run.run} ({run.algorithm}, {run.env}, seed {run.seed}) {cond.name}: {len(mine)} episodes, "
+                f"mean return {mean:.1f}")
 
     groups = group_by_experiment(loaded, lambda m: m[0].cfg) if group else [[m] for m in loaded]
     for members in groups:
@@ -431,9 +467,11 @@ def evaluate(
         finally:
             if pool is not None:
                 pool.close()
-    rows = _canonical(read_rows(csv_path), [str(r) for r in runs], [c.name for c in conditions])
-    if rows:
+    rows = [{**r, "algorithm": label_of.get(r["run"], r["algorithm"])} for r in read_rows(csv_path)
+            if r["run"] not in dropped]
+    rows = _canonical(rows, [str(r) for r in runs], [c.name for c in conditions])
+    if rows or csv_path.is_file():
         write_csv(csv_path, rows, COLUMNS)
     (out / "problems.txt").write_text("".join(p + "\n" for p in problems))
-    return {"rows": rows, "problems": problems, "runs": [str(r) for r in runs], "csv": str(csv_path),
-            "cost": costs}
+    return {"rows": rows, "problems": problems, "warnings": warnings, "runs": [str(r) for r in runs],
+            "csv": str(csv_path), "cost": costs}

@@ -1,6 +1,7 @@
 """Group evaluation: the deterministic episodes of many agents stepped as one batch of envs.
 
-The agents of one experiment (same config, different seeds; :func:`experiment_key`) meet the same
+The agents of one experiment (same config, different seeds;
+:func:`~torchrl_tg.evaluation.experiments.experiment_key`) meet the same
 episode seeds in every condition (common random numbers). :func:`run_group_episodes` runs every
 (agent, episode) of one condition through one pool of gymnasium envs (:class:`EnvPool`, built once
 per group and reused by every condition), stepped together: ``Hopper``, ``Walker2d``,
@@ -45,16 +46,17 @@ Velocity noise ``gaussian``, ``uniform`` and ``none`` are covered (:func:`suppor
 distributions (``kl_ball``'s per-episode kernels) go through the per-policy path.
 
 Examples:
-    >>> from torchrl_tg.evaluation.group_episodes import experiment_key
-    >>> experiment_key({"seed": 0, "run_name": "a", "env": {"id": "Hopper-v5"}}) == experiment_key(
-    ...     {"seed": 3, "run_name": "b", "env": {"id": "Hopper-v5"}})
+    >>> from omegaconf import OmegaConf
+    >>> from torchrl_tg.evaluation.group_episodes import supports
+    >>> supports(OmegaConf.create({"noise": {"distribution": "uniform"}}))
     True
+    >>> supports(OmegaConf.create({"noise": {"distribution": "kl_ball"}}))
+    False
 """
 
 from __future__ import annotations
 
 import functools
-import json
 from collections.abc import Callable, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -62,7 +64,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import InteractionType, set_interaction_type
 from torch import nn
@@ -80,22 +81,12 @@ from torchrl_tg.envs.noise import (
 )
 from torchrl_tg.envs.simulators import MujocoAdapter, find_simulator
 
-__all__ = ["EnvPool", "GroupResult", "experiment_key", "group_by_experiment", "run_group_episodes", "supports"]
+__all__ = ["EnvPool", "GroupResult", "run_group_episodes", "supports"]
 
-#: config fields that differ between the runs of one experiment without changing what is evaluated
-#: (the seed, names, per-invocation options, where and how it trained)
-RUN_FIELDS = ("seed", "run_name", "resume", "stop_after_frames", "logger", "device", "torch_threads",
-              "checkpoint_interval", "keep_checkpoints", "num_seeds")
 #: the noise distributions the group path draws itself
 DISTRIBUTIONS = ("gaussian", "uniform", "none")
 #: the per-policy path's rollout length cap: its rewards are summed in windows of min(max_steps, this)
 ROLLOUT_STEPS = 100
-
-
-def experiment_key(cfg: Any) -> str:
-    """The experiment a run belongs to: its stored config without :data:`RUN_FIELDS`, as JSON."""
-    d = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
-    return json.dumps({k: v for k, v in d.items() if k not in RUN_FIELDS}, sort_keys=True, default=str)
 
 
 def supports(env_cfg: Any) -> bool:
@@ -444,12 +435,3 @@ def run_group_episodes(
     if own_pool:
         pool.close()
     return result
-
-
-def group_by_experiment(items: Sequence[Any], cfg_of: Callable[[Any], Any]) -> list[list[Any]]:
-    """``items`` grouped by :func:`experiment_key` of ``cfg_of(item)``, in order of first appearance."""
-    groups: dict[str, list[Any]] = {}
-    for item in items:
-        groups.setdefault(experiment_key(cfg_of(item)), []).append(item)
-    return list(groups.values())
-

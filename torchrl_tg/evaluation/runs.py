@@ -22,11 +22,14 @@ The label of a run (:func:`run_label`, the ``algorithm`` column) is the method's
 ``ppo``, ``tg_ac``, ...; :func:`torchrl_tg.training.config.method_label`), with ``-G``/``-U``/``-KL``
 appended for a baseline without an adversary trained under Gaussian/uniform/``kl_ball`` noise:
 ``ppo`` is vanilla PPO, ``ppo-G`` DR-G, ``ppo-U`` DR-U and ``ppo-KL`` DR over TG's KL ball (random
-per-episode kernels of TG's uncertainty set, :mod:`torchrl_tg.envs.kl_ball`).
+per-episode kernels of TG's uncertainty set, :mod:`torchrl_tg.envs.kl_ball`). Where one label covers
+several experiments, the evaluation adds what tells them apart
+(:func:`~torchrl_tg.evaluation.experiments.experiment_labels`).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -38,6 +41,7 @@ from omegaconf import OmegaConf
 
 from torchrl_tg import run_folder as rf
 from torchrl_tg.run_folder import RunFolder
+from torchrl_tg.training.checkpoint import POLICY_MODELS
 from torchrl_tg.training.config import has_adversary, method_label
 from torchrl_tg.training.factories import check_env_id, make_env, make_models
 
@@ -52,7 +56,12 @@ class RunError(ValueError):
 
 @dataclass
 class LoadedRun:
-    """One run's policy and the identity columns of its CSV rows."""
+    """One run's policy and the identity columns of its CSV rows.
+
+    ``algorithm`` is :func:`run_label` until the evaluation names the run's experiment
+    (:func:`~torchrl_tg.evaluation.experiments.experiment_labels`); ``models`` is ``None`` when
+    loaded with ``policy=False``; ``digest`` identifies the weights (:func:`weights_digest`).
+    """
 
     run: str
     cfg: Any
@@ -65,6 +74,7 @@ class LoadedRun:
     selection: str
     checkpoint: str
     checkpoint_frames: int
+    digest: str
 
     def identity(self) -> dict[str, Any]:
         return {"run": self.run, "algorithm": self.algorithm, "env": self.env, "seed": self.seed,
@@ -98,6 +108,36 @@ def run_label(cfg: Any) -> str:
                              f"expected one of {tuple(NOISE_SUFFIX)}")
         label += NOISE_SUFFIX[dist]
     return label
+
+
+def weights_digest(state: Mapping[str, Any]) -> str:
+    """SHA-256 of a checkpoint's policy (the :data:`~torchrl_tg.training.checkpoint.POLICY_MODELS`
+    of its ``models``), names, dtypes and shapes included: equal for the same policy in any file
+    (a copy, the run's policy-only checkpoint).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_tg.evaluation.runs import weights_digest
+        >>> a = {"actor": {"w": torch.ones(2)}, "critic": {"w": torch.zeros(1)}}
+        >>> weights_digest(a) == weights_digest({"actor": {"w": torch.ones(2)}}), weights_digest(a) == weights_digest(
+        ...     {"actor": {"w": torch.ones(2, dtype=torch.float64)}})
+        (True, False)
+    """
+    h = hashlib.sha256()
+
+    def feed(node: Any, name: str) -> None:
+        if isinstance(node, Mapping):
+            for k in sorted(node, key=str):
+                feed(node[k], f"{name}/{k}")
+        elif isinstance(node, torch.Tensor):
+            t = node.detach().cpu().contiguous()
+            h.update(f"{name}:{t.dtype}:{tuple(t.shape)}:".encode())
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+        else:
+            h.update(f"{name}={node!r};".encode())
+
+    feed({k: state[k] for k in POLICY_MODELS if k in state}, "")
+    return h.hexdigest()
 
 
 def rebuild_models(config: Mapping[str, Any], state: Mapping[str, Any]) -> tuple[Any, Any]:
@@ -147,6 +187,21 @@ def discover_runs(paths: list[str | Path]) -> list[Path]:
             if f not in out:
                 out.append(f)
     return out
+
+
+def repeated_paths(paths: list[str | Path]) -> list[str]:
+    """One line per run that two of ``paths`` both hold (a path given twice, a folder and a run in
+    it), which :func:`discover_runs` lists once."""
+    seen: dict[Path, str] = {}
+    lines = []
+    for raw in paths:
+        for run in discover_runs([raw]):
+            if run in seen:
+                lines.append(f"run {str(run)!r} is under two of the given paths ({seen[run]!r} and "
+                             f"{str(raw)!r}): evaluated once")
+            else:
+                seen[run] = str(raw)
+    return lines
 
 
 def expected_jobs(sweep: str | Path) -> list[list[str]] | None:
@@ -277,8 +332,12 @@ def git_commit(run: Path, payload: dict[str, Any] | None = None) -> str | None:
     return extra.get("commit") or None
 
 
-def load_run(run: str | Path, *, selection: str = "final", threshold: float = 500.0) -> LoadedRun:
+def load_run(run: str | Path, *, selection: str = "final", threshold: float = 500.0,
+             policy: bool = True) -> LoadedRun:
     """Loads the selected policy of ``run`` (weights only) and its identity.
+
+    ``policy=False`` reads the identity only (``models`` is ``None``; no env is built): for a run
+    whose episodes are all evaluated already.
 
     Raises:
         RunError: missing or corrupt checkpoint, no kept checkpoints for ``cartpole_rule``, or an
@@ -295,9 +354,10 @@ def load_run(run: str | Path, *, selection: str = "final", threshold: float = 50
     except ValueError as err:
         raise RunError(f"{str(path)!r}: {err}") from None
     try:
-        cfg, models = rebuild_models(payload["config"], payload["models"])
-    except RunError:
-        raise
+        if policy:
+            cfg, models = rebuild_models(payload["config"], payload["models"])
+        else:
+            cfg, models = OmegaConf.create(payload["config"]), None
     except Exception as err:  # noqa: BLE001  (a checkpoint from another version of the code)
         raise RunError(f"{str(path)!r}: cannot rebuild the policy ({type(err).__name__}: "
                        f"{(str(err).splitlines() or [''])[0][:160]})") from None
@@ -312,4 +372,5 @@ def load_run(run: str | Path, *, selection: str = "final", threshold: float = 50
         run=str(path) if selection == "checkpoint" else str(run), cfg=cfg, models=models, algorithm=run_label(cfg), env=str(cfg.env.id),
         seed=int(cfg.seed), frames=int(final_frames), commit=git_commit(run, payload),
         selection=selection, checkpoint=str(path), checkpoint_frames=int(payload["frames"]),
+        digest=weights_digest(payload["models"]),
     )

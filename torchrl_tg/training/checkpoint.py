@@ -53,11 +53,17 @@ BUDGET_FIELD = "collector.total_frames"
 FORMAT_VERSION = 1
 
 
-def _leaves(node: Any, prefix: str = "") -> dict[str, Any]:
+def config_leaves(node: Any, prefix: str = "") -> dict[str, Any]:
+    """The leaves of a plain-dict config by dotted name.
+
+    Examples:
+        >>> config_leaves({"seed": 0, "env": {"id": "Hopper-v5", "noise": {"std": 0.01}}})
+        {'seed': 0, 'env.id': 'Hopper-v5', 'env.noise.std': 0.01}
+    """
     if isinstance(node, dict):
         out: dict[str, Any] = {}
         for k, v in node.items():
-            out.update(_leaves(v, f"{prefix}{k}."))
+            out.update(config_leaves(v, f"{prefix}{k}."))
         return out
     return {prefix[:-1]: node}
 
@@ -70,7 +76,7 @@ def config_differences(stored: dict, config: dict) -> list[str]:
         >>> config_differences({"seed": 0, "logger": {"backend": "csv"}}, {"seed": 1, "logger": {}})
         ['seed: checkpoint=0, this run=1']
     """
-    a, b = _leaves(stored), _leaves(config)
+    a, b = config_leaves(stored), config_leaves(config)
     free = tuple(RESUME_FREE_FIELDS)
     return [
         f"{k}: checkpoint={a.get(k)!r}, this run={b.get(k)!r}"
@@ -220,7 +226,7 @@ def _read_checkpoint(p: Path) -> dict[str, Any]:
 
 
 def _budget(cfg: dict) -> int | None:
-    value = _leaves(cfg).get(BUDGET_FIELD)
+    value = config_leaves(cfg).get(BUDGET_FIELD)
     return None if value is None else int(value)
 
 
