@@ -123,3 +123,33 @@ def test_progress_lines_name_the_run(mixed, tmp_path):
     assert len(progress) == 2
     assert progress[0].startswith(f"{mixed / 'kl0.1_s0'} (tg_ppo, CartPole-v1, seed 0) gaussian_std0.01: 2 episodes")
     assert progress[1].startswith(f"{mixed / 'ppo_s0'} (ppo-G, CartPole-v1, seed 0) gaussian_std0.01: 2 episodes")
+
+
+def test_summarize_labels_experiments_as_the_evaluation_does(tmp_path):
+    """``torchrl-tg-summarize`` pools seeds of one experiment only, and names a label it cannot draw."""
+    import json
+
+    from torchrl_tg.evaluation.summarize import summarize_runs
+
+    def summary_run(name, kl_target, seed, curve):
+        run = tmp_path / name
+        run.mkdir()
+        if curve:
+            (run / "logs" / name / "scalars" / "eval").mkdir(parents=True)
+            (run / "logs" / name / "scalars" / "eval" / "return_mean.csv").write_text(
+                "".join(f"{f},{v}\n" for f, v in curve))
+        cfg = {"algo": {"name": "ppo"}, "seed": seed, "env": {"id": "Hopper-v5", "noise": {"distribution": "gaussian"}},
+               "adversary": {"name": "tg", "kl_target": kl_target, "kl_per_dim": False, "beta": 1.0}}
+        (run / "summary.json").write_text(json.dumps({"config": cfg, "frames": 2048,
+                                                      "final_eval": {"return_mean": 10.0 + seed}}))
+        return run
+
+    runs = [summary_run("kl_s0", 0.1, 0, [(1024, 1.0), (2048, 2.0)]), summary_run("kl_s1", 0.1, 1, [(2048, 3.0)]),
+            summary_run("beta_s0", None, 0, [])]
+    report = summarize_runs(runs, out=tmp_path / "sum")
+    assert [r["label"] for r in report["rows"]] == ["tg_ppo kl=0.1", "tg_ppo kl=0.1", "tg_ppo beta=1.0"]
+    assert {k: v["seeds"] for k, v in report["summary"]["Hopper-v5"].items()} == {"tg_ppo kl=0.1": 2,
+                                                                                  "tg_ppo beta=1.0": 1}
+    labels, drawn = report["warnings"]
+    assert labels.startswith("label 'tg_ppo' covers 2 experiments on Hopper-v5") and str(runs[2]) in labels
+    assert drawn == "curves.png: Hopper-v5, 'tg_ppo beta=1.0' not drawn: none of its 1 run(s) logged eval/return_mean"

@@ -6,6 +6,7 @@ Library use (returns data; writes files only when ``out`` is given)::
     report = summarize_runs(["outputs/run_a", "outputs/run_b"])
     report["rows"]     # one dict per finished run
     report["summary"]  # {env: {label: {"final_return_mean", "sem_over_seeds", "seeds", "per_seed"}}}
+    report["warnings"] # labels covering several experiments, groups the figure cannot draw
 
 Command line (the same function, writing ``runs.csv``, ``summary.json`` and ``curves.png`` into
 ``--out``)::
@@ -15,8 +16,11 @@ Command line (the same function, writing ``runs.csv``, ``summary.json`` and ``cu
 
 Reads each run's ``summary.json`` (final deterministic evaluation, the run's config) and its CSV
 logs (``eval/return_mean`` over frames). Directories without ``summary.json`` (unfinished runs)
-are skipped. Runs are labelled by :func:`torchrl_tg.evaluation.runs.run_label`; the summary's
-standard error over seeds comes from :func:`torchrl_tg.stats.sample_stats`.
+are skipped. Runs are labelled by their experiment, as the evaluation labels them
+(:func:`torchrl_tg.evaluation.experiments.experiment_labels`: :func:`torchrl_tg.evaluation.runs.run_label`,
+and what differs where one such label covers several experiments, e.g. two KL budgets), so seeds
+of different experiments are never pooled; the summary's standard error over seeds comes from
+:func:`torchrl_tg.stats.sample_stats`.
 
 Unlike ``torchrl-tg-evaluate`` (:mod:`torchrl_tg.evaluation.cli`), nothing is evaluated again: this reads
 what training wrote (its final evaluation), in seconds.
@@ -26,30 +30,36 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from torchrl_tg.evaluation.aggregate import write_csv
-from torchrl_tg.evaluation.figures import frames_formatter, pyplot, save_figure
+from torchrl_tg.evaluation.experiments import experiment_labels
+from torchrl_tg.evaluation.figures import (
+    draw_curves,
+    frames_formatter,
+    pyplot,
+    run_curve,
+    save_figure,
+)
 from torchrl_tg.evaluation.runs import run_label
 from torchrl_tg.run_folder import RunFolder
 from torchrl_tg.stats import sample_stats
 
 
-def curve(run: str | Path) -> list[tuple[int, float]]:
-    """``(frames, eval/return_mean)`` points of a run's CSV log (empty if it has none)."""
-    files = sorted(RunFolder(run).logs.glob("*/scalars/eval/return_mean.csv"))
-    if not files:
-        return []
-    rows = [line.split(",") for line in files[0].read_text().splitlines() if line]
-    return [(int(float(s)), float(v)) for s, v in rows]
+def collect(run_dirs: Sequence[str | Path]) -> tuple[list[dict[str, Any]], list[str]]:
+    """One row per finished run (``summary.json`` present): identity and final evaluation.
 
-
-def collect(run_dirs: Sequence[str | Path]) -> list[dict[str, Any]]:
-    """One row per finished run (``summary.json`` present): identity and final evaluation."""
-    rows = []
+    Returns:
+        ``(rows, warnings)``: each row's ``label`` is its experiment's
+        (:func:`~torchrl_tg.evaluation.experiments.experiment_labels`: the method's name, and what
+        differs where that name covers several experiments in one env), with one warning per such
+        name.
+    """
+    rows, configs = [], []
     for r in run_dirs:
         run = Path(r)
         summary_path = RunFolder(run).summary
@@ -69,7 +79,11 @@ def collect(run_dirs: Sequence[str | Path]) -> list[dict[str, Any]]:
             "final_return_sem": ev.get("return_sem"), "final_episodes": ev.get("episodes"),
             "train_return_last100": s.get("train_return_last100"),
         })
-    return rows
+        configs.append(cfg)
+    labels, warnings = experiment_labels([(r["run"], cfg, r["frames"]) for r, cfg in zip(rows, configs)])
+    for r, label in zip(rows, labels):
+        r["label"] = label
+    return rows, warnings
 
 
 def group_final_returns(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -108,54 +122,59 @@ def summarize_runs(run_dirs: Sequence[str | Path], *, out: str | Path | None = N
             (the grouped summary) and ``curves.png`` (evaluation return over frames per run).
 
     Returns:
-        ``{"rows": [...], "summary": {...}}``: :func:`collect`'s rows and
-        :func:`group_final_returns`' summary, exactly what the files hold.
+        ``{"rows": [...], "summary": {...}, "warnings": [...]}``: :func:`collect`'s rows and
+        :func:`group_final_returns`' summary, exactly what the files hold, and one line per label
+        covering several experiments and per label the figure cannot draw (no run of it logged a curve).
 
     Raises:
         ValueError: none of ``run_dirs`` is a finished run, or a ``summary.json`` is malformed.
     """
-    rows = collect(run_dirs)
+    rows, warnings = collect(run_dirs)
     if not rows:
         raise ValueError("no finished run (summary.json) among the given directories")
     summary = group_final_returns(rows)
     if out is not None:
-        write_report(rows, summary, out)
-    return {"rows": rows, "summary": summary}
+        warnings += write_report(rows, summary, out)
+    return {"rows": rows, "summary": summary, "warnings": warnings}
 
 
-def write_report(rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], out: str | Path) -> None:
-    """Writes ``runs.csv``, ``summary.json`` and ``curves.png`` into ``out`` (created)."""
+def write_report(rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], out: str | Path) -> list[str]:
+    """Writes ``runs.csv``, ``summary.json`` and ``curves.png`` into ``out`` (created); returns
+    :func:`plot_curves`' warnings."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_csv(out / "runs.csv", rows)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    plot_curves(rows, out / "curves.png")
+    return plot_curves(rows, out / "curves.png")
 
 
-def plot_curves(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
-    """One panel per env: per label, the mean across seeds of the evaluation return over frames with a
-    +-1 standard-error band (frames where every seed has a point), frames labelled in k/M."""
+def plot_curves(rows: Sequence[Mapping[str, Any]], path: Path) -> list[str]:
+    """One panel per env: per label, the evaluation return over frames of its runs
+    (:func:`~torchrl_tg.evaluation.figures.draw_curves`: the mean across seeds with a +-1
+    standard-error band, or each run where they share no frames), frames labelled in k/M.
+
+    Returns:
+        One line per (env, label) with no curve to draw (none of its runs logged
+        ``eval/return_mean``).
+    """
     from matplotlib.ticker import MaxNLocator
 
     plt = pyplot()
     envs = sorted({r["env"] for r in rows})
     fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 3.8), squeeze=False)
+    warnings = []
     for ax, env in zip(axes[0], envs):
         by_label: dict[str, list[dict[int, float]]] = defaultdict(list)
         for r in rows:
             if r["env"] == env:
-                pts = dict(curve(r["run"]))
-                if pts:
-                    by_label[r["label"]].append(pts)
+                by_label[r["label"]].append(dict(run_curve(r["run"])))
         for label, curves in sorted(by_label.items()):
-            xs = sorted(set.intersection(*(set(c) for c in curves)))
-            if not xs:
-                continue
-            stats = [sample_stats([c[x] for c in curves]) for x in xs]
-            mean = [st.mean for st in stats]
-            se = [0.0 if st.n < 2 else st.sem for st in stats]
-            ax.plot(xs, mean, label=f"{label} ({len(curves)} seeds)")
-            ax.fill_between(xs, [m - e for m, e in zip(mean, se)], [m + e for m, e in zip(mean, se)], alpha=0.25)
+            drawn = [c for c in curves if c]
+            if drawn:
+                draw_curves(ax, label, drawn)
+            else:
+                warnings.append(f"{path.name}: {env}, {label!r} not drawn: none of its {len(curves)} run(s) "
+                                "logged eval/return_mean")
         ax.xaxis.set_major_formatter(frames_formatter)
         ax.xaxis.set_major_locator(MaxNLocator(6))
         ax.set_title(f"{env}: mean across seeds, band +-1 SE")
@@ -163,6 +182,7 @@ def plot_curves(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
         ax.set_ylabel("eval return (deterministic)")
         ax.legend(fontsize=8)
     save_figure(fig, path)
+    return warnings
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -175,6 +195,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         report = summarize_runs(a.runs, out=a.out)
     except ValueError as err:
         p.exit(2, f"{p.prog}: error: {err}\n")
+    for line in report["warnings"]:
+        print(f"warning: {line}", file=sys.stderr)
     print(json.dumps(report["summary"], indent=2))
     return 0
 
