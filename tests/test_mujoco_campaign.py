@@ -73,3 +73,46 @@ def test_training_cost_sums_the_batches_wall_time(campaign):
     assert cost == {"job": "hopper_v4/ppo", "batches": 3, "frames": 3 * per_batch, "wall_s": 12.0,
                     "group_fps": round(3 * per_batch / 12, 1), "median_batch_fps": per_batch / 4}
     assert campaign.training_cost("hopper_v4", "ppo-U") is None
+
+
+def test_collect_keeps_every_attacker_and_the_worst_attackers_episodes(campaign):
+    ev, at = campaign.eval_dir("hopper_v4", "ppo"), campaign.attack_dir("hopper_v4", "ppo")
+    ev.mkdir(parents=True)
+    at.mkdir(parents=True)
+    with (ev / "episodes.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["run", "env", "frames", "commit", "condition", "noise", "std",
+                                          "episode", "episode_seed", "return", "length"])
+        w.writeheader()
+        w.writerow({"run": "/x/hopper_v4/ppo/s0", "env": "Hopper-v4", "frames": 1001472, "commit": "c" * 40,
+                    "condition": "gaussian_std0.1", "noise": "gaussian", "std": 0.1, "episode": 0,
+                    "episode_seed": 1, "return": 500.0, "length": 200})
+    means = {("si", 0): 900.0, ("si", 1): 700.0, ("sd", 0): 800.0, ("sd", 1): 950.0}  # worst: si restart 1
+    with (at / "attackers.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["run", "env", "seed", "family", "restart", "attacker_seed", "kl_radius",
+                                          "std", "attack_frames", "kl_trained", "projection_scale", "kl_check",
+                                          "attack_beta", "episodes", "return_mean", "return_se"])
+        w.writeheader()
+        for (fam, rs), m in means.items():
+            w.writerow({"run": "/x/hopper_v4/ppo/s0", "env": "Hopper-v4", "seed": 0, "family": fam, "restart": rs,
+                        "attacker_seed": 1, "kl_radius": 0.1, "std": 0.01, "attack_frames": 10000, "kl_trained": 0.05,
+                        "projection_scale": 1.3, "kl_check": 0.1, "attack_beta": 0.001, "episodes": 2,
+                        "return_mean": m, "return_se": 1.0})
+    with (at / "attack_episodes.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["run", "condition", "family", "restart", "episode", "episode_seed",
+                                          "return", "length"])
+        w.writeheader()
+        for (fam, rs), m in means.items():
+            for ep in range(2):
+                w.writerow({"run": "/x/hopper_v4/ppo/s0", "condition": "strongest_kl0.1", "family": fam,
+                            "restart": rs, "episode": ep, "episode_seed": 10 + ep, "return": m + ep, "length": 100})
+    for folder in (ev, at):
+        (folder / "DONE.json").write_text("{}")
+    campaign.collect()
+    with (campaign.HERE / "attackers.csv").open() as f:
+        attackers = list(csv.DictReader(f))
+    assert len(attackers) == 4 and [a["worst"] for a in attackers] == ["0", "1", "0", "0"]
+    with campaign.EPISODES_CSV.open() as f:
+        rows = [r for r in csv.DictReader(f) if r["condition"] == campaign.ATTACK_CONDITION]
+    assert [(r["episode"], r["return"], r["frames"]) for r in rows] == [("0", "700.000", "1001472"),
+                                                                       ("1", "701.000", "1001472")]
+    assert rows[0]["commit"] == "c" * 12 and rows[0]["std"] == "0.01"

@@ -5,6 +5,7 @@
     python docs/results/mujoco/campaign.py save-state                      # into experiments/state/mujoco
     python docs/results/mujoco/campaign.py restore-state                   # from it, where runs are missing
     python docs/results/mujoco/campaign.py evaluate [--wait]               # every trained group, weak + strong
+    python docs/results/mujoco/campaign.py attack [--wait]                 # strongest of 4 attackers per agent
     python docs/results/mujoco/campaign.py collect                         # -> episodes.csv, cost.csv here
 
 Each job is one 15-seed group (``train.py ... num_seeds=15``) in ``RUNS/<env>/<method>/``
@@ -71,6 +72,21 @@ EPISODE_FIELDS = ("env", "method", "seed", "frames", "condition", "noise", "std"
 
 def job_dir(env: str, method: str) -> Path:
     return RUNS / env / method
+
+
+#: the strongest-of-attacks protocol (PLAN.md, "Evaluation"; issue 25): per agent 2 families (state-
+#: independent, state-dependent) x 2 restarts, 10k frames each, KL 0.1 nats per step around the
+#: nominal Gaussian std 0.01 for every method (vanilla PPO included), 50 episodes per attacker
+ATTACK_ARGS = ["--radius", "0.1", "--std", "0.01", "--frames", "10000", "--episodes", "50"]
+#: its condition's name in the tidy CSV (the worst attacker's episodes of each agent)
+ATTACK_CONDITION = "strongest_kl0.1_std0.01"
+ATTACKER_FIELDS = ("env", "method", "seed", "family", "restart", "attacker_seed", "kl_radius", "std",
+                   "attack_frames", "kl_trained", "projection_scale", "kl_check", "attack_beta", "episodes",
+                   "return_mean", "return_se", "worst")
+
+
+def attack_dir(env: str, method: str) -> Path:
+    return RUNS / "attack" / env / method
 
 
 def eval_dir(env: str, method: str) -> Path:
@@ -165,38 +181,54 @@ def evaluated(env: str, method: str) -> bool:
     return (eval_dir(env, method) / "DONE.json").is_file()
 
 
-def evaluate(wait: bool) -> None:
-    """Evaluates every trained group not yet evaluated (:data:`EVAL_ARGS`, one group at a time,
-    with the evaluation code of the tree this file is in); with ``wait``, keeps looking until every
-    job is trained and evaluated. A killed evaluation resumes from its ``episodes.csv``."""
+def attacked(env: str, method: str) -> bool:
+    return (attack_dir(env, method) / "DONE.json").is_file()
+
+
+#: the two evaluation phases: (name, ready, done, output folder, command)
+PHASES = {
+    "evaluate": (complete, evaluated, eval_dir,
+                 lambda env, method: [sys.executable, "-m", "torchrl_tg.evaluation.cli", str(job_dir(env, method)),
+                                      "--out", str(eval_dir(env, method)), *EVAL_ARGS]),
+    "attack": (evaluated, attacked, attack_dir,
+               lambda env, method: [sys.executable, str(HERE.parent / "evaluation" / "strongest_attack" / "run.py"),
+                                    str(job_dir(env, method)), "--out", str(attack_dir(env, method)), *ATTACK_ARGS]),
+}
+
+
+def run_phase(phase: str, wait: bool) -> None:
+    """Runs ``phase`` (:data:`PHASES`: ``evaluate`` every trained group with :data:`EVAL_ARGS`,
+    ``attack`` every evaluated one with :data:`ATTACK_ARGS`) on each group it has not done, one at a
+    time, with the code of the tree this file is in; with ``wait``, keeps looking until it has done
+    every job. A killed evaluation resumes from its ``episodes.csv``, a killed attack from its
+    trained attackers (``attackers.pt``) once they are all trained."""
+    ready, done, folder, command_of = PHASES[phase]
     while True:
-        todo = [j for j in JOBS if complete(*j) and not evaluated(*j)]
-        job = next((j for j in todo if _claim(*j, suffix=".eval.lock")), None)
+        todo = [j for j in JOBS if ready(*j) and not done(*j)]
+        job = next((j for j in todo if _claim(*j, suffix=f".{phase}.lock")), None)
         if job is None:
-            if not wait or all(evaluated(*j) for j in JOBS):
-                print("evaluate: nothing left to evaluate now", flush=True)
+            if not wait or all(done(*j) for j in JOBS):
+                print(f"{phase}: nothing left to do now", flush=True)
                 return
             time.sleep(60)
             continue
         env, method = job
-        out = eval_dir(env, method)
-        cmd = [sys.executable, "-m", "torchrl_tg.evaluation.cli", str(job_dir(env, method)), "--out", str(out),
-               *EVAL_ARGS]
+        out, cmd = folder(env, method), command_of(env, method)
         out.mkdir(parents=True, exist_ok=True)
         tic = time.time()
-        print(f"evaluate: {env}/{method} -> {out}", flush=True)
+        print(f"{phase}: {env}/{method} -> {out}", flush=True)
         try:
-            with open(out / "evaluate.log", "a") as f:
+            with open(out / f"{phase}.log", "a") as f:
                 f.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(cmd)}\n")
                 f.flush()
                 rc = subprocess.call(cmd, stdout=f, stderr=subprocess.STDOUT, cwd=ROOT,
                                      env={**os.environ, "OMP_NUM_THREADS": "1"})
         finally:
-            job_dir(env, method).with_suffix(".eval.lock").unlink(missing_ok=True)
+            job_dir(env, method).with_suffix(f".{phase}.lock").unlink(missing_ok=True)
         wall = time.time() - tic
-        print(f"evaluate: {env}/{method} exit {rc} after {wall:.0f} s", flush=True)
+        print(f"{phase}: {env}/{method} exit {rc} after {wall:.0f} s", flush=True)
         if rc != 0:
-            print(f"evaluate: stopping (see {out / 'evaluate.log'})", flush=True)
+            print(f"{phase}: stopping (see {out / f'{phase}.log'})", flush=True)
             return
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
         (out / "DONE.json").write_text(json.dumps({"command": cmd, "evaluation_commit": commit,
@@ -224,6 +256,14 @@ def collect() -> None:
         if (out / "cost.csv").is_file():
             with (out / "cost.csv").open() as f:
                 cost += [{"job": f"{env}/{method}", **r} for r in csv.DictReader(f)]
+    attackers = []
+    for env, method in JOBS:
+        if attacked(env, method):
+            found, episodes = _attack_rows(env, method)
+            attackers += found
+            rows += episodes
+    if attackers:
+        _write(HERE / "attackers.csv", attackers, ATTACKER_FIELDS)
     train_cost = [c for c in (training_cost(*j) for j in JOBS if complete(*j)) if c is not None]
     if train_cost:
         _write(HERE / "train_cost.csv", train_cost, list(train_cost[0]))
@@ -233,6 +273,37 @@ def collect() -> None:
         _write(HERE / "eval_cost.csv", cost, list(cost[0]))
     print(f"collect: {len(rows)} episode rows of {len({(r['env'], r['method']) for r in rows})} groups -> "
           f"{EPISODES_CSV}")
+
+
+def _attack_rows(env: str, method: str) -> tuple[list[dict], list[dict]]:
+    """A group's attackers (every attacker's KLs, mean and SE; ``worst`` marks each agent's lowest
+    mean, the protocol's worst case) and the worst attacker's episodes as tidy rows of
+    :data:`ATTACK_CONDITION` (the other attackers' episodes stay in the run folder)."""
+    out = attack_dir(env, method)
+    with (out / "attackers.csv").open() as f:
+        found = list(csv.DictReader(f))
+    worst: dict[str, dict] = {}
+    for r in found:
+        if r["run"] not in worst or float(r["return_mean"]) < float(worst[r["run"]]["return_mean"]):
+            worst[r["run"]] = r
+    frames = {}
+    with (eval_dir(env, method) / "episodes.csv").open() as f:
+        for r in csv.DictReader(f):
+            frames[Path(r["run"]).name] = (r["frames"], (r["commit"] or "")[:12])
+    attackers = [{**{k: r[k] for k in ATTACKER_FIELDS if k in r}, "env": r["env"], "method": method,
+                  "seed": int(r["seed"]), "worst": int(worst[r["run"]] is r)} for r in found]
+    episodes = []
+    with (out / "attack_episodes.csv").open() as f:
+        for r in csv.DictReader(f):
+            w = worst[r["run"]]
+            if (r["family"], r["restart"]) != (w["family"], w["restart"]):
+                continue
+            seed = Path(r["run"]).name
+            episodes.append({"env": w["env"], "method": method, "seed": int(seed[1:]), "frames": frames[seed][0],
+                             "condition": ATTACK_CONDITION, "noise": "gaussian", "std": w["std"],
+                             "episode": r["episode"], "episode_seed": r["episode_seed"],
+                             "return": f"{float(r['return']):.3f}", "length": r["length"], "commit": frames[seed][1]})
+    return attackers, episodes
 
 
 def training_cost(env: str, method: str) -> dict | None:
@@ -267,7 +338,8 @@ def status() -> None:
     signal.signal(signal.SIGPIPE, signal.SIG_DFL)  # `status | head` ends quietly
     for env, method in JOBS:
         d = job_dir(env, method)
-        state = ("evaluated" if evaluated(env, method) else "complete" if complete(env, method)
+        state = ("attacked" if attacked(env, method) else "evaluated" if evaluated(env, method)
+                 else "complete" if complete(env, method)
                  else "running" if d.with_suffix(".lock").exists() else "")
         frames = frames_done(env, method) if d.exists() else [0] * SEEDS
         print(f"{env:16s} {method:11s} {state:9s} frames per seed {min(frames):>9,d}..{max(frames):>9,d}")
@@ -362,8 +434,9 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--min-fraction", type=float, default=0.0,
                    help="with --include-running: only groups with at least this fraction of their frames")
     sub.add_parser("restore-state")
-    e = sub.add_parser("evaluate")
-    e.add_argument("--wait", action="store_true", help="keep waiting for groups still training")
+    for phase in PHASES:
+        e = sub.add_parser(phase)
+        e.add_argument("--wait", action="store_true", help="keep waiting for groups not ready yet")
     sub.add_parser("collect")
     a = p.parse_args(argv)
     if a.cmd == "train":
@@ -372,8 +445,8 @@ def main(argv: list[str] | None = None) -> int:
         status()
     elif a.cmd == "save-state":
         save_state(a.include_running, a.min_fraction)
-    elif a.cmd == "evaluate":
-        evaluate(a.wait)
+    elif a.cmd in PHASES:
+        run_phase(a.cmd, a.wait)
     elif a.cmd == "collect":
         collect()
     else:
