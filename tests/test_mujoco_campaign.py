@@ -116,3 +116,18 @@ def test_collect_keeps_every_attacker_and_the_worst_attackers_episodes(campaign)
     assert [(r["episode"], r["return"], r["frames"]) for r in rows] == [("0", "700.000", "1001472"),
                                                                        ("1", "701.000", "1001472")]
     assert rows[0]["commit"] == "c" * 12 and rows[0]["std"] == "0.01"
+
+
+def test_learning_curve_is_the_mean_and_se_across_seeds_of_window_means(campaign):
+    for s in range(campaign.SEEDS):
+        log = campaign.job_dir("hopper_v4", "ppo") / f"s{s}" / "logs" / "run" / "scalars" / "train" / "episode_return.csv"
+        log.parent.mkdir(parents=True)
+        # 25 batches; seed s returns s + batch index: a window of 10 batches averages s + 4.5 (+10 per window)
+        log.write_text("".join(f"{2048 * (b + 1)},{s + b}\n" for b in range(25)))
+    curve = campaign.learning_curve("hopper_v4", "ppo")
+    assert [c["frames"] for c in curve] == [2048 * 10, 2048 * 20]  # the last, partial window is dropped
+    mean_seed = (campaign.SEEDS - 1) / 2
+    sd = (sum((s - mean_seed) ** 2 for s in range(campaign.SEEDS)) / (campaign.SEEDS - 1)) ** 0.5
+    assert curve[0]["return_mean"] == pytest.approx(mean_seed + 4.5) and curve[1]["return_mean"] == pytest.approx(mean_seed + 14.5)
+    assert curve[0]["return_se"] == pytest.approx(sd / campaign.SEEDS ** 0.5, abs=0.01)
+    assert {c["seeds"] for c in curve} == {campaign.SEEDS}

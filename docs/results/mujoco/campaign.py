@@ -238,8 +238,9 @@ def run_phase(phase: str, wait: bool) -> None:
 def collect() -> None:
     """Writes the tidy per-episode CSV (:data:`EPISODES_CSV`, one row per agent, condition and
     episode, over every evaluated group), ``eval_cost.csv`` (each evaluated block's wall time
-    and steps per second, from the evaluations' ``cost.csv``) and ``train_cost.csv`` (each trained
-    group's :func:`training_cost`) beside this file."""
+    and steps per second, from the evaluations' ``cost.csv``), ``train_cost.csv`` (each trained
+    group's :func:`training_cost`), ``curves.csv`` (each trained group's :func:`learning_curve`) and,
+    once groups are attacked, ``attackers.csv`` beside this file."""
     rows, cost = [], []
     for env, method in JOBS:
         out = eval_dir(env, method)
@@ -264,6 +265,9 @@ def collect() -> None:
             rows += episodes
     if attackers:
         _write(HERE / "attackers.csv", attackers, ATTACKER_FIELDS)
+    curves = [row for j in JOBS if complete(*j) for row in learning_curve(*j)]
+    if curves:
+        _write(HERE / "curves.csv", curves, list(curves[0]))
     train_cost = [c for c in (training_cost(*j) for j in JOBS if complete(*j)) if c is not None]
     if train_cost:
         _write(HERE / "train_cost.csv", train_cost, list(train_cost[0]))
@@ -304,6 +308,34 @@ def _attack_rows(env: str, method: str) -> tuple[list[dict], list[dict]]:
                              "episode": r["episode"], "episode_seed": r["episode_seed"],
                              "return": f"{float(r['return']):.3f}", "length": r["length"], "commit": frames[seed][1]})
     return attackers, episodes
+
+
+#: batches per point of the learning curves (10 x 2,048 = 20,480 frames per seed)
+CURVE_BATCHES = 10
+
+
+def learning_curve(env: str, method: str) -> list[dict]:
+    """A trained group's learning curve (thesis Figures 5.6-5.7): per window of
+    :data:`CURVE_BATCHES` batches, each seed's mean ``train/episode_return`` over the window, then
+    the mean and standard error across the seeds (every seed of a group logs the same frames)."""
+    per_seed = []
+    for s in range(SEEDS):
+        logs = sorted(job_dir(env, method).glob(f"s{s}/logs/*/scalars/train/episode_return.csv"))
+        if logs:
+            with logs[0].open() as f:
+                per_seed.append({int(r[0]): float(r[1]) for r in csv.reader(f) if r})
+    if not per_seed:
+        return []
+    frames = sorted(set.intersection(*(set(c) for c in per_seed)))
+    out = []
+    for i in range(0, len(frames) - CURVE_BATCHES + 1, CURVE_BATCHES):
+        window = frames[i:i + CURVE_BATCHES]
+        means = [sum(c[f] for f in window) / len(window) for c in per_seed]
+        m = sum(means) / len(means)
+        se = (sum((x - m) ** 2 for x in means) / (len(means) - 1) / len(means)) ** 0.5 if len(means) > 1 else 0.0
+        out.append({"env": env, "method": method, "frames": window[-1], "seeds": len(means),
+                    "return_mean": round(m, 2), "return_se": round(se, 2)})
+    return out
 
 
 def training_cost(env: str, method: str) -> dict | None:

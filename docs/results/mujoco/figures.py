@@ -1,0 +1,109 @@
+"""The MuJoCo experiment's figures, in the thesis's form, from the committed CSVs.
+
+    python docs/results/mujoco/figures.py            # reads curves.csv, episodes.csv here
+
+- ``curves_<env>.png``: training curves (thesis Figures 5.6-5.7): the mean training-episode return
+  across the 15 agents of each method over frames, with a +-1 SE band (``curves.csv``, written by
+  ``campaign.py collect``).
+- ``boxes_<env>.png``: one panel per evaluation condition (weak, strong and, once attacked, the
+  strongest of attacks): a box per method of its agents' mean returns, every agent drawn as a
+  point (thesis Figure 5.9 boxes episodes; here the unit is the agent, as in the statistics).
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[2]
+#: methods in the order of PLAN.md, with the labels the figures show
+METHODS = {"ppo": "PPO", "ppo-G": "DR-G PPO", "ppo-U": "DR-U PPO", "tg_thesis": "TG-PPO (thesis)",
+           "tg_default": "TG-PPO (default)", "kl_ball": "DR over TG's KL ball"}
+#: the campaign's env names (curves.csv) -> the env ids (episodes.csv), which name the figures
+ENV_IDS = {"hopper_v4": "Hopper-v4", "walker2d_v4": "Walker2d-v4", "halfcheetah_v4": "HalfCheetah-v4"}
+CONDITIONS = {"gaussian_std0.01": "weak (std 0.01)", "gaussian_std0.1": "strong (std 0.1)",
+              "strongest_kl0.1_std0.01": "strongest of 4 attacks (KL 0.1, std 0.01)"}
+
+
+def curves_figures(path: Path, out: Path) -> list[Path]:
+    from torchrl_tg.evaluation.figures import frames_formatter, pyplot, save_figure
+
+    plt = pyplot({"font.size": 10, "legend.fontsize": 8})
+    by_env: dict[str, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    with path.open() as f:
+        for r in csv.DictReader(f):
+            by_env[ENV_IDS.get(r["env"], r["env"])][r["method"]].append(r)
+    written = []
+    for env, methods in by_env.items():
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for method in [m for m in METHODS if m in methods]:
+            rows = methods[method]
+            x = [int(r["frames"]) for r in rows]
+            m = [float(r["return_mean"]) for r in rows]
+            se = [float(r["return_se"]) for r in rows]
+            (line,) = ax.plot(x, m, label=f"{METHODS[method]} ({rows[0]['seeds']} agents)")
+            ax.fill_between(x, [a - b for a, b in zip(m, se)], [a + b for a, b in zip(m, se)],
+                            color=line.get_color(), alpha=0.25, linewidth=0)
+        ax.xaxis.set_major_formatter(frames_formatter)
+        ax.set_xlabel("training frames per agent")
+        ax.set_ylabel("training episode return (mean +- SE)")
+        ax.set_title(env)
+        ax.legend(loc="upper left")
+        written += save_figure(fig, out / f"curves_{env}.png")
+    return written
+
+
+def boxes_figures(path: Path, out: Path) -> list[Path]:
+    from torchrl_tg.evaluation.figures import pyplot, save_figure
+
+    plt = pyplot({"font.size": 10})
+    episodes: dict[tuple[str, str, str, str], list[float]] = defaultdict(list)
+    with path.open() as f:
+        for r in csv.DictReader(f):
+            episodes[(r["env"], r["condition"], r["method"], r["seed"])].append(float(r["return"]))
+    agent_means: dict[str, dict[str, dict[str, list[float]]]] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for (env, cond, method, _seed), returns in sorted(episodes.items()):
+        agent_means[env][cond][method].append(sum(returns) / len(returns))
+    written = []
+    for env, conds in agent_means.items():
+        panels = [c for c in CONDITIONS if c in conds]
+        fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels) + 1, 4), squeeze=False)
+        for ax, cond in zip(axes[0], panels):
+            methods = [m for m in METHODS if m in conds[cond]]
+            data = [conds[cond][m] for m in methods]
+            ax.boxplot(data, showfliers=False)
+            for i, values in enumerate(data, start=1):
+                ax.scatter([i + 0.12 * ((k % 5) - 2) / 2 for k in range(len(values))], values, s=8, alpha=0.6)
+            ax.set_xticks(range(1, len(methods) + 1),
+                          [f"{METHODS[m]}\n({len(conds[cond][m])})" for m in methods], rotation=30, ha="right")
+            ax.set_title(CONDITIONS[cond])
+            ax.set_ylabel("agent's mean return over 50 episodes")
+        fig.suptitle(f"{env}: one point per agent")
+        written += save_figure(fig, out / f"boxes_{env}.png")
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    sys.path.insert(0, str(ROOT))
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--curves", type=Path, default=HERE / "curves.csv")
+    p.add_argument("--episodes", type=Path, default=HERE / "episodes.csv")
+    p.add_argument("--out", type=Path, default=HERE / "figures")
+    a = p.parse_args(argv)
+    a.out.mkdir(parents=True, exist_ok=True)
+    written = []
+    if a.curves.is_file():
+        written += curves_figures(a.curves, a.out)
+    if a.episodes.is_file():
+        written += boxes_figures(a.episodes, a.out)
+    print("\n".join(map(str, written)) or "no data yet")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
