@@ -22,13 +22,30 @@ TINY = ["env=cartpole", "collector.frames_per_batch=128", "collector.total_frame
         "logger=wandb", "logger.progress_bar=false"]
 
 
-def offline_runs(root: Path, run_id: str) -> list[dict]:
-    """Each offline run folder of ``run_id`` under ``root``: its run record and summary keys."""
+def offline_runs(root: Path, run_id: str, timeout: float = 60.0) -> list[dict]:
+    """Each offline run folder of ``run_id`` under ``root``: its run record and summary keys.
+
+    wandb's offline writer can still be flushing a run's file after ``finish`` returns on a busy
+    machine (seen under xdist): each file is read once it holds its run record and its size has
+    stopped changing for a second, waiting at most ``timeout`` seconds in all."""
+    import time
+
     from torchrl_tg.evaluation.wandb_results import wandb_records
 
+    deadline = time.time() + timeout
     found = []
     for f in sorted(root.rglob(f"offline-run-*-{run_id}/run-{run_id}.wandb")):
-        recs = wandb_records(f)
+        recs: list = []
+        while True:
+            size = f.stat().st_size
+            time.sleep(1.0)
+            try:
+                recs = wandb_records(f)
+                complete = any(r.WhichOneof("record_type") == "run" for r in recs)
+            except Exception:  # noqa: BLE001  (a file still being written)
+                complete = False
+            if (complete and f.stat().st_size == size) or time.time() > deadline:
+                break
         run = next(r.run for r in recs if r.WhichOneof("record_type") == "run")
         summary = {}
         for r in recs:
