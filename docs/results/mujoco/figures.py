@@ -22,6 +22,9 @@ ROOT = HERE.parents[2]
 #: methods in the order of PLAN.md, with the labels the figures show
 METHODS = {"ppo": "PPO", "ppo-G": "DR-G PPO", "ppo-U": "DR-U PPO", "tg_thesis": "TG-PPO (thesis)",
            "tg_default": "TG-PPO (default)", "kl_ball": "DR over TG's KL ball"}
+#: one colour per method in every figure (the thesis's: DR-G blue, DR-U red, TG-PPO green)
+COLORS = {"ppo": "tab:gray", "ppo-G": "tab:blue", "ppo-U": "tab:red", "tg_thesis": "tab:green",
+          "tg_default": "tab:olive", "kl_ball": "tab:purple"}
 #: the campaign's env names (curves.csv) -> the env ids (episodes.csv), which name the figures
 ENV_IDS = {"hopper_v4": "Hopper-v4", "walker2d_v4": "Walker2d-v4", "halfcheetah_v4": "HalfCheetah-v4"}
 CONDITIONS = {"gaussian_std0.01": "weak (std 0.01)", "gaussian_std0.1": "strong (std 0.1)",
@@ -44,7 +47,7 @@ def curves_figures(path: Path, out: Path) -> list[Path]:
             x = [int(r["frames"]) for r in rows]
             m = [float(r["return_mean"]) for r in rows]
             se = [float(r["return_se"]) for r in rows]
-            (line,) = ax.plot(x, m, label=f"{METHODS[method]} ({rows[0]['seeds']} agents)")
+            (line,) = ax.plot(x, m, label=f"{METHODS[method]} ({rows[0]['seeds']} agents)", color=COLORS[method])
             ax.fill_between(x, [a - b for a, b in zip(m, se)], [a + b for a, b in zip(m, se)],
                             color=line.get_color(), alpha=0.25, linewidth=0)
         ax.xaxis.set_major_formatter(frames_formatter)
@@ -75,8 +78,9 @@ def boxes_figures(path: Path, out: Path) -> list[Path]:
             methods = [m for m in METHODS if m in conds[cond]]
             data = [conds[cond][m] for m in methods]
             ax.boxplot(data, showfliers=False)
-            for i, values in enumerate(data, start=1):
-                ax.scatter([i + 0.12 * ((k % 5) - 2) / 2 for k in range(len(values))], values, s=8, alpha=0.6)
+            for i, (method, values) in enumerate(zip(methods, data), start=1):
+                ax.scatter([i + 0.12 * ((k % 5) - 2) / 2 for k in range(len(values))], values, s=8, alpha=0.7,
+                           color=COLORS[method])
             ax.set_xticks(range(1, len(methods) + 1),
                           [f"{METHODS[m]}\n({len(conds[cond][m])})" for m in methods], rotation=30, ha="right")
             ax.set_title(CONDITIONS[cond])
