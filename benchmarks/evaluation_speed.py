@@ -13,6 +13,10 @@ three seeds, four experiments of three); HalfCheetah and Walker2d, three untrain
 experiment; random-init actors: HalfCheetah episodes always run 1,000 steps, Walker2d's fall early).
 
     .venv/bin/python benchmarks/evaluation_speed.py --out docs/results/evaluation_speed
+
+``--runs FOLDER --env-id ID`` times a trained group instead (e.g. a MuJoCo campaign group of 15
+agents), ``--std`` sets the noise, ``--no-per-policy`` skips the per-policy path (raw and group
+only, interleaved: raw, group, raw per repetition).
 """
 
 from __future__ import annotations
@@ -70,11 +74,11 @@ def untrained_runs(name: str, folder: Path, seeds=(0, 1, 2)) -> Path:
     return folder
 
 
-def timed_evaluate(runs: Path, episodes: int, group: bool) -> tuple[float, int, str]:
+def timed_evaluate(runs: Path, episodes: int, group: bool, std: float = 0.1) -> tuple[float, int, str]:
     from torchrl_tg.evaluation import EvaluationConfig
     from torchrl_tg.evaluation.evaluate import evaluate
 
-    cfg = EvaluationConfig(episodes=episodes, noise=["gaussian"], stds=[0.1], seed=12345)
+    cfg = EvaluationConfig(episodes=episodes, noise=["gaussian"], stds=[std], seed=12345)
     with tempfile.TemporaryDirectory() as out:
         t = time.perf_counter()
         report = evaluate(runs, cfg, out=out, log=lambda _: None, group=group)
@@ -91,26 +95,37 @@ def main(argv=None) -> int:
     p.add_argument("--reps", type=int, default=2)
     p.add_argument("--raw-steps", type=int, default=5000)
     p.add_argument("--out", help="folder for results.json")
+    p.add_argument("--runs", type=Path, help="a trained group to time instead of --envs' runs")
+    p.add_argument("--env-id", help="with --runs: the env id its raw stepping is timed on")
+    p.add_argument("--std", type=float, default=0.1, help="Gaussian velocity noise std (default 0.1)")
+    p.add_argument("--no-per-policy", action="store_true", help="time raw stepping and the group path only")
     a = p.parse_args(argv)
+    if (a.runs is None) != (a.env_id is None):
+        p.error("--runs and --env-id go together")
     torch.set_num_threads(1)
     results = []
     with tempfile.TemporaryDirectory() as tmp:
-        for name, episodes in zip(a.envs, a.episodes + [a.episodes[-1]] * len(a.envs)):
-            runs = (ROOT / "experiments/state/evaluation/hopper" if name == "hopper"
+        jobs = ([(a.env_id, a.episodes[0], a.env_id, a.runs)] if a.runs is not None else
+                [(name, episodes, IDS[name], None)
+                 for name, episodes in zip(a.envs, a.episodes + [a.episodes[-1]] * len(a.envs))])
+        for name, episodes, env_id, given in jobs:
+            runs = (given if given is not None else ROOT / "experiments/state/evaluation/hopper" if name == "hopper"
                     else untrained_runs(name, Path(tmp) / name))
             for rep in range(a.reps):
-                row = {"env": name, "rep": rep, "episodes_per_agent": episodes}
-                raw_before = raw_rate(IDS[name], a.raw_steps)
-                g_wall, g_steps, g_csv = timed_evaluate(runs, episodes, True)
-                raw_mid = raw_rate(IDS[name], a.raw_steps)
-                p_wall, p_steps, p_csv = timed_evaluate(runs, episodes, False)
-                raw_after = raw_rate(IDS[name], a.raw_steps)
-                raw = statistics.mean([raw_before, raw_mid, raw_after])
-                row.update(raw_steps_per_s=raw, raw_spread=[raw_before, raw_mid, raw_after],
-                           group_wall_s=g_wall, per_policy_wall_s=p_wall, steps=g_steps,
-                           group_steps_per_s=g_steps / g_wall, per_policy_steps_per_s=p_steps / p_wall,
-                           group_over_raw=g_steps / g_wall / raw, per_policy_over_raw=p_steps / p_wall / raw,
-                           group_over_per_policy=p_wall / g_wall, same_csv=g_csv == p_csv)
+                row = {"env": name, "rep": rep, "episodes_per_agent": episodes, "std": a.std}
+                raw_before = raw_rate(env_id, a.raw_steps)
+                g_wall, g_steps, g_csv = timed_evaluate(runs, episodes, True, a.std)
+                raw_mid = raw_rate(env_id, a.raw_steps)
+                raws = [raw_before, raw_mid]
+                row.update(group_wall_s=g_wall, steps=g_steps, group_steps_per_s=g_steps / g_wall)
+                if not a.no_per_policy:
+                    p_wall, p_steps, p_csv = timed_evaluate(runs, episodes, False, a.std)
+                    raws.append(raw_rate(env_id, a.raw_steps))
+                    row.update(per_policy_wall_s=p_wall, per_policy_steps_per_s=p_steps / p_wall,
+                               per_policy_over_raw=p_steps / p_wall / statistics.mean(raws),
+                               group_over_per_policy=p_wall / g_wall, same_csv=g_csv == p_csv)
+                raw = statistics.mean(raws)
+                row.update(raw_steps_per_s=raw, raw_spread=raws, group_over_raw=g_steps / g_wall / raw)
                 results.append(row)
                 print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()
                                   if k != "raw_spread"}), flush=True)

@@ -652,3 +652,31 @@ def test_a_policy_only_checkpoint_evaluates_as_the_full_one_and_refuses_to_resum
     assert [tuple(r[k] for k in key) for r in a] == [tuple(r[k] for k in key) for r in b] and len(a) == 2
     with pytest.raises(CheckpointError, match="holds only the policy"):
         load_checkpoint(cut, config=payload["config"])
+
+
+def test_rebuilt_models_of_one_architecture_are_independent_copies_holding_their_own_state():
+    """rebuild_models builds an architecture's networks once and copies them per run: every run's
+    networks hold exactly its own state, and no run's networks are another's."""
+    from omegaconf import OmegaConf
+
+    from torchrl_tg.evaluation import runs as runs_module
+    from torchrl_tg.training.factories import make_env, make_models
+
+    cfg = compose_config(TINY)
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    states = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        env = make_env(cfg.env, seed=0)
+        states.append(make_models(cfg.algo, cfg.adversary, cfg.env, env).state_dict())
+        env.close()
+    assert not all(torch.equal(states[0]["actor"][k], states[1]["actor"][k]) for k in states[0]["actor"])
+    runs_module._TEMPLATES.clear()
+    (_, a), (_, b) = (runs_module.rebuild_models({**plain, "seed": s}, states[s]) for s in (0, 1))
+    assert len(runs_module._TEMPLATES) == 1 and a.actor is not b.actor
+    for models, state in ((a, states[0]), (b, states[1])):
+        for name, value in models.actor.state_dict().items():
+            assert torch.equal(value, state["actor"][name]), name
+    with torch.no_grad():
+        next(b.actor.parameters()).add_(1.0)
+    assert all(torch.equal(v, states[0]["actor"][k]) for k, v in a.actor.state_dict().items())

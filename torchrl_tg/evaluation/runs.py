@@ -140,16 +140,38 @@ def weights_digest(state: Mapping[str, Any]) -> str:
     return h.hexdigest()
 
 
+#: the config nodes that decide a run's networks (:func:`~torchrl_tg.training.factories.make_models`)
+ARCHITECTURE_NODES = ("algo", "adversary", "env", "collector")
+#: untouched networks per architecture, copied for each run (:func:`rebuild_models`); a few at most
+_TEMPLATES: dict[str, Any] = {}
+_MAX_TEMPLATES = 8
+
+
 def rebuild_models(config: Mapping[str, Any], state: Mapping[str, Any]) -> tuple[Any, Any]:
     """``(cfg, models)`` of a checkpoint: its ``config`` (a DictConfig)
     and the run's networks (:func:`~torchrl_tg.training.factories.make_models`) holding ``state``
-    (the payload's ``"models"``)."""
+    (the payload's ``"models"``).
+
+    The networks of one architecture (the config's :data:`ARCHITECTURE_NODES`; the seeds of a group
+    share one) are built once, with a TorchRL proof env for their specs, and deep-copied for every
+    further run before ``state`` is loaded: building them was a fifth of a 15-agent group
+    evaluation's time (``docs/results/evaluation_speed/``).
+    """
+    import copy
+
     cfg = OmegaConf.create(config)
-    proof = make_env(cfg.env, seed=0)
-    n_envs = cfg.collector.num_envs * cfg.collector.num_workers
-    models = make_models(cfg.algo, cfg.adversary, cfg.env, proof,
-                         env_batch_shape=(n_envs,) if n_envs > 1 else ())
-    proof.close()
+    key = json.dumps({k: config.get(k) for k in ARCHITECTURE_NODES}, sort_keys=True, default=str)
+    template = _TEMPLATES.get(key)
+    if template is None:
+        proof = make_env(cfg.env, seed=0)
+        n_envs = cfg.collector.num_envs * cfg.collector.num_workers
+        template = make_models(cfg.algo, cfg.adversary, cfg.env, proof,
+                               env_batch_shape=(n_envs,) if n_envs > 1 else ())
+        proof.close()
+        if len(_TEMPLATES) >= _MAX_TEMPLATES:
+            _TEMPLATES.pop(next(iter(_TEMPLATES)))
+        _TEMPLATES[key] = template
+    models = copy.deepcopy(template)
     models.load_state_dict(state)
     return cfg, models
 
