@@ -336,3 +336,39 @@ def test_strongest_attack_keeps_every_attacker_and_the_minimum(tmp_path):
     assert "read from" in lines[-len(rows) - 1]
     assert again["attackers"] == rows
     assert (tmp_path / "attackers.csv").read_text().count("\n") == 5
+
+
+def test_reprojection_moves_a_state_dependent_attacker_back_onto_its_radius_on_its_own_states(monkeypatch):
+    """With ``reprojections=R`` a state-dependent attacker that a batch puts more than ``tolerance``
+    off its radius is projected again on that batch (and a state-independent one never is); R = 0
+    is the single projection, attacker for attacker."""
+    from torchrl_tg.evaluation import attack as attack_module
+
+    policies, _ = _group_case()
+    base = AttackConfig(std=STD, beta=0.5, frames=100, frames_per_batch=100, epochs=1, minibatch=50)
+    args = ([policies[0]], [_cartpole_env_cfg()], [3])
+    kw = dict(radii=[0.05], std=STD, base=base, restarts=1)
+    calls = []
+    real = attack_module.project_to_radius
+
+    def spy(adversary, radius, inputs, **k):
+        out = real(adversary, radius, inputs, **k)
+        calls.append((adversary, out))
+        return out
+
+    monkeypatch.setattr(attack_module, "project_to_radius", spy)
+    once = attack_module.train_attackers(*args, **kw)
+    assert [a.projections for a in once] == [1, 1] and len(calls) == 2
+    calls.clear()
+    # tolerance 0: every further batch re-projects the state-dependent attacker (its states move)
+    again = attack_module.train_attackers(*args, **kw, reprojections=2, tolerance=0.0)
+    si, sd = again
+    assert (si.family, si.projections, sd.family, sd.projections) == ("si", 1, "sd", 3)
+    assert [c[0] is sd.adversary for c in calls] == [False, True, True, True]
+    assert sd.kl_projected == pytest.approx(0.05, rel=1e-5) and si.kl_check == pytest.approx(0.05, rel=1e-5)
+    assert sd.scale == pytest.approx(calls[1][1]["scale"] * calls[2][1]["scale"] * calls[3][1]["scale"])
+    # the state-independent attacker is the same with or without reprojection (the same batches before)
+    before, after = once[0].adversary.state_dict(), si.adversary.state_dict()
+    assert before.keys() == after.keys() and all(torch.equal(before[k], after[k]) for k in before)
+    with pytest.raises(ValueError, match="reprojections must be"):
+        attack_module.train_attackers(*args, **kw, reprojections=-1)

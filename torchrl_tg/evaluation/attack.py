@@ -547,10 +547,12 @@ class TrainedAttacker:
         kl_dual: mean per-batch KL over the last quarter of training (what the dual ascent holds).
         kl_trained: the trained attacker's mean KL over the live steps of a fresh batch it collected.
         scale: :func:`project_to_radius`'s scale of the logits' deviation (1: not projected).
-        kl_projected: the KL over that same batch after projection (= radius to 1e-6).
-        kl_check: the final attacker's mean KL over a second fresh batch that it collected itself
+        kl_projected: the KL over the batch of the last projection, after it (= radius to 1e-6).
+        kl_check: the final attacker's mean KL over a fresh batch that it collected itself
             (for ``sd`` the states move with the attacker; for ``si`` equal to ``kl_projected``).
         beta: the final dual variable.
+        projections: how many times it was projected (``sd``: once, then again on its own states
+            while they put it off its radius, :func:`train_attackers`' ``reprojections``).
     """
 
     agent: int
@@ -567,6 +569,7 @@ class TrainedAttacker:
     kl_projected: float
     kl_check: float
     beta: float
+    projections: int = 1
 
     def noise_source(self):
         """The attacker's noise draw (for ``run_episodes``/``NoisyVelocity``)."""
@@ -590,6 +593,8 @@ def train_attackers(
     restarts: int = 2,
     project: bool = True,
     batch_policy: bool = True,
+    reprojections: int = 0,
+    tolerance: float = 0.02,
 ) -> list[TrainedAttacker]:
     """Every attacker of the strongest-of-attacks protocol, trained as one group.
 
@@ -597,8 +602,15 @@ def train_attackers(
     an attacker with ``base``'s settings, ``kl_target=radius``, ``std``, the family's
     ``state_independent`` and seed ``seeds[i] + 1000 r``. All train together
     (:func:`train_attack_group`). Then each collects one batch; with ``project`` it is moved onto
-    its radius over that batch's live states (:func:`project_to_radius`), and it collects a second
+    its radius over that batch's live states (:func:`project_to_radius`), and it collects a last
     batch on which its KL is measured again (:attr:`TrainedAttacker.kl_check`).
+
+    A state-dependent attacker's KL is a mean over states, and projecting it changes the states it
+    visits: the KL over its own states can land off the radius (measured: 5 of 24 ``sd`` attackers
+    of the committed Hopper agents more than 10% off around std 0.1). With ``reprojections = R``
+    each attacker collects ``R`` more batches before the last one, and a state-dependent one whose
+    KL over a batch is more than ``tolerance`` (relative) off its radius is projected again over it
+    (a fixed-point iteration on its own state distribution). ``R = 0``: one projection, as before.
 
     Returns:
         the attackers, agent-major, then radius, family, restart.
@@ -626,18 +638,28 @@ def train_attackers(
                     envs.append(env_cfg)
                     cfgs.append(replace(base, kl_target=float(radius), std=float(std),
                                         state_independent=FAMILIES[family], seed=int(seed) + 1000 * r))
+    if int(reprojections) != reprojections or reprojections < 0:
+        raise ValueError(f"train_attackers: reprojections must be an integer >= 0, got {reprojections!r}")
+    rounds = 1 + (int(reprojections) if project else 0)  # batches that may project; then the check
     kls: dict[tuple[int, int], float] = {}
     projections: dict[int, dict[str, float]] = {}
+    counts: dict[int, int] = {}
 
     def on_extra(g: int, adversary: nn.Module, k: int, batch) -> None:
         inputs = _live_inputs(batch)
-        kls[(g, k)] = float(_mean_kl_at_scales(adversary, inputs)(1.0))
+        kls[(g, k)] = kl = float(_mean_kl_at_scales(adversary, inputs)(1.0))
+        radius = cfgs[g].kl_target
         if k == 0:
-            projections[g] = (project_to_radius(adversary, cfgs[g].kl_target, inputs) if project
-                              else {"scale": 1.0, "kl_after": kls[(g, 0)]})
+            projections[g] = (project_to_radius(adversary, radius, inputs) if project
+                              else {"scale": 1.0, "kl_after": kl})
+            counts[g] = int(project)
+        elif k < rounds and not cfgs[g].state_independent and abs(kl / radius - 1.0) > tolerance:
+            again = project_to_radius(adversary, radius, inputs)
+            projections[g] = {**again, "scale": projections[g]["scale"] * again["scale"]}
+            counts[g] += 1
 
-    adversaries, histories, _ = train_attack_group(pols, envs, cfgs, batch_policy=batch_policy, extra_batches=2,
-                                                   on_extra=on_extra)
+    adversaries, histories, _ = train_attack_group(pols, envs, cfgs, batch_policy=batch_policy,
+                                                   extra_batches=rounds + 1, on_extra=on_extra)
     out = []
     for g, (i, radius, family, r) in enumerate(keys):
         h = histories[g]
@@ -646,5 +668,5 @@ def train_attackers(
             agent=i, family=family, restart=r, radius=radius, std=float(std), seed=cfgs[g].seed,
             adversary=adversaries[g], history=h, kl_dual=sum(last) / len(last) if last else float("nan"),
             kl_trained=kls[(g, 0)], scale=projections[g]["scale"], kl_projected=projections[g]["kl_after"],
-            kl_check=kls[(g, 1)], beta=h[-1]["beta"]))
+            kl_check=kls[(g, rounds)], beta=h[-1]["beta"], projections=counts[g]))
     return out

@@ -37,7 +37,8 @@ from torchrl_tg.stats import sample_stats
 
 ATTACKER_COLUMNS = ("run", "algorithm", "env", "seed", "condition", "family", "restart", "attacker_seed",
                     "kl_radius", "std", "attack_frames", "kl_dual", "kl_trained", "projection_scale",
-                    "kl_projected", "kl_check", "attack_beta", "episodes", "return_mean", "return_se")
+                    "kl_projected", "kl_check", "projections", "attack_beta", "episodes", "return_mean",
+                    "return_se")
 EPISODE_COLUMNS = ("run", "condition", "family", "restart", "episode", "episode_seed", "return", "length")
 
 
@@ -75,6 +76,7 @@ def strongest_attack(
     episodes: int = 50,
     seed: int = 12345,
     project: bool = True,
+    reprojections: int = 0,
     out: str | Path | None = None,
     log: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
@@ -87,7 +89,7 @@ def strongest_attack(
     Keyword Args:
         base: the attackers' other settings (default: gamma 1, lambda 1, beta 0.05, 1,000-frame
             batches, as the evaluation's attacker).
-        families, restarts, project: :func:`~torchrl_tg.evaluation.attack.train_attackers`'s.
+        families, restarts, project, reprojections: :func:`~torchrl_tg.evaluation.attack.train_attackers`'s.
         episodes: deterministic episodes per attacker (in chunks of the evaluation's
             :data:`~torchrl_tg.evaluation.evaluate.EPISODE_CHUNK`).
         seed: the evaluation seed (the attackers' training seeds are ``seed + 7 run.seed + 1``, plus
@@ -115,6 +117,8 @@ def strongest_attack(
     saved = Path(out) / "attackers.pt" if out is not None else None
     settings = {"condition": condition, "base": base.__dict__, "families": tuple(families), "restarts": restarts,
                 "project": project, "seed": seed, "runs": [r.run for r in runs]}
+    if reprojections:  # (absent when 0: attackers saved before the option existed stay reusable)
+        settings["reprojections"] = int(reprojections)
     t0 = time.perf_counter()
     attackers = None
     if saved is not None and saved.is_file():
@@ -126,7 +130,7 @@ def strongest_attack(
         attackers = train_attackers(
             [r.models.actor for r in runs], env_cfgs, [int(seed) + 7 * int(r.seed) + 1 for r in runs],
             radii=[condition.kl_radius], std=std, base=base, families=tuple(families), restarts=restarts,
-            project=project)
+            project=project, reprojections=reprojections)
         if saved is not None:
             saved.parent.mkdir(parents=True, exist_ok=True)
             torch.save({"settings": settings, "attackers": attackers}, saved)
@@ -149,7 +153,7 @@ def strongest_attack(
             **ident, "condition": name, "family": a.family, "restart": a.restart, "attacker_seed": a.seed,
             "kl_radius": a.radius, "std": a.std, "attack_frames": condition.frames, "kl_dual": a.kl_dual,
             "kl_trained": a.kl_trained, "projection_scale": a.scale, "kl_projected": a.kl_projected,
-            "kl_check": a.kl_check, "attack_beta": a.beta, "episodes": episodes, "return_mean": stats.mean,
+            "kl_check": a.kl_check, "projections": a.projections, "attack_beta": a.beta, "episodes": episodes, "return_mean": stats.mean,
             "return_se": stats.sem if math.isfinite(stats.sem) else ""})
         for i, (s, (ret, length)) in enumerate(zip(seeds, results)):
             episode_rows.append({"run": run.run, "condition": name, "family": a.family, "restart": a.restart,

@@ -35,6 +35,8 @@ def main(argv=None) -> int:
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--agents", type=int, default=None, help="the first N runs only (a smoke run)")
     p.add_argument("--no-project", action="store_true")
+    p.add_argument("--reprojections", type=int, default=0,
+                   help="extra projections of a state-dependent attacker on its own states (default 0)")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     runs = [load_run(r) for r in discover_runs(a.paths)][: a.agents]
@@ -42,7 +44,8 @@ def main(argv=None) -> int:
     base = AttackConfig(beta=0.05, gamma=1.0, lmbda=1.0, frames_per_batch=1_000, minibatch=100)
     t0 = time.perf_counter()
     res = strongest_attack(runs, cond, base=base, families=tuple(a.families), restarts=a.restarts,
-                           episodes=a.episodes, project=not a.no_project, out=a.out)
+                           episodes=a.episodes, project=not a.no_project,
+                           reprojections=a.reprojections, out=a.out)
     worst = strongest_of(res["attackers"])
     write_csv(Path(a.out) / "worst.csv", worst["agents"])
     (Path(a.out) / "strongest.md").write_text(strongest_markdown(worst))
