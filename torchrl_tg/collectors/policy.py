@@ -24,11 +24,25 @@ the actor on a TensorDict (slow but general).
 
 ``_dist_sample`` is a private method of tensordict 0.14 (pinned in ``pyproject.toml``); the
 deterministic-policy test exercises it.
+
+Inside :meth:`LeanPolicy.frozen` (what :class:`~torchrl_tg.collectors.VectorCollector` enters for
+one rollout, which changes no weight, scale or statistic) the project's Gaussian actor
+(``make_actor_critic``: an ``ObservationNormalizer``, an MLP of ``nn.Linear`` and stateless
+activations, ``AddStateIndependentNormalScale``, ``IndependentNormal`` sampled with
+``return_log_prob``) runs as one precomputed plan (:class:`_GaussianPlan`): the normaliser's
+statistics, the layers' weights, the scale and ``Normal.log_prob``'s scale-only terms are taken
+once per rollout, and each step runs the same torch operations on the same tensors in the same
+order (``F.linear``, the activation, ``Normal.rsample``'s ``empty().normal_()``, ``log_prob``'s
+arithmetic, ``Independent``'s sum), without the modules' ``__call__``, the two distribution objects
+and their argument broadcasting per step. Same bits and the same generator draws
+(``tests/test_vector_collector.py``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import math
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import torch
@@ -106,6 +120,10 @@ class LeanPolicy:
         self._log_prob_key = prob.log_prob_key if prob.return_log_prob else None
         self.in_keys = in_keys
         self.out_keys = out_keys
+        #: the leaf modules before the probabilistic one (set by :meth:`from_actor`)
+        self._modules: list[nn.Module] = []
+        #: the per-rollout plan while :meth:`frozen` is active (``None`` otherwise)
+        self._plan: _GaussianPlan | None = None
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -138,7 +156,21 @@ class LeanPolicy:
         out_keys = [k for m in leaves[:-1] for k in m.out_keys] + list(prob.dist_sample_keys)
         if prob.return_log_prob:
             out_keys.append(prob.log_prob_key)
-        return cls(steps, prob, needed, out_keys)
+        lean = cls(steps, prob, needed, out_keys)
+        lean._modules = list(leaves[:-1])
+        return lean
+
+    @contextlib.contextmanager
+    def frozen(self) -> Iterator[None]:
+        """Within it, calls with ``ExplorationType.RANDOM`` run a plan built once from the current
+        weights, scale and normaliser statistics (see the module docstring), when the actor is the
+        project's Gaussian one; otherwise, and for other interaction types, the usual path.
+        Enter it only around code that changes none of them (one rollout)."""
+        self._plan = _GaussianPlan.build(self)
+        try:
+            yield
+        finally:
+            self._plan = None
 
     # ------------------------------------------------------------------ call
     def __call__(
@@ -153,6 +185,8 @@ class LeanPolicy:
         """
         if interaction is None:
             interaction = interaction_type() or self._prob.default_interaction_type
+        if self._plan is not None and interaction is InteractionType.RANDOM:
+            return self._plan(values)
 
         for step in self._steps:
             step(values)
@@ -201,3 +235,95 @@ def _module_step(m: TensorDictModule) -> Callable[[dict], None]:
             values[k] = v
 
     return step_many
+
+
+_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # the constant of torch's Normal.log_prob
+
+
+class _GaussianPlan:
+    """One rollout's policy call for the project's Gaussian actor (see the module docstring).
+
+    Per step: ``(obs - mean) / sqrt(var + eps)`` clipped (``ObservationNormalizer.normalize``), the
+    MLP layer by layer, ``loc + eps * scale`` with ``eps = empty(loc.shape).normal_()`` from torch's
+    global generator (``Normal.rsample``), and ``-((action - loc) ** 2) / (2 * var) - log(scale) -
+    log(sqrt(2 pi))`` summed over the last dim (``Normal.log_prob``, ``Independent``), where
+    ``scale``, ``2 * var`` and ``log(scale)`` are computed once per loc shape (the scale is
+    state-independent). With torch's argument validation on (its default), a NaN action raises the
+    ``ValueError`` the distribution would have raised.
+    """
+
+    def __init__(self, normalizer, layers, scale_module, keys) -> None:
+        self.normalizer = normalizer
+        mean, scale = normalizer._cast_stats(torch.get_default_dtype(), normalizer.mean.device)
+        self._stats_dtype = mean.dtype
+        self._mean, self._std = mean, scale
+        self._clip = float(normalizer.clip)
+        self.layers = layers
+        self.scale_module = scale_module
+        self.norm_key, self.loc_key, self.scale_key, self.sample_key, self.log_prob_key = keys
+        self._scale_terms: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+        self._validate = bool(torch.distributions.Distribution._validate_args)
+
+    @classmethod
+    def build(cls, lean: LeanPolicy) -> _GaussianPlan | None:
+        """The plan for ``lean``'s actor with its current tensors, or ``None`` if it is not the
+        project's Gaussian actor."""
+        from tensordict.nn import AddStateIndependentNormalScale
+        from torchrl.modules.distributions import IndependentNormal
+
+        from torchrl_tg.modules import ObservationNormalizer
+        from torchrl_tg.modules.stacked import flat_layers, layer_plan, no_forward_hooks
+
+        mods, prob = lean._modules, lean._prob
+        if (len(mods) != 2 or type(mods[0]) is not ObservationNormalizer or type(mods[1]) is not TensorDictModule
+                or prob.distribution_class is not IndependentNormal or lean._dist_kwargs
+                or lean._log_prob_key is None or lean._dist_keys != ["loc", "scale"]):
+            return None
+        norm, head = mods
+        if getattr(head, "out_to_in_map", False) or list(head.in_keys) != [norm.out_keys[0]]:
+            return None
+        if list(head.out_keys) != list(lean._dist_in_keys) or len(head.out_keys) != 2:
+            return None
+        net = head.module
+        seq = list(net) if isinstance(net, nn.Sequential) else [net]
+        if not seq or type(seq[-1]) is not AddStateIndependentNormalScale:
+            return None
+        flat = flat_layers(nn.Sequential(*seq[:-1])) if len(seq) > 1 else None
+        if flat is None or not no_forward_hooks([net, *seq, norm]):
+            return None
+        layers = layer_plan(flat)
+        if layers is None:
+            return None
+        keys = (norm.out_keys[0], *head.out_keys, lean._sample_keys[0], lean._log_prob_key)
+        return cls(norm, layers, seq[-1], keys)
+
+    def _terms(self, loc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        key = (loc.shape, loc.dtype)
+        terms = self._scale_terms.get(key)
+        if terms is None:
+            scale = self.scale_module.forward(loc)[1]  # state-independent: loc's shape only
+            if self._validate and not bool((scale > 0).all()):
+                raise ValueError("LeanPolicy: the actor's scale is not positive (a diverged policy?).")
+            terms = self._scale_terms[key] = (scale, 2 * scale**2, scale.log())
+        return terms
+
+    def __call__(self, values: dict[NestedKey, torch.Tensor]) -> dict[NestedKey, torch.Tensor]:
+        obs = values["observation"]
+        if obs.dtype is not self._stats_dtype or obs.device != self._mean.device:  # normalize's casts
+            values[self.norm_key] = h = self.normalizer.normalize(obs)
+        else:
+            h = (obs - self._mean) / self._std
+            if math.isfinite(self._clip):
+                h = h.clamp(-self._clip, self._clip)
+            values[self.norm_key] = h
+        for fn, args in self.layers:
+            h = fn(h, *args)
+        loc = h
+        scale, two_var, log_scale = self._terms(loc)
+        action = loc + torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_() * scale
+        if self._validate and bool(action.isnan().any()):
+            raise ValueError("LeanPolicy: the actor's action is NaN (a diverged policy?).")
+        values[self.loc_key], values[self.scale_key] = loc, scale
+        values[self.sample_key] = action
+        values[self.log_prob_key] = (-((action - loc) ** 2) / two_var - log_scale - _LOG_SQRT_2PI).sum(-1)
+        return values

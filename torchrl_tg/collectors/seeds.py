@@ -538,7 +538,7 @@ class SeedGroupCollector(VectorCollector):
 
         def seed_td(s: int) -> TensorDictBase:
             if not cache:
-                cache.append(TensorDict(inputs_fn(), batch_size=[self.num_envs]))
+                cache.append(TensorDict(dict(inputs_fn()), batch_size=[self.num_envs]))
             return cache[0][s * n : (s + 1) * n]
 
         outs = []

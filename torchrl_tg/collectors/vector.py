@@ -46,6 +46,7 @@ state (MuJoCo ``mj_getState(mjSTATE_INTEGRATION)``, CartPole ``state``), its ``n
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any, Literal
@@ -97,6 +98,38 @@ def torchrl_seed_chain(seed: int, n: int) -> list[int]:
     for _ in range(n - 1):
         out.append(int(seed_generator(out[-1])))
     return out
+
+
+class _StepInputs(Mapping):
+    """One step's ``[N]`` inputs for a noise source, each tensor made when it is read.
+
+    ``observation`` and ``nominal_observation`` (views of the step's rows of the numpy buffers) and
+    the policy's outputs (``[N, ...]``; with one env, the unbatched outputs with a leading env dim):
+    what the collector used to build as a dict, for the one or two entries a source reads.
+    """
+
+    __slots__ = ("_obs", "_nominal", "_out", "_single")
+
+    def __init__(self, obs: np.ndarray, nominal: np.ndarray, out: Mapping[Any, torch.Tensor], single: bool) -> None:
+        self._obs, self._nominal, self._out, self._single = obs, nominal, out, single
+
+    def __getitem__(self, key: Any) -> torch.Tensor:
+        if key == "observation":
+            return torch.from_numpy(self._obs)
+        if key == "nominal_observation":
+            return torch.from_numpy(self._nominal)
+        if key not in self._out:
+            raise KeyError(key)
+        value = self._out[key]
+        return value.unsqueeze(0) if self._single else value
+
+    def __iter__(self) -> Iterator[Any]:
+        yield "observation"
+        yield "nominal_observation"
+        yield from (k for k in self._out if k not in ("observation", "nominal_observation"))
+
+    def __len__(self) -> int:
+        return 2 + sum(k not in ("observation", "nominal_observation") for k in self._out)
 
 
 class VectorCollector:
@@ -336,7 +369,7 @@ class VectorCollector:
         if self._noise_source is not None:
             inputs = inputs_fn()
             if not (isinstance(inputs, TensorDictBase) or getattr(self._noise_source, "accepts_mappings", False)):
-                inputs = TensorDict(inputs, batch_size=[n])  # a general source gets the TensorDict it expects
+                inputs = TensorDict(dict(inputs), batch_size=[n])  # a general source gets the TensorDict it expects
             return noise_from_source(
                 self._noise_source, inputs, (n, d), owner="VectorCollector", batch="num_envs"
             ).numpy()
@@ -383,7 +416,20 @@ class VectorCollector:
     # ------------------------------------------------------------------ collection
     @torch.no_grad()
     def rollout(self) -> TensorDictBase:
-        """Collects one batch of ``frames_per_batch`` frames."""
+        """Collects one batch of ``frames_per_batch`` frames.
+
+        The rollout changes no weight or statistic, so the policy's :class:`LeanPolicy` and a noise
+        source that offers ``frozen()`` (:class:`~torchrl_tg.modules.adversary.AdversaryNoiseSource`)
+        run inside their ``frozen()`` context: constants taken once per batch, the same bits.
+        """
+        with contextlib.ExitStack() as stack:
+            for part in (self._lean, self._noise_source):
+                frozen = getattr(part, "frozen", None)
+                if frozen is not None:
+                    stack.enter_context(frozen())
+            return self._collect()
+
+    def _collect(self) -> TensorDictBase:
         if not self._started:
             self._reset_all()
         n, T = self.num_envs, self.frames_per_batch // self.num_envs
@@ -395,7 +441,7 @@ class VectorCollector:
         nobs_b, nnom_b, nnoise_b = np.empty((T, n, obs_dim), f32), np.empty((T, n, obs_dim), f32), np.zeros((T, n, D), f32)
         rew_b, nret_b = np.empty((T, n), f32), np.empty((T, n), f32)
         term_b, trunc_b = np.empty((T, n), bool), np.empty((T, n), bool)
-        pol_b: dict[Any, torch.Tensor] = {}
+        pol_steps: list[dict[Any, torch.Tensor]] = []  # the policy's outputs, stacked after the loop
 
         envs, adapters, idx = self.envs, self._adapters, self._index_np
         cur_obs, cur_nom, cur_noise = self._obs, self._nominal, self._noise
@@ -415,12 +461,7 @@ class VectorCollector:
             obs_t = torch.from_numpy(obs_b[t])
             # one env: run the policy unbatched, like TorchRL on a batch-less env (same kernels)
             out = self._policy_outputs(obs_t[0] if single else obs_t)
-            if t == 0:
-                for k, v in out.items():
-                    if k != "observation":
-                        pol_b[k] = torch.empty((T, n, *v.shape[(0 if single else 1):]), dtype=v.dtype)
-            for k, buf in pol_b.items():
-                buf[t] = out[k]
+            pol_steps.append(out)
             action = out["action"]
             if discrete:
                 act_np = action.reshape(n).tolist()
@@ -428,10 +469,8 @@ class VectorCollector:
                 sim_action = action if low is None else action.clamp(low, high)
                 act_np = sim_action.reshape(n, -1).numpy()
 
-            def step_inputs(t=t) -> dict[Any, torch.Tensor]:
-                return {"observation": torch.from_numpy(obs_b[t]),
-                        "nominal_observation": torch.from_numpy(nom_b[t]),
-                        **{k: b[t] for k, b in pol_b.items()}}
+            def step_inputs(t=t, out=out) -> _StepInputs:
+                return _StepInputs(obs_b[t], nom_b[t], out, single)
 
             noise = self._draw_noise(step_inputs)
             # step every env, then do the bookkeeping on [n] arrays (elementwise: the same bits
@@ -476,6 +515,10 @@ class VectorCollector:
                 cur_traj[i] = self._new_traj_id(i)
                 self._redraw_kernel(i)
         self._frames += n * T
+        # [T, n, ...] (one env: the unbatched outputs stacked, then the env dim)
+        pol_b = {k: torch.stack([o[k] for o in pol_steps]) for k in pol_steps[0] if k != "observation"}
+        if single:
+            pol_b = {k: v.unsqueeze(1) for k, v in pol_b.items()}
         return self._assemble(
             n, T, obs_b, nom_b, noise_b, steps_b, ret_b, traj_b, nobs_b, nnom_b, nnoise_b,
             rew_b, nret_b, term_b, trunc_b, pol_b,

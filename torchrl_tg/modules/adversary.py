@@ -11,10 +11,12 @@ modes (see :class:`TransitionAdversary`).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+import contextlib
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from typing import Literal
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -34,6 +36,7 @@ from torchrl_tg.modules.sigma_points import (
     thesis_log_nominal_prob,
     validate_sigma_point_args,
 )
+from torchrl_tg.modules.stacked import flat_layers, layer_plan, no_forward_hooks
 
 __all__ = ["AdversaryNoiseSource", "SigmaPointKernel", "TransitionAdversary", "make_transition_adversary"]
 
@@ -747,6 +750,20 @@ class AdversaryNoiseSource:
         self.adversary = adversary
         self.generator = generator
         self.normalized_observation_key = normalized_observation_key
+        #: the per-rollout plan while :meth:`frozen` is active (``None`` otherwise)
+        self._plan: _SamplingPlan | None = None
+
+    @contextlib.contextmanager
+    def frozen(self) -> Iterator[None]:
+        """Within it, calls run a plan built once from the adversary's current weights (see
+        :class:`_SamplingPlan`), when its network is an MLP on the CPU in exact mode; otherwise the
+        usual path. Enter it only around code that changes no weight (one rollout: what
+        :class:`~torchrl_tg.collectors.VectorCollector` does)."""
+        self._plan = _SamplingPlan.build(self)
+        try:
+            yield
+        finally:
+            self._plan = None
 
     @property
     def std(self) -> float:
@@ -756,10 +773,92 @@ class AdversaryNoiseSource:
 
     def __call__(self, inputs: TensorDictBase | Mapping[NestedKey, torch.Tensor]) -> torch.Tensor:
         adv, key = self.adversary, self.normalized_observation_key
+        plan = self._plan
+        if plan is not None:
+            if torch.is_grad_enabled():
+                with torch.no_grad():
+                    out = plan(inputs)
+            else:  # the collector's rollout: no context manager per step
+                out = plan(inputs)
+            if out is not None:
+                return out
         with torch.no_grad():
             normalized = inputs.get(key, None) if key is not None else None
             dist = adv.dist_from_logits(adv.logits_from_input(adv.network_input(inputs, normalized=normalized)))
             return dist.sample_from_uniforms(dist.draw_uniforms(dist.batch_shape, self.generator))
+
+
+class _SamplingPlan:
+    """One rollout's :class:`AdversaryNoiseSource` call, with its constants taken once.
+
+    The same operations as the usual path (:meth:`TransitionAdversary.network_input`,
+    :meth:`~TransitionAdversary.logits_from_input`, :meth:`SigmaPointKernel.draw_uniforms` and the
+    CPU branch of :meth:`SigmaPointKernel.sample_from_uniforms`), on the same tensors in the same
+    order, so the same bits and generator draws; without per step: the modules' ``__call__``
+    (the layers run as ``F.linear`` and the activations' ``forward`` on the weights of the
+    moment), a :class:`SigmaPointKernel` built and validated, the cell tables looked up and two
+    uniform buffers allocated (they are reused: nothing returned aliases them). Built for exact
+    mode on the CPU with an MLP network; a step it does not cover (no normalised observation
+    given, index actions, other widths) returns ``None`` and takes the usual path.
+    """
+
+    def __init__(self, source: AdversaryNoiseSource, layers, tables, out_dtype: torch.dtype) -> None:
+        adv = source.adversary
+        self.key, self.generator = source.normalized_observation_key, source.generator
+        self.action_key = adv._tensor_keys.action
+        self.layers, self.tables, self.out_dtype = layers, tables, out_dtype
+        self.width = adv._network_in_features
+        self.dk = adv.velocity_dim * adv.num_sigma_points
+        self.shape_dk = (adv.velocity_dim, adv.num_sigma_points)
+        self.k, self.std = adv.num_sigma_points, float(adv.std)
+        self._uniforms: dict[tuple, tuple[torch.Tensor, np.ndarray, torch.Tensor]] = {}
+
+    @classmethod
+    def build(cls, source: AdversaryNoiseSource) -> _SamplingPlan | None:
+        adv = source.adversary
+        if adv.ratio_mode != "exact" or source.normalized_observation_key is None or adv.normalizer is None:
+            return None
+        flat = flat_layers(adv.network)
+        if flat is None or not no_forward_hooks([adv.network]):
+            return None
+        layers = layer_plan(flat)
+        params = [t for m in flat for t in m.parameters()]
+        if layers is None or not params or any(t.device.type != "cpu" for t in params):
+            return None
+        out_dtype = flat[-1].weight.dtype if isinstance(flat[-1], nn.Linear) else None
+        if out_dtype not in (torch.float32, torch.float64) or any(t.dtype != out_dtype for t in params):
+            return None
+        tables = _cell_tables(adv.num_sigma_points, float(adv.std), "cpu")
+        if tables.any_underflow:
+            return None
+        return cls(source, layers, tables, out_dtype)
+
+    def __call__(self, inputs: TensorDictBase | Mapping[NestedKey, torch.Tensor]) -> torch.Tensor | None:
+        obs = inputs.get(self.key, None)
+        action = inputs.get(self.action_key, None)
+        if (obs is None or action is None or obs.dtype is not self.out_dtype or action.dtype is not obs.dtype
+                or obs.shape[:-1] != action.shape[:-1] or obs.shape[-1] + action.shape[-1] != self.width):
+            return None
+        h = torch.cat([obs, action], -1)  # network_input's concatenation
+        for fn, args in self.layers:
+            h = fn(h, *args)
+        if h.shape[-1] != self.dk:
+            return None
+        logits = h.unflatten(-1, self.shape_dk)
+        # SigmaPointKernel.sample_from_uniforms(draw_uniforms(batch_shape)), CPU branch;
+        # log_softmax(dtype=float64) casts first, as log_softmax(logits.to(float64)) does
+        cdf = torch.log_softmax(logits, -1, dtype=torch.float64).exp_().cumsum(-1)
+        shape = logits.shape[:-1]
+        buffers = self._uniforms.get(shape)
+        if buffers is None:
+            both = torch.empty((2, *shape), dtype=torch.float64)
+            buffers = self._uniforms[shape] = (both, both[0].numpy(), both[1])
+        both, u_cells, u_in = buffers
+        # the cells' uniforms, then the in-cell ones: CPU uniform_ fills a tensor element by element
+        # from the generator, so one call on the [2, *B, D] buffer draws what two calls draw
+        both.uniform_(generator=self.generator)
+        cells = select_cells_cpu(cdf.numpy(), u_cells, self.k)
+        return _truncated_normal_in_cell_cpu(cells, u_in, self.tables, self.std, self.out_dtype)
 
 
 @strict_kwargs()

@@ -111,8 +111,11 @@ class _CellTables(NamedTuple):
     tail_cdf_lo: torch.Tensor  # [K] Phi(tail_lo), Phi(tail_hi)
     tail_cdf_hi: torch.Tensor
     any_underflow: bool
-    #: ``[K, 7]`` float64 numpy: tail_lo, tail_hi, tail_cdf_lo, tail_cdf_hi, sign, lo, hi (one
-    #: gather per draw on the CPU path of :func:`sample_truncated_normal_in_cell`)
+    #: ``[7, K]`` float64 numpy: tail_lo, tail_hi, tail_cdf_lo, tail_cdf_hi - tail_cdf_lo,
+    #: sign * std, lo, hi (one gather per draw on the CPU path of
+    #: :func:`sample_truncated_normal_in_cell`, each row of the gather contiguous; the difference
+    #: and the signed std are the torch path's own values, computed once: ``sign`` is +-1, so
+    #: ``(x * sign) * std == x * (sign * std)``)
     stacked: np.ndarray
 
 
@@ -143,7 +146,7 @@ def _cell_tables(num_sigma_points: int, std: float, device: str) -> _CellTables:
         tail_cdf_lo,
         tail_cdf_hi,
         bool((tail_cdf_hi <= 1e-300).any()),
-        torch.stack([tail_lo, tail_hi, tail_cdf_lo, tail_cdf_hi, sign, lo, hi], -1).cpu().numpy(),
+        torch.stack([tail_lo, tail_hi, tail_cdf_lo, tail_cdf_hi - tail_cdf_lo, sign * std, lo, hi]).cpu().numpy(),
     )
 
 
@@ -437,19 +440,24 @@ def _truncated_normal_in_cell_cpu(cell: torch.Tensor | np.ndarray, u: torch.Tens
     multiplication, addition, min/max, the cast, ``nextafter``) or torch's own (``ndtri``), so the
     draws are bitwise the torch path's (``tests/test_adversary.py``).
     """
-    tab = t.stacked[cell if isinstance(cell, np.ndarray) else cell.numpy()]
-    a, b, cdf_a, cdf_b, sign, lo, hi = (tab[..., i] for i in range(7))
-    p = cdf_a + u.numpy() * (cdf_b - cdf_a)
+    a, b, cdf_a, width, signed_std, lo, hi = t.stacked[:, cell if isinstance(cell, np.ndarray) else cell.numpy()]
+    p = u.numpy() * width
+    p += cdf_a  # cdf_a + u * width (IEEE addition commutes)
     x = torch.special.ndtri(torch.from_numpy(p)).numpy()
-    x = np.maximum(np.minimum(x, b), a) * sign * std
+    np.minimum(x, b, out=x)
+    np.maximum(x, a, out=x)
+    x *= signed_std
     np_dtype = _NUMPY_DTYPES[dtype]
     out = x.astype(np_dtype)
-    below = out.astype(np.float64) <= lo
-    if below.any():  # rounding put a draw on the cell's lower edge: one ulp up
-        out = np.where(below, np.nextafter(out, np_dtype(np.inf)), out)
-    above = out.astype(np.float64) > hi
-    if above.any():
-        out = np.where(above, np.nextafter(out, np_dtype(-np.inf)), out)
+    wide = out.astype(np.float64) if np_dtype is not np.float64 else out
+    if ((wide <= lo) | (wide > hi)).any():  # rare: rounding put a draw on or past a cell edge
+        below = wide <= lo
+        if below.any():  # on the cell's lower edge: one ulp up
+            out = np.where(below, np.nextafter(out, np_dtype(np.inf)), out)
+            wide = out.astype(np.float64)
+        above = wide > hi
+        if above.any():
+            out = np.where(above, np.nextafter(out, np_dtype(-np.inf)), out)
     return torch.from_numpy(np.ascontiguousarray(out))
 
 

@@ -37,12 +37,14 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from tensordict.nn import AddStateIndependentNormalScale
 from tensordict.nn.utils import mappings
 from torch import nn
 from torch.func import functional_call, vmap
 
-__all__ = ["SeedParams", "StackCache", "StackedHead", "StackedNormalizer", "flat_layers"]
+__all__ = ["SeedParams", "StackCache", "StackedHead", "StackedNormalizer", "flat_layers", "layer_plan",
+           "no_forward_hooks", "run_layers"]
 
 _ACTIVATIONS = (nn.Tanh, nn.ReLU, nn.ELU)
 
@@ -66,6 +68,47 @@ def flat_layers(module: nn.Module) -> list[nn.Module] | None:
     if any(isinstance(x, nn.Linear) and x.bias is None for x in flat):
         return None
     return flat
+
+
+def no_forward_hooks(modules: list[nn.Module]) -> bool:
+    """Whether calling ``forward`` directly skips nothing: no module or global forward hook."""
+    from torch.nn.modules import module as module_mod
+
+    if module_mod._global_forward_hooks or module_mod._global_forward_pre_hooks:
+        return False
+    return not any(m._forward_hooks or m._forward_pre_hooks for m in modules)
+
+
+def layer_plan(layers: list[nn.Module]) -> list[tuple[Callable, tuple]] | None:
+    """``(fn, extra_args)`` per layer of a flat ``nn.Linear``/activation chain, so that
+    ``x = fn(x, *extra_args)`` runs what each module's ``forward`` runs (``F.linear(x, weight, bias)``;
+    the activation's own ``forward``), with the weights of the moment. ``None`` if a module has hooks.
+
+    Examples:
+        >>> import torch
+        >>> from torch import nn
+        >>> from torchrl_tg.modules.stacked import layer_plan, run_layers
+        >>> net = nn.Sequential(nn.Linear(3, 4), nn.Tanh(), nn.Linear(4, 2))
+        >>> x = torch.randn(5, 3)
+        >>> bool((run_layers(layer_plan(list(net)), x) == net(x)).all())
+        True
+    """
+    if not no_forward_hooks(layers):
+        return None
+    plan: list[tuple[Callable, tuple]] = []
+    for m in layers:
+        if isinstance(m, nn.Linear):
+            plan.append((F.linear, (m.weight, m.bias)))
+        else:
+            plan.append((m.forward, ()))
+    return plan
+
+
+def run_layers(plan: list[tuple[Callable, tuple]], x: torch.Tensor) -> torch.Tensor:
+    """Runs a :func:`layer_plan` on ``x``."""
+    for fn, args in plan:
+        x = fn(x, *args)
+    return x
 
 
 class StackCache:
