@@ -172,6 +172,13 @@ class LeanPolicy:
         finally:
             self._plan = None
 
+    def mean_action_plan(self) -> Callable[[torch.Tensor], torch.Tensor] | None:
+        """``obs -> loc``: the project's Gaussian actor's mean action as one plan built now from
+        its weights and normaliser statistics (the same bits as the modules' ``loc``), or ``None``
+        for another actor. For code that changes neither while it uses the plan (an evaluation)."""
+        plan = _GaussianPlan.build(self)
+        return None if plan is None else (lambda obs: plan.normalized_and_loc(obs)[1])
+
     # ------------------------------------------------------------------ call
     def __call__(
         self,
@@ -307,18 +314,21 @@ class _GaussianPlan:
             terms = self._scale_terms[key] = (scale, 2 * scale**2, scale.log())
         return terms
 
-    def __call__(self, values: dict[NestedKey, torch.Tensor]) -> dict[NestedKey, torch.Tensor]:
-        obs = values["observation"]
+    def normalized_and_loc(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The normalised observation and the Gaussian's ``loc`` (the mean action) of ``obs``."""
         if obs.dtype is not self._stats_dtype or obs.device != self._mean.device:  # normalize's casts
-            values[self.norm_key] = h = self.normalizer.normalize(obs)
+            normalized = h = self.normalizer.normalize(obs)
         else:
             h = (obs - self._mean) / self._std
             if math.isfinite(self._clip):
                 h = h.clamp(-self._clip, self._clip)
-            values[self.norm_key] = h
+            normalized = h
         for fn, args in self.layers:
             h = fn(h, *args)
-        loc = h
+        return normalized, h
+
+    def __call__(self, values: dict[NestedKey, torch.Tensor]) -> dict[NestedKey, torch.Tensor]:
+        values[self.norm_key], loc = self.normalized_and_loc(values["observation"])
         scale, two_var, log_scale = self._terms(loc)
         action = loc + torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_() * scale
         if self._validate and bool(action.isnan().any()):

@@ -144,13 +144,18 @@ def _policy(actor: nn.Module, *, full: bool = False) -> Callable[[torch.Tensor],
     For an ``IndependentNormal`` actor (the project's continuous actor) and ``full=False`` the
     distribution is not built: its deterministic sample is its ``loc`` tensor, which the actor's
     modules compute (the same ops on the same input: the same bits; building the distribution and
-    its ``log_prob`` cost as much as the env step for small groups). ``full=True`` (a noise source
+    its ``log_prob`` cost as much as the env step for small groups); for the project's Gaussian
+    actor as one plan built once (:meth:`~torchrl_tg.collectors.policy.LeanPolicy.mean_action_plan`:
+    no module calls per step, a fifth of a 15-agent Hopper evaluation before). ``full=True`` (a noise source
     reads the policy's outputs) returns every output.
     """
     from torchrl.modules.distributions import IndependentNormal
 
     lean = LeanPolicy.from_actor(actor)
     if lean is not None:
+        plan = None if full else lean.mean_action_plan()
+        if plan is not None:  # the project's Gaussian actor: weights fixed for the evaluation
+            return lambda obs: {"action": plan(obs)}
         if not full and lean._prob.distribution_class is IndependentNormal and not lean._dist_kwargs:
             steps, loc_key = lean._steps, lean._dist_in_keys[0]
 
