@@ -131,3 +131,21 @@ def test_learning_curve_is_the_mean_and_se_across_seeds_of_window_means(campaign
     assert curve[0]["return_mean"] == pytest.approx(mean_seed + 4.5) and curve[1]["return_mean"] == pytest.approx(mean_seed + 14.5)
     assert curve[0]["return_se"] == pytest.approx(sd / campaign.SEEDS ** 0.5, abs=0.01)
     assert {c["seeds"] for c in curve} == {campaign.SEEDS}
+
+
+def test_the_grid_is_kept_as_one_row_per_agent_and_point(campaign):
+    out = campaign.grid_dir("hopper_v4", "ppo")
+    out.mkdir(parents=True)
+    with (out / "episodes.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["run", "env", "condition", "mass_scale", "friction_scale", "noise", "std",
+                                          "return"])
+        w.writeheader()
+        for seed in (0, 1):
+            for ret in (100.0, 110.0, 130.0):
+                w.writerow({"run": f"/x/hopper_v4/ppo/s{seed}", "env": "Hopper-v4",
+                            "condition": "shift_m0.8_f1.2_gaussian_std0.01", "mass_scale": 0.8, "friction_scale": 1.2,
+                            "noise": "gaussian", "std": 0.01, "return": ret + seed})
+    rows = campaign._grid_rows("hopper_v4", "ppo")
+    assert [(r["seed"], r["episodes"], r["return_mean"]) for r in rows] == [(0, 3, 113.333), (1, 3, 114.333)]
+    assert rows[0]["return_sd"] == pytest.approx(15.275, abs=1e-3)  # sd of 100, 110, 130
+    assert (rows[0]["mass_scale"], rows[0]["friction_scale"]) == ("0.8", "1.2")

@@ -6,6 +6,7 @@
     python docs/results/mujoco/campaign.py restore-state                   # from it, where runs are missing
     python docs/results/mujoco/campaign.py evaluate [--wait]               # every trained group, weak + strong
     python docs/results/mujoco/campaign.py attack [--wait]                 # strongest of 4 attackers per agent
+    python docs/results/mujoco/campaign.py grid [--wait]                   # mass x friction under the weak noise
     python docs/results/mujoco/campaign.py collect                         # -> episodes.csv, cost.csv here
 
 Each job is one 15-seed group (``train.py ... num_seeds=15``) in ``RUNS/<env>/<method>/``
@@ -83,6 +84,18 @@ ATTACK_CONDITION = "strongest_kl0.1_std0.01"
 ATTACKER_FIELDS = ("env", "method", "seed", "family", "restart", "attacker_seed", "kl_radius", "std",
                    "attack_frames", "kl_trained", "projection_scale", "kl_check", "attack_beta", "episodes",
                    "return_mean", "return_se", "worst")
+
+
+#: the parameter-shift grid (PLAN.md, "Evaluation"): body mass x sliding friction scales 0.8, 1.0,
+#: 1.2 each, every method under the weak noise (Gaussian std 0.01), 20 episodes per point and agent
+GRID_ARGS = ["--noise", "gaussian", "--std", "--mass", "0.8", "1.0", "1.2", "--friction", "0.8", "1.0", "1.2",
+             "--episodes", "20", "--seed", "12345", "--no-figures"]
+GRID_FIELDS = ("env", "method", "seed", "condition", "mass_scale", "friction_scale", "noise", "std", "episodes",
+               "return_mean", "return_sd")
+
+
+def grid_dir(env: str, method: str) -> Path:
+    return RUNS / "grid" / env / method
 
 
 def attack_dir(env: str, method: str) -> Path:
@@ -185,6 +198,10 @@ def attacked(env: str, method: str) -> bool:
     return (attack_dir(env, method) / "DONE.json").is_file()
 
 
+def gridded(env: str, method: str) -> bool:
+    return (grid_dir(env, method) / "DONE.json").is_file()
+
+
 #: the two evaluation phases: (name, ready, done, output folder, command)
 PHASES = {
     "evaluate": (complete, evaluated, eval_dir,
@@ -193,6 +210,9 @@ PHASES = {
     "attack": (evaluated, attacked, attack_dir,
                lambda env, method: [sys.executable, str(HERE.parent / "evaluation" / "strongest_attack" / "run.py"),
                                     str(job_dir(env, method)), "--out", str(attack_dir(env, method)), *ATTACK_ARGS]),
+    "grid": (evaluated, gridded, grid_dir,
+             lambda env, method: [sys.executable, "-m", "torchrl_tg.evaluation.cli", str(job_dir(env, method)),
+                                  "--out", str(grid_dir(env, method)), *GRID_ARGS]),
 }
 
 
@@ -240,7 +260,8 @@ def collect() -> None:
     episode, over every evaluated group), ``eval_cost.csv`` (each evaluated block's wall time
     and steps per second, from the evaluations' ``cost.csv``), ``train_cost.csv`` (each trained
     group's :func:`training_cost`), ``curves.csv`` (each trained group's :func:`learning_curve`) and,
-    once groups are attacked, ``attackers.csv`` beside this file."""
+    once groups are attacked and gridded, ``attackers.csv`` and ``grid_agents.csv`` (:func:`_grid_rows`)
+    beside this file."""
     rows, cost = [], []
     for env, method in JOBS:
         out = eval_dir(env, method)
@@ -265,6 +286,9 @@ def collect() -> None:
             rows += episodes
     if attackers:
         _write(HERE / "attackers.csv", attackers, ATTACKER_FIELDS)
+    grid = [row for j in JOBS if gridded(*j) for row in _grid_rows(*j)]
+    if grid:
+        _write(HERE / "grid_agents.csv", grid, GRID_FIELDS)
     curves = [row for j in JOBS if complete(*j) for row in learning_curve(*j)]
     if curves:
         _write(HERE / "curves.csv", curves, list(curves[0]))
@@ -338,6 +362,25 @@ def learning_curve(env: str, method: str) -> list[dict]:
     return out
 
 
+def _grid_rows(env: str, method: str) -> list[dict]:
+    """A group's shift grid as one row per (agent, grid point): the mean and SD of its episodes'
+    returns (20 per point; the episodes themselves stay in the run folder's ``episodes.csv``)."""
+    per: dict[tuple, list[dict]] = {}
+    with (grid_dir(env, method) / "episodes.csv").open() as f:
+        for r in csv.DictReader(f):
+            per.setdefault((int(Path(r["run"]).name[1:]), r["condition"]), []).append(r)
+    out = []
+    for (seed, cond), rows in sorted(per.items()):
+        x = [float(r["return"]) for r in rows]
+        m = sum(x) / len(x)
+        sd = (sum((v - m) ** 2 for v in x) / (len(x) - 1)) ** 0.5 if len(x) > 1 else 0.0
+        out.append({"env": rows[0]["env"], "method": method, "seed": seed, "condition": cond,
+                    "mass_scale": rows[0]["mass_scale"], "friction_scale": rows[0]["friction_scale"],
+                    "noise": rows[0]["noise"], "std": rows[0]["std"], "episodes": len(x),
+                    "return_mean": round(m, 3), "return_sd": round(sd, 3)})
+    return out
+
+
 def training_cost(env: str, method: str) -> dict | None:
     """A trained group's measured cost from its seed 0's ``time/group_fps`` log (the group's
     aggregate frames per second of each batch): batches, frames, wall time of the batches (setup
@@ -370,7 +413,8 @@ def status() -> None:
     signal.signal(signal.SIGPIPE, signal.SIG_DFL)  # `status | head` ends quietly
     for env, method in JOBS:
         d = job_dir(env, method)
-        state = ("attacked" if attacked(env, method) else "evaluated" if evaluated(env, method)
+        done = [name for name, flag in (("attack", attacked), ("grid", gridded)) if flag(env, method)]
+        state = ("evaluated+" + "+".join(done) if done else "evaluated" if evaluated(env, method)
                  else "complete" if complete(env, method)
                  else "running" if d.with_suffix(".lock").exists() else "")
         frames = frames_done(env, method) if d.exists() else [0] * SEEDS
