@@ -6,7 +6,8 @@ surviving mutants judged equivalent, one line of reason each). Writes ``counts.j
 ``counts.csv`` beside this script, prints a Markdown table, and lists every surviving mutant that
 the triage list does not explain (exit status 1 when there is one, so a new survivor is noticed).
 
-Run from the repository root: ``.venv/bin/python docs/results/mutation/summarize.py [ROOT]``.
+Run from the repository root: ``.venv/bin/python docs/results/mutation/summarize.py [ROOT ...]``
+(several roots: per module, the one whose ``mutants/`` holds the most verdicts).
 """
 
 from __future__ import annotations
@@ -61,13 +62,21 @@ def load_triage(path: Path = HERE / "equivalent.csv") -> dict[str, tuple[str, st
     return {r["mutant"]: (r["kind"], r["reason"]) for r in rows}
 
 
-def summarize(root: Path = ROOT) -> tuple[list[dict], list[str]]:
+def _checked(meta: Path) -> int:
+    if not meta.exists():
+        return 0
+    return sum(c is not None for c in json.loads(meta.read_text())["exit_code_by_key"].values())
+
+
+def summarize(root: Path = ROOT, *more: Path) -> tuple[list[dict], list[str]]:
+    """Per-module counts; with several roots, each module's counts come from the root whose
+    ``mutants/`` holds the most verdicts for it (runs split over checkouts, README)."""
     conf = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["mutmut"]
-    mutants_dir = root / conf.get("mutants_dir", "mutants")
+    mutants_dirs = [r / conf.get("mutants_dir", "mutants") for r in (root, *more)]
     triage = load_triage()
     rows, unexplained = [], []
     for rel in conf["only_mutate"]:
-        meta = mutants_dir / (rel + ".meta")
+        meta = max((d / (rel + ".meta") for d in mutants_dirs), key=_checked)
         counts = dict(module=rel.removeprefix("torchrl_tg/"), mutants=0, killed=0, timeout=0,
                       survived=0, timeout_0s=0, killed_later=0, equivalent=0, message=0, no_tests=0, not_checked=0, suspicious=0)
         if meta.exists():
@@ -114,8 +123,10 @@ def markdown(rows: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    # optional: the root of another checkout whose mutants/ to read (the triage list stays this one)
-    rows, unexplained = summarize(Path(argv[0]).resolve() if argv else ROOT)
+    # optional: the roots of other checkouts whose mutants/ to read (the triage list stays this
+    # one); per module, the root with the most verdicts is used
+    roots = [Path(a).resolve() for a in argv] or [ROOT]
+    rows, unexplained = summarize(*roots)
     write(rows)
     print(markdown(rows))
     for line in unexplained:
