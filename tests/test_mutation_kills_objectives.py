@@ -452,3 +452,88 @@ def test_beta_that_is_not_a_number_is_refused_by_name(beta):
     actor, critic, adversary = make_actor(), make_critic(), make_adversary()
     with pytest.raises(ValueError, match=f"beta must be a float or a scalar tensor, got {beta!r}"):
         TGPPOLoss(actor, critic, adversary, beta=beta)
+
+
+def test_make_value_estimator_takes_the_class_itself():
+    actor, critic, adversary = make_actor(), make_critic(), make_adversary()
+    loss = TGACLoss(actor, critic, adversary)
+    loss.make_value_estimator(RatioWeightedGAE, gamma=0.5)
+    est = loss.value_estimator
+    assert type(est) is RatioWeightedGAE
+    assert float(est.gamma) == 0.5 and float(est.lmbda) == 0.0  # TG-AC's lambda = 0 default merged
+    assert est.adversary_network is adversary
+
+
+
+
+def test_adversary_with_set_keys_but_no_tensor_keys_is_checked_not_renamed():
+    from tensordict.nn import TensorDictModule
+
+    class WithSetKeys(TensorDictModule):
+        calls = []
+
+        def set_keys(self, **kwargs):
+            self.calls.append(kwargs)
+
+    inner = make_adversary()
+    adversary = WithSetKeys(inner.module, list(inner.in_keys), list(inner.out_keys))
+    loss = TGPPOLoss(make_actor(), make_critic(), adversary)
+    with pytest.raises(KeyError, match="reads transition_kl='kl2' from the adversary"):
+        loss.set_keys(transition_kl="kl2")
+    assert WithSetKeys.calls == []
+
+
+def test_loss_adversary_runs_the_estimator_on_a_batch_without_its_outputs():
+    loss, _, data = _prepared(reduction="none")
+    raw = data.exclude("advantage", "value_target", "state_weight", "transition_advantage",
+                       "log_cumulative_transition_ratio", "state_value", ("next", "state_value"))
+    torch.testing.assert_close(loss.loss_adversary(raw)["loss_adversary"].detach(),
+                               loss.loss_adversary(data)["loss_adversary"].detach())
+
+
+def test_loss_adversary_without_state_weight_or_done_weighs_every_sample_one():
+    loss, adversary, data = _prepared(reduction="none")
+    bare = data.exclude("state_weight", ("next", "done"), ("next", "terminated"))
+    with torch.no_grad():
+        td = adversary(data.select(*adversary.in_keys).clone())
+    expected = (data["transition_advantage"] * td["log_transition_ratio"].exp() + 0.3 * td["transition_kl"])
+    torch.testing.assert_close(loss.loss_adversary(bare)["loss_adversary"].detach(), expected.squeeze(-1))
+
+
+def test_loss_adversary_honours_the_loss_mask_of_the_input():
+    loss, adversary, data = _prepared(reduction="none")
+    full = loss.loss_adversary(data)["loss_adversary"].detach()
+    loss.loss_mask_key = "valid"
+    data["valid"] = torch.rand(3, 6, 1) < 0.6
+    masked = loss.loss_adversary(data)["loss_adversary"].detach()
+    torch.testing.assert_close(masked, torch.where(data["valid"].squeeze(-1), full, torch.zeros_like(full)))
+    assert (masked != full).any()
+
+
+def test_loss_adversary_without_state_weight_masks_only_the_done_steps():
+    loss, adversary, data = _prepared(reduction="none")
+    with torch.no_grad():
+        td = adversary(data.select(*adversary.in_keys).clone())
+    valid = (~data["next", "done"]).float()
+    expected = valid * (data["transition_advantage"] * td["log_transition_ratio"].exp() + 0.3 * td["transition_kl"])
+    out = loss.loss_adversary(data.exclude("state_weight"))["loss_adversary"].detach()
+    torch.testing.assert_close(out, expected.squeeze(-1))
+
+
+def test_loss_adversary_applies_its_clip_around_the_stored_log_prob():
+    from tests.test_tg_loss import perturb_
+    from torchrl_tg.objectives.functional import transition_gradient_surrogate
+
+    loss, adversary, data = _prepared(adversary_clip_epsilon=0.1, reduction="none")
+    perturb_(adversary, 1.0)  # the adversary moved since the batch was prepared
+    with torch.no_grad():
+        td = adversary(data.select(*adversary.in_keys).clone())
+    lp, lr, kl = td["transition_log_prob"], td["log_transition_ratio"], td["transition_kl"]
+    w = data["state_weight"] * (~data["next", "done"]).float()
+    args = (lp, lp - lr, data["transition_advantage"], w)
+    clipped = transition_gradient_surrogate(*args, transition_kl=kl, beta=0.3, clip_epsilon=0.1,
+                                            anchor_log_prob=data["transition_log_prob"])
+    plain = transition_gradient_surrogate(*args, transition_kl=kl, beta=0.3)
+    assert not torch.allclose(clipped, plain)
+    out = loss.loss_adversary(data)["loss_adversary"].detach()
+    torch.testing.assert_close(out, clipped.squeeze(-1))
