@@ -169,21 +169,13 @@ def test_set_keys_checks_the_value_key_against_the_critic():
 
 
 def test_monte_carlo_without_a_critic_uses_the_values_in_the_data():
-    from tests.test_ratio_gae import _batch
-    from torchrl_tg.objectives import ratio_weighted_return
+    from tests.test_ratio_gae import _batch, assert_monte_carlo_outputs
 
     data = _batch()
     data["log_transition_ratio"] = 0.2 * torch.randn(3, 10, 1)
     data["state_value"] = torch.randn(3, 10, 1)  # no ("next", "state_value"): Monte-Carlo needs none
     out = RatioWeightedGAE(gamma=0.9, lmbda=1.0, value_network=None, monte_carlo=True)(data.clone())
-    done = data["next", "done"]
-    G, psi = ratio_weighted_return(
-        0.9, data["next", "reward"], done, data["log_transition_ratio"].masked_fill(done, 0.0)
-    )
-    v = data["state_value"]
-    torch.testing.assert_close(out["value_target"], G)
-    torch.testing.assert_close(out["advantage"], G - v)
-    torch.testing.assert_close(out["transition_advantage"], (psi - v).masked_fill(done, 0.0))
+    assert_monte_carlo_outputs(out, data, gamma=0.9)
 
 
 def test_given_critic_params_are_detached_even_when_differentiable():

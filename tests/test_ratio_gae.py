@@ -436,19 +436,27 @@ def test_estimator_adversarial_mode_ignores_ratios():
     assert not torch.equal(ours["log_transition_ratio"], torch.zeros(3, 10, 1))
 
 
-def test_estimator_monte_carlo_mode():
-    critic = _critic()
-    data = _batch()
-    data["log_transition_ratio"] = 0.2 * torch.randn(3, 10, 1)
-    out = RatioWeightedGAE(gamma=0.9, lmbda=0.5, value_network=critic, monte_carlo=True)(data)
+def assert_monte_carlo_outputs(out, data, *, gamma: float) -> torch.Tensor:
+    """``out`` of a Monte-Carlo ``RatioWeightedGAE`` equals the loop reference on ``data``: the
+    ratio-weighted return, its advantage over ``data``'s V(s_t), and the transition advantage.
+    Returns the reference return."""
     done = data["next", "done"]
     G, psi = ratio_weighted_return(
-        0.9, data["next", "reward"], done, data["log_transition_ratio"].masked_fill(done, 0.0)
+        gamma, data["next", "reward"], done, data["log_transition_ratio"].masked_fill(done, 0.0)
     )
     v = data["state_value"]
     torch.testing.assert_close(out["value_target"], G)
     torch.testing.assert_close(out["advantage"], G - v)
     torch.testing.assert_close(out["transition_advantage"], (psi - v).masked_fill(done, 0.0))
+    return G
+
+
+def test_estimator_monte_carlo_mode():
+    critic = _critic()
+    data = _batch()
+    data["log_transition_ratio"] = 0.2 * torch.randn(3, 10, 1)
+    out = RatioWeightedGAE(gamma=0.9, lmbda=0.5, value_network=critic, monte_carlo=True)(data)
+    G = assert_monte_carlo_outputs(out, data, gamma=0.9)
     # without a critic the baseline is 0
     out = RatioWeightedGAE(gamma=0.9, lmbda=1.0, value_network=None, monte_carlo=True)(
         data.exclude("state_value")
