@@ -372,3 +372,51 @@ def test_reprojection_moves_a_state_dependent_attacker_back_onto_its_radius_on_i
     assert before.keys() == after.keys() and all(torch.equal(before[k], after[k]) for k in before)
     with pytest.raises(ValueError, match="reprojections must be"):
         attack_module.train_attackers(*args, **kw, reprojections=-1)
+
+
+def test_projection_and_check_pool_several_batches_of_the_attackers_own_states(monkeypatch):
+    """``projection_batches=P``: each attacker is projected over the live steps of its first P extra
+    batches pooled (the projected attacker's KL over their union is the radius, while one batch
+    alone is off it for the state-dependent attacker); ``check_batches=C``: ``kl_check`` is the
+    mean over the live steps of the C last batches pooled, ``kl_check_se`` the spread of their own
+    means over sqrt(C). Recomputed here from the batches the group collected."""
+    import statistics
+
+    from torchrl_tg.evaluation import attack as attack_module
+
+    policies, _ = _group_case()
+    base = AttackConfig(std=STD, beta=0.5, frames=100, frames_per_batch=100, epochs=1, minibatch=50)
+    real = attack_module.train_attack_group
+    captured, batches = [], {}
+
+    def group(*args, on_extra=None, extra_batches=0, **kw):
+        def spy(g, adversary, k, batch):
+            batches.setdefault(g, []).append(batch)
+            on_extra(g, adversary, k, batch)
+
+        captured.append(extra_batches)
+        return real(*args, extra_batches=extra_batches, on_extra=spy, **kw)
+
+    monkeypatch.setattr(attack_module, "train_attack_group", group)
+    out = attack_module.train_attackers([policies[0]], [_cartpole_env_cfg()], [3], radii=[0.05], std=STD,
+                                        base=base, restarts=1, projection_batches=3, check_batches=4)
+    assert captured == [7]
+
+    def kl(adv, parts):
+        return attack_module._mean_kl_at_scales(adv, torch.cat([attack_module._live_inputs(b) for b in parts]))(1.0)
+
+    for g, a in enumerate(out):
+        got = batches[g]
+        assert len(got) == 7 and a.check_batches == 4 and a.projections == 1
+        assert kl(a.adversary, got[:3]) == pytest.approx(0.05, rel=1e-5)  # fitted on the three batches
+        assert a.kl_check == pytest.approx(kl(a.adversary, got[3:]), rel=1e-12)
+        per = [kl(a.adversary, [b]) for b in got[3:]]
+        assert a.kl_check_se == pytest.approx(statistics.stdev(per) / 2, rel=1e-9)
+        if a.family == "sd":  # pooling matters: the first batch alone is off the radius
+            assert abs(kl(a.adversary, got[:1]) / 0.05 - 1) > 1e-3
+            assert a.kl_check_se > 0
+        else:  # one kernel for every state: exact, on any batch
+            assert a.kl_check_se < 1e-6 * 0.05
+    with pytest.raises(ValueError, match="check_batches must be"):
+        attack_module.train_attackers([policies[0]], [_cartpole_env_cfg()], [3], radii=[0.05], std=STD,
+                                      base=base, check_batches=0)

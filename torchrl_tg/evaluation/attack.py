@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import copy
 import math
+import statistics
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -545,14 +546,19 @@ class TrainedAttacker:
         adversary: the trained (and, with projection, projected) adversary.
         history: per-batch diagnostics (:func:`train_adversary`'s).
         kl_dual: mean per-batch KL over the last quarter of training (what the dual ascent holds).
-        kl_trained: the trained attacker's mean KL over the live steps of a fresh batch it collected.
+        kl_trained: the trained attacker's mean KL over the live steps of the ``projection_batches``
+            fresh batches it collected first.
         scale: :func:`project_to_radius`'s scale of the logits' deviation (1: not projected).
         kl_projected: the KL over the batch of the last projection, after it (= radius to 1e-6).
-        kl_check: the final attacker's mean KL over a fresh batch that it collected itself
-            (for ``sd`` the states move with the attacker; for ``si`` equal to ``kl_projected``).
+        kl_check: the final attacker's mean KL over the live steps of ``check_batches`` fresh
+            batches that it collected itself (for ``sd`` the states move with the attacker; for
+            ``si`` equal to ``kl_projected``).
         beta: the final dual variable.
         projections: how many times it was projected (``sd``: once, then again on its own states
             while they put it off its radius, :func:`train_attackers`' ``reprojections``).
+        kl_check_se: the standard error of ``kl_check``: the spread of the check batches' own
+            means over ``sqrt(check_batches)`` (NaN for one check batch; 0 to rounding for ``si``).
+        check_batches: the batches ``kl_check`` pools.
     """
 
     agent: int
@@ -570,6 +576,8 @@ class TrainedAttacker:
     kl_check: float
     beta: float
     projections: int = 1
+    kl_check_se: float = float("nan")
+    check_batches: int = 1
 
     def noise_source(self):
         """The attacker's noise draw (for ``run_episodes``/``NoisyVelocity``)."""
@@ -595,15 +603,18 @@ def train_attackers(
     batch_policy: bool = True,
     reprojections: int = 0,
     tolerance: float = 0.02,
+    projection_batches: int = 1,
+    check_batches: int = 1,
 ) -> list[TrainedAttacker]:
     """Every attacker of the strongest-of-attacks protocol, trained as one group.
 
     For each agent ``i`` (``policies[i]`` on ``env_cfgs[i]``), radius, family and restart ``r``:
     an attacker with ``base``'s settings, ``kl_target=radius``, ``std``, the family's
     ``state_independent`` and seed ``seeds[i] + 1000 r``. All train together
-    (:func:`train_attack_group`). Then each collects one batch; with ``project`` it is moved onto
-    its radius over that batch's live states (:func:`project_to_radius`), and it collects a last
-    batch on which its KL is measured again (:attr:`TrainedAttacker.kl_check`).
+    (:func:`train_attack_group`). Then each collects ``projection_batches`` batches; with
+    ``project`` it is moved onto its radius over their live states (:func:`project_to_radius`), and
+    it collects ``check_batches`` last batches on which its KL is measured again
+    (:attr:`TrainedAttacker.kl_check`).
 
     A state-dependent attacker's KL is a mean over states, and projecting it changes the states it
     visits: the KL over its own states can land off the radius (measured: 5 of 24 ``sd`` attackers
@@ -612,11 +623,26 @@ def train_attackers(
     KL over a batch is more than ``tolerance`` (relative) off its radius is projected again over it
     (a fixed-point iteration on its own state distribution). ``R = 0``: one projection, as before.
 
+    Each of these KLs is a mean over one batch's live steps, itself an estimate: around Hopper's
+    std 0.1 a 1,000-frame batch holds 4-6 short episodes, and the batch-to-batch spread of a
+    state-dependent attacker's KL was 3-13% of the radius (29% for one attacker;
+    ``docs/results/evaluation/strongest_attack/kl_se/``), so one batch can neither place the
+    attacker on its radius nor show that it is there. ``projection_batches = P`` pools the live
+    steps of ``P`` batches for the first projection and for each re-projection round (each round
+    collects ``P`` batches); ``check_batches = C`` measures ``kl_check`` over ``C`` pooled batches
+    and its standard error from the spread of their own means (:attr:`TrainedAttacker.kl_check_se`).
+    A state-independent attacker's KL is the same closed form on every state: exact with ``P = 1``.
+
+    Keyword Args:
+        projection_batches (int): batches pooled per projection round (default 1, as before).
+        check_batches (int): batches pooled by the check (default 1, as before: no SE).
+
     Returns:
         the attackers, agent-major, then radius, family, restart.
 
     Raises:
-        ValueError: an unknown family, ``restarts < 1`` or lists of different lengths.
+        ValueError: an unknown family, ``restarts < 1``, ``projection_batches`` or ``check_batches``
+            below 1, or lists of different lengths.
     """
     from dataclasses import replace
 
@@ -640,33 +666,53 @@ def train_attackers(
                                         state_independent=FAMILIES[family], seed=int(seed) + 1000 * r))
     if int(reprojections) != reprojections or reprojections < 0:
         raise ValueError(f"train_attackers: reprojections must be an integer >= 0, got {reprojections!r}")
-    rounds = 1 + (int(reprojections) if project else 0)  # batches that may project; then the check
-    kls: dict[tuple[int, int], float] = {}
+    for name, value in (("projection_batches", projection_batches), ("check_batches", check_batches)):
+        if int(value) != value or value < 1:
+            raise ValueError(f"train_attackers: {name} must be an integer >= 1, got {value!r}")
+    P, C = int(projection_batches), int(check_batches)
+    rounds = 1 + (int(reprojections) if project else 0)  # rounds of P batches that may project; then the check
+    pooled: dict[int, list[Any]] = {}
+    kl_trained: dict[int, float] = {}
+    check_kls: dict[int, list[float]] = {}
+    kl_check: dict[int, float] = {}
     projections: dict[int, dict[str, float]] = {}
     counts: dict[int, int] = {}
 
     def on_extra(g: int, adversary: nn.Module, k: int, batch) -> None:
         inputs = _live_inputs(batch)
-        kls[(g, k)] = kl = float(_mean_kl_at_scales(adversary, inputs)(1.0))
+        pooled.setdefault(g, []).append(inputs)
         radius = cfgs[g].kl_target
-        if k == 0:
+        if k >= rounds * P:  # a check batch: its own mean (for the SE), then the pooled mean
+            check_kls.setdefault(g, []).append(float(_mean_kl_at_scales(adversary, inputs)(1.0)))
+            if k == rounds * P + C - 1:
+                kl_check[g] = float(_mean_kl_at_scales(adversary, torch.cat(pooled.pop(g)))(1.0))
+            return
+        if k % P != P - 1:
+            return
+        inputs = torch.cat(pooled.pop(g))  # the round's P batches' live steps
+        kl = float(_mean_kl_at_scales(adversary, inputs)(1.0))
+        if k // P == 0:
+            kl_trained[g] = kl
             projections[g] = (project_to_radius(adversary, radius, inputs) if project
                               else {"scale": 1.0, "kl_after": kl})
             counts[g] = int(project)
-        elif k < rounds and not cfgs[g].state_independent and abs(kl / radius - 1.0) > tolerance:
+        elif not cfgs[g].state_independent and abs(kl / radius - 1.0) > tolerance:
             again = project_to_radius(adversary, radius, inputs)
             projections[g] = {**again, "scale": projections[g]["scale"] * again["scale"]}
             counts[g] += 1
 
     adversaries, histories, _ = train_attack_group(pols, envs, cfgs, batch_policy=batch_policy,
-                                                   extra_batches=rounds + 1, on_extra=on_extra)
+                                                   extra_batches=rounds * P + C, on_extra=on_extra)
     out = []
     for g, (i, radius, family, r) in enumerate(keys):
         h = histories[g]
         last = [x["kl"] for x in h[-max(1, len(h) // 4):] if math.isfinite(x["kl"])]
+        per = check_kls[g]
+        se = statistics.stdev(per) / math.sqrt(C) if C > 1 else float("nan")
         out.append(TrainedAttacker(
             agent=i, family=family, restart=r, radius=radius, std=float(std), seed=cfgs[g].seed,
             adversary=adversaries[g], history=h, kl_dual=sum(last) / len(last) if last else float("nan"),
-            kl_trained=kls[(g, 0)], scale=projections[g]["scale"], kl_projected=projections[g]["kl_after"],
-            kl_check=kls[(g, rounds)], beta=h[-1]["beta"], projections=counts[g]))
+            kl_trained=kl_trained[g], scale=projections[g]["scale"], kl_projected=projections[g]["kl_after"],
+            kl_check=kl_check[g], beta=h[-1]["beta"], projections=counts[g], kl_check_se=se,
+            check_batches=C))
     return out

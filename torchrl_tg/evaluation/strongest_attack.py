@@ -37,8 +37,8 @@ from torchrl_tg.stats import sample_stats
 
 ATTACKER_COLUMNS = ("run", "algorithm", "env", "seed", "condition", "family", "restart", "attacker_seed",
                     "kl_radius", "std", "attack_frames", "kl_dual", "kl_trained", "projection_scale",
-                    "kl_projected", "kl_check", "projections", "attack_beta", "episodes", "return_mean",
-                    "return_se")
+                    "kl_projected", "kl_check", "kl_check_se", "check_batches", "projections", "attack_beta", "episodes",
+                    "return_mean", "return_se")
 EPISODE_COLUMNS = ("run", "condition", "family", "restart", "episode", "episode_seed", "return", "length")
 
 
@@ -77,6 +77,8 @@ def strongest_attack(
     seed: int = 12345,
     project: bool = True,
     reprojections: int = 0,
+    projection_batches: int = 1,
+    check_batches: int = 1,
     out: str | Path | None = None,
     log: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
@@ -89,7 +91,8 @@ def strongest_attack(
     Keyword Args:
         base: the attackers' other settings (default: gamma 1, lambda 1, beta 0.05, 1,000-frame
             batches, as the evaluation's attacker).
-        families, restarts, project, reprojections: :func:`~torchrl_tg.evaluation.attack.train_attackers`'s.
+        families, restarts, project, reprojections, projection_batches, check_batches:
+            :func:`~torchrl_tg.evaluation.attack.train_attackers`'s.
         episodes: deterministic episodes per attacker (in chunks of the evaluation's
             :data:`~torchrl_tg.evaluation.evaluate.EPISODE_CHUNK`).
         seed: the evaluation seed (the attackers' training seeds are ``seed + 7 run.seed + 1``, plus
@@ -119,6 +122,9 @@ def strongest_attack(
                 "project": project, "seed": seed, "runs": [r.run for r in runs]}
     if reprojections:  # (absent when 0: attackers saved before the option existed stay reusable)
         settings["reprojections"] = int(reprojections)
+    for name, value in (("projection_batches", projection_batches), ("check_batches", check_batches)):
+        if value != 1:  # (likewise absent at 1)
+            settings[name] = int(value)
     t0 = time.perf_counter()
     attackers = None
     if saved is not None and saved.is_file():
@@ -130,7 +136,8 @@ def strongest_attack(
         attackers = train_attackers(
             [r.models.actor for r in runs], env_cfgs, [int(seed) + 7 * int(r.seed) + 1 for r in runs],
             radii=[condition.kl_radius], std=std, base=base, families=tuple(families), restarts=restarts,
-            project=project, reprojections=reprojections)
+            project=project, reprojections=reprojections, projection_batches=projection_batches,
+            check_batches=check_batches)
         if saved is not None:
             saved.parent.mkdir(parents=True, exist_ok=True)
             torch.save({"settings": settings, "attackers": attackers}, saved)
@@ -153,7 +160,9 @@ def strongest_attack(
             **ident, "condition": name, "family": a.family, "restart": a.restart, "attacker_seed": a.seed,
             "kl_radius": a.radius, "std": a.std, "attack_frames": condition.frames, "kl_dual": a.kl_dual,
             "kl_trained": a.kl_trained, "projection_scale": a.scale, "kl_projected": a.kl_projected,
-            "kl_check": a.kl_check, "projections": a.projections, "attack_beta": a.beta, "episodes": episodes, "return_mean": stats.mean,
+            "kl_check": a.kl_check, "kl_check_se": a.kl_check_se if math.isfinite(a.kl_check_se) else "",
+            "check_batches": a.check_batches, "projections": a.projections, "attack_beta": a.beta,
+            "episodes": episodes, "return_mean": stats.mean,
             "return_se": stats.sem if math.isfinite(stats.sem) else ""})
         for i, (s, (ret, length)) in enumerate(zip(seeds, results)):
             episode_rows.append({"run": run.run, "condition": name, "family": a.family, "restart": a.restart,

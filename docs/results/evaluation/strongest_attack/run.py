@@ -37,6 +37,10 @@ def main(argv=None) -> int:
     p.add_argument("--no-project", action="store_true")
     p.add_argument("--reprojections", type=int, default=0,
                    help="extra projections of a state-dependent attacker on its own states (default 0)")
+    p.add_argument("--projection-batches", type=int, default=1,
+                   help="batches of its own states each projection pools (default 1)")
+    p.add_argument("--check-batches", type=int, default=1,
+                   help="fresh batches the reached KL (kl_check) and its SE pool (default 1)")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     runs = [load_run(r) for r in discover_runs(a.paths)][: a.agents]
@@ -45,7 +49,8 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     res = strongest_attack(runs, cond, base=base, families=tuple(a.families), restarts=a.restarts,
                            episodes=a.episodes, project=not a.no_project,
-                           reprojections=a.reprojections, out=a.out)
+                           reprojections=a.reprojections, projection_batches=a.projection_batches,
+                           check_batches=a.check_batches, out=a.out)
     worst = strongest_of(res["attackers"])
     write_csv(Path(a.out) / "worst.csv", worst["agents"])
     (Path(a.out) / "strongest.md").write_text(strongest_markdown(worst))
