@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import math
 from pathlib import Path
 
 import pytest
@@ -94,3 +95,28 @@ def test_the_campaigns_tidy_csv_reads_as_the_evaluations(analyze, tmp_path):
     assert sorted(a) == sorted(b) and len(a) == 2
     for key in a:
         assert sorted(a[key].values()) == sorted(b[key].values()) and len(b[key]) == 15
+
+
+def test_grid_table_on_hand_computed_points(analyze, tmp_path):
+    """Three agents at two grid points: mean, SE, t-interval, median and the nominal fraction by hand."""
+    rows = [("tg_thesis", 0, 1.0, 1.0, 100.0), ("tg_thesis", 1, 1.0, 1.0, 110.0), ("tg_thesis", 2, 1.0, 1.0, 130.0),
+            ("tg_thesis", 0, 1.2, 0.8, 40.0), ("tg_thesis", 1, 1.2, 0.8, 50.0), ("tg_thesis", 2, 1.2, 0.8, 90.0),
+            ("ppo", 0, 1.2, 0.8, 70.0)]
+    with (tmp_path / "grid_agents.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["env", "method", "seed", "condition", "mass_scale", "friction_scale", "return_mean"])
+        for method, seed, mass, friction, ret in rows:
+            w.writerow(["Hopper-v4", method, seed, f"m{mass}_f{friction}", mass, friction, ret])
+    table = {(r["method"], r["mass_scale"], r["friction_scale"]): r for r in analyze.grid_table(tmp_path / "grid_agents.csv")}
+    shifted = table[("tg_thesis", 1.2, 0.8)]
+    # 40, 50, 90: mean 60, sample SD sqrt(700) = 26.458, SE 15.275; t(0.975, 2) = 4.3027
+    assert shifted["agents"] == 3 and shifted["mean"] == pytest.approx(60.0)
+    assert shifted["se_agents"] == pytest.approx((700 / 3) ** 0.5)
+    assert shifted["ci_high"] - shifted["mean"] == pytest.approx(4.302653 * (700 / 3) ** 0.5, rel=1e-5)
+    assert shifted["median_agent"] == pytest.approx(50.0)
+    # nominal mean (100 + 110 + 130) / 3 = 113.33
+    assert shifted["of_nominal"] == pytest.approx(60.0 / (340 / 3))
+    assert table[("tg_thesis", 1.0, 1.0)]["of_nominal"] == pytest.approx(1.0)
+    # one agent, no nominal point run: no interval, no fraction
+    lone = table[("ppo", 1.2, 0.8)]
+    assert lone["agents"] == 1 and math.isnan(lone["ci_low"]) and math.isnan(lone["of_nominal"])

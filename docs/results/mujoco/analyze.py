@@ -13,6 +13,9 @@ parent), and writes:
   agents' mean returns, P(X > Y) with its bootstrap CI, the Holm-adjusted p within the claim's
   family, and the verdict (*agrees* / *disagrees* / *unresolved*);
 - ``thesis.csv``: each cell of the thesis's Tables 5.2-5.3 beside ours, with its verdict;
+- ``grid.csv`` (with ``--grid grid_agents.csv``, the mass x friction phase): per (env, method, grid
+  point) the agents, mean +- SE across the agents' mean returns, its 95% t-interval, the median
+  agent, and the mean as a fraction of the method's own mean at the nominal point (1.0, 1.0);
 - ``analysis.md``: the same as Markdown tables.
 """
 
@@ -21,6 +24,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import statistics
 from collections import defaultdict
 from collections.abc import Sequence
 from pathlib import Path
@@ -173,6 +177,30 @@ def analyze(episodes: Path, conditions: dict[str, str], *, reps: int = 2000) -> 
     return {"cells": cells, "tests": tests, "thesis": thesis}
 
 
+def grid_table(path: Path) -> list[dict]:
+    """Per (env, method, mass scale, friction scale): the agents' mean returns summarised as the
+    cells are (mean +- SE across agents, the t-interval, the median agent), and ``of_nominal``, the
+    mean over the method's mean at the unshifted point (1.0, 1.0), where that point was run."""
+    from torchrl_tg.evaluation.aggregate import t_quantile_975
+    from torchrl_tg.stats import sample_stats
+
+    per: dict[tuple[str, str, float, float], list[float]] = defaultdict(list)
+    with path.open() as f:
+        for r in csv.DictReader(f):
+            per[(r["env"], r["method"], float(r["mass_scale"]), float(r["friction_scale"]))].append(
+                float(r["return_mean"]))
+    rows = []
+    for (env, method, mass, friction), means in sorted(per.items()):
+        a = sample_stats(means)
+        half = t_quantile_975(a.n - 1) * a.sem if a.n > 1 else math.nan
+        nominal = per.get((env, method, 1.0, 1.0))
+        rows.append({"env": env, "method": method, "mass_scale": mass, "friction_scale": friction, "agents": a.n,
+                     "mean": a.mean, "se_agents": a.sem, "ci_low": a.mean - half, "ci_high": a.mean + half,
+                     "median_agent": statistics.median(means),
+                     "of_nominal": a.mean / (sum(nominal) / len(nominal)) if nominal else math.nan})
+    return rows
+
+
 def _fmt(v) -> str:
     if isinstance(v, float):
         return "" if math.isnan(v) else (f"{v:.3g}" if abs(v) < 1 else f"{v:.1f}")
@@ -208,9 +236,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--weak", default="gaussian_std0.01", help="the weak condition's name in episodes.csv")
     p.add_argument("--strong", default="gaussian_std0.1", help="the strong condition's name")
     p.add_argument("--attack", default="", help="the worst-case attack condition's name (C4)")
+    p.add_argument("--grid", type=Path, default=None, help="the grid phase's per-agent CSV (grid_agents.csv)")
     p.add_argument("--reps", type=int, default=2000)
     a = p.parse_args(argv)
     tables = analyze(a.episodes, {"weak": a.weak, "strong": a.strong, "attack": a.attack}, reps=a.reps)
+    if a.grid is not None:
+        tables["grid"] = grid_table(a.grid)
     a.out.mkdir(parents=True, exist_ok=True)
     for name, rows in tables.items():
         if rows:

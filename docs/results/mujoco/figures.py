@@ -8,6 +8,9 @@
 - ``boxes_<env>.png``: one panel per evaluation condition (weak, strong and, once attacked, the
   strongest of attacks): a box per method of its agents' mean returns, every agent drawn as a
   point (thesis Figure 5.9 boxes episodes; here the unit is the agent, as in the statistics).
+- ``grid_<env>.png``: the mass x friction phase (``grid_agents.csv``), one panel per method: the
+  mean across agents at each grid point as a colour (one scale for every panel of an env) and as
+  text with its SE across agents.
 """
 
 from __future__ import annotations
@@ -90,6 +93,50 @@ def boxes_figures(path: Path, out: Path) -> list[Path]:
     return written
 
 
+def grid_figures(path: Path, out: Path) -> list[Path]:
+    from torchrl_tg.evaluation.figures import pyplot, save_figure
+    from torchrl_tg.stats import sample_stats
+
+    plt = pyplot({"font.size": 9})
+    per: dict[str, dict[str, dict[tuple[float, float], list[float]]]] = defaultdict(
+        lambda: defaultdict(lambda: defaultdict(list)))
+    with path.open() as f:
+        for r in csv.DictReader(f):
+            per[r["env"]][r["method"]][(float(r["mass_scale"]), float(r["friction_scale"]))].append(
+                float(r["return_mean"]))
+    written = []
+    for env, methods in per.items():
+        names = [m for m in METHODS if m in methods]
+        stats = {m: {k: sample_stats(v) for k, v in methods[m].items()} for m in names}
+        masses = sorted({k[0] for m in names for k in stats[m]})
+        frictions = sorted({k[1] for m in names for k in stats[m]})
+        lo = min(s.mean for m in names for s in stats[m].values())
+        hi = max(s.mean for m in names for s in stats[m].values())
+        # the last, narrow column holds the colour bar (a bar stolen from the panels overlaps them)
+        fig, axes = plt.subplots(1, len(names) + 1, figsize=(2.6 * len(names) + 1.2, 3.2), squeeze=False,
+                                 gridspec_kw={"width_ratios": [1] * len(names) + [0.07]})
+        for ax, method in zip(axes[0], names):
+            grid = [[stats[method][(m, fr)].mean if (m, fr) in stats[method] else float("nan") for fr in frictions]
+                    for m in masses]
+            image = ax.imshow(grid, origin="lower", cmap="viridis", vmin=lo, vmax=hi)
+            for i, m in enumerate(masses):
+                for j, fr in enumerate(frictions):
+                    if (m, fr) in stats[method]:
+                        st = stats[method][(m, fr)]
+                        ax.text(j, i, f"{st.mean:.0f}\n+-{st.sem:.0f}", ha="center", va="center", fontsize=7,
+                                color="white" if st.mean < (lo + hi) / 2 else "black")
+            ax.set_xticks(range(len(frictions)), [f"{x:g}" for x in frictions])
+            ax.set_yticks(range(len(masses)), [f"{x:g}" for x in masses])
+            ax.set_xlabel("friction scale")
+            ax.set_ylabel("mass scale")
+            agents = max(s.n for s in stats[method].values())
+            ax.set_title(f"{METHODS[method]} ({agents})")
+        fig.colorbar(image, cax=axes[0][-1], label="mean return across agents")
+        fig.suptitle(f"{env}: mass x friction shifts under Gaussian std 0.01 (mean +- SE across agents)")
+        written += save_figure(fig, out / f"grid_{env}.png")
+    return written
+
+
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
@@ -97,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--curves", type=Path, default=HERE / "curves.csv")
     p.add_argument("--episodes", type=Path, default=HERE / "episodes.csv")
+    p.add_argument("--grid", type=Path, default=HERE / "grid_agents.csv")
     p.add_argument("--out", type=Path, default=HERE / "figures")
     a = p.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
@@ -105,6 +153,8 @@ def main(argv: list[str] | None = None) -> int:
         written += curves_figures(a.curves, a.out)
     if a.episodes.is_file():
         written += boxes_figures(a.episodes, a.out)
+    if a.grid.is_file():
+        written += grid_figures(a.grid, a.out)
     print("\n".join(map(str, written)) or "no data yet")
     return 0
 
