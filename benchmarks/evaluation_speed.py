@@ -16,12 +16,16 @@ experiment; random-init actors: HalfCheetah episodes always run 1,000 steps, Wal
 
 ``--runs FOLDER --env-id ID`` times a trained group instead (e.g. a MuJoCo campaign group of 15
 agents), ``--std`` sets the noise, ``--no-per-policy`` skips the per-policy path (raw and group
-only, interleaved: raw, group, raw per repetition).
+only, interleaved: raw, group, raw per repetition), ``--seeds N`` the number of untrained agents.
+Each row carries the SHA-256 of the group path's ``episodes.csv`` (``csv_sha256``, 16 hex digits):
+two checkouts that compute the same episodes print the same digest (the runs' folder written as
+``<runs>``).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import statistics
 import sys
@@ -32,7 +36,8 @@ from pathlib import Path
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-IDS = {"hopper": "Hopper-v5", "halfcheetah": "HalfCheetah-v5", "walker2d": "Walker2d-v5"}
+IDS = {"hopper": "Hopper-v5", "halfcheetah": "HalfCheetah-v5", "walker2d": "Walker2d-v5",
+       "halfcheetah_v4": "HalfCheetah-v4", "walker2d_v4": "Walker2d-v4"}
 
 
 def raw_rate(env_id: str, steps: int, seed: int = 0) -> float:
@@ -75,6 +80,7 @@ def untrained_runs(name: str, folder: Path, seeds=(0, 1, 2)) -> Path:
 
 
 def timed_evaluate(runs: Path, episodes: int, group: bool, std: float = 0.1) -> tuple[float, int, str]:
+    """Wall time, episode steps and the ``episodes.csv`` text of one full ``evaluate()`` call."""
     from torchrl_tg.evaluation import EvaluationConfig
     from torchrl_tg.evaluation.evaluate import evaluate
 
@@ -99,6 +105,7 @@ def main(argv=None) -> int:
     p.add_argument("--env-id", help="with --runs: the env id its raw stepping is timed on")
     p.add_argument("--std", type=float, default=0.1, help="Gaussian velocity noise std (default 0.1)")
     p.add_argument("--no-per-policy", action="store_true", help="time raw stepping and the group path only")
+    p.add_argument("--seeds", type=int, default=3, help="untrained agents per env (default 3)")
     a = p.parse_args(argv)
     if (a.runs is None) != (a.env_id is None):
         p.error("--runs and --env-id go together")
@@ -110,14 +117,15 @@ def main(argv=None) -> int:
                  for name, episodes in zip(a.envs, a.episodes + [a.episodes[-1]] * len(a.envs))])
         for name, episodes, env_id, given in jobs:
             runs = (given if given is not None else ROOT / "experiments/state/evaluation/hopper" if name == "hopper"
-                    else untrained_runs(name, Path(tmp) / name))
+                    else untrained_runs(name, Path(tmp) / name, seeds=range(a.seeds)))
             for rep in range(a.reps):
                 row = {"env": name, "rep": rep, "episodes_per_agent": episodes, "std": a.std}
                 raw_before = raw_rate(env_id, a.raw_steps)
                 g_wall, g_steps, g_csv = timed_evaluate(runs, episodes, True, a.std)
                 raw_mid = raw_rate(env_id, a.raw_steps)
                 raws = [raw_before, raw_mid]
-                row.update(group_wall_s=g_wall, steps=g_steps, group_steps_per_s=g_steps / g_wall)
+                row.update(group_wall_s=g_wall, steps=g_steps, group_steps_per_s=g_steps / g_wall,
+                           csv_sha256=hashlib.sha256(g_csv.replace(str(runs), "<runs>").encode()).hexdigest()[:16])
                 if not a.no_per_policy:
                     p_wall, p_steps, p_csv = timed_evaluate(runs, episodes, False, a.std)
                     raws.append(raw_rate(env_id, a.raw_steps))

@@ -96,6 +96,36 @@ def test_steps_and_perturbations_match_env_step_bitwise(env_id):
         assert dones["terminated"] > 0
 
 
+@pytest.mark.parametrize("env_id", ["Hopper-v4", "HalfCheetah-v5", "Ant-v5", "Reacher-v4"])
+def test_a_subset_of_rows_steps_those_envs_as_env_step_and_leaves_the_others(env_id):
+    """``step(..., rows=)``: the envs ``rows`` step as ``env.step`` (their entries of the outputs
+    bitwise the oracle's), the others keep their physics state and time-limit counter exactly."""
+    n = 4
+    fast, ref = _make(env_id, n), _make(env_id, n)
+    nu = fast[0].action_space.shape[0]
+    for e in fast + ref:
+        e.step(np.zeros(nu, np.float32))
+    stepper = BatchedMujocoStep.for_envs(fast)
+    obs = np.zeros((n, fast[0].observation_space.shape[0]), np.float32)
+    rng = np.random.default_rng(1)
+    subsets = [np.array([0, 2]), np.array([1, 2, 3]), np.array([3]), np.arange(n)]
+    for k in range(40):
+        rows = subsets[k % len(subsets)]
+        before = [(_physics(e), e._elapsed_steps) for e in fast]
+        actions = rng.uniform(-1, 1, (n, nu)).astype(np.float32)
+        reward, terminated, truncated = stepper.step(actions, obs, rows)
+        for i in range(n):
+            if i in rows:
+                o, r, te, tr, _ = ref[i].step(actions[i])
+                assert np.array_equal(obs[i], o.astype(np.float32))
+                assert reward[i] == r and (bool(terminated[i]), bool(truncated[i])) == (te, tr)
+                assert np.array_equal(_physics(fast[i]), _physics(ref[i]))
+                if te or tr:
+                    assert np.array_equal(fast[i].reset()[0], ref[i].reset()[0])
+            else:
+                assert np.array_equal(_physics(fast[i]), before[i][0]) and fast[i]._elapsed_steps == before[i][1]
+
+
 def test_not_ready_before_the_first_checked_step():
     envs = _make("Hopper-v5", 2)
     stepper = BatchedMujocoStep.for_envs(envs)

@@ -166,3 +166,35 @@ def test_evaluate_group_and_per_policy_write_the_same_csv_and_a_cost_file(tmp_pa
                  "--std", "0.1", "--seed", "3", "--per-policy", "--no-figures", "--reps", "20"]) == 0
     with (tmp_path / "c" / "cost.csv").open() as f:
         assert {c["path"] for c in csv.DictReader(f)} == {"per_policy"}
+
+
+@needs_mujoco
+def test_the_all_agents_mean_action_step_equals_the_per_policy_path_with_fitted_normalisers(monkeypatch):
+    """The Gaussian actors' mean actions computed for every agent at once (the normalisation in
+    numpy over all rows, each slot's MLP on its view of one buffer) are taken, and equal the
+    per-policy path bit for bit when the normalisers hold fitted, unequal statistics and clips
+    (one clipping hard, one infinite): untrained actors' mean 0 / var 1 would hide a difference."""
+    import math
+
+    from torchrl_tg.evaluation import group_episodes
+    from torchrl_tg.modules import ObservationNormalizer
+
+    cfg = compose_config(["env=hopper"])
+    actors = [m.actor for m in _actors(cfg, 3)]
+    g = torch.Generator().manual_seed(7)
+    for actor, clip in zip(actors, (0.7, math.inf, 10.0)):
+        (norm,) = [m for m in actor.modules() if isinstance(m, ObservationNormalizer)]
+        with torch.no_grad():
+            norm.rms.mean.copy_(torch.randn(norm.rms.mean.shape, generator=g, dtype=torch.float64))
+            norm.rms.var.copy_(torch.rand(norm.rms.var.shape, generator=g, dtype=torch.float64) * 3 + 0.01)
+        norm.clip = clip
+    calls = []
+    real = group_episodes._MeanActions.__call__
+    monkeypatch.setattr(group_episodes._MeanActions, "__call__",
+                        lambda self, *a: calls.append(1) or real(self, *a))
+    env_cfg = _noise(cfg, "gaussian", 0.1)
+    episodes = [list(range(5)), [0, 2, 3], [1, 4]]
+    got = run_group_episodes(env_cfg, actors, episodes, _seed_of, max_steps=40, chunk=3, max_envs=4)
+    assert calls
+    for a, actor in enumerate(actors):
+        assert got.episodes[a] == _per_policy(env_cfg, actor, episodes[a], chunk=3, max_steps=40), a

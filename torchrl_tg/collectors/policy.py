@@ -179,6 +179,17 @@ class LeanPolicy:
         plan = _GaussianPlan.build(self)
         return None if plan is None else (lambda obs: plan.normalized_and_loc(obs)[1])
 
+    def mean_action_parts(self) -> tuple[torch.Tensor, torch.Tensor, float, Callable] | None:
+        """:meth:`mean_action_plan` in its two parts, for a caller that normalises many
+        observations at once: ``(mean, std, clip, loc_of_normalized)``, where ``loc_of_normalized(
+        ((obs - mean) / std).clamp(-clip, clip))`` is the plan's ``loc`` (no clamp for an infinite
+        ``clip``) for float32 ``obs`` on ``mean``'s device; ``None`` for another actor or other
+        statistics' dtype than float32 (the plan then casts)."""
+        plan = _GaussianPlan.build(self)
+        if plan is None or plan._stats_dtype is not torch.float32:
+            return None
+        return plan._mean, plan._std, plan._clip, plan.loc_of_normalized
+
     # ------------------------------------------------------------------ call
     def __call__(
         self,
@@ -323,9 +334,13 @@ class _GaussianPlan:
             if math.isfinite(self._clip):
                 h = h.clamp(-self._clip, self._clip)
             normalized = h
+        return normalized, self.loc_of_normalized(h)
+
+    def loc_of_normalized(self, h: torch.Tensor) -> torch.Tensor:
+        """The MLP's ``loc`` of a normalised observation."""
         for fn, args in self.layers:
             h = fn(h, *args)
-        return normalized, h
+        return h
 
     def __call__(self, values: dict[NestedKey, torch.Tensor]) -> dict[NestedKey, torch.Tensor]:
         values[self.norm_key], loc = self.normalized_and_loc(values["observation"])

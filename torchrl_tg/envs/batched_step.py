@@ -216,22 +216,23 @@ class BatchedMujocoStep:
             self._contact = _ant_contact(b0, version)
             self._contact_weight = b0._contact_cost_weight
             self._force_range = b0._contact_force_range
-            self._cfrc = np.empty((n, int(b0.model.nbody), 6), np.float64)
+            self._cfrc = np.zeros((n, int(b0.model.nbody), 6), np.float64)
         if kind == "reacher":
             self._fingertip = int(b0.model.body("fingertip").id)
             self._target = int(b0.model.body("target").id)
-            self._vec = np.empty((n, 3), np.float64)  # fingertip - target after the step
-            self._norms = np.empty(n, np.float64)
+            self._vec = np.zeros((n, 3), np.float64)  # fingertip - target after the step
+            self._norms = np.zeros(n, np.float64)
             if version == 5:
                 self._dist_weight = b0._reward_dist_weight
                 self._control_weight = b0._reward_control_weight
         self._time_limits = [next((w for w in c if type(w) is TimeLimit), None) for c in chains]
         self._checkers = [w for c in chains for w in c if type(w) is PassiveEnvChecker]
         self._orders = [w for c in chains for w in c if type(w) is OrderEnforcing]
-        self._qpos = np.empty((n, self._nq), np.float64)
-        self._qvel = np.empty((n, nv), np.float64)
-        self._x_before = np.empty(n, np.float64)
-        self._x_after = np.empty(n, np.float64)
+        # (zeros, not empty: a subset step computes every row's reward from these buffers)
+        self._qpos = np.zeros((n, self._nq), np.float64)
+        self._qvel = np.zeros((n, nv), np.float64)
+        self._x_before = np.zeros(n, np.float64)
+        self._x_after = np.zeros(n, np.float64)
         self._elapsed = np.zeros(n, np.int64)
         self._never = np.zeros(n, bool)  # terminated of HalfCheetah and Reacher (read only)
         self._never.flags.writeable = False
@@ -292,12 +293,16 @@ class BatchedMujocoStep:
             forces = np.clip(self._cfrc[rows, (1 if self._version == 5 else 0):], lo, hi)
             out[:, p + vel.shape[1]:] = forces.reshape(len(forces), -1)
 
-    def _simulate(self, actions: np.ndarray) -> None:
-        """``do_simulation`` for every env, reading what each kind's reward needs around it."""
+    def _simulate(self, actions: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """``do_simulation`` for every env (or the envs ``rows``), reading what each kind's reward
+        needs around it."""
         qpos, qvel, xb, xa = self._qpos, self._qvel, self._x_before, self._x_after
         mj_step, rne, fs, kind = self._mj_step, self._mj_rne_post, self._frame_skip, self._kind
+        per_env = self._per_env
+        order = range(self.num_envs) if rows is None else rows.tolist()
         if kind in ("hopper", "walker", "cheetah"):
-            for i, (m, d, ctrl, q, v) in enumerate(self._per_env):
+            for i in order:
+                m, d, ctrl, q, v = per_env[i]
                 xb[i] = q[0]
                 ctrl[:] = actions[i]
                 mj_step(m, d, nstep=fs)
@@ -306,8 +311,10 @@ class BatchedMujocoStep:
                 qvel[i] = v
             xa[:] = qpos[:, 0]
         elif kind == "ant":  # the main body's x position (xpos: from the last substep's start)
-            b, cfrc = self._body, self._cfrc
-            for i, ((m, d, ctrl, q, v), xpos) in enumerate(zip(self._per_env, self._xpos)):
+            b, cfrc, xposes = self._body, self._cfrc, self._xpos
+            for i in order:
+                m, d, ctrl, q, v = per_env[i]
+                xpos = xposes[i]
                 xb[i] = xpos[b, 0]
                 ctrl[:] = actions[i]
                 mj_step(m, d, nstep=fs)
@@ -319,7 +326,9 @@ class BatchedMujocoStep:
         elif kind == "reacher":
             f, g, vec, norms, norm = self._fingertip, self._target, self._vec, self._norms, np.linalg.norm
             before = self._version == 4  # v4's distance reward is read before the step
-            for i, ((m, d, ctrl, q, v), xpos) in enumerate(zip(self._per_env, self._xpos)):
+            for i in order:
+                m, d, ctrl, q, v = per_env[i]
+                xpos = self._xpos[i]
                 if before:
                     norms[i] = norm(xpos[f] - xpos[g])
                 ctrl[:] = actions[i]
@@ -331,28 +340,35 @@ class BatchedMujocoStep:
                 qpos[i] = q
                 qvel[i] = v
         else:
-            for i, (m, d, ctrl, q, v) in enumerate(self._per_env):
+            for i in order:
+                m, d, ctrl, q, v = per_env[i]
                 ctrl[:] = actions[i]
                 mj_step(m, d, nstep=fs)
                 rne(m, d)
                 qpos[i] = q
                 qvel[i] = v
 
-    def step(self, actions: np.ndarray, obs_out: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``env.step(actions[i])`` for every env.
+    def step(self, actions: np.ndarray, obs_out: np.ndarray,
+             rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``env.step(actions[i])`` for every env, or for the envs ``rows`` only.
 
         Args:
             actions: ``[n, nu]`` actions (the dtype ``env.step`` would get: it shapes the reward's
                 rounding).
             obs_out: ``[n, obs_dim]`` array the observations are written into.
+            rows: the envs to step (sorted indices, each once; default all). The others are not
+                stepped (their time limits do not advance); their entries of the outputs hold
+                stale values: read ``rows``' entries only.
 
         Returns:
             ``reward`` (float64), ``terminated`` and ``truncated`` (bool), each ``[n]``; copy
             ``terminated`` before writing to it (HalfCheetah's and Reacher's is one shared
             read-only array).
         """
-        self._simulate(actions)
-        for i, w in enumerate(self._time_limits):
+        self._simulate(actions, rows)
+        limits = self._time_limits
+        for i in (range(self.num_envs) if rows is None else rows.tolist()):
+            w = limits[i]
             if w is not None:
                 w._elapsed_steps += 1
                 self._elapsed[i] = w._elapsed_steps

@@ -8,8 +8,8 @@ per group and reused by every condition), stepped together: ``Hopper``, ``Walker
 ``HalfCheetah``, ``Ant``, ``InvertedPendulum`` and ``Reacher`` (v4, v5) through
 :class:`~torchrl_tg.envs.batched_step.BatchedMujocoStep` (the env's step Python once for all envs,
 bitwise ``env.step``), others one ``env.step`` each. An env whose episode ends starts the next
-pending (agent, episode) at once, so no env steps a finished episode until the last episodes run
-(then the batched step is rebuilt over the envs still running once they fall below 3/4 of it).
+pending (agent, episode) at once, and the batched step steps the envs of running episodes only
+(an idle env is reset before its next episode).
 
 **What equals what.** Every episode equals, bit for bit, the per-policy path's
 (:func:`~torchrl_tg.evaluation.evaluate.run_episodes` on its chunk of
@@ -57,6 +57,7 @@ Examples:
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -177,6 +178,63 @@ def _policy(actor: nn.Module, *, full: bool = False) -> Callable[[torch.Tensor],
     return call
 
 
+class _MeanActions:
+    """Every agent's mean action for a whole step at once, where each agent's actor is the
+    project's Gaussian actor (:meth:`~torchrl_tg.collectors.policy.LeanPolicy.mean_action_parts`):
+    the bits of calling each agent's plan on its ``[chunk, obs_dim]`` slot inputs, with less Python
+    per agent and step.
+
+    The normalisation ``((obs - mean) / std).clamp(-clip, clip)`` is elementwise float32
+    arithmetic (correctly rounded in numpy as in torch), so it runs once in numpy over every
+    active row with each row's agent's statistics; each (agent, chunk) slot's normalised
+    ``[chunk, obs_dim]`` input lives in one torch-allocated buffer (64-byte aligned rows of slots,
+    as a fresh tensor is) and only the MLP runs per slot, on that slot's view, as before; the
+    actions are gathered and clamped once for all rows.
+    """
+
+    def __init__(self, parts, slots: int, chunk: int, obs_dim: int, act_dim: int, rows: int) -> None:
+        self.loc = [p[3] for p in parts]
+        self.mean = np.stack([p[0].numpy() for p in parts])
+        self.std = np.stack([p[1].numpy() for p in parts])
+        clips = {p[2] for p in parts}
+        self.clip = clips.pop() if len(clips) == 1 else np.array([p[2] for p in parts], np.float32)
+        self.chunk, self.obs_dim = chunk, obs_dim
+        width = -(-chunk * obs_dim // 16) * 16  # 16 float32 = 64 bytes
+        self._buffer = torch.zeros((slots, width), dtype=torch.float32)
+        self._flat = self._buffer.numpy()
+        self.views = [self._buffer[k, : chunk * obs_dim].view(chunk, obs_dim) for k in range(slots)]
+        if chunk == 1:
+            self.views = [v[0] for v in self.views]  # the per-policy path's unbatched input
+        self.actions = np.zeros((slots, chunk, act_dim), np.float32)
+        self.row_slot = np.zeros(rows, np.int64)
+        self.row_col = np.zeros((rows, obs_dim), np.int64)  # a row's columns in its slot's buffer
+        self.row_pos = np.zeros(rows, np.int64)
+        self.row_agent = np.zeros(rows, np.int64)
+        self._cols = np.arange(obs_dim)
+
+    def start(self, r: int, agent: int, slot: int, pos: int) -> None:
+        self.row_slot[r], self.row_pos[r], self.row_agent[r] = slot, pos, agent
+        self.row_col[r] = pos * self.obs_dim + self._cols
+
+    def __call__(self, obs: np.ndarray, active: np.ndarray, slots: list[tuple[int, int]]) -> np.ndarray:
+        """The ``[len(active), act_dim]`` mean actions of the rows ``active`` (``slots``: the
+        (agent, slot) pairs serving them)."""
+        agent = self.row_agent[active]
+        h = (obs[active] - self.mean[agent]) / self.std[agent]
+        clip = self.clip
+        if isinstance(clip, np.ndarray):  # (an infinite clip clips nothing, as no clamp)
+            c = clip[agent][:, None]
+            np.clip(h, -c, c, out=h)
+        elif math.isfinite(clip):
+            np.clip(h, -clip, clip, out=h)
+        rs = self.row_slot[active]
+        self._flat[rs[:, None], self.row_col[active]] = h
+        for a, k in slots:
+            loc = self.loc[a](self.views[k])
+            self.actions[k] = loc.numpy() if self.chunk > 1 else loc.numpy()[None]
+        return self.actions[rs, self.row_pos[active]]
+
+
 def _returns(rewards: np.ndarray, block: int) -> float:
     """The per-policy path's sum: float64 windows of ``block`` steps, added in order."""
     total = np.zeros(1, np.float64)
@@ -271,6 +329,17 @@ def run_group_episodes(
     obs_dim = int(np.prod(envs[0].observation_space.shape))
     std_t, half_width = noise_scales(std)
     policies = [_policy(a, full=src is not None) for a, src in zip(actors, sources)]
+    slot_id: dict[tuple[int, int], int] = {}
+    for a, i in queue:
+        slot_id.setdefault((a, i // C), len(slot_id))
+    mean_actions = None  # every agent's mean action per step at once, where the actors allow it
+    # (obs_dim > 1: torch divides by a one-element std as by a scalar, through its reciprocal)
+    if not discrete and obs_dim > 1 and all(src is None for src in sources):
+        leans = [LeanPolicy.from_actor(a) for a in actors]
+        parts = [lean.mean_action_parts() if lean is not None else None for lean in leans]
+        if all(part is not None and part[0].device.type == "cpu" for part in parts):
+            mean_actions = _MeanActions(parts, len(slot_id), C, obs_dim, int(np.prod(space.shape)), P)
+    low_np, high_np = ((low, high) if low is None or isinstance(low, float) else (low.numpy(), high.numpy()))
     plain = all(type(a) is MujocoAdapter and not a.forward for a in adapters)
 
     # per env row: its episode (position in queue, -1: idle), observation, rewards, noise generator
@@ -317,9 +386,11 @@ def run_group_episodes(
                 nom_inputs[slot] = np.zeros((C, obs_dim), np.float32)
                 slot_rng[slot] = SeedRNG.from_seeds([int(seed_of((i // C) * C))])
         served.setdefault(slot, {})[r] = i % C
+        if mean_actions is not None:
+            mean_actions.start(r, a, slot_id[slot], i % C)
 
     stepper: BatchedMujocoStep | None = None
-    rows_of_stepper = np.arange(P)
+    step_obs = np.zeros((P, obs_dim), np.float32)  # the batched step's observations, all rows
     with ExitStack() as stack:
         if shift is not None:
             for env in envs:
@@ -337,7 +408,15 @@ def run_group_episodes(
         while (ep >= 0).any():
             active = np.flatnonzero(ep >= 0)
             noise_rows: dict[int, np.ndarray] = {}
-            for slot, rows in list(served.items()):
+            if mean_actions is not None:
+                live = []
+                for slot, rows in list(served.items()):
+                    if not rows:
+                        del served[slot]
+                        continue
+                    live.append((slot[0], slot_id[slot]))
+                act_np[active] = np.clip(mean_actions(obs, active, live), low_np, high_np)
+            for slot, rows in (list(served.items()) if mean_actions is None else ()):
                 if not rows:
                     del served[slot]
                     continue
@@ -373,14 +452,11 @@ def run_group_episodes(
                                          [gens[r] for r in nominal], draw)
             if stepper is not None and not fast:
                 fast = stepper.ready()
-            if fast:
-                n_s = len(rows_of_stepper)
-                acts = act_np[rows_of_stepper]
-                out_obs = np.empty((n_s, obs_dim), np.float32)
-                r_s, te_s, tr_s = stepper.step(acts, out_obs)
-                rew[rows_of_stepper], term[rows_of_stepper], trunc[rows_of_stepper] = r_s, te_s, tr_s
-                nom[rows_of_stepper] = out_obs
-                result.env_steps += n_s
+            if fast:  # the running envs only: an idle env is reset before its next episode
+                r_s, te_s, tr_s = stepper.step(act_np, step_obs, None if active.size == P else active)
+                rew[active], term[active], trunc[active] = r_s[active], te_s[active], tr_s[active]
+                nom[active] = step_obs[active]
+                result.env_steps += active.size
             else:
                 for r in active.tolist():
                     o, r_, te, tr, _ = envs[r].step(act_np[r].item() if discrete else act_np[r])
@@ -410,10 +486,8 @@ def run_group_episodes(
                     else:
                         noise_moved = draw_np[moved]
                     if fast and plain:
-                        pos = np.searchsorted(rows_of_stepper, moved)
-                        buf = np.empty((len(rows_of_stepper), obs_dim), np.float32)
-                        stepper.perturb(pos, index_np, noise_moved, buf)
-                        nobs[moved] = buf[pos]
+                        stepper.perturb(moved, index_np, noise_moved, step_obs)
+                        nobs[moved] = step_obs[moved]
                     else:
                         for k, r in enumerate(moved.tolist()):
                             nobs[r] = perturb_velocity(adapters[r], index_np, noise_moved[k])
@@ -428,14 +502,6 @@ def run_group_episodes(
                 free.append(r)
             if finished.size:
                 fill()
-            if next_unit >= len(units) and fast:
-                running = np.flatnonzero(ep >= 0)
-                if 0 < running.size < 0.75 * len(rows_of_stepper):  # the last episodes: step only theirs
-                    stepper = BatchedMujocoStep.for_envs([envs[r] for r in running.tolist()])
-                    rows_of_stepper = running
-                    fast = stepper is not None and stepper.ready()
-                    if stepper is None:
-                        fast = False
     result.envs = len(pool.envs)
     if own_pool:
         pool.close()

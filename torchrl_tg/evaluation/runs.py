@@ -147,10 +147,10 @@ _TEMPLATES: dict[str, Any] = {}
 _MAX_TEMPLATES = 8
 
 
-def rebuild_models(config: Mapping[str, Any], state: Mapping[str, Any]) -> tuple[Any, Any]:
-    """``(cfg, models)`` of a checkpoint: its ``config`` (a DictConfig)
-    and the run's networks (:func:`~torchrl_tg.training.factories.make_models`) holding ``state``
-    (the payload's ``"models"``).
+def rebuild_models(config: Mapping[str, Any], state: Mapping[str, Any], *, cfg: Any = None) -> tuple[Any, Any]:
+    """``(cfg, models)`` of a checkpoint: its ``config`` (a DictConfig; ``cfg``, when given, is
+    ``OmegaConf.create(config)`` made already) and the run's networks
+    (:func:`~torchrl_tg.training.factories.make_models`) holding ``state`` (the payload's ``"models"``).
 
     The networks of one architecture (the config's :data:`ARCHITECTURE_NODES`; the seeds of a group
     share one) are built once, with a TorchRL proof env for their specs, and deep-copied for every
@@ -159,7 +159,7 @@ def rebuild_models(config: Mapping[str, Any], state: Mapping[str, Any]) -> tuple
     """
     import copy
 
-    cfg = OmegaConf.create(config)
+    cfg = OmegaConf.create(config) if cfg is None else cfg
     key = json.dumps({k: config.get(k) for k in ARCHITECTURE_NODES}, sort_keys=True, default=str)
     template = _TEMPLATES.get(key)
     if template is None:
@@ -371,15 +371,16 @@ def load_run(run: str | Path, *, selection: str = "final", threshold: float = 50
         run = RunFolder.of_checkpoint(run).path
     else:
         path, payload = select_checkpoint(run, selection, threshold)
+    made = OmegaConf.create(payload["config"])  # (made once, for the check and the rebuild)
     try:  # the checkpoint's env.id is what the evaluation builds: no "module:" import from it
-        check_env_id(OmegaConf.select(OmegaConf.create(payload["config"]), "env.id"))
+        check_env_id(OmegaConf.select(made, "env.id"))
     except ValueError as err:
         raise RunError(f"{str(path)!r}: {err}") from None
     try:
         if policy:
-            cfg, models = rebuild_models(payload["config"], payload["models"])
+            cfg, models = rebuild_models(payload["config"], payload["models"], cfg=made)
         else:
-            cfg, models = OmegaConf.create(payload["config"]), None
+            cfg, models = made, None
     except Exception as err:  # noqa: BLE001  (a checkpoint from another version of the code)
         raise RunError(f"{str(path)!r}: cannot rebuild the policy ({type(err).__name__}: "
                        f"{(str(err).splitlines() or [''])[0][:160]})") from None
