@@ -149,3 +149,47 @@ def test_the_grid_is_kept_as_one_row_per_agent_and_point(campaign):
     assert [(r["seed"], r["episodes"], r["return_mean"]) for r in rows] == [(0, 3, 113.333), (1, 3, 114.333)]
     assert rows[0]["return_sd"] == pytest.approx(15.275, abs=1e-3)  # sd of 100, 110, 130
     assert (rows[0]["mass_scale"], rows[0]["friction_scale"]) == ("0.8", "1.2")
+
+
+def test_collect_keeps_each_attack_phase_apart(campaign):
+    """The std-0.1 attack phase's worst attacker per agent is chosen among its own attackers and its
+    episodes enter the tidy CSV under its own condition, beside the std-0.01 phase's."""
+    ev = campaign.eval_dir("hopper_v4", "ppo")
+    ev.mkdir(parents=True)
+    with (ev / "episodes.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["run", "env", "frames", "commit", "condition", "noise", "std",
+                                          "episode", "episode_seed", "return", "length"])
+        w.writeheader()
+        w.writerow({"run": "/x/hopper_v4/ppo/s0", "env": "Hopper-v4", "frames": 1001472, "commit": "c" * 40,
+                    "condition": "gaussian_std0.1", "noise": "gaussian", "std": 0.1, "episode": 0,
+                    "episode_seed": 1, "return": 500.0, "length": 200})
+    # std 0.01: worst is sd restart 0 (600); std 0.1: worst is si restart 1 (150)
+    phases = {campaign.attack_dir: (0.01, {("si", 0): 900.0, ("sd", 0): 600.0}),
+              campaign.attack_strong_dir: (0.1, {("si", 1): 150.0, ("sd", 0): 200.0})}
+    for folder_of, (std, means) in phases.items():
+        at = folder_of("hopper_v4", "ppo")
+        at.mkdir(parents=True)
+        with (at / "attackers.csv").open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=["run", "env", "seed", "family", "restart", "kl_radius", "std",
+                                              "return_mean"])
+            w.writeheader()
+            for (fam, rs), m in means.items():
+                w.writerow({"run": "/x/hopper_v4/ppo/s0", "env": "Hopper-v4", "seed": 0, "family": fam,
+                            "restart": rs, "kl_radius": 0.1, "std": std, "return_mean": m})
+        with (at / "attack_episodes.csv").open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=["run", "family", "restart", "episode", "episode_seed", "return",
+                                              "length"])
+            w.writeheader()
+            for (fam, rs), m in means.items():
+                w.writerow({"run": "/x/hopper_v4/ppo/s0", "family": fam, "restart": rs, "episode": 0,
+                            "episode_seed": 10, "return": m, "length": 100})
+        (at / "DONE.json").write_text("{}")
+    (ev / "DONE.json").write_text("{}")
+    campaign.collect()
+    with (campaign.HERE / "attackers.csv").open() as f:
+        worst = {(a["std"], a["family"], a["restart"]) for a in csv.DictReader(f) if a["worst"] == "1"}
+    assert worst == {("0.01", "sd", "0"), ("0.1", "si", "1")}
+    with campaign.EPISODES_CSV.open() as f:
+        by_condition = {r["condition"]: r["return"] for r in csv.DictReader(f)}
+    assert by_condition[campaign.ATTACK_CONDITION] == "600.000"
+    assert by_condition[campaign.ATTACK_STRONG_CONDITION] == "150.000"

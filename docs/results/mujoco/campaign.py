@@ -6,6 +6,7 @@
     python docs/results/mujoco/campaign.py restore-state                   # from it, where runs are missing
     python docs/results/mujoco/campaign.py evaluate [--wait]               # every trained group, weak + strong
     python docs/results/mujoco/campaign.py attack [--wait]                 # strongest of 4 attackers per agent
+    python docs/results/mujoco/campaign.py attack_strong [--wait]          # the same around std 0.1, 5 agents
     python docs/results/mujoco/campaign.py grid [--wait]                   # mass x friction under the weak noise
     python docs/results/mujoco/campaign.py collect                         # -> episodes.csv, cost.csv here
 
@@ -81,6 +82,13 @@ def job_dir(env: str, method: str) -> Path:
 ATTACK_ARGS = ["--radius", "0.1", "--std", "0.01", "--frames", "10000", "--episodes", "50"]
 #: its condition's name in the tidy CSV (the worst attacker's episodes of each agent)
 ATTACK_CONDITION = "strongest_kl0.1_std0.01"
+#: the same protocol around the strong condition's std 0.1 (PLAN.md change log, 2026-12-20 21:30):
+#: the first 5 agents of each group (``--agents 5``: the runs in sorted folder order, the same seeds
+#: for every method), each projection round and the KL check pooled over 5 batches of the attacker's
+#: own states, one more projection round (issue 25: every attacker's KL within 10% of its radius)
+ATTACK_STRONG_ARGS = ["--radius", "0.1", "--std", "0.1", "--frames", "10000", "--episodes", "50", "--agents", "5",
+                      "--reprojections", "1", "--projection-batches", "5", "--check-batches", "5"]
+ATTACK_STRONG_CONDITION = "strongest_kl0.1_std0.1"
 ATTACKER_FIELDS = ("env", "method", "seed", "family", "restart", "attacker_seed", "kl_radius", "std",
                    "attack_frames", "kl_trained", "projection_scale", "kl_check", "attack_beta", "episodes",
                    "return_mean", "return_se", "worst")
@@ -100,6 +108,10 @@ def grid_dir(env: str, method: str) -> Path:
 
 def attack_dir(env: str, method: str) -> Path:
     return RUNS / "attack" / env / method
+
+
+def attack_strong_dir(env: str, method: str) -> Path:
+    return RUNS / "attack_strong" / env / method
 
 
 def eval_dir(env: str, method: str) -> Path:
@@ -198,11 +210,20 @@ def attacked(env: str, method: str) -> bool:
     return (attack_dir(env, method) / "DONE.json").is_file()
 
 
+def attacked_strong(env: str, method: str) -> bool:
+    return (attack_strong_dir(env, method) / "DONE.json").is_file()
+
+
 def gridded(env: str, method: str) -> bool:
     return (grid_dir(env, method) / "DONE.json").is_file()
 
 
-#: the two evaluation phases: (name, ready, done, output folder, command)
+#: the two attack phases: their output folder, done flag and condition name in the tidy CSV
+ATTACKS = {"attack": (attack_dir, attacked, ATTACK_CONDITION),
+           "attack_strong": (attack_strong_dir, attacked_strong, ATTACK_STRONG_CONDITION)}
+
+
+#: the evaluation phases: name -> (ready, done, output folder, command)
 PHASES = {
     "evaluate": (complete, evaluated, eval_dir,
                  lambda env, method: [sys.executable, "-m", "torchrl_tg.evaluation.cli", str(job_dir(env, method)),
@@ -210,6 +231,11 @@ PHASES = {
     "attack": (evaluated, attacked, attack_dir,
                lambda env, method: [sys.executable, str(HERE.parent / "evaluation" / "strongest_attack" / "run.py"),
                                     str(job_dir(env, method)), "--out", str(attack_dir(env, method)), *ATTACK_ARGS]),
+    "attack_strong": (evaluated, attacked_strong, attack_strong_dir,
+                      lambda env, method: [sys.executable,
+                                           str(HERE.parent / "evaluation" / "strongest_attack" / "run.py"),
+                                           str(job_dir(env, method)), "--out", str(attack_strong_dir(env, method)),
+                                           *ATTACK_STRONG_ARGS]),
     "grid": (evaluated, gridded, grid_dir,
              lambda env, method: [sys.executable, "-m", "torchrl_tg.evaluation.cli", str(job_dir(env, method)),
                                   "--out", str(grid_dir(env, method)), *GRID_ARGS]),
@@ -218,7 +244,8 @@ PHASES = {
 
 def run_phase(phase: str, wait: bool) -> None:
     """Runs ``phase`` (:data:`PHASES`: ``evaluate`` every trained group with :data:`EVAL_ARGS`,
-    ``attack`` every evaluated one with :data:`ATTACK_ARGS`) on each group it has not done, one at a
+    ``attack`` every evaluated one with :data:`ATTACK_ARGS`, ``attack_strong`` with
+    :data:`ATTACK_STRONG_ARGS`, ``grid`` with :data:`GRID_ARGS`) on each group it has not done, one at a
     time, with the code of the tree this file is in; with ``wait``, keeps looking until it has done
     every job. A killed evaluation resumes from its ``episodes.csv``, a killed attack from its
     trained attackers (``attackers.pt``) once they are all trained."""
@@ -279,11 +306,12 @@ def collect() -> None:
             with (out / "cost.csv").open() as f:
                 cost += [{"job": f"{env}/{method}", **r} for r in csv.DictReader(f)]
     attackers = []
-    for env, method in JOBS:
-        if attacked(env, method):
-            found, episodes = _attack_rows(env, method)
-            attackers += found
-            rows += episodes
+    for phase, (_, done, _) in ATTACKS.items():
+        for env, method in JOBS:
+            if done(env, method):
+                found, episodes = _attack_rows(env, method, phase)
+                attackers += found
+                rows += episodes
     if attackers:
         _write(HERE / "attackers.csv", attackers, ATTACKER_FIELDS)
     grid = [row for j in JOBS if gridded(*j) for row in _grid_rows(*j)]
@@ -303,11 +331,13 @@ def collect() -> None:
           f"{EPISODES_CSV}")
 
 
-def _attack_rows(env: str, method: str) -> tuple[list[dict], list[dict]]:
-    """A group's attackers (every attacker's KLs, mean and SE; ``worst`` marks each agent's lowest
-    mean, the protocol's worst case) and the worst attacker's episodes as tidy rows of
-    :data:`ATTACK_CONDITION` (the other attackers' episodes stay in the run folder)."""
-    out = attack_dir(env, method)
+def _attack_rows(env: str, method: str, phase: str = "attack") -> tuple[list[dict], list[dict]]:
+    """A group's attackers of one attack phase (:data:`ATTACKS`: every attacker's KLs, mean and SE;
+    ``worst`` marks each agent's lowest mean, the protocol's worst case) and the worst attacker's
+    episodes as tidy rows of the phase's condition (:data:`ATTACK_CONDITION` or
+    :data:`ATTACK_STRONG_CONDITION`; the other attackers' episodes stay in the run folder)."""
+    folder, _, condition = ATTACKS[phase]
+    out = folder(env, method)
     with (out / "attackers.csv").open() as f:
         found = list(csv.DictReader(f))
     worst: dict[str, dict] = {}
@@ -328,7 +358,7 @@ def _attack_rows(env: str, method: str) -> tuple[list[dict], list[dict]]:
                 continue
             seed = Path(r["run"]).name
             episodes.append({"env": w["env"], "method": method, "seed": int(seed[1:]), "frames": frames[seed][0],
-                             "condition": ATTACK_CONDITION, "noise": "gaussian", "std": w["std"],
+                             "condition": condition, "noise": "gaussian", "std": w["std"],
                              "episode": r["episode"], "episode_seed": r["episode_seed"],
                              "return": f"{float(r['return']):.3f}", "length": r["length"], "commit": frames[seed][1]})
     return attackers, episodes
@@ -413,7 +443,8 @@ def status() -> None:
     signal.signal(signal.SIGPIPE, signal.SIG_DFL)  # `status | head` ends quietly
     for env, method in JOBS:
         d = job_dir(env, method)
-        done = [name for name, flag in (("attack", attacked), ("grid", gridded)) if flag(env, method)]
+        done = [name for name, flag in (("attack", attacked), ("attack_strong", attacked_strong), ("grid", gridded))
+                if flag(env, method)]
         state = ("evaluated+" + "+".join(done) if done else "evaluated" if evaluated(env, method)
                  else "complete" if complete(env, method)
                  else "running" if d.with_suffix(".lock").exists() else "")

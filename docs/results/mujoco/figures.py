@@ -31,7 +31,8 @@ COLORS = {"ppo": "tab:gray", "ppo-G": "tab:blue", "ppo-U": "tab:red", "tg_thesis
 #: the campaign's env names (curves.csv) -> the env ids (episodes.csv), which name the figures
 ENV_IDS = {"hopper_v4": "Hopper-v4", "walker2d_v4": "Walker2d-v4", "halfcheetah_v4": "HalfCheetah-v4"}
 CONDITIONS = {"gaussian_std0.01": "weak (std 0.01)", "gaussian_std0.1": "strong (std 0.1)",
-              "strongest_kl0.1_std0.01": "strongest of 4 attacks\n(KL 0.1 around std 0.01)"}
+              "strongest_kl0.1_std0.01": "strongest of 4 attacks\n(KL 0.1 around std 0.01)",
+              "strongest_kl0.1_std0.1": "strongest of 4 attacks\n(KL 0.1 around std 0.1)"}
 
 
 def curves_figures(path: Path, out: Path) -> list[Path]:
