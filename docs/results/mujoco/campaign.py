@@ -82,7 +82,7 @@ def job_dir(env: str, method: str) -> Path:
 ATTACK_ARGS = ["--radius", "0.1", "--std", "0.01", "--frames", "10000", "--episodes", "50"]
 #: its condition's name in the tidy CSV (the worst attacker's episodes of each agent)
 ATTACK_CONDITION = "strongest_kl0.1_std0.01"
-#: the same protocol around the strong condition's std 0.1 (PLAN.md change log, 2026-12-20 21:30):
+#: the same protocol around the strong condition's std 0.1 (PLAN.md change log, 2026-12-20 21:25):
 #: the first 5 agents of each group (``--agents 5``: the runs in sorted folder order, the same seeds
 #: for every method), each projection round and the KL check pooled over 5 batches of the attacker's
 #: own states, one more projection round (issue 25: every attacker's KL within 10% of its radius)
