@@ -186,12 +186,14 @@ def test_critic_loss_with_a_binding_value_clip_equals_its_closed_form(kind):
     assert float(out.detach()) == pytest.approx(expected, rel=1e-5)
 
 
-@pytest.mark.parametrize("discrete", [False, True], ids=["gaussian", "categorical"])
-def test_seed_dimension_gives_each_seeds_own_outputs(discrete):
+@pytest.mark.parametrize("case", [dict(), dict(discrete=True), dict(loss_cls="tg_ac")],
+                         ids=["gaussian", "categorical", "unclipped"])
+def test_seed_dimension_gives_each_seeds_own_outputs(case):
     """Two seeds' minibatches stacked ``[S, B, ...]`` with the same heads (the seeds differ by their
-    rows, the second's advantage scaled and shifted): each output is ``[S]`` and its entry ``s`` is
-    ``forward(rows_s, None)``, the adversary's too."""
-    loss, fused, flat, heads = _case(discrete=discrete, clip_value=0.1)
+    rows, the second's advantage scaled and shifted): each output is ``[S]`` (the unclipped
+    surrogate's zero clip fraction too) and its entry ``s`` is ``forward(rows_s, None)``, the
+    adversary's too."""
+    loss, fused, flat, heads = _case(clip_value=0.1, **case)
     data = fused.gather(flat)
     g = torch.Generator().manual_seed(3)
     idxs = [torch.randperm(flat.numel(), generator=g)[:40] for _ in range(2)]
@@ -220,12 +222,14 @@ def test_seed_dimension_gives_each_seeds_own_outputs(discrete):
                                        rtol=1e-5, atol=1e-6, msg=f"seed {s}: {k}")
 
 
-@pytest.mark.parametrize("seeds, rows", [(1, 40), (2, 1), (2, 2)],
-                         ids=["one seed", "one row per seed", "two rows per seed"])
+@pytest.mark.parametrize("seeds, rows", [(1, 40), (3, 40), (2, 1), (2, 2)],
+                         ids=["one seed", "three seeds", "one row per seed", "two rows per seed"])
 def test_seed_dimension_edges_give_each_seeds_own_outputs(seeds, rows):
-    """One seed (``[1, B, ...]``), one row per seed (nothing to standardise: the advantage is
-    used as it is, as a single row's is without seeds, not turned into NaN) and two (the smallest
-    minibatch that is standardised), with and without seeds, against the loss module."""
+    """One seed (``[1, B, ...]``), three (more seeds than noise dimensions, D = 2: a per-seed
+    ``[S, K]`` table that broadcast against ``[S, B, D, K]`` would not fit), one row per seed
+    (nothing to standardise: the advantage is used as it is, as a single row's is without seeds,
+    not turned into NaN) and two (the smallest minibatch that is standardised), with and without
+    seeds, against the loss module."""
     loss, fused, flat, heads = _case(clip_value=0.1)
     data = fused.gather(flat)
     g = torch.Generator().manual_seed(5)
@@ -278,3 +282,21 @@ def test_seed_dimension_reads_each_seeds_heads():
                                        rtol=1e-5, atol=1e-6, msg=f"seed {s}: {k}")
     for k in ("loss_objective", "loss_critic", "loss_adversary", "kl", "entropy"):
         assert float((out[k][0] - out[k][1]).abs()) > 1e-4, k  # the seeds' parameters matter
+
+
+def test_batch_ess_under_adversarial_collection_is_one():
+    """Adversarial collection draws the batch from p~ itself: every weight is 1 and the fused ESS is
+    exactly 1, whatever cumulative ratio the batch holds (the estimator writes zeros there) and
+    when it holds none (as the loss module's fallback); nominal collection reads it."""
+    loss, fused, flat, _ = _case(collection="adversarial")
+    key = loss.tensor_keys.log_cumulative_ratio
+    assert not flat[key].any()  # what the estimator wrote
+    flat[key] = torch.randn(flat[key].shape, generator=torch.Generator().manual_seed(8))
+    assert float(fused.gather(flat)["ess"]) == 1.0
+    without = flat.exclude(key)
+    assert float(fused.gather(without)["ess"]) == 1.0
+    assert float(loss.loss_adversary(without)["ess"]) == 1.0
+    loss.collection = "nominal"
+    w = flat[key].double().exp()
+    assert float(fused.gather(flat)["ess"]) == pytest.approx(float(w.sum() ** 2 / (w.numel() * (w**2).sum())),
+                                                             rel=1e-6)
