@@ -19,8 +19,13 @@ the single runs:
 The policy runs as one batched call per step (:class:`StackedActor`: the seeds' normalisers and
 MLPs as :mod:`torchrl_tg.modules.stacked`'s stacked networks, one ``baddbmm`` per layer, the
 update's implementation too; per-seed draws), or, for actors it does not recognise, once per seed
-on that seed's rows. Everything else of the step (env stepping, buffers, the nominal noise draw,
-noise bookkeeping) is shared. The batched matrix products round differently from a single run's
+on that seed's rows. Inside :meth:`SeedGroupCollector.rollout` (which changes no weight or
+statistic) the stacked actor and adversary run per-rollout plans (:meth:`StackedActor.frozen`,
+:meth:`StackedAdversary.frozen`: stacked weights and statistics taken once, no module
+``__call__``, kernel object or cache look-up per step, one uniform draw per seed and step; the
+same operations on the same tensors, so the same bits as their usual calls,
+``tests/test_seed_rollout_plans.py``). Everything else of the step (env stepping, buffers, the
+nominal noise draw, noise bookkeeping) is shared. The batched matrix products round differently from a single run's
 ``F.linear`` in the last bits, so a seed's batch equals its single run's to float32 rounding (and
 its trajectories drift apart slowly from there), not bit for bit; ``tests/test_seeds.py`` states
 the measured tolerances.
@@ -30,7 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -47,6 +52,7 @@ from torchrl_tg.modules.stacked import (
     StackedHead,
     StackedNormalizer,
     flat_layers,
+    run_stacked_layers,
 )
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # the constant of torch's Normal.log_prob
@@ -146,11 +152,24 @@ class _SeedCall:
         self._generators = [rng.generator(s) for s in range(len(rng))]
         self.cache = StackCache()
         self._row_buffers: dict[Any, tuple[torch.Tensor, list[torch.Tensor]]] = {}
+        #: the per-rollout plan while :meth:`frozen` is active (``None`` otherwise)
+        self._plan: Any = None
 
-    def frozen(self):
+    @contextlib.contextmanager
+    def frozen(self, **plan_kwargs: Any) -> Iterator[None]:
         """Within it (one rollout, which changes no weight, scale or statistic), each cached stack
-        is checked against its tensors once, not at every call (:meth:`StackCache.frozen`)."""
-        return self.cache.frozen()
+        is checked against its tensors once, not at every call (:meth:`StackCache.frozen`), and the
+        calls run a per-rollout plan where the subclass has one (:meth:`_build_plan`: the stacked
+        constants taken once, the same operations on the same tensors, so the same bits)."""
+        with self.cache.frozen():
+            self._plan = self._build_plan(**plan_kwargs)
+            try:
+                yield
+            finally:
+                self._plan = None
+
+    def _build_plan(self, **kwargs: Any) -> Any:  # noqa: ARG002
+        return None
 
     def _rows(self, name: Any, shape: Sequence[int], dtype: torch.dtype,
               device: torch.device | str = "cpu") -> tuple[torch.Tensor, list[torch.Tensor]]:
@@ -263,6 +282,11 @@ class StackedActor(_SeedCall):
     def __call__(self, obs: torch.Tensor) -> dict[Any, torch.Tensor]:
         """``obs``: ``[S, D]`` (one env per seed: each row is a single run's unbatched input) or
         ``[S, n, D]``; returns the actor's outputs with the same leading dims."""
+        plan = self._plan
+        if plan is not None:
+            out = plan(obs)
+            if out is not None:
+                return out
         h = self.normalizer(obs)
         out: dict[Any, torch.Tensor] = {self._norm_keys[1]: h}
         h = self.network(h)
@@ -272,19 +296,25 @@ class StackedActor(_SeedCall):
             self._normal(h, out)
         return out
 
-    def _normal(self, loc: torch.Tensor, out: dict[Any, torch.Tensor]) -> None:
+    def _build_plan(self) -> _StackedGaussianPlan | None:  # noqa: D102
+        return _StackedGaussianPlan.build(self)
+
+    def _scale_terms(self, shape: torch.Size, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The scale and ``log_prob``'s scale-only terms (``2 scale^2``, ``log scale``) for ``loc``
+        of ``shape`` and ``dtype``: they change when the scales do (once per batch), not per step."""
         S = len(self._generators)
         params = self._scale_params
 
         def scale_terms() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-            # the scale and log_prob's scale-only terms: they change when the scales do (once per
-            # batch), not per step
             param = torch.stack([p.detach() for p in params])
-            param = param.reshape((S,) + (1,) * (loc.ndim - param.ndim) + tuple(param.shape[1:]))
-            scale = torch.exp(param.expand_as(loc)).clamp_min(self.scales[0].scale_lb)
+            param = param.reshape((S,) + (1,) * (len(shape) - param.ndim) + tuple(param.shape[1:]))
+            scale = torch.exp(param.expand(shape)).clamp_min(self.scales[0].scale_lb)
             return scale, 2 * scale**2, scale.log()
 
-        scale, two_var, log_scale = self.cache.get(("scale", loc.shape, loc.dtype), params, scale_terms)
+        return self.cache.get(("scale", shape, dtype), params, scale_terms)
+
+    def _normal(self, loc: torch.Tensor, out: dict[Any, torch.Tensor]) -> None:
+        scale, two_var, log_scale = self._scale_terms(loc.shape, loc.dtype)
         keys = self._lean._dist_in_keys
         out[keys[0]], out[keys[1]] = loc, scale
         # Normal.rsample's draw (torch.empty(shape).normal_()) with the single run's shape, from
@@ -371,9 +401,25 @@ class StackedAdversary(_SeedCall):
             return None
         return cls(advs, rng, members[0].num_envs)
 
+    def frozen(self, normalized_key: Any = None):
+        """:meth:`_SeedCall.frozen` with :class:`_StackedSamplingPlan`. ``normalized_key``: where
+        the step's inputs hold the observation normalised by every seed's adversary's own
+        normaliser (the stacked actor's output when actor and adversary share their normalisers,
+        which :meth:`SeedGroupCollector.rollout` checks); the plan then reads it instead of
+        normalising again (elementwise operations on the same statistics: the same bits)."""
+        return super().frozen(normalized_key=normalized_key)
+
+    def _build_plan(self, normalized_key: Any = None) -> _StackedSamplingPlan | None:
+        return _StackedSamplingPlan.build(self, normalized_key)
+
     def __call__(self, tensordict: TensorDictBase | Mapping[Any, torch.Tensor]) -> torch.Tensor:
         """Noise ``[S x n, D]`` for the group's ``[S x n]`` step inputs (seed-major rows), given as a
         TensorDict or a dict with the adversary's observation and action keys."""
+        plan = self._plan
+        if plan is not None:
+            out = plan(tensordict)
+            if out is not None:
+                return out
         S, n = len(self.adversaries), self.per_seed_envs
         keys = self._keys
         obs = tensordict.get(keys.observation)
@@ -394,6 +440,158 @@ class StackedAdversary(_SeedCall):
         for s, g in enumerate(self._generators):
             dist.draw_uniforms((n, self._dk[0]), g, out=[rows[s] for _, rows in buffers])
         return dist.sample_from_uniforms([u for u, _ in buffers]).reshape(S * n, self._dk[0])
+
+
+class _StackedGaussianPlan:
+    """One rollout's :class:`StackedActor` call for Gaussian actors, its stacked constants taken once.
+
+    The operations of the usual call (:class:`~torchrl_tg.modules.stacked.StackedNormalizer`,
+    :class:`~torchrl_tg.modules.stacked.StackedHead`, :meth:`StackedActor._normal`) on the same
+    stacked tensors, in the same order, with the same per-seed draws into the same reused rows:
+    the same bits and generator states (``tests/test_seed_rollout_plans.py``). Not done per step:
+    the cache look-ups and closures for the stacked statistics, weights and scale terms, the
+    weights' ``unsqueeze``/``transpose`` views and the activations' ``nn.Module.__call__``. The
+    constants are taken at the first call with each input shape (inside the rollout, which changes
+    none of them); an input the usual call would cast (a non-float observation) takes the usual call.
+    """
+
+    def __init__(self, actor: StackedActor, layers: list) -> None:
+        self.actor, self.layers = actor, layers
+        self.clip = float(actor.normalizer.clip)
+        self.finite_clip = math.isfinite(self.clip)
+        self.generators = actor._generators
+        self.norm_key = actor._norm_keys[1]
+        self.loc_key, self.scale_key = actor._lean._dist_in_keys
+        self.sample_key, self.log_prob_key = actor._sample_key, actor._log_prob_key
+        self.validate = actor._validate
+        self._consts: dict[tuple, tuple] = {}
+
+    @classmethod
+    def build(cls, actor: StackedActor) -> _StackedGaussianPlan | None:
+        """The plan for ``actor``'s current tensors, or ``None`` (a Categorical actor, a head the
+        stacked call runs through ``vmap``, forward hooks)."""
+        if actor.discrete or len(actor._lean._dist_in_keys) != 2:
+            return None
+        layers = actor.network.layer_plan()
+        return None if layers is None else cls(actor, layers)
+
+    def __call__(self, obs: torch.Tensor) -> dict[Any, torch.Tensor] | None:
+        key = (obs.shape, obs.dtype)
+        consts = self._consts.get(key)
+        if consts is None:
+            if not obs.is_floating_point():
+                return None
+            mean, std = self.actor.normalizer.stats(obs)
+        else:
+            mean, std, scale, two_var, log_scale, eps, rows = consts
+        h = (obs - mean) / std  # StackedNormalizer (obs.to(dtype) is obs itself for a float obs)
+        if self.finite_clip:
+            h = h.clamp(-self.clip, self.clip)
+        loc = run_stacked_layers(self.layers, h)
+        if consts is None:
+            scale, two_var, log_scale = self.actor._scale_terms(loc.shape, loc.dtype)
+            eps, rows = self.actor._rows("eps", loc.shape, loc.dtype, loc.device)
+            self._consts[key] = (mean, std, scale, two_var, log_scale, eps, rows)
+        for row, g in zip(rows, self.generators):
+            row.normal_(generator=g)
+        action = loc + eps * scale
+        if self.validate and not bool(torch.isfinite(loc).all()):
+            raise ValueError("StackedActor: the actor's loc is not finite (a diverged policy?).")
+        log_prob = -((action - loc) ** 2) / two_var - log_scale - _LOG_SQRT_2PI
+        return {self.norm_key: h, self.loc_key: loc, self.scale_key: scale, self.sample_key: action,
+                self.log_prob_key: log_prob.sum(-1)}
+
+
+class _StackedSamplingPlan:
+    """One rollout's :class:`StackedAdversary` call (exact mode, CPU), its constants taken once.
+
+    The operations of the usual call on the same tensors in the same order: the network input,
+    the stacked MLP, ``log_softmax`` in float64 (``dtype=`` casts first, as the kernel's
+    ``logits.to(float64)`` does), the cumulative weights and the CPU branch of
+    :meth:`~torchrl_tg.modules.adversary.SigmaPointKernel.sample_from_uniforms`. Not done per
+    step: a :class:`~torchrl_tg.modules.adversary.SigmaPointKernel` built and validated, the
+    cache look-ups, views and activations' ``__call__`` of the stacked network, and one of the two
+    uniform draws per seed: each seed's two ``[n, D]`` uniform tensors are one contiguous
+    ``[2, n, D]`` row of a reused ``[S, 2, n, D]`` buffer, filled by one ``uniform_`` from that
+    seed's generator (CPU ``uniform_`` fills element by element, so it draws what the two calls
+    drew: generator states equal, ``tests/test_seed_rollout_plans.py``). With ``normalized_key``
+    the normalised observation is read from the step's inputs instead of computed again. A step it
+    does not cover (a non-float or differently typed input, a missing key) returns ``None`` before
+    any draw and takes the usual call.
+    """
+
+    def __init__(self, adv: StackedAdversary, layers: list, tables: Any, out_dtype: torch.dtype,
+                 normalized_key: Any) -> None:
+        first = adv.adversaries[0]
+        self.adv, self.layers, self.tables, self.out_dtype = adv, layers, tables, out_dtype
+        self.S, self.n = len(adv.adversaries), adv.per_seed_envs
+        self.obs_key, self.action_key = adv._keys.observation, adv._keys.action
+        self.normalized_key = normalized_key if adv.normalizer is not None else None
+        self.clip = float(adv.normalizer.clip) if adv.normalizer is not None else math.inf
+        self.finite_clip = math.isfinite(self.clip)
+        self.shape_dk = adv._dk
+        self.k, self.std = first.num_sigma_points, float(first.std)
+        self.generators = adv._generators
+        self._stats: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
+        self._uniforms: dict[tuple, tuple] = {}
+
+    @classmethod
+    def build(cls, adv: StackedAdversary, normalized_key: Any = None) -> _StackedSamplingPlan | None:
+        """The plan for ``adv``'s current tensors, or ``None`` (thesis mode, parameters off the CPU
+        or of mixed dtypes, a network the stacked call runs through ``vmap``, forward hooks,
+        cell tables that underflow)."""
+        from torchrl_tg.modules.sigma_points import _cell_tables
+
+        first = adv.adversaries[0]
+        if first.ratio_mode != "exact":
+            return None
+        layers = adv.network.layer_plan()
+        params = [t for a in adv.adversaries for t in a.network.parameters()]
+        if layers is None or not params or any(t.device.type != "cpu" for t in params):
+            return None
+        out_dtype = params[0].dtype
+        if out_dtype not in (torch.float32, torch.float64) or any(t.dtype != out_dtype for t in params):
+            return None
+        tables = _cell_tables(first.num_sigma_points, float(first.std), "cpu")
+        if tables.any_underflow:
+            return None
+        return cls(adv, layers, tables, out_dtype, normalized_key)
+
+    def __call__(self, inputs: TensorDictBase | Mapping[Any, torch.Tensor]) -> torch.Tensor | None:
+        from torchrl_tg.modules.sigma_points import _truncated_normal_in_cell_cpu, select_cells_cpu
+
+        S, n, dtype = self.S, self.n, self.out_dtype
+        obs = inputs.get(self.obs_key)
+        action = inputs.get(self.action_key)
+        if obs.dtype is not dtype or action.dtype is not dtype:
+            return None  # a cast or index actions: the usual call
+        obs = obs.reshape(S, n, obs.shape[-1])
+        if self.normalized_key is not None:
+            normalized = inputs.get(self.normalized_key, None)
+            if normalized is None or normalized.dtype is not dtype:
+                return None
+            obs = normalized.reshape(obs.shape)
+        elif self.adv.normalizer is not None:
+            stats = self._stats.get(obs.shape)
+            if stats is None:
+                stats = self._stats[obs.shape] = self.adv.normalizer.stats(obs)
+            obs = (obs - stats[0]) / stats[1]
+            if self.finite_clip:
+                obs = obs.clamp(-self.clip, self.clip)
+        h = torch.cat([obs, action.reshape(S, n, *action.shape[1:])], -1)
+        logits = run_stacked_layers(self.layers, h).unflatten(-1, self.shape_dk)  # [S, n, D, K]
+        cdf = torch.log_softmax(logits, -1, dtype=torch.float64).exp_().cumsum(-1)
+        shape = logits.shape[:-1]
+        buffers = self._uniforms.get(shape)
+        if buffers is None:
+            both = torch.empty((S, 2, *shape[1:]), dtype=torch.float64)
+            buffers = self._uniforms[shape] = (list(both.unbind(0)), both[:, 0].numpy(), both[:, 1])
+        rows, u_cells, u_in = buffers
+        for row, g in zip(rows, self.generators):  # each seed's cells' uniforms, then its in-cell ones
+            row.uniform_(generator=g)
+        cells = select_cells_cpu(cdf.numpy(), u_cells, self.k)
+        noise = _truncated_normal_in_cell_cpu(cells, u_in, self.tables, self.std, dtype)
+        return noise.reshape(S * n, self.shape_dk[0])
 
 
 class SeedGroupCollector(VectorCollector):
@@ -556,14 +754,30 @@ class SeedGroupCollector(VectorCollector):
     def rollout(self) -> TensorDictBase:
         """Collects one ``[S x num_envs, T]`` batch (``T = member.frames_per_batch / num_envs``)."""
         with contextlib.ExitStack() as stack:
-            for net in (self.stacked_actor, self.stacked_adversary):
-                if net is not None:
-                    stack.enter_context(net.frozen())
+            if self.stacked_actor is not None:
+                stack.enter_context(self.stacked_actor.frozen())
+            if self.stacked_adversary is not None:
+                stack.enter_context(self.stacked_adversary.frozen(normalized_key=self._shared_normalized_key()))
             batch = super().rollout()
         per = self.members[0].frames_per_batch
         for m in self.members:
             m._frames += per
         return batch
+
+    def _shared_normalized_key(self) -> Any:
+        """The key of the stacked actor's outputs that holds the observation normalised by every
+        seed's adversary's own normaliser: the members' noise sources name it
+        (``normalized_observation_key``) and each seed's actor and adversary normaliser are one
+        object; else ``None``."""
+        actor, adv = self.stacked_actor, self.stacked_adversary
+        if actor is None or adv is None or adv.normalizer is None:
+            return None
+        keys = {getattr(m._noise_source, "normalized_observation_key", None) for m in self.members}
+        if len(keys) != 1 or actor._norm_keys[1] not in keys:
+            return None
+        if not all(a is b for a, b in zip(actor.normalizer.normalizers, adv.normalizer.normalizers, strict=True)):
+            return None
+        return actor._norm_keys[1]
 
     def split(self, batch: TensorDictBase) -> list[TensorDictBase]:
         """The S per-seed batches of a :meth:`rollout` (``[num_envs, T]``, or ``[T]`` for one env)."""

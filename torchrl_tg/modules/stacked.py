@@ -44,7 +44,7 @@ from torch import nn
 from torch.func import functional_call, vmap
 
 __all__ = ["SeedParams", "StackCache", "StackedHead", "StackedNormalizer", "flat_layers", "layer_plan",
-           "no_forward_hooks", "run_layers"]
+           "no_forward_hooks", "run_layers", "run_stacked_layers"]
 
 _ACTIVATIONS = (nn.Tanh, nn.ReLU, nn.ELU)
 
@@ -234,7 +234,9 @@ class StackedNormalizer:
         # assigned new buffer lands in the same dict)
         self._stat_dicts = [n.rms._buffers for n in self.normalizers]
 
-    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+    def stats(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(mean, sqrt(var + epsilon))`` stacked over the seeds, shaped to broadcast against
+        ``obs`` (``[S, ..., D]``) in the dtype :meth:`__call__` normalises it in (cached)."""
         dtype = obs.dtype if obs.is_floating_point() else torch.get_default_dtype()
         S = len(self.normalizers)
         shape = (S,) + (1,) * (obs.ndim - 2) + (obs.shape[-1],)
@@ -245,7 +247,11 @@ class StackedNormalizer:
                     torch.stack([sd for _, sd in stats]).reshape(shape))
 
         buffers = [d[k] for d in self._stat_dicts for k in ("mean", "var")]
-        mean, std = self.cache.get(("stats", shape, dtype), buffers, stack_stats)
+        return self.cache.get(("stats", shape, dtype), buffers, stack_stats)
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        dtype = obs.dtype if obs.is_floating_point() else torch.get_default_dtype()
+        mean, std = self.stats(obs)
         h = (obs.to(dtype) - mean) / std
         return h.clamp(-self.clip, self.clip) if math.isfinite(self.clip) else h
 
@@ -306,6 +312,19 @@ class StackedHead:
             self._names = names
             self._fn = vmap(lambda p, x: functional_call(module, p, (x,)))
 
+    def layer_plan(self) -> list[tuple[Callable | None, torch.Tensor | None, torch.Tensor | None]] | None:
+        """The batched layers with the stacked parameters of the moment, for a caller that runs many
+        calls on unchanged parameters (a rollout): per layer ``(None, bias[:, None], weight^T)``,
+        the arguments of :meth:`__call__`'s ``baddbmm``, or ``(activation.forward, None, None)``.
+        :func:`run_stacked_layers` runs it: the same operations as :meth:`__call__` on ``[S, B, in]``
+        (or ``[S, in]``), so the same bits. ``None`` when the head is not :attr:`batched`, ends in a
+        scale, or a module has forward hooks (which ``forward`` would skip)."""
+        if not self.batched or self.scale is not None or not no_forward_hooks([m for m, _, _ in self._layers]):
+            return None
+        params = self.params
+        return [(layer.forward, None, None) if w is None else (None, params[b].unsqueeze(1), params[w].transpose(1, 2))
+                for layer, w, b in self._layers]
+
     def __call__(self, x: torch.Tensor):
         if not self.batched:
             return self._fn({n: self.params[self.prefix + n] for n in self._names}, x)
@@ -324,3 +343,23 @@ class StackedHead:
         param = param.reshape(param.shape[:1] + (1,) * (h.ndim - param.ndim) + param.shape[1:])
         scale = mappings(self.scale.scale_mapping)(param.expand_as(h)).clamp_min(self.scale.scale_lb)
         return h, scale
+
+
+def run_stacked_layers(plan: list[tuple[Callable | None, torch.Tensor | None, torch.Tensor | None]],
+                       x: torch.Tensor) -> torch.Tensor:
+    """Runs a :meth:`StackedHead.layer_plan` on ``x`` ``[S, B, in]`` (or ``[S, in]``: one row per seed).
+
+    Examples:
+        >>> import torch
+        >>> from torch import nn
+        >>> from torchrl_tg.modules.stacked import SeedParams, StackedHead, run_stacked_layers
+        >>> nets = [nn.Sequential(nn.Linear(3, 8), nn.Tanh(), nn.Linear(8, 2)) for _ in range(4)]
+        >>> head = StackedHead(nets[0], SeedParams(nets))
+        >>> x = torch.randn(4, 5, 3)
+        >>> bool((run_stacked_layers(head.layer_plan(), x) == head(x)).all())
+        True
+    """
+    h = x.unsqueeze(1) if x.ndim == 2 else x
+    for act, bias, weight_t in plan:
+        h = act(h) if act is not None else torch.baddbmm(bias, h, weight_t)
+    return h.squeeze(1) if x.ndim == 2 else h
