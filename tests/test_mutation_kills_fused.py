@@ -5,7 +5,7 @@ policy, critic and adversary moved since the batch was prepared so that every cl
 rows and not others:
 
 - the fused objective against the loss module it stands in for (``TGPPOLoss``, ``TGACLoss``,
-  ``ClipPPOLoss``; Gaussian and Categorical actors; nominal and adversarial collection, the
+  ``ClipPPOLoss``, ``PPOLoss``; Gaussian and Categorical actors; nominal and adversarial collection, the
   adversary's clip), values, diagnostics and gradients; the batch ESS against its closed form;
 - the critic loss with a binding value clip against its per-row closed form
   ``mean(max(d(G, V), d(G, V_old + clamp(V - V_old, -c, c))))`` for every distance: a fused path
@@ -29,11 +29,11 @@ from tensordict.nn import TensorDictSequential as Seq
 from torch import nn
 from torchrl.modules import ProbabilisticActor, ValueOperator
 from torchrl.modules.distributions import IndependentNormal
-from torchrl.objectives import ClipPPOLoss, ValueEstimators
+from torchrl.objectives import ClipPPOLoss, PPOLoss, ValueEstimators
 
 from torchrl_tg.modules import ObservationNormalizer, make_transition_adversary
 from torchrl_tg.objectives import TGACLoss, TGPPOLoss
-from torchrl_tg.objectives.fused import FusedPPOObjective, SeedHeads
+from torchrl_tg.objectives.fused import FusedPPOObjective, SeedHeads, UnsupportedByFusedUpdate
 
 OBS, ACT, D, STD, B, T = 5, 3, 2, 0.05, 4, 16
 
@@ -67,8 +67,9 @@ def _case(loss_cls="tg", *, discrete=False, collection="nominal", kind="l2", cli
     common = dict(entropy_bonus=entropy, entropy_coeff=0.01, critic_coeff=0.7, loss_critic_type=kind,
                   normalize_advantage=True, clip_value=clip_value)
     adversary = None
-    if loss_cls == "clip_ppo":
-        loss = ClipPPOLoss(actor, critic, clip_epsilon=0.2, **common)
+    if loss_cls in ("clip_ppo", "ppo"):
+        loss = ClipPPOLoss(actor, critic, clip_epsilon=0.2, **common) if loss_cls == "clip_ppo" else (
+            PPOLoss(actor, critic, **common))
         loss.make_value_estimator(ValueEstimators.GAE, gamma=0.9, lmbda=0.8)
     else:
         adversary = make_transition_adversary(OBS, ACT, D, std=STD, normalizer=norm)
@@ -107,6 +108,7 @@ CASES = {
     "tg-categorical": dict(discrete=True, clip_value=0.1),
     "tg_ac-unclipped-no_entropy": dict(loss_cls="tg_ac", entropy=False),
     "clip_ppo-l2-clip_value": dict(loss_cls="clip_ppo", clip_value=0.1),
+    "ppo-unclipped": dict(loss_cls="ppo"),
 }
 
 
@@ -129,8 +131,10 @@ def test_fused_equals_the_loss_module_on_a_synthetic_batch(case):
         else:
             ess = 1.0
         assert float(out["ess"]) == pytest.approx(ess, rel=1e-6)
-    if fused._clip_bounds() is None:  # TG-AC: the unclipped surrogate
+    if fused._clip_bounds() is None:  # TG-AC, PPOLoss: the unclipped surrogate
         assert float(out["clip_fraction"]) == 0.0 and out["clip_fraction"].shape == ()
+        if "clip_fraction" not in ref.keys():  # (PPOLoss logs none)
+            diagnostics.remove("clip_fraction")
     else:
         assert 0 < float(ref["clip_fraction"]) < 1
     if not loss.entropy_bonus:  # the loss then logs no entropy; the fused path's is the same formula
@@ -300,3 +304,14 @@ def test_batch_ess_under_adversarial_collection_is_one():
     w = flat[key].double().exp()
     assert float(fused.gather(flat)["ess"]) == pytest.approx(float(w.sum() ** 2 / (w.numel() * (w**2).sum())),
                                                              rel=1e-6)
+
+
+@pytest.mark.parametrize("mask", [("collector", "mask"), "shifted_valid"])
+def test_a_batch_with_a_validity_mask_is_refused(mask):
+    """The loss module (``loss_mask_key="auto"``) would weight the rows by the mask; the fused path
+    does not implement it, so it refuses the batch by name rather than ignore the mask."""
+    loss, fused, flat, _ = _case("clip_ppo")
+    flat[mask] = torch.ones(flat.shape, dtype=torch.bool)
+    with pytest.raises(UnsupportedByFusedUpdate, match="validity mask") as info:
+        fused.gather(flat)
+    assert repr(mask) in str(info.value)
