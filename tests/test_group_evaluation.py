@@ -4,7 +4,8 @@ episode: the same return and length, bit for bit, for every (agent, condition, e
 The equality is by construction (module docstring: each agent's own actor on the per-policy path's
 ``[EPISODE_CHUNK, obs_dim]`` input, per-episode noise generators, bitwise batched env steps, the
 same summation), so it is asserted exactly, with ``==`` on floats. Tiny budgets: random-init actors,
-episodes of at most 40 steps, small pools (so envs are refilled and the batched step rebuilt)."""
+episodes of at most 40 steps, small pools (so envs are refilled and, over the last episodes, the batched
+step steps only the envs still running)."""
 
 from __future__ import annotations
 
@@ -60,7 +61,8 @@ def _noise(cfg, distribution, std):
 @pytest.mark.parametrize("condition", ["gaussian", "uniform_none", "shift"])
 def test_group_episodes_equal_the_per_policy_path_bitwise(condition):
     """Three Hopper agents, subsets of episodes (a resumed evaluation's), chunk 4, a pool of 5 envs
-    (refills; the batched step rebuilt over the last episodes): every (agent, episode) equal."""
+    (refills; over the last episodes the batched step steps only the running envs): every (agent, episode)
+    equal."""
     cfg = compose_config(["env=hopper"])
     actors = [m.actor for m in _actors(cfg, 3)]
     episodes = [list(range(6)), [1, 4, 5], [0, 5]]
