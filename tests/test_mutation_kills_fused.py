@@ -315,3 +315,28 @@ def test_a_batch_with_a_validity_mask_is_refused(mask):
     with pytest.raises(UnsupportedByFusedUpdate, match="validity mask") as info:
         fused.gather(flat)
     assert repr(mask) in str(info.value)
+
+
+def test_clip_values_written_to_the_loss_reach_the_fused_path():
+    """``clip_epsilon`` and ``clip_value`` read from the loss at every call: a new tensor (the same
+    version number as the cached one) and then an in-place write (the same tensor) both reach it."""
+    loss, fused, flat, _ = _case("clip_ppo", clip_value=0.1)
+    data = fused.gather(flat)
+    idx = torch.arange(flat.numel())
+
+    def check():
+        out, ref = fused(data, idx), loss(flat[idx])
+        for k in ("loss_objective", "loss_critic", "clip_fraction"):
+            torch.testing.assert_close(out[k], ref[k], rtol=1e-5, atol=1e-6, msg=k)
+        return {k: float(v.detach()) for k, v in out.items()}
+
+    before = check()
+    loss.clip_epsilon = torch.tensor(0.05)
+    loss.clip_value = torch.tensor(0.03)
+    assert loss.clip_epsilon._version == loss.clip_value._version == 0
+    replaced = check()
+    loss.clip_epsilon.fill_(0.4)
+    loss.clip_value.fill_(0.5)
+    in_place = check()
+    for k in ("loss_objective", "loss_critic", "clip_fraction"):
+        assert before[k] != replaced[k] != in_place[k], k
