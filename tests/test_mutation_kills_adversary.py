@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
+import math
+
 import pytest
 import torch
 
@@ -28,3 +31,26 @@ def test_uniforms_are_drawn_on_the_logits_device(ratio_mode, count):
     for u in uniforms:
         assert (u.device.type, u.dtype, tuple(u.shape)) == ("meta", torch.float64, (3, 4, 2))
 
+
+
+@pytest.mark.parametrize("sample_shape", [(), (3,)])
+def test_thesis_samples_are_the_sigma_points_the_uniforms_pick(sample_shape):
+    """Thesis mode: the cell is the first whose cumulative weight reaches ``u * total`` (a loop over
+    the cells), the noise its sigma point ``(cell - h) * std * sqrt(2 ln 2)`` exactly, for a sample
+    shape equal to the batch shape (the exact mode's CPU path's condition) and another."""
+    g = torch.Generator().manual_seed(9)
+    std, k = 0.1, 9
+    logits = torch.randn(4, 2, k, generator=g)
+    kernel = SigmaPointKernel(logits, log_nominal_cell_probs(k, std, dtype=torch.float32), std=std,
+                              ratio_mode="thesis")
+    shape = torch.Size(sample_shape) + kernel.batch_shape
+    (u,) = kernel.draw_uniforms(shape, g)
+    out = kernel.sample_from_uniforms((u,), shape)
+    assert out.shape == shape and out.dtype == torch.float32
+    w = torch.softmax(logits.double(), -1)
+    spacing = std * math.sqrt(2 * math.log(2))
+    for idx in itertools.product(*map(range, shape)):
+        cdf = w[idx[-2:]].cumsum(-1)
+        target = float(u[idx]) * float(cdf[-1])
+        cell = min(sum(float(c) < target for c in cdf), k - 1)
+        assert float(out[idx]) == pytest.approx((cell - k // 2) * spacing, rel=1e-6, abs=1e-9), idx
