@@ -90,8 +90,8 @@ ATTACK_STRONG_ARGS = ["--radius", "0.1", "--std", "0.1", "--frames", "10000", "-
                       "--reprojections", "1", "--projection-batches", "5", "--check-batches", "5"]
 ATTACK_STRONG_CONDITION = "strongest_kl0.1_std0.1"
 ATTACKER_FIELDS = ("env", "method", "seed", "family", "restart", "attacker_seed", "kl_radius", "std",
-                   "attack_frames", "kl_trained", "projection_scale", "kl_check", "attack_beta", "episodes",
-                   "return_mean", "return_se", "worst")
+                   "attack_frames", "kl_trained", "projection_scale", "kl_check", "kl_check_se", "check_batches",
+                   "projections", "attack_beta", "episodes", "return_mean", "return_se", "worst")
 
 
 #: the parameter-shift grid (PLAN.md, "Evaluation"): body mass x sliding friction scales 0.8, 1.0,
