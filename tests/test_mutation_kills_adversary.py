@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from torchrl_tg.modules import SigmaPointKernel, make_transition_adversary
-from torchrl_tg.modules.sigma_points import log_nominal_cell_probs
+from torchrl_tg.modules.sigma_points import _cell_tables, log_nominal_cell_probs
 
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True])
@@ -54,3 +54,18 @@ def test_thesis_samples_are_the_sigma_points_the_uniforms_pick(sample_shape):
         target = float(u[idx]) * float(cdf[-1])
         cell = min(sum(float(c) < target for c in cdf), k - 1)
         assert float(out[idx]) == pytest.approx((cell - k // 2) * spacing, rel=1e-6, abs=1e-9), idx
+
+
+def test_far_tail_cells_are_sampled_on_the_torch_path():
+    """K = 101 cells at std 0.1: the outer cells' nominal mass underflows (``any_underflow``), which
+    only the torch path handles (``x = b - Exp(|b|)`` there); the CPU shortcut is not taken, so the
+    samples are the torch path's, bit for bit, and finite."""
+    k, std = 101, 0.1
+    assert _cell_tables(k, std, "cpu").any_underflow
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(6, 2, k, generator=g) * 3
+    kernel = SigmaPointKernel(logits, log_nominal_cell_probs(k, std, dtype=torch.float32), std=std)
+    uniforms = kernel.draw_uniforms(kernel.batch_shape, g)
+    out = kernel.sample_from_uniforms(uniforms)
+    ref = kernel._sample_from_uniforms_torch(kernel.log_weights.exp().cumsum(-1), uniforms, kernel.batch_shape)
+    assert torch.equal(out, ref) and torch.isfinite(out).all()
