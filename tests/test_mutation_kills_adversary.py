@@ -69,3 +69,19 @@ def test_far_tail_cells_are_sampled_on_the_torch_path():
     out = kernel.sample_from_uniforms(uniforms)
     ref = kernel._sample_from_uniforms_torch(kernel.log_weights.exp().cumsum(-1), uniforms, kernel.batch_shape)
     assert torch.equal(out, ref) and torch.isfinite(out).all()
+
+
+@pytest.mark.parametrize("ratio_mode", ["exact", "thesis"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_samples_are_in_the_logits_dtype_on_the_torch_path(ratio_mode, dtype):
+    """The torch path (a sample shape other than the batch shape) returns the logits' dtype, and the
+    same values as the batch-shaped draws of each sample row (the CPU path where it is taken)."""
+    g = torch.Generator().manual_seed(10)
+    kernel = SigmaPointKernel(torch.randn(4, 2, 9, generator=g, dtype=dtype),
+                              log_nominal_cell_probs(9, 0.1, dtype=dtype), std=0.1, ratio_mode=ratio_mode)
+    uniforms = kernel.draw_uniforms((3, 4, 2), g)
+    out = kernel.sample_from_uniforms(uniforms, (3, 4, 2))
+    assert out.dtype == dtype and out.shape == (3, 4, 2)
+    for i in range(3):
+        row = kernel.sample_from_uniforms([u[i] for u in uniforms])
+        assert row.dtype == dtype and torch.equal(out[i], row)
