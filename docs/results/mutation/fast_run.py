@@ -54,6 +54,7 @@ class _Runner:
     def __init__(self, names, stats, out, timeout, control=True, warm=False):
         self.names, self.stats, self.out, self.timeout = names, stats, out, timeout
         self.control, self.warm = control, warm
+        self.new_durations: dict[str, float] = {}  # the later tests' durations, from the warm-up
         self.failed: int | None = None  # the index in the run of the test that failed last
 
     def pytest_runtestloop(self, session):
@@ -89,6 +90,9 @@ class _Runner:
                     (t for t in covering.get(function, ()) if t in items), key=durations.get
                 )
                 run = new + [items[t] for t in tests]
+                if self.warm:  # the later tests' durations are known from the warm-up: fastest first
+                    run.sort(key=lambda item: self.new_durations.get(item.nodeid)
+                             or durations.get(item.nodeid, 0.0))
                 # that test first: the same tests run (all of them for a survivor), sooner stopped
                 killer = next((item for item in run if item.nodeid == killers.get(function)), None)
                 if killer is not None:
@@ -105,17 +109,21 @@ class _Runner:
         return True
 
 
-    @staticmethod
-    def _warm(run, runtestprotocol) -> None:
+    def _warm(self, run, runtestprotocol) -> None:
         """Runs ``run`` once in this process, with no mutant: each fork then inherits the first-call
-        costs (lazy imports, torch's kernels' first dispatch) instead of paying them per mutant.
+        costs (lazy imports, torch's kernels' first dispatch) instead of paying them per mutant,
+        and the tests' durations are measured, so that each mutant's run is sorted fastest first.
         Every ``functools.lru_cache`` of ``torchrl_tg`` is then cleared, so no cached result of the
         real code stands in for a mutant's."""
         import functools
 
         t0 = time.monotonic()
         for i, item in enumerate(run):
-            runtestprotocol(item, nextitem=run[i + 1] if i + 1 < len(run) else None, log=False)
+            t = time.monotonic()
+            reports = runtestprotocol(item, nextitem=run[i + 1] if i + 1 < len(run) else None, log=False)
+            self.new_durations[item.nodeid] = time.monotonic() - t
+            if any(r.failed for r in reports):  # as the control run would
+                raise SystemExit(f"warm-up failure (no mutant): {item.nodeid}")
         cleared = 0
         for obj in gc.get_objects():
             if type(obj) is functools._lru_cache_wrapper and obj.__module__.startswith("torchrl_tg"):
