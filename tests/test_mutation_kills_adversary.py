@@ -89,7 +89,7 @@ def test_samples_are_in_the_logits_dtype_on_the_torch_path(ratio_mode, dtype):
 
 def test_action_features_in_the_observation_dtype_and_one_hot_shapes():
     """A float64 action is cast to the float32 observation's dtype; a one-hot integer action with a
-    time dimension ``[B, T, n]`` (T != n, n = 4 and 2) is read as one-hot; with one discrete action (n = 1) a
+    time dimension ``[B, T, n]`` (T != n, n = 4 and 2) is read as one-hot, and an index ``[B, T, 1]`` as its one-hot; with one discrete action (n = 1) a
     ``[B, 1]`` integer action is an index (0), whose one-hot feature is 1."""
     obs = torch.randn(2, 5, 3)
     adv = make_transition_adversary(3, 4, velocity_dim=1, std=0.1)
@@ -98,6 +98,8 @@ def test_action_features_in_the_observation_dtype_and_one_hot_shapes():
     idx = torch.randint(4, (2, 5), generator=torch.Generator().manual_seed(11))
     one_hot = torch.nn.functional.one_hot(idx, 4)
     assert torch.equal(adv._action_features(one_hot, obs), one_hot.float())
+    # an index with its feature dim, [B, T, 1]
+    assert torch.equal(adv._action_features(idx.unsqueeze(-1), obs), one_hot.float())
     two = make_transition_adversary(3, 2, velocity_dim=1, std=0.1)  # CartPole's two actions
     pair = torch.nn.functional.one_hot(idx % 2, 2)
     assert torch.equal(two._action_features(pair, obs), pair.float())
