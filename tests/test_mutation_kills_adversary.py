@@ -106,3 +106,15 @@ def test_action_features_in_the_observation_dtype_and_one_hot_shapes():
     single = make_transition_adversary(3, 1, velocity_dim=1, std=0.1)
     assert torch.equal(single._action_features(torch.zeros(6, 1, dtype=torch.long), torch.randn(6, 3)),
                        torch.ones(6, 1))
+
+
+def test_integer_observations_are_read_as_floats():
+    """An integer observation (a grid world's) gives the network input of the same values as floats."""
+    from tensordict import TensorDict
+
+    adv = make_transition_adversary(3, 2, velocity_dim=1, std=0.1)
+    obs = torch.randint(-3, 4, (5, 3), generator=torch.Generator().manual_seed(12))
+    action = torch.randn(5, 2)
+    x = adv.network_input(TensorDict(observation=obs, action=action, batch_size=[5]))
+    ref = adv.network_input(TensorDict(observation=obs.float(), action=action, batch_size=[5]))
+    assert x.dtype == torch.float32 and torch.equal(x, ref)
