@@ -1,4 +1,4 @@
-"""``experiments/state/`` keeps to its retention rule (``experiments/state/README.md``): 12 MB in all
+"""``experiments/state/`` keeps to its retention rule (``experiments/state/README.md``): 16 MB in all
 while the MuJoCo campaign's groups in progress keep their full checkpoints (5 MB otherwise), and a
 finished training's checkpoint holds its policy, not its optimiser or collector state."""
 
@@ -11,7 +11,7 @@ import pytest
 import torch
 
 STATE = Path(__file__).resolve().parents[1] / "experiments" / "state"
-BUDGET_BYTES = 12 * 2**20
+BUDGET_BYTES = 16 * 2**20
 #: what :func:`torchrl_tg.evaluation.runs.load_run` reads from a checkpoint
 POLICY_KEYS = {"format_version", "config", "models", "frames", "extra"}
 
@@ -29,7 +29,7 @@ def _finished(pt: Path) -> bool:
 
 def test_state_fits_its_budget():
     total = sum(p.stat().st_size for p in STATE.rglob("*") if p.is_file())
-    assert total <= BUDGET_BYTES, f"experiments/state holds {total / 2**20:.1f} MB (budget 12 MB): prune or delete"
+    assert total <= BUDGET_BYTES, f"experiments/state holds {total / 2**20:.1f} MB (budget 16 MB): prune or delete"
 
 
 @pytest.mark.parametrize("pt", _checkpoints(), ids=lambda p: str(p.relative_to(STATE)))

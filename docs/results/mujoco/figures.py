@@ -77,7 +77,7 @@ def boxes_figures(path: Path, out: Path) -> list[Path]:
     written = []
     for env, conds in agent_means.items():
         panels = [c for c in CONDITIONS if c in conds]
-        fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels) + 1, 4), squeeze=False)
+        fig, axes = plt.subplots(1, len(panels), figsize=(3.8 * len(panels) + 1, 4.4), squeeze=False)
         for ax, cond in zip(axes[0], panels):
             methods = [m for m in METHODS if m in conds[cond]]
             data = [conds[cond][m] for m in methods]
@@ -86,7 +86,8 @@ def boxes_figures(path: Path, out: Path) -> list[Path]:
                 ax.scatter([i + 0.12 * ((k % 5) - 2) / 2 for k in range(len(values))], values, s=8, alpha=0.7,
                            color=COLORS[method])
             ax.set_xticks(range(1, len(methods) + 1),
-                          [f"{METHODS[m]}\n({len(conds[cond][m])})" for m in methods], rotation=30, ha="right")
+                          [f"{METHODS[m]} ({len(conds[cond][m])})" for m in methods], rotation=35, ha="right",
+                          rotation_mode="anchor")
             ax.set_title(CONDITIONS[cond])
             ax.set_ylabel("agent's mean return over 50 episodes")
         fig.suptitle(f"{env}: one point per agent")
