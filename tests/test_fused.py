@@ -41,7 +41,23 @@ def _setup(env, overrides=()):
             clipped = ((logp - flat["action_log_prob"]).abs() > 0.2).float().mean()
             if 0.2 < clipped < 0.8:
                 break
+        # move the critic off the values stored at collection until the value clip binds for part of
+        # the batch (an unmoved critic gives clipped == unclipped, so the clip would go untested)
+        if cfg.algo.get("clip_value") is not None:
+            start = [p.clone() for p in models.value_head.parameters()]
+            for scale in (0.001, 0.003, 0.01, 0.03, 0.1, 0.3):
+                for p, p0 in zip(models.value_head.parameters(), start):
+                    p.copy_(p0 + scale * torch.randn_like(p))
+                if 0.2 < _value_clip_fraction(cfg, models, flat) < 0.8:
+                    break
     return cfg, models, loss, flat
+
+
+def _value_clip_fraction(cfg, models, flat):
+    """The fraction of the batch whose new value lies outside the clip around the stored one."""
+    with torch.no_grad():
+        value = models.value_head(models.normalizer.normalize(flat["observation"]))
+    return float(((value - flat["state_value"]).abs() > cfg.algo.clip_value).float().mean())
 
 
 def _fused(loss, models):
@@ -77,6 +93,8 @@ def test_fused_equals_torchrl_loss(env, overrides):
     if cfg.algo.clip_epsilon is not None:
         torch.testing.assert_close(out["clip_fraction"], ref["clip_fraction"])
         assert 0 < float(out["clip_fraction"]) < 1, "clipping should be active in this test"
+    if cfg.algo.get("clip_value") is not None:
+        assert 0 < _value_clip_fraction(cfg, models, flat[idx]) < 1, "the value clip should bind in this test"
     for g, r in zip(grads, ref_grads):
         torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-6)
 
