@@ -75,10 +75,9 @@ def test_training_cost_sums_the_batches_wall_time(campaign):
     assert campaign.training_cost("hopper_v4", "ppo-U") is None
 
 
-def test_collect_keeps_every_attacker_and_the_worst_attackers_episodes(campaign):
-    ev, at = campaign.eval_dir("hopper_v4", "ppo"), campaign.attack_dir("hopper_v4", "ppo")
-    ev.mkdir(parents=True)
-    at.mkdir(parents=True)
+def _write_one_evaluated_episode(ev: Path) -> None:
+    """The evaluation's ``episodes.csv`` of hopper_v4/ppo's seed 0: one strong-noise episode (the
+    attack rows read the agent's frames and commit from it)."""
     with (ev / "episodes.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=["run", "env", "frames", "commit", "condition", "noise", "std",
                                           "episode", "episode_seed", "return", "length"])
@@ -86,6 +85,13 @@ def test_collect_keeps_every_attacker_and_the_worst_attackers_episodes(campaign)
         w.writerow({"run": "/x/hopper_v4/ppo/s0", "env": "Hopper-v4", "frames": 1001472, "commit": "c" * 40,
                     "condition": "gaussian_std0.1", "noise": "gaussian", "std": 0.1, "episode": 0,
                     "episode_seed": 1, "return": 500.0, "length": 200})
+
+
+def test_collect_keeps_every_attacker_and_the_worst_attackers_episodes(campaign):
+    ev, at = campaign.eval_dir("hopper_v4", "ppo"), campaign.attack_dir("hopper_v4", "ppo")
+    ev.mkdir(parents=True)
+    at.mkdir(parents=True)
+    _write_one_evaluated_episode(ev)
     means = {("si", 0): 900.0, ("si", 1): 700.0, ("sd", 0): 800.0, ("sd", 1): 950.0}  # worst: si restart 1
     with (at / "attackers.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=["run", "env", "seed", "family", "restart", "attacker_seed", "kl_radius",
@@ -156,13 +162,7 @@ def test_collect_keeps_each_attack_phase_apart(campaign):
     episodes enter the tidy CSV under its own condition, beside the std-0.01 phase's."""
     ev = campaign.eval_dir("hopper_v4", "ppo")
     ev.mkdir(parents=True)
-    with (ev / "episodes.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["run", "env", "frames", "commit", "condition", "noise", "std",
-                                          "episode", "episode_seed", "return", "length"])
-        w.writeheader()
-        w.writerow({"run": "/x/hopper_v4/ppo/s0", "env": "Hopper-v4", "frames": 1001472, "commit": "c" * 40,
-                    "condition": "gaussian_std0.1", "noise": "gaussian", "std": 0.1, "episode": 0,
-                    "episode_seed": 1, "return": 500.0, "length": 200})
+    _write_one_evaluated_episode(ev)
     # std 0.01: worst is sd restart 0 (600); std 0.1: worst is si restart 1 (150)
     phases = {campaign.attack_dir: (0.01, {("si", 0): 900.0, ("sd", 0): 600.0}),
               campaign.attack_strong_dir: (0.1, {("si", 1): 150.0, ("sd", 0): 200.0})}

@@ -222,12 +222,18 @@ def test_rollouts_with_plans_equal_rollouts_without(monkeypatch, algo, num_envs)
     ref, ref_rng = collect(plans=False)
     new, new_rng = collect(plans=True)
     assert torch.equal(ref_rng, new_rng)
+    assert_rollouts_equal(ref, new, adversarial=algo == "tg_ppo")
+
+
+def assert_rollouts_equal(ref, new, *, adversarial: bool) -> None:
+    """Rollouts with and without plans: the same keys, batch sizes, dtypes and values, bit for bit;
+    under adversarial collection the noise is not all zeros (the adversary's draw was exercised)."""
     for a, b in zip(ref, new):
         ka = set(a.keys(True, True))
         assert ka == set(b.keys(True, True)) and a.batch_size == b.batch_size
         for k in ka:
             assert a[k].dtype == b[k].dtype and torch.equal(a[k], b[k]), k
-    if algo == "tg_ppo":
+    if adversarial:
         assert new[0]["next", "transition_noise"].abs().sum() > 0
 
 

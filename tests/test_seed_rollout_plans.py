@@ -19,6 +19,7 @@ import pytest
 import torch
 from tensordict.nn import InteractionType
 
+from tests.test_rollout_plans import assert_rollouts_equal
 from torchrl_tg.collectors import LeanPolicy
 from torchrl_tg.collectors.seeds import (
     SeedRNG,
@@ -262,10 +263,4 @@ def test_group_rollouts_with_plans_equal_rollouts_without(monkeypatch, tmp_path,
     assert counts == {"actor": steps, "adversary": steps if algo == "tg_ppo" else 0}
     assert torch.equal(ref_rng, new_rng)
     assert all(torch.equal(a, b) for a, b in zip(ref_states, new_states, strict=True))
-    for a, b in zip(ref, new):
-        ka = set(a.keys(True, True))
-        assert ka == set(b.keys(True, True)) and a.batch_size == b.batch_size
-        for k in ka:
-            assert a[k].dtype == b[k].dtype and torch.equal(a[k], b[k]), k
-    if algo == "tg_ppo":
-        assert new[0]["next", "transition_noise"].abs().sum() > 0
+    assert_rollouts_equal(ref, new, adversarial=algo == "tg_ppo")
