@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 
 import pytest
 import torch
@@ -118,3 +119,161 @@ def test_integer_observations_are_read_as_floats():
     x = adv.network_input(TensorDict(observation=obs, action=action, batch_size=[5]))
     ref = adv.network_input(TensorDict(observation=obs.float(), action=action, batch_size=[5]))
     assert x.dtype == torch.float32 and torch.equal(x, ref)
+
+
+# --- fourth run: network_input's broadcast and size checks, the nominal cells' dtype, thesis
+# kernels, the noise source's per-rollout plan
+
+
+def _perturbed_adversary(obs_dim=3, action_dim=2, *, ratio_mode="exact", normalizer=None, seed=13):
+    adv = make_transition_adversary(obs_dim, action_dim, velocity_dim=2, std=0.1, ratio_mode=ratio_mode,
+                                    normalizer=normalizer)
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in adv.parameters():
+            p.add_(0.3 * torch.randn(p.shape, generator=g))
+    return adv
+
+
+@pytest.mark.parametrize(
+    "obs_batch, action_batch",
+    [((4,), (1,)), ((1,), (3,)), ((3, 1), (3,)), ((3,), (3, 1)), ((2, 1), (1, 5))],
+)
+def test_network_input_broadcasts_observation_and_action_like_torch(obs_batch, action_batch):
+    """Observation and action batch shapes that differ but broadcast (one action for many
+    observations, or the reverse; ranks that differ): the input is both broadcast to
+    ``torch.broadcast_shapes`` of the two, then concatenated."""
+    from tensordict import TensorDict
+
+    adv = _perturbed_adversary()
+    g = torch.Generator().manual_seed(14)
+    obs, action = torch.randn(*obs_batch, 3, generator=g), torch.randn(*action_batch, 2, generator=g)
+    x = adv.network_input({"observation": obs, "action": action})
+    batch = torch.broadcast_shapes(obs_batch, action_batch)
+    ref = torch.cat([obs.expand(*batch, 3), action.expand(*batch, 2)], -1)
+    assert x.shape == (*batch, 5) and torch.equal(x, ref)
+    td = TensorDict(observation=obs.expand(*batch, 3), action=action.expand(*batch, 2), batch_size=batch)
+    assert torch.equal(adv.logits({"observation": obs, "action": action}), adv.logits(td))
+
+
+def _size_message(got, shape, expected, whose):
+    return re.escape(
+        f"'observation' has {got} features (shape {list(shape)}), but the adversary takes {expected} "
+        f"({whose} input size): was it built for another env"
+    )
+
+
+@pytest.mark.parametrize("batch", [(6,), (2, 5), (2, 4)])
+def test_a_wrong_size_observation_is_named_against_the_networks_input(batch):
+    """Without a normalizer, an observation of 4 features for a network of 3 + 3 inputs is named
+    with the size the network takes (6 - 3 action features), whatever the batch shape (the batch
+    shapes [2, 5] and [2, 4] make a check that read another dimension than the features' pass)."""
+    adv = make_transition_adversary(5, 3, velocity_dim=1, std=0.1)
+    obs, action = torch.randn(*batch, 4), torch.randn(*batch, 3)
+    with pytest.raises(ValueError, match="^" + _size_message(4, obs.shape, 5, "the network's")):
+        adv.network_input({"observation": obs, "action": action})
+    # the right size passes
+    assert adv.network_input({"observation": torch.randn(*batch, 5), "action": action}).shape == (*batch, 8)
+
+
+def test_a_wrong_size_observation_is_named_against_the_normalizers_input():
+    from torchrl_tg.modules import ObservationNormalizer
+
+    adv = make_transition_adversary(5, 3, velocity_dim=1, std=0.1, normalizer=ObservationNormalizer(5))
+    obs = torch.randn(2, 4)
+    with pytest.raises(ValueError, match="^" + _size_message(4, obs.shape, 5, "its normalizer's")):
+        adv.network_input({"observation": obs, "action": torch.randn(2, 3)})
+
+
+def test_nominal_cell_log_probs_in_the_dtype_asked_for():
+    """``nominal_cell_log_probs(float64)``: the stored (float32) nominal logits' log-softmax taken
+    in float64; the default keeps the stored dtype; the KL of float64 cell log-probs uses the
+    float64 nominal ones."""
+    adv = _perturbed_adversary()
+    stored = adv.nominal_logits
+    assert stored.dtype == torch.float32
+    got = adv.nominal_cell_log_probs(torch.float64)
+    assert got.dtype == torch.float64
+    assert torch.equal(got, torch.log_softmax(stored.double(), -1))
+    default = adv.nominal_cell_log_probs()
+    assert default.dtype == torch.float32 and torch.equal(default, torch.log_softmax(stored, -1))
+    x = torch.randn(7, 5, generator=torch.Generator().manual_seed(15), dtype=torch.float64)
+    with torch.no_grad():
+        log_w = adv.cell_log_probs(adv.logits_from_input(x.float()).double())
+    nominal = torch.log_softmax(stored.double(), -1)
+    ref = (log_w.exp() * (log_w - nominal)).sum((-1, -2)).unsqueeze(-1)
+    with torch.no_grad():
+        kl = adv.kl_from_cell_log_probs(log_w)
+    assert kl.dtype == torch.float64 and float(kl.min()) > 1e-3
+    torch.testing.assert_close(kl, ref, rtol=1e-14, atol=0)
+
+
+def test_a_thesis_adversarys_kernel_is_in_thesis_mode():
+    """``dist_from_logits`` of a thesis-mode adversary: its log-ratio is the thesis kernel's (not
+    the exact mode's, which differs for the same logits and noise)."""
+    adv = _perturbed_adversary(ratio_mode="thesis")
+    logits = adv.logits_from_input(torch.randn(6, 5, generator=torch.Generator().manual_seed(16)))
+    noise = 0.1 * torch.randn(6, 2, generator=torch.Generator().manual_seed(17))
+    dist = adv.dist_from_logits(logits)
+    thesis = SigmaPointKernel(logits, adv.nominal_logits, std=0.1, ratio_mode="thesis")
+    exact = SigmaPointKernel(logits, adv.nominal_logits, std=0.1, ratio_mode="exact")
+    assert torch.equal(dist.log_ratio(noise), thesis.log_ratio(noise))
+    assert not torch.allclose(thesis.log_ratio(noise), exact.log_ratio(noise))
+
+
+def test_forward_without_noise_writes_the_kernel_only():
+    """A tensordict without the noise entry: the logits and the KL are written, no log-ratio."""
+    from tensordict import TensorDict
+
+    adv = _perturbed_adversary()
+    td = TensorDict(observation=torch.randn(4, 3), action=torch.randn(4, 2), batch_size=[4])
+    out = adv(td)
+    keys = adv.tensor_keys
+    assert keys.logits in out.keys(True) and keys.kl in out.keys(True)
+    assert keys.log_ratio not in out.keys(True) and keys.log_prob not in out.keys(True)
+
+
+def test_the_noise_source_uses_its_plan_while_frozen():
+    """Within ``frozen()`` a call returns what the per-rollout plan returns (the fast path), and
+    the usual draw when the plan declines (returns None) or outside it."""
+    adv = _perturbed_adversary()
+    source = adv.noise_source(torch.Generator().manual_seed(18))
+    inputs = {"observation": torch.randn(4, 3), "action": torch.randn(4, 2)}
+    sentinel = torch.full((4, 2), 7.0)
+    calls = []
+
+    def plan(x):
+        calls.append(x)
+        return sentinel
+
+    source._plan = plan
+    assert source(inputs) is sentinel and len(calls) == 1
+    with torch.no_grad():
+        assert source(inputs) is sentinel and len(calls) == 2
+    assert all(x is inputs for x in calls)  # the step's own inputs, with and without gradients
+    source._plan = lambda x: None
+    out = source(inputs)
+    assert out.shape == (4, 2) and not torch.equal(out, sentinel)
+
+
+class _WidthlessNet(torch.nn.Module):
+    """A network that states no input width (no ``in_features``): the adversary cannot check it."""
+
+    def __init__(self, width, out):
+        super().__init__()
+        self.weight = torch.nn.Parameter(torch.zeros(width, out))
+
+    def forward(self, x):
+        return x @ self.weight
+
+
+def test_a_network_without_an_input_width_is_not_checked():
+    """With a network that states no input width, ``network_input`` returns the concatenation
+    for any observation size (the network, not the adversary, then decides)."""
+    from torchrl_tg.modules import TransitionAdversary
+
+    adv = TransitionAdversary(_WidthlessNet(5, 9), std=0.1, velocity_dim=1)
+    for obs_dim in (3, 4):
+        obs, action = torch.randn(2, obs_dim), torch.randn(2, 2)
+        x = adv.network_input({"observation": obs, "action": action})
+        assert torch.equal(x, torch.cat([obs, action], -1))

@@ -19,6 +19,7 @@ rows and not others:
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 import torch
@@ -340,3 +341,147 @@ def test_clip_values_written_to_the_loss_reach_the_fused_path():
     in_place = check()
     for k in ("loss_objective", "loss_critic", "clip_fraction"):
         assert before[k] != replaced[k] != in_place[k], k
+
+
+# --- fourth run: the construction checks (``_validate``) and the clip values' cache
+
+
+def _parts(*, shared_trunk=False, distribution_kwargs=None):
+    """``(norm, pol, val, actor, critic)``: a Gaussian actor and a critic on one normaliser."""
+    torch.manual_seed(0)
+    norm = ObservationNormalizer(OBS)
+    trunk = nn.Linear(OBS, 8)
+    if shared_trunk:
+        pol = nn.Sequential(trunk, nn.Linear(8, ACT), AddStateIndependentNormalScale(ACT))
+        val = nn.Sequential(trunk, nn.Linear(8, 1))
+    else:
+        pol = nn.Sequential(nn.Linear(OBS, ACT), AddStateIndependentNormalScale(ACT))
+        val = nn.Linear(OBS, 1)
+    actor = ProbabilisticActor(Seq(norm, Mod(pol, ["observation_normalized"], ["loc", "scale"])),
+                               in_keys=["loc", "scale"], distribution_class=IndependentNormal,
+                               distribution_kwargs=distribution_kwargs, return_log_prob=True)
+    critic = Seq(norm, ValueOperator(val, in_keys=["observation_normalized"]))
+    return norm, pol, val, actor, critic
+
+
+def _refusal(option, fix):
+    return re.escape(
+        f"{option} is not implemented by the fused update (FusedPPOObjective); set "
+        f"algo.fused_update=false to train with the loss module itself, or {fix}."
+    )
+
+
+def _set(loss, **attrs):
+    for k, v in attrs.items():
+        setattr(loss, k, v)
+    return loss
+
+
+def _adversary():
+    return make_transition_adversary(OBS, ACT, D, std=STD)
+
+
+REFUSALS = {
+    "reduction": (lambda a, c: ClipPPOLoss(a, c, reduction="sum"),
+                  "the loss's reduction='sum'", "build the loss with reduction='mean'"),
+    "exclude_dims": (lambda a, c: ClipPPOLoss(a, c, normalize_advantage_exclude_dims=(-1,)),
+                     "normalize_advantage_exclude_dims", "leave it empty"),
+    "advantage_norm": (lambda a, c: _set(ClipPPOLoss(a, c), advantage_norm=object()),
+                       "advantage_norm (a ValueNorm)", "use normalize_advantage"),
+    "delay_actor": (lambda a, c: ClipPPOLoss(a, c, delay_actor=True), "delay_actor=True", "leave it False"),
+    "max_importance_ratio": (lambda a, c: ClipPPOLoss(a, c, max_importance_ratio=10.0),
+                             "max_importance_ratio", "leave it None"),
+    "entropy_map": (lambda a, c: _set(ClipPPOLoss(a, c), _entropy_coeff_map={"action": 0.1}),
+                    "a per-head entropy_coeff mapping", "use a float algo.entropy_coeff"),
+    "mask_key": (lambda a, c: _set(ClipPPOLoss(a, c), loss_mask_key="valid"),
+                 "loss_mask_key='valid'", "leave it 'auto'"),
+    "no_critic": (lambda a, c: TGACLoss(a, None, _adversary()),
+                  "a loss without a critic (critic_network=None)", "give the loss a critic"),
+    "asymmetric_clip": (lambda a, c: ClipPPOLoss(a, c, clip_epsilon=(0.2, 0.28)),
+                        "an asymmetric clip_epsilon=(low, high)", "use a float algo.clip_epsilon"),
+    "critic_type": (lambda a, c: _set(ClipPPOLoss(a, c), loss_critic_type="huber"),
+                    "algo.loss_critic_type=huber", "use one of l2, l1, smooth_l1"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(REFUSALS))
+def test_each_unsupported_option_is_refused_with_its_fix(case):
+    """The whole message: the option by name and its own fix."""
+    build, option, fix = REFUSALS[case]
+    norm, pol, val, actor, critic = _parts()
+    loss = build(actor, critic)
+    with pytest.raises(UnsupportedByFusedUpdate, match="^" + _refusal(option, fix) + "$"):
+        FusedPPOObjective.from_loss(loss, normalizer=norm, policy_head=pol, value_head=val)
+
+
+def test_refusals_of_the_actor_the_heads_and_the_adversary():
+    """An actor with distribution kwargs, heads that share parameters under ``separate_losses``, and
+    an adversary that lacks the fused path's methods are refused by name; with separate heads
+    ``separate_losses=True`` is accepted, and so is a loss without an adversary."""
+    norm, pol, val, actor, critic = _parts(distribution_kwargs={"upscale": 3.0})
+    with pytest.raises(UnsupportedByFusedUpdate, match=r"^distribution_kwargs=\{'upscale': 3.0\} on the actor"):
+        FusedPPOObjective.from_loss(ClipPPOLoss(actor, critic), normalizer=norm, policy_head=pol, value_head=val)
+    norm, pol, val, actor, critic = _parts(shared_trunk=True)
+    assert not FusedPPOObjective.from_loss(ClipPPOLoss(actor, critic), normalizer=norm, policy_head=pol,
+                                           value_head=val).discrete
+    with pytest.raises(UnsupportedByFusedUpdate, match="^" + _refusal(
+            "separate_losses=True with parameters shared by the policy and value heads", "use separate heads")):
+        FusedPPOObjective.from_loss(ClipPPOLoss(actor, critic, separate_losses=True), normalizer=norm,
+                                    policy_head=pol, value_head=val)
+    norm, pol, val, actor, critic = _parts()
+    fused = FusedPPOObjective.from_loss(ClipPPOLoss(actor, critic, separate_losses=True), normalizer=norm,
+                                        policy_head=pol, value_head=val)
+    assert fused.adversary is None and not fused.discrete
+    loss = TGPPOLoss(actor, critic, _adversary(), beta=0.3)
+    assert FusedPPOObjective.from_loss(loss, normalizer=norm, policy_head=pol, value_head=val).adversary is (
+        loss.adversary_network)
+    loss.adversary_network = nn.Linear(2, 2)
+    names = ("network_input, logits_from_input, cell_log_probs, cell_decomposition, "
+             "log_ratio_from_cell_log_probs, kl_from_cell_log_probs, nominal_cell_log_probs")
+    with pytest.raises(UnsupportedByFusedUpdate, match="^" + _refusal(
+            f"an adversary of type Linear (it lacks {names})", "use a torchrl_tg.modules.TransitionAdversary")):
+        FusedPPOObjective.from_loss(loss, normalizer=norm, policy_head=pol, value_head=val)
+
+
+def test_heads_and_normaliser_must_be_the_losses_own():
+    """A head without parameters and a normaliser outside the actor are refused by name."""
+    norm, pol, val, actor, critic = _parts()
+    loss = ClipPPOLoss(actor, critic)
+    with pytest.raises(ValueError, match=r"^the actor head given to FusedPPOObjective is not the loss's actor"):
+        FusedPPOObjective.from_loss(loss, normalizer=norm, policy_head=nn.Identity(), value_head=val)
+    with pytest.raises(ValueError, match=r"^the critic head given to FusedPPOObjective is not the loss's critic"):
+        FusedPPOObjective.from_loss(loss, normalizer=norm, policy_head=pol, value_head=nn.Identity())
+    with pytest.raises(ValueError, match=r"^normalizer is not the observation normaliser inside"):
+        FusedPPOObjective.from_loss(loss, normalizer=ObservationNormalizer(OBS), policy_head=pol, value_head=val)
+
+
+@pytest.mark.parametrize("name", ["normalize_advantage_exclude_dims", "advantage_norm", "delay_actor",
+                                  "max_importance_ratio", "_entropy_coeff_map"])
+def test_a_loss_without_an_optional_attribute_is_accepted(name):
+    """A TorchRL version whose loss has no such attribute (an option it does not have) is read as
+    the option unset, not refused (``getattr``'s defaults)."""
+    norm, pol, val, actor, critic = _parts()
+    loss = ClipPPOLoss(actor, critic)
+    delattr(loss, name)
+    assert not hasattr(loss, name)
+    assert not FusedPPOObjective.from_loss(loss, normalizer=norm, policy_head=pol, value_head=val).discrete
+
+
+def test_clip_values_are_computed_once_per_buffer_version():
+    """``_cached``: ``fn`` runs once while the loss's buffer stays the same tensor at the same
+    version, and again after an in-place write or a new tensor."""
+    loss, fused, _, _ = _case("clip_ppo", clip_value=0.1)
+    calls = []
+
+    def fn(v):
+        calls.append(v)
+        return (v, -v)
+
+    first = fused._cached("clip_epsilon", fn)
+    assert first == (pytest.approx(0.2), pytest.approx(-0.2)) and len(calls) == 1
+    assert fused._cached("clip_epsilon", fn) is first and len(calls) == 1
+    loss.clip_epsilon.fill_(0.3)
+    assert fused._cached("clip_epsilon", fn)[0] == pytest.approx(0.3) and len(calls) == 2
+    assert fused._cached("clip_epsilon", fn)[0] == pytest.approx(0.3) and len(calls) == 2
+    loss.clip_epsilon = torch.tensor(0.1)
+    assert fused._cached("clip_epsilon", fn)[0] == pytest.approx(0.1) and len(calls) == 3
