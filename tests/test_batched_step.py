@@ -53,8 +53,9 @@ def _physics(env):
     return state
 
 
+@pytest.mark.parametrize("share_models", [False, True], ids=["own_models", "shared_models"])
 @pytest.mark.parametrize("env_id", ENVS)
-def test_steps_and_perturbations_match_env_step_bitwise(env_id):
+def test_steps_and_perturbations_match_env_step_bitwise(env_id, share_models):
     n = 3
     limit = 4 if env_id.startswith("InvertedPendulum") else 23  # it falls within ~10 steps
     fast, ref = _make(env_id, n, limit), _make(env_id, n, limit)
@@ -63,8 +64,9 @@ def test_steps_and_perturbations_match_env_step_bitwise(env_id):
     rng = np.random.default_rng(0)
     for e in fast + ref:  # the passive checker's first step goes through the wrappers
         e.step(np.zeros(nu, np.float32))
-    stepper = BatchedMujocoStep.for_envs(fast)
+    stepper = BatchedMujocoStep.for_envs(fast, share_models=share_models)
     assert stepper is not None and stepper.ready()
+    assert stepper.num_models == (1 if share_models else n)
     adapter, indices = find_simulator(ref[0])
     idx = velocity_index(adapter, indices)
     adapters = [find_simulator(e)[0] for e in ref]
@@ -124,6 +126,31 @@ def test_a_subset_of_rows_steps_those_envs_as_env_step_and_leaves_the_others(env
                     assert np.array_equal(fast[i].reset()[0], ref[i].reset()[0])
             else:
                 assert np.array_equal(_physics(fast[i]), before[i][0]) and fast[i]._elapsed_steps == before[i][1]
+
+
+def test_shared_models_keep_a_changed_model_its_own():
+    """``share_models=True`` shares only equal models: an env whose model differs (a mass 1.3x, as a
+    parameter shift writes it; or a friction changed by one ulp) steps with its own, as ``env.step``
+    does, and the others share the first env's."""
+    n = 4
+    fast, ref = _make("HalfCheetah-v4", n), _make("HalfCheetah-v4", n)
+    for envs in (fast, ref):
+        envs[1].unwrapped.model.body_mass[:] *= 1.3
+        envs[3].unwrapped.model.geom_friction[0, 0] = np.nextafter(envs[3].unwrapped.model.geom_friction[0, 0], 2.0)
+        for e in envs:
+            e.step(np.zeros(6, np.float32))
+    stepper = BatchedMujocoStep.for_envs(fast, share_models=True)
+    assert stepper.num_models == 3
+    obs = np.empty((n, 17), np.float32)
+    rng = np.random.default_rng(2)
+    for _ in range(30):
+        actions = rng.uniform(-1, 1, (n, 6)).astype(np.float32)
+        reward, _, _ = stepper.step(actions, obs)
+        for i, e in enumerate(ref):
+            o, r, _, _, _ = e.step(actions[i])
+            assert np.array_equal(obs[i], o.astype(np.float32)) and reward[i] == r
+    for a, b in zip(fast, ref):
+        assert np.array_equal(_physics(a), _physics(b))
 
 
 def test_not_ready_before_the_first_checked_step():

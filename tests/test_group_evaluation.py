@@ -171,17 +171,13 @@ def test_evaluate_group_and_per_policy_write_the_same_csv_and_a_cost_file(tmp_pa
 
 
 @needs_mujoco
-def test_the_all_agents_mean_action_step_equals_the_per_policy_path_with_fitted_normalisers(monkeypatch):
-    """The Gaussian actors' mean actions computed for every agent at once (the normalisation in
-    numpy over all rows, each slot's MLP on its view of one buffer) are taken, and equal the
-    per-policy path bit for bit when the normalisers hold fitted, unequal statistics and clips
-    (one clipping hard, one infinite): untrained actors' mean 0 / var 1 would hide a difference."""
+def _fitted_actors(cfg):
+    """Three actors whose normalisers hold fitted, unequal statistics and clips (one clipping
+    hard, one infinite), and whose MLPs differ (their seeds)."""
     import math
 
-    from torchrl_tg.evaluation import group_episodes
     from torchrl_tg.modules import ObservationNormalizer
 
-    cfg = compose_config(["env=hopper"])
     actors = [m.actor for m in _actors(cfg, 3)]
     g = torch.Generator().manual_seed(7)
     for actor, clip in zip(actors, (0.7, math.inf, 10.0)):
@@ -190,6 +186,93 @@ def test_the_all_agents_mean_action_step_equals_the_per_policy_path_with_fitted_
             norm.rms.mean.copy_(torch.randn(norm.rms.mean.shape, generator=g, dtype=torch.float64))
             norm.rms.var.copy_(torch.rand(norm.rms.var.shape, generator=g, dtype=torch.float64) * 3 + 0.01)
         norm.clip = clip
+    return actors
+
+
+def _mean_actions_spy(monkeypatch):
+    """The ``_MeanActions`` objects the group path builds, and its stacked forwards' calls."""
+    from torchrl_tg.evaluation import group_episodes
+
+    made, stacked_calls = [], []
+    init, forward = group_episodes._MeanActions.__init__, group_episodes._MeanActions._stacked_forward
+    monkeypatch.setattr(group_episodes._MeanActions, "__init__",
+                        lambda self, *a: made.append(self) or init(self, *a))
+    monkeypatch.setattr(group_episodes._MeanActions, "_stacked_forward",
+                        lambda self, *a: stacked_calls.append(len(a[1])) or forward(self, *a))
+    return made, stacked_calls
+
+
+def _baddbmm_is_linear_here(actors, chunk):
+    """Whether, on this machine, the stacked layers give ``F.linear``'s bits on these actors'
+    shapes (the property the group path checks before it uses them)."""
+    from torchrl_tg.collectors.policy import LeanPolicy
+    from torchrl_tg.modules.stacked import run_layers, run_stacked_layers, stack_layer_plans
+
+    plans = [LeanPolicy.from_actor(a).mean_action_parts()[4] for a in actors]
+    stacked = stack_layer_plans(plans)
+    x = torch.randn(len(actors), chunk, plans[0][0][1][0].shape[1], generator=torch.Generator().manual_seed(3))
+    out = run_stacked_layers([(f, None, None) if f else (None, b, w.transpose(1, 2)) for f, b, w in stacked], x)
+    return all(torch.equal(out[k], run_layers(plans[k], x[k])) for k in range(len(actors)))
+
+
+@needs_mujoco
+def test_the_stacked_mlp_is_checked_then_used_and_equals_the_per_policy_path(monkeypatch):
+    """Several live (agent, chunk) slots: on the first step with a given number of them both the
+    per-slot calls and the stacked forward run; where their bits agree (on this machine's BLAS)
+    the stacked forward serves the following steps, and every episode equals the per-policy path."""
+    cfg = compose_config(["env=hopper"])
+    actors = _fitted_actors(cfg)
+    made, stacked_calls = _mean_actions_spy(monkeypatch)
+    env_cfg = _noise(cfg, "gaussian", 0.1)
+    episodes = [list(range(6)), [0, 2, 3, 5], [1, 4]]
+    got = run_group_episodes(env_cfg, actors, episodes, _seed_of, max_steps=40, chunk=2, max_envs=6)
+    (mean_actions,) = made
+    assert stacked_calls and max(stacked_calls) >= 3  # up to three agents' slots at once
+    if _baddbmm_is_linear_here(actors, 2):
+        assert mean_actions._stacked is not None and mean_actions._checked
+        assert len(stacked_calls) > len(mean_actions._checked)  # used beyond its checks
+    else:
+        assert mean_actions._stacked is None
+    for a, actor in enumerate(actors):
+        assert got.episodes[a] == _per_policy(env_cfg, actor, episodes[a], chunk=2, max_steps=40), a
+
+
+@needs_mujoco
+def test_a_stacked_mlp_one_ulp_off_is_turned_off_and_the_episodes_stay_exact(monkeypatch):
+    """A stacked forward whose outputs differ from the per-slot calls by one ulp in one entry (as
+    another BLAS kernel could) is never used: the episodes still equal the per-policy path's."""
+    import numpy as np
+
+    from torchrl_tg.modules import stacked
+
+    real = stacked.run_stacked_layers
+
+    def one_ulp_off(plan, x):
+        out = real(plan, x).clone()
+        out.view(-1)[0] = torch.nextafter(out.view(-1)[0], torch.tensor(np.inf))
+        return out
+
+    monkeypatch.setattr(stacked, "run_stacked_layers", one_ulp_off)
+    cfg = compose_config(["env=hopper"])
+    actors = _fitted_actors(cfg)
+    made, stacked_calls = _mean_actions_spy(monkeypatch)
+    env_cfg = _noise(cfg, "gaussian", 0.1)
+    episodes = [list(range(4)), [0, 1, 3], [2]]
+    got = run_group_episodes(env_cfg, actors, episodes, _seed_of, max_steps=40, chunk=2, max_envs=6)
+    assert stacked_calls == [stacked_calls[0]] and made[0]._stacked is None  # checked once, then off
+    for a, actor in enumerate(actors):
+        assert got.episodes[a] == _per_policy(env_cfg, actor, episodes[a], chunk=2, max_steps=40), a
+
+
+def test_the_all_agents_mean_action_step_equals_the_per_policy_path_with_fitted_normalisers(monkeypatch):
+    """The Gaussian actors' mean actions computed for every agent at once (the normalisation in
+    numpy over all rows, each slot's MLP on its view of one buffer) are taken, and equal the
+    per-policy path bit for bit when the normalisers hold fitted, unequal statistics and clips
+    (one clipping hard, one infinite): untrained actors' mean 0 / var 1 would hide a difference."""
+    from torchrl_tg.evaluation import group_episodes
+
+    cfg = compose_config(["env=hopper"])
+    actors = _fitted_actors(cfg)
     calls = []
     real = group_episodes._MeanActions.__call__
     monkeypatch.setattr(group_episodes._MeanActions, "__call__",

@@ -164,3 +164,42 @@ def test_stacked_normalizer_equals_each_seeds_normalize():
     assert torch.equal(stacked(x)[2], norms[2].normalize(x[2]))
     with pytest.raises(ValueError, match="clip"):
         StackedNormalizer([ObservationNormalizer(4, clip=3.0), ObservationNormalizer(4)])
+
+
+def test_stack_layer_plans_runs_each_network_and_refuses_other_architectures():
+    """``stack_layer_plans``: a subset of the stacked networks run as one (each row of the output
+    that network's own forward, to float32 rounding), and ``None`` for plans that are not one
+    architecture with the same stateless activations."""
+    from torchrl_tg.modules.stacked import (
+        layer_plan,
+        run_layers,
+        run_stacked_layers,
+        stack_layer_plans,
+    )
+
+    torch.manual_seed(0)
+    nets = [nn.Sequential(nn.Linear(5, 16), nn.Tanh(), nn.Linear(16, 16), nn.Tanh(), nn.Linear(16, 3))
+            for _ in range(4)]
+    plans = [layer_plan(list(n)) for n in nets]
+    stacked = stack_layer_plans(plans)
+    pick = [3, 1, 1]
+    sub = [(f, None, None) if f else (None, b[pick], w[pick].transpose(1, 2)) for f, b, w in stacked]
+    x = torch.randn(3, 7, 5)
+    out = run_stacked_layers(sub, x)
+    for row, k in enumerate(pick):
+        torch.testing.assert_close(out[row], run_layers(plans[k], x[row]), rtol=1e-6, atol=1e-6)
+
+    def plan(*mods):
+        return layer_plan(list(mods))
+
+    base = plan(nn.Linear(5, 16), nn.Tanh(), nn.Linear(16, 3))
+    for other in (plan(nn.Linear(5, 16), nn.ReLU(), nn.Linear(16, 3)),        # another activation
+                  plan(nn.Linear(5, 8), nn.Tanh(), nn.Linear(8, 3)),          # another width
+                  plan(nn.Linear(5, 16), nn.Tanh()),                          # fewer layers
+                  plan(nn.Linear(5, 16, bias=False), nn.Tanh(), nn.Linear(16, 3))):  # no bias
+        assert stack_layer_plans([base, other]) is None
+    leaky = [plan(nn.Linear(5, 16), nn.LeakyReLU(s), nn.Linear(16, 3)) for s in (0.1, 0.2)]
+    assert stack_layer_plans(leaky) is None  # the activations' settings differ
+    assert stack_layer_plans([leaky[0], plan(nn.Linear(5, 16), nn.LeakyReLU(0.1), nn.Linear(16, 3))]) is not None
+    prelu = [plan(nn.Linear(5, 16), nn.PReLU(), nn.Linear(16, 3)) for _ in range(2)]
+    assert stack_layer_plans(prelu) is None  # an activation with parameters

@@ -179,16 +179,17 @@ class LeanPolicy:
         plan = _GaussianPlan.build(self)
         return None if plan is None else (lambda obs: plan.normalized_and_loc(obs)[1])
 
-    def mean_action_parts(self) -> tuple[torch.Tensor, torch.Tensor, float, Callable] | None:
-        """:meth:`mean_action_plan` in its two parts, for a caller that normalises many
-        observations at once: ``(mean, std, clip, loc_of_normalized)``, where ``loc_of_normalized(
-        ((obs - mean) / std).clamp(-clip, clip))`` is the plan's ``loc`` (no clamp for an infinite
-        ``clip``) for float32 ``obs`` on ``mean``'s device; ``None`` for another actor or other
-        statistics' dtype than float32 (the plan then casts)."""
+    def mean_action_parts(self) -> tuple[torch.Tensor, torch.Tensor, float, Callable, list] | None:
+        """:meth:`mean_action_plan` in its parts, for a caller that normalises many
+        observations at once: ``(mean, std, clip, loc_of_normalized, layers)``, where
+        ``loc_of_normalized(((obs - mean) / std).clamp(-clip, clip))`` is the plan's ``loc`` (no
+        clamp for an infinite ``clip``) for float32 ``obs`` on ``mean``'s device, and ``layers`` is
+        the MLP it runs (:func:`~torchrl_tg.modules.stacked.layer_plan`); ``None`` for another actor
+        or other statistics' dtype than float32 (the plan then casts)."""
         plan = _GaussianPlan.build(self)
         if plan is None or plan._stats_dtype is not torch.float32:
             return None
-        return plan._mean, plan._std, plan._clip, plan.loc_of_normalized
+        return plan._mean, plan._std, plan._clip, plan.loc_of_normalized, plan.layers
 
     # ------------------------------------------------------------------ call
     def __call__(

@@ -171,6 +171,19 @@ def _settings(base: Any, kind: str, version: int) -> tuple:
     return s
 
 
+def _shared_models(bases: Sequence[Any]) -> list[Any]:
+    """Per env, the first env's model among those equal to its own (``mj_saveModel``'s bytes)."""
+    import mujoco
+
+    first: dict[bytes, Any] = {}
+    models = []
+    for b in bases:
+        buf = np.empty(mujoco.mj_sizeModel(b.model), np.uint8)
+        mujoco.mj_saveModel(b.model, None, buf)
+        models.append(first.setdefault(buf.tobytes(), b.model))
+    return models
+
+
 class BatchedMujocoStep:
     """Steps ``n`` envs of one gymnasium MuJoCo class; see the module docstring.
 
@@ -180,7 +193,7 @@ class BatchedMujocoStep:
     """
 
     def __init__(self, bases: Sequence[Any], chains: Sequence[list[Any]], kind: str,
-                 version: int) -> None:
+                 version: int, share_models: bool = False) -> None:
         import mujoco
         from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
 
@@ -188,8 +201,11 @@ class BatchedMujocoStep:
         b0 = bases[0]
         self.num_envs = n = len(bases)
         self._kind, self._version = kind, version
+        models = _shared_models(bases) if share_models else [b.model for b in bases]
+        #: how many distinct MjModels the step reads (one per env unless shared)
+        self.num_models = len({id(m) for m in models})
         # each env's model, data and buffer views, looked up once (MjData's arrays never move)
-        self._per_env = [(b.model, b.data, b.data.ctrl, b.data.qpos, b.data.qvel) for b in bases]
+        self._per_env = [(m, b.data, b.data.ctrl, b.data.qpos, b.data.qvel) for m, b in zip(models, bases)]
         self._xpos = [b.data.xpos for b in bases]
         self._cfrc_views = [b.data.cfrc_ext for b in bases]
         self._frame_skip = int(b0.frame_skip)
@@ -240,11 +256,21 @@ class BatchedMujocoStep:
                                  for w in self._time_limits], np.int64)
 
     @classmethod
-    def for_envs(cls, envs: Sequence[Any]) -> BatchedMujocoStep | None:
+    def for_envs(cls, envs: Sequence[Any], *, share_models: bool = False) -> BatchedMujocoStep | None:
         """A batched step for ``envs``, or ``None`` when it would not reproduce ``env.step``.
 
         Args:
             envs: gymnasium envs, as ``gym.make`` returns them.
+
+        Keyword Args:
+            share_models (bool): step the envs whose models are equal now (byte for byte, as
+                ``mj_saveModel`` writes them) with one of those models. ``mj_step`` reads the model
+                and writes only ``data``, so the bits are those of each env's own model; what it
+                saves is cache: 128 HalfCheetah models are 66 MB, and ``mj_step`` cycling through
+                them ran ~1.3x slower per env than with one
+                (``docs/results/evaluation_speed/2026-12-20-step-overheads/mj_cache.py``). Only
+                while no model is changed: a model written after this call (a parameter shift
+                entered later) is not seen by the envs that share another one. Default ``False``.
         """
         specs = _specs()
         bases, chains, spec, settings = [], [], None, None
@@ -266,7 +292,7 @@ class BatchedMujocoStep:
             chains.append(chain)
         if not bases:
             return None
-        return cls(bases, chains, *spec)
+        return cls(bases, chains, *spec, share_models=share_models)
 
     def ready(self) -> bool:
         """Whether every env has been reset and has had its checked first step."""

@@ -188,12 +188,39 @@ class _MeanActions:
     arithmetic (correctly rounded in numpy as in torch), so it runs once in numpy over every
     active row with each row's agent's statistics; each (agent, chunk) slot's normalised
     ``[chunk, obs_dim]`` input lives in one torch-allocated buffer (64-byte aligned rows of slots,
-    as a fresh tensor is) and only the MLP runs per slot, on that slot's view, as before; the
-    actions are gathered and clamped once for all rows.
+    as a fresh tensor is); the actions are gathered and clamped once for all rows.
+
+    The MLP runs per slot, on that slot's view, as the per-policy path runs it, or, once checked,
+    as one stacked forward over the live slots (``baddbmm`` per layer,
+    :func:`~torchrl_tg.modules.stacked.stack_layer_plans`): on the first step with ``S`` live slots
+    both run and the stacked outputs are used from then on only if every bit equals the per-slot
+    ones (one difference turns the stacked forward off for the block). Why a check and not a
+    proof: a GEMM's order of additions is its BLAS kernel's choice, made from the shapes (so one
+    check per shape), not promised by torch. Elementwise activations take the same vector path in
+    both only when no input ends in a scalar tail (torch's vectorised loops finish a tensor's last
+    ``< 2 x`` SIMD-width elements with the scalar function), so the stacked forward is used only
+    when every hidden layer's ``chunk x width`` is a multiple of 64 elements. The per-slot calls
+    were ~11% of a 15-agent HalfCheetah group evaluation (``docs/results/evaluation_speed/``).
     """
 
+    #: a slot's activation inputs must be a multiple of this many elements (no scalar tail)
+    TAIL_FREE = 64
+
     def __init__(self, parts, slots: int, chunk: int, obs_dim: int, act_dim: int, rows: int) -> None:
+        from torchrl_tg.modules.stacked import stack_layer_plans
+
         self.loc = [p[3] for p in parts]
+        self._stacked = stack_layer_plans([p[4] for p in parts]) if chunk > 1 else None
+        width = obs_dim
+        for _fn, _, w in self._stacked or ():
+            if w is not None:
+                width = w.shape[1]
+            elif (chunk * width) % self.TAIL_FREE:  # an activation whose input would end in a tail
+                self._stacked = None
+                break
+        self._checked: set[int] = set()  # numbers of live slots whose stacked forward gave the per-slot bits
+        self._plan_key: tuple[int, ...] | None = None
+        self._plan: list[tuple] = []
         self.mean = np.stack([p[0].numpy() for p in parts])
         self.std = np.stack([p[1].numpy() for p in parts])
         clips = {p[2] for p in parts}
@@ -229,10 +256,38 @@ class _MeanActions:
             np.clip(h, -clip, clip, out=h)
         rs = self.row_slot[active]
         self._flat[rs[:, None], self.row_col[active]] = h
+        n = len(slots)
+        if self._stacked is not None and n > 1:
+            ks = [k for _, k in slots]
+            out = self._stacked_forward(tuple(a for a, _ in slots), ks)
+            if n in self._checked:
+                self.actions[ks] = out
+                return self.actions[rs, self.row_pos[active]]
+            self._per_slot(slots)
+            if np.array_equal(out.view(np.uint32), self.actions[ks].view(np.uint32)):
+                self._checked.add(n)
+            else:
+                self._stacked = None
+            return self.actions[rs, self.row_pos[active]]
+        self._per_slot(slots)
+        return self.actions[rs, self.row_pos[active]]
+
+    def _per_slot(self, slots: list[tuple[int, int]]) -> None:
         for a, k in slots:
             loc = self.loc[a](self.views[k])
             self.actions[k] = loc.numpy() if self.chunk > 1 else loc.numpy()[None]
-        return self.actions[rs, self.row_pos[active]]
+
+    def _stacked_forward(self, agents: tuple[int, ...], ks: list[int]) -> np.ndarray:
+        """The ``[len(ks), chunk, act_dim]`` locs of the slots ``ks`` (agents ``agents``), stacked."""
+        from torchrl_tg.modules.stacked import run_stacked_layers
+
+        if agents != self._plan_key:  # the live slots' agents change only when episodes end
+            idx = torch.tensor(agents)
+            self._plan = [(fn, None, None) if fn is not None else (None, b[idx], w[idx].transpose(1, 2))
+                          for fn, b, w in self._stacked]
+            self._plan_key = agents
+        x = self._buffer[ks, : self.chunk * self.obs_dim].view(len(ks), self.chunk, self.obs_dim)
+        return run_stacked_layers(self._plan, x).numpy()
 
 
 def _returns(rewards: np.ndarray, block: int) -> float:
@@ -399,7 +454,7 @@ def run_group_episodes(
         for r in free:  # rows left idle by whole-chunk starts: reset, so that the batched step serves all
             envs[r].reset(seed=0)
         idle_at_start = list(free)
-        stepper = BatchedMujocoStep.for_envs(envs)
+        stepper = BatchedMujocoStep.for_envs(envs, share_models=True)  # the block's models stay as they are
         fast = False
         rew = np.zeros(P, np.float64)
         term = np.zeros(P, bool)

@@ -345,6 +345,47 @@ class StackedHead:
         return h, scale
 
 
+def stack_layer_plans(plans: Sequence[list[tuple[Callable, tuple]]]) -> list[tuple] | None:
+    """Per layer, the :func:`layer_plan` of several networks of one architecture stacked, as
+    :meth:`StackedHead.layer_plan` lays it out for :func:`run_stacked_layers`, but with every
+    network's parameters: ``(None, bias [N, 1, out], weight [N, out, in])`` per linear layer (index
+    the first dim, then ``transpose(1, 2)`` the weight, to run a subset), ``(fn, None, None)`` per
+    activation (the first network's: stateless). ``None`` unless every plan has the same layers.
+
+    Examples:
+        >>> import torch
+        >>> from torch import nn
+        >>> from torchrl_tg.modules.stacked import layer_plan, run_stacked_layers, stack_layer_plans
+        >>> nets = [nn.Sequential(nn.Linear(3, 8), nn.Tanh(), nn.Linear(8, 2)) for _ in range(3)]
+        >>> stacked = stack_layer_plans([layer_plan(list(n)) for n in nets])
+        >>> two = [(fn, None, None) if fn else (None, b[[2, 0]], w[[2, 0]].transpose(1, 2)) for fn, b, w in stacked]
+        >>> x = torch.randn(2, 5, 3)
+        >>> out = run_stacked_layers(two, x)
+        >>> torch.allclose(out[0], nets[2](x[0])) and torch.allclose(out[1], nets[0](x[1]))
+        True
+    """
+    first = plans[0]
+    out: list[tuple] = []
+    for k, (fn, args) in enumerate(first):
+        layer = [plan[k] if len(plan) == len(first) else (None, ()) for plan in plans]
+        if fn is F.linear:
+            if any(f is not F.linear or len(a) != 2 or a[1] is None or a[0].shape != args[0].shape
+                   for f, a in layer):
+                return None
+            out.append((None, torch.stack([a[1] for _, a in layer]).unsqueeze(1),
+                        torch.stack([a[0] for _, a in layer])))
+        else:  # the same stateless activation in every network (same class and settings, no tensors)
+            owner = getattr(fn, "__self__", None)
+            if not isinstance(owner, nn.Module) or args or any(
+                    a or type(getattr(f, "__self__", None)) is not type(owner)
+                    or f.__self__.extra_repr() != owner.extra_repr()
+                    or any(True for _ in f.__self__.parameters()) or any(True for _ in f.__self__.buffers())
+                    for f, a in layer):
+                return None
+            out.append((fn, None, None))
+    return out if all(len(plan) == len(first) for plan in plans) else None
+
+
 def run_stacked_layers(plan: list[tuple[Callable | None, torch.Tensor | None, torch.Tensor | None]],
                        x: torch.Tensor) -> torch.Tensor:
     """Runs a :meth:`StackedHead.layer_plan` on ``x`` ``[S, B, in]`` (or ``[S, in]``: one row per seed).
