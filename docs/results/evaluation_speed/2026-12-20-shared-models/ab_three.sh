@@ -1,0 +1,14 @@
+#!/bin/bash
+# old = 6905be5 (/tmp/ab_old), new1 = + shared models (/tmp/ab_new), new2 = + stacked MLP (/tmp/ab_new2)
+cd /tmp
+B=/tmp/ab_new2/benchmarks/evaluation_speed.py
+PY=/work/main/.venv/bin/python
+run() { local tree=$1; shift; echo "== tree $tree $*"; PYTHONPATH=$tree OMP_NUM_THREADS=1 $PY $B "$@" --reps 1 --no-per-policy --std 0.01 2>/dev/null | grep '{'; }
+uptime
+for rep in 0 1; do
+  if [ $rep = 0 ]; then trees="/tmp/ab_old /tmp/ab_new /tmp/ab_new2"; else trees="/tmp/ab_new2 /tmp/ab_new /tmp/ab_old"; fi
+  for tree in $trees; do
+    run $tree --envs halfcheetah_v4 --seeds 15 --episodes 50 --raw-steps 40000
+  done
+  uptime
+done
