@@ -420,3 +420,42 @@ def test_projection_and_check_pool_several_batches_of_the_attackers_own_states(m
     with pytest.raises(ValueError, match="check_batches must be"):
         attack_module.train_attackers([policies[0]], [_cartpole_env_cfg()], [3], radii=[0.05], std=STD,
                                       base=base, check_batches=0)
+
+
+def test_strongest_attack_group_evaluation_equals_the_per_attacker_loop(tmp_path):
+    """``group=True`` (every attacker's episodes in one batch of envs) gives the per-attacker loop's
+    episodes bit for bit: the same attackers (the second call reads the first's ``attackers.pt``) of
+    two untrained Hopper agents, 3 episodes each (a part of one 10-episode chunk), returns and
+    lengths compared with ``==``."""
+    import unittest.mock as mock
+    from types import SimpleNamespace
+
+    from torchrl_tg.evaluation import group_episodes
+    from torchrl_tg.evaluation.strongest_attack import StrongestAttackCondition, strongest_attack
+    from torchrl_tg.training.config import compose_config
+    from torchrl_tg.training.factories import make_env, make_models
+
+    cfg = compose_config(["env=hopper", "env.max_episode_steps=40"])
+    env = make_env(cfg.env, seed=0)
+    actors = []
+    for s in range(2):
+        torch.manual_seed(s)
+        actors.append(make_models(cfg.algo, cfg.adversary, cfg.env, env).actor)
+    env.close()
+    runs = [SimpleNamespace(cfg=OmegaConf.create({"env": cfg.env, "eval": {"max_steps": 40}}),
+                            models=SimpleNamespace(actor=a), run=f"r{i}", algorithm="A", env="Hopper-v5", seed=i)
+            for i, a in enumerate(actors)]
+    cond = StrongestAttackCondition(0.05, 100)
+    base = AttackConfig(beta=0.5, gamma=1.0, lmbda=1.0, frames_per_batch=100, epochs=1, minibatch=50)
+    loop = strongest_attack(runs, cond, base=base, restarts=1, episodes=3, out=tmp_path, group=False,
+                            log=lambda _: None)
+    calls = []
+    real = group_episodes.run_group_episodes
+    with mock.patch.object(group_episodes, "run_group_episodes",
+                           side_effect=lambda *a, **k: calls.append(len(a[1])) or real(*a, **k)):
+        grouped = strongest_attack(runs, cond, base=base, restarts=1, episodes=3, out=tmp_path,
+                                   log=lambda _: None)
+    assert calls == [4]  # one batch: 2 runs x 2 families
+    assert len({e["return"] for e in loop["episodes"]}) == len(loop["episodes"]) == 12  # all differ
+    assert grouped["episodes"] == loop["episodes"]
+    assert grouped["attackers"] == loop["attackers"]

@@ -66,6 +66,30 @@ def attack_std(run_cfg: Any, std: float | None = None) -> float:
     return float(noise.std) if noise.distribution != "none" and float(noise.std) > 0 else 0.01
 
 
+def _group_results(attackers: Sequence[Any], runs: Sequence[Any], env_cfgs: Sequence[Any], episodes: int,
+                   seed_of: Callable[[int], int]) -> dict[int, list[tuple[float, int]]]:
+    """Attacker index -> its episodes' ``(return, length)``, every attacker whose noise the group
+    path draws stepped in one batch per (env config, ``max_steps``)."""
+    from torchrl_tg.evaluation.evaluate import EPISODE_CHUNK
+    from torchrl_tg.evaluation.group_episodes import run_group_episodes, supports
+
+    blocks: dict[tuple[str, int], list[int]] = {}
+    for k, a in enumerate(attackers):
+        cfg = env_cfgs[a.agent]
+        if supports(cfg):
+            key = (OmegaConf.to_yaml(cfg), int(runs[a.agent].cfg.eval.max_steps))
+            blocks.setdefault(key, []).append(k)
+    out: dict[int, list[tuple[float, int]]] = {}
+    for (_, max_steps), members in blocks.items():
+        first = attackers[members[0]].agent
+        res = run_group_episodes(env_cfgs[first], [runs[attackers[k].agent].models.actor for k in members],
+                                 [range(episodes)] * len(members), seed_of, max_steps=max_steps,
+                                 chunk=EPISODE_CHUNK, noise_sources=[attackers[k].noise_source() for k in members])
+        for k, got in zip(members, res.episodes):
+            out[k] = [got[i] for i in range(episodes)]
+    return out
+
+
 def strongest_attack(
     runs: Sequence[Any],
     condition: StrongestAttackCondition,
@@ -79,6 +103,7 @@ def strongest_attack(
     reprojections: int = 0,
     projection_batches: int = 1,
     check_batches: int = 1,
+    group: bool = True,
     out: str | Path | None = None,
     log: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
@@ -97,6 +122,11 @@ def strongest_attack(
             :data:`~torchrl_tg.evaluation.evaluate.EPISODE_CHUNK`).
         seed: the evaluation seed (the attackers' training seeds are ``seed + 7 run.seed + 1``, plus
             1000 per restart, as the evaluation's single attacker).
+        group: evaluate every attacker's episodes as one batch of envs
+            (:func:`~torchrl_tg.evaluation.group_episodes.run_group_episodes`, each attacker an
+            "agent" with its run's actor and its own noise source; the same episodes bit for bit as
+            the per-attacker loop, which ``group=False`` runs: ``tests/test_attack.py``). Attackers
+            whose env configs or ``eval.max_steps`` differ go in separate batches. Default ``True``.
         out: folder for ``attackers.csv``, ``attack_episodes.csv`` and ``attackers.pt`` (the trained
             attackers: a rerun with the same settings evaluates them without training again).
 
@@ -146,13 +176,15 @@ def strongest_attack(
     attacker_rows, episode_rows = [], []
     name = condition.name
     seeds = [episode_seed(seed, name, i) for i in range(episodes)]
-    for a in attackers:
+    grouped = _group_results(attackers, runs, env_cfgs, episodes, lambda i: episode_seed(seed, name, i)) if group else {}
+    for k, a in enumerate(attackers):
         run = runs[a.agent]
-        results: list[tuple[float, int]] = []
-        for start in range(0, episodes, EPISODE_CHUNK):
-            chunk = [episode_seed(seed, name, i) for i in range(start, start + EPISODE_CHUNK)]
-            results += run_episodes(env_cfgs[a.agent], run.models.actor, chunk, max_steps=int(run.cfg.eval.max_steps),
-                                    noise_source=a.noise_source())
+        results: list[tuple[float, int]] = grouped.get(k, [])
+        if k not in grouped:
+            for start in range(0, episodes, EPISODE_CHUNK):
+                chunk = [episode_seed(seed, name, i) for i in range(start, start + EPISODE_CHUNK)]
+                results += run_episodes(env_cfgs[a.agent], run.models.actor, chunk,
+                                        max_steps=int(run.cfg.eval.max_steps), noise_source=a.noise_source())
         results = results[:episodes]
         stats = sample_stats([ret for ret, _ in results])
         ident = {"run": run.run, "algorithm": run.algorithm, "env": run.env, "seed": run.seed}
