@@ -6,6 +6,7 @@ import itertools
 import math
 import re
 
+import numpy as np
 import pytest
 import torch
 
@@ -277,3 +278,209 @@ def test_a_network_without_an_input_width_is_not_checked():
         obs, action = torch.randn(2, obs_dim), torch.randn(2, 2)
         x = adv.network_input({"observation": obs, "action": action})
         assert torch.equal(x, torch.cat([obs, action], -1))
+
+
+def test_the_noise_source_reads_the_normalised_observation_when_given():
+    """With ``normalized_observation_key``, the step's normalised observation is the network's input
+    as it is (the actor's output, not normalised again): the draw equals the kernel's at that input
+    from the same generator state, and differs from the draw at the raw observation normalised."""
+    from torchrl_tg.modules import ObservationNormalizer
+
+    norm = ObservationNormalizer(3)
+    norm.update(torch.randn(100, 3, generator=torch.Generator().manual_seed(19)) * 2 + 1)
+    adv = _perturbed_adversary(normalizer=norm)
+    g = torch.Generator().manual_seed(20)
+    obs, action = torch.randn(6, 3, generator=g), torch.randn(6, 2, generator=g)
+    given = torch.randn(6, 3, generator=g)  # not norm.normalize(obs)
+    inputs = {"observation": obs, "action": action, "observation_normalized": given}
+    source = adv.noise_source(torch.Generator().manual_seed(21), normalized_observation_key="observation_normalized")
+    plain = adv.noise_source(torch.Generator().manual_seed(21))
+    with torch.no_grad():
+        out, raw = source(inputs), plain(inputs)
+        dist = adv.dist_from_logits(adv.logits_from_input(torch.cat([given, action], -1)))
+        ref = dist.sample_from_uniforms(dist.draw_uniforms(dist.batch_shape, torch.Generator().manual_seed(21)))
+    assert torch.equal(out, ref) and not torch.equal(out, raw)
+
+
+# --- the per-rollout sampling plan (``_SamplingPlan``): where it is built, which steps it covers,
+# and that a covered step is its own draw (a plan that declined every step would pass the tests
+# that compare rollouts with and without plans, the usual path giving the same bits)
+
+
+def _plan_source(*, k=9, std=0.01, dtype=torch.float32, generator=21, net=None):
+    from torchrl_tg.modules import ObservationNormalizer, TransitionAdversary
+
+    norm = ObservationNormalizer(4)
+    norm.update(torch.randn(100, 4, generator=torch.Generator().manual_seed(22)) * 2 + 1)
+    if net is None:
+        adv = make_transition_adversary(4, 2, 3, std=std, num_sigma_points=k, normalizer=norm, hidden_sizes=(8,))
+    else:
+        adv = TransitionAdversary(net, std=std, num_sigma_points=k, velocity_dim=3, normalizer=norm)
+    adv = adv.to(dtype)
+    g = torch.Generator().manual_seed(23)
+    with torch.no_grad():
+        for p in adv.network.parameters():
+            p.add_(0.5 * torch.randn(p.shape, generator=g, dtype=p.dtype))
+    gen = torch.Generator().manual_seed(generator) if generator is not None else None
+    return adv, adv.noise_source(gen, normalized_observation_key="observation_normalized")
+
+
+def _plan_inputs(adv, n, dtype=torch.float32, seed=24):
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(n, 4, generator=g, dtype=dtype) * 3
+    return {"observation": obs, "observation_normalized": adv.normalizer.normalize(obs).to(dtype),
+            "action": torch.randn(n, 2, generator=g, dtype=dtype)}
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("shape", [(1,), (5,), (2, 3)])
+def test_a_covered_step_is_the_plans_own_draw(dtype, shape):
+    """The plan returns a draw (not ``None``) for a covered step, bitwise the usual path's from the
+    same generator state, in the network's dtype, and leaves the generator where the usual path does;
+    twice in a row (its reused uniform buffers), and for two batch shapes in turn."""
+    from torchrl_tg.modules.adversary import _SamplingPlan
+
+    adv, source = _plan_source(dtype=dtype)
+    plan = _SamplingPlan.build(source)
+    assert isinstance(plan, _SamplingPlan)
+    g = torch.Generator().manual_seed(24)
+    obs = torch.randn(*shape, 4, generator=g, dtype=dtype) * 3
+    inputs = {"observation": obs, "observation_normalized": adv.normalizer.normalize(obs).to(dtype),
+              "action": torch.randn(*shape, 2, generator=g, dtype=dtype)}
+    for _ in range(2):
+        for x in (inputs, _plan_inputs(adv, 7, dtype)):
+            state = source.generator.get_state()
+            with torch.no_grad():
+                out = plan(x)
+            after = source.generator.get_state()
+            source.generator.set_state(state)
+            ref = source(x)  # no plan: the usual path
+            assert out is not None and out.dtype == dtype == ref.dtype and out.shape == ref.shape
+            assert torch.equal(out, ref) and torch.equal(after, source.generator.get_state())
+    assert float(out.std()) > 0
+
+
+def test_the_plan_declines_the_steps_it_does_not_cover():
+    """``None`` (the usual path) for a step without the normalised observation or the action, with
+    another dtype (observation or action), with batch shapes that differ, or of another width; a
+    covered step is drawn."""
+    from torchrl_tg.modules.adversary import _SamplingPlan
+
+    adv, source = _plan_source()
+    plan = _SamplingPlan.build(source)
+    x = _plan_inputs(adv, 3)
+    with torch.no_grad():
+        assert plan(x) is not None
+        assert plan({k: v for k, v in x.items() if k != "observation_normalized"}) is None
+        assert plan({k: v for k, v in x.items() if k != "action"}) is None
+        assert plan({**x, "observation_normalized": x["observation_normalized"].double()}) is None
+        assert plan({**x, "action": x["action"].double()}) is None
+        assert plan({**x, "action": x["action"][:1]}) is None
+        assert plan({**x, "observation_normalized": torch.randn(3, 5)}) is None
+
+
+def test_the_plan_declines_a_network_of_another_output_width():
+    """A network whose output is not ``D * K`` wide: the plan declines (the usual path then
+    raises, as it would without the plan)."""
+    from torchrl_tg.modules.adversary import _SamplingPlan
+
+    _, source = _plan_source(net=torch.nn.Sequential(torch.nn.Linear(6, 8), torch.nn.Tanh(), torch.nn.Linear(8, 26)))
+    plan = _SamplingPlan.build(source)
+    assert plan is not None
+    with torch.no_grad():
+        assert plan(_plan_inputs(source.adversary, 3)) is None
+
+
+def test_the_plan_is_built_only_where_it_reproduces_the_path():
+    """Built for an exact-mode CPU MLP in float32 or float64 read from the normalised observation;
+    not without a normalizer, for a network that is not a chain of linear layers and activations,
+    with a forward hook, with parameters of two dtypes or in float16, or with cells whose nominal
+    mass underflows (the torch path's case)."""
+    from torchrl_tg.modules import TransitionAdversary
+    from torchrl_tg.modules.adversary import AdversaryNoiseSource, _SamplingPlan
+
+    assert _SamplingPlan.build(_plan_source()[1]) is not None
+    assert _SamplingPlan.build(_plan_source(dtype=torch.float64)[1]) is not None
+    bare = TransitionAdversary(torch.nn.Linear(6, 27), std=0.01, velocity_dim=3)
+    assert _SamplingPlan.build(AdversaryNoiseSource(bare, normalized_observation_key="observation_normalized")) is None
+    _, other = _plan_source(net=torch.nn.Sequential(torch.nn.Linear(6, 27), torch.nn.LayerNorm(27)))
+    assert _SamplingPlan.build(other) is None
+    adv, hooked = _plan_source()
+    handle = adv.network[0].register_forward_hook(lambda m, i, o: None)
+    assert _SamplingPlan.build(hooked) is None
+    handle.remove()
+    assert _SamplingPlan.build(hooked) is not None
+    with torch.no_grad():
+        adv.network[-1].double()
+    assert _SamplingPlan.build(hooked) is None
+    assert _SamplingPlan.build(_plan_source(dtype=torch.float16)[1]) is None
+    assert _SamplingPlan.build(_plan_source(k=101, std=0.1)[1]) is None
+
+
+def test_the_plan_is_not_built_off_the_cpu_or_without_a_last_linear_layer():
+    """Parameters off the CPU (``meta`` stands in for an accelerator), or a network whose last
+    layer is an activation (no output dtype to read): no plan."""
+    from torchrl_tg.modules.adversary import _SamplingPlan
+
+    adv, source = _plan_source()
+    adv.network.to("meta")
+    assert _SamplingPlan.build(source) is None
+    net = torch.nn.Sequential(torch.nn.Linear(6, 27), torch.nn.Tanh())
+    assert _SamplingPlan.build(_plan_source(net=net)[1]) is None
+
+
+def test_the_plans_cells_come_from_the_float64_cdf(monkeypatch):
+    """As the usual path (``log_softmax`` of the logits cast to float64), the plan selects the cells
+    from a float64 cumulative distribution for a float32 network."""
+    import torchrl_tg.modules.adversary as adversary_module
+
+    adv, source = _plan_source()
+    plan = adversary_module._SamplingPlan.build(source)
+    seen = []
+    real = adversary_module.select_cells_cpu
+
+    def spy(cdf, u, k):
+        seen.append(cdf.dtype)
+        return real(cdf, u, k)
+
+    monkeypatch.setattr(adversary_module, "select_cells_cpu", spy)
+    with torch.no_grad():
+        assert plan(_plan_inputs(adv, 4)) is not None
+    assert seen == [np.float64]
+
+
+def test_the_plan_reuses_its_uniform_buffers_and_returns_no_alias():
+    """One pair of uniform buffers per batch shape, kept across calls; the returned draw shares no
+    memory with them (a later call does not change an earlier draw)."""
+    from torchrl_tg.modules.adversary import _SamplingPlan
+
+    adv, source = _plan_source()
+    plan = _SamplingPlan.build(source)
+    with torch.no_grad():
+        first = plan(_plan_inputs(adv, 4))
+        kept = first.clone()
+        both = plan._uniforms[(4, 3)][0]
+        second = plan(_plan_inputs(adv, 4, seed=25))
+        assert plan._uniforms[(4, 3)][0] is both and list(plan._uniforms) == [(4, 3)]
+        plan(_plan_inputs(adv, 2))
+    assert list(plan._uniforms) == [(4, 3), (2, 3)]
+    assert torch.equal(first, kept) and not torch.equal(first, second)
+    assert first.untyped_storage().data_ptr() != both.untyped_storage().data_ptr()
+
+
+def test_the_plan_tables_are_the_cpus_under_another_default_device():
+    """A plan built while the default device is another (``meta``) still draws on the CPU tables:
+    the same draw as the usual path."""
+    from torchrl_tg.modules.adversary import _SamplingPlan
+    from torchrl_tg.modules.sigma_points import _cell_tables
+
+    adv, source = _plan_source()
+    _cell_tables.cache_clear()
+    with torch.device("meta"):
+        plan = _SamplingPlan.build(source)
+    x = _plan_inputs(adv, 4)
+    state = source.generator.get_state()
+    with torch.no_grad():
+        out = plan(x)
+    source.generator.set_state(state)
+    assert torch.equal(out, source(x))

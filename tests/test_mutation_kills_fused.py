@@ -485,3 +485,15 @@ def test_clip_values_are_computed_once_per_buffer_version():
     assert fused._cached("clip_epsilon", fn)[0] == pytest.approx(0.3) and len(calls) == 2
     loss.clip_epsilon = torch.tensor(0.1)
     assert fused._cached("clip_epsilon", fn)[0] == pytest.approx(0.1) and len(calls) == 3
+
+
+def test_an_actor_without_a_distribution_is_refused_by_name():
+    """An actor network with no probabilistic module (its distribution unknown): refused by name,
+    not an IndexError."""
+    norm, pol, val, actor, critic = _parts()
+    loss = ClipPPOLoss(actor, critic)
+    loss.actor_network = Seq(norm, Mod(pol, ["observation_normalized"], ["loc", "scale"]))
+    with pytest.raises(UnsupportedByFusedUpdate, match="^" + _refusal(
+            "an actor with distribution_class=None",
+            "use IndependentNormal (continuous) or torch.distributions.Categorical (discrete)")):
+        FusedPPOObjective.from_loss(loss, normalizer=norm, policy_head=pol, value_head=val)
