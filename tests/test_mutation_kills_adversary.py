@@ -484,3 +484,12 @@ def test_the_plan_tables_are_the_cpus_under_another_default_device():
         out = plan(x)
     source.generator.set_state(state)
     assert torch.equal(out, source(x))
+
+
+def test_an_observation_as_wide_as_the_network_plus_the_action_is_named():
+    """An observation of 11 features for a network of 5 + 3 inputs (11 = 8 + 3: a check that
+    compared the observation minus the action features with the width would pass it)."""
+    adv = make_transition_adversary(5, 3, velocity_dim=1, std=0.1)
+    obs = torch.randn(2, 11)
+    with pytest.raises(ValueError, match="^" + _size_message(11, obs.shape, 5, "the network's")):
+        adv.network_input({"observation": obs, "action": torch.randn(2, 3)})

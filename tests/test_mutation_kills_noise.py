@@ -62,3 +62,51 @@ def test_draws_are_float32_whatever_the_default_dtype(distribution):
     finally:
         torch.set_default_dtype(default)
     assert out.dtype == torch.float32 and torch.equal(out, ref)
+
+
+# --- fourth run: the argument checks' edges and their messages with the default names
+
+
+def test_check_noise_config_edges_and_default_names():
+    """``std`` 0 and below 1 are accepted; a negative one and an unknown distribution are named with
+    the default argument names (``std``, ``distribution``)."""
+    from torchrl_tg.envs.noise import NOISE_DISTRIBUTIONS, check_noise_config
+
+    assert check_noise_config(0, "gaussian", owner="Demo") == 0.0
+    assert check_noise_config(0.5, "uniform", owner="Demo") == 0.5
+    with pytest.raises(ValueError, match=r"^Demo: std must be a finite number >= 0, got -1\.0\.$"):
+        check_noise_config(-1, "gaussian", owner="Demo")
+    with pytest.raises(ValueError, match=r"^Demo: distribution must be one of "):
+        check_noise_config(0.1, "laplace", owner="Demo")
+    assert "laplace" not in NOISE_DISTRIBUTIONS
+
+
+class _Source:
+    def __init__(self, std):
+        self.std = std
+
+    def __call__(self, td):
+        return None
+
+
+def test_check_noise_source_compares_the_stated_std_within_1e_6():
+    """``None`` and a callable without a ``std`` pass; a source stating a ``std`` within 1e-6
+    (relative) of the env's passes, also when the env states none; one further off is refused,
+    named with the default argument name; a non-callable is refused."""
+    from torchrl_tg.envs.noise import check_noise_source
+
+    assert check_noise_source(None, owner="Demo", std=0.1) is None
+
+    def plain(td):
+        return None
+
+    assert check_noise_source(plain, owner="Demo", std=0.1) is plain
+    close = _Source(0.1 * (1 + 1e-7))
+    assert check_noise_source(close, owner="Demo", std=0.1) is close
+    assert check_noise_source(close, owner="Demo") is close
+    assert check_noise_source(_Source(1), owner="Demo", std=1.0).std == 1
+    with pytest.raises(ValueError, match=r"^Demo: the noise_source's adversary has std=0\.100001 but "
+                                         r"std=0\.1; the adversary reweights the nominal noise"):
+        check_noise_source(_Source(0.1 * (1 + 1e-5)), owner="Demo", std=0.1)
+    with pytest.raises(ValueError, match=r"^Demo: noise_source must be callable or None, got int\.$"):
+        check_noise_source(3, owner="Demo")
