@@ -110,3 +110,49 @@ def test_check_noise_source_compares_the_stated_std_within_1e_6():
         check_noise_source(_Source(0.1 * (1 + 1e-5)), owner="Demo", std=0.1)
     with pytest.raises(ValueError, match=r"^Demo: noise_source must be callable or None, got int\.$"):
         check_noise_source(3, owner="Demo")
+
+
+def test_make_kl_ball_edges_and_default_name():
+    """``kl_ball`` with ``std`` 0 is refused, named with the default argument name; a ``std`` below 1
+    is accepted and reaches the ball with its radius and cells; other distributions have none."""
+    from torchrl_tg.envs.noise import make_kl_ball
+
+    assert make_kl_ball(0.1, "gaussian", kl_radius=0.1, num_sigma_points=9, owner="Demo") is None
+    ball = make_kl_ball(0.5, "kl_ball", kl_radius=0.2, num_sigma_points=7, owner="Demo")
+    assert repr(ball) == "KLBall(kl_radius=0.2, num_sigma_points=7, std=0.5)"
+    with pytest.raises(ValueError, match=r"^Demo: distribution='kl_ball' reweights Gaussian noise of std > 0, "
+                                         r"got std=0\.$"):
+        make_kl_ball(0, "kl_ball", kl_radius=0.1, num_sigma_points=9, owner="Demo")
+
+
+def test_noise_scales_are_float32_whatever_the_default_dtype():
+    """``(std, sqrt(3) std)`` as 0-d float32 tensors, also under a float64 default dtype."""
+    default = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    try:
+        std, half_width = noise_scales(0.1)
+    finally:
+        torch.set_default_dtype(default)
+    assert std.dtype == half_width.dtype == torch.float32 and std.shape == half_width.shape == ()
+    assert float(std) == pytest.approx(0.1) and float(half_width) == pytest.approx(0.1 * 3**0.5)
+
+
+@pytest.mark.parametrize("distribution", ["gaussian", "uniform"])
+def test_draw_velocity_noise_rows_are_each_generators_own_draw(distribution):
+    """Row ``i`` of ``draw_velocity_noise_rows`` is, bit for bit, ``draw_velocity_noise`` from
+    ``generators[i]`` (its own distribution, std and half-width), written in place into ``out``;
+    the global generator is not drawn from."""
+    from torchrl_tg.envs.noise import draw_velocity_noise_rows
+
+    std, half_width = noise_scales(0.3)
+    out = torch.empty(3, 4)
+    gens = [torch.Generator().manual_seed(s) for s in (5, 6, 7)]
+    global_state = torch.get_rng_state()
+    got = draw_velocity_noise_rows(distribution, std, half_width, list(out.unbind(0)), gens, out)
+    assert got.data_ptr() == out.data_ptr() and torch.equal(torch.get_rng_state(), global_state)
+    for i, seed in enumerate((5, 6, 7)):
+        ref = draw_velocity_noise(distribution, std, half_width, (4,), torch.Generator().manual_seed(seed))
+        assert torch.equal(out[i], ref), i
+    other = "uniform" if distribution == "gaussian" else "gaussian"
+    assert not torch.equal(out[0], draw_velocity_noise(other, std, half_width, (4,),
+                                                       torch.Generator().manual_seed(5)))
