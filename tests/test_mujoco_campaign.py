@@ -193,3 +193,23 @@ def test_collect_keeps_each_attack_phase_apart(campaign):
         by_condition = {r["condition"]: r["return"] for r in csv.DictReader(f)}
     assert by_condition[campaign.ATTACK_CONDITION] == "600.000"
     assert by_condition[campaign.ATTACK_STRONG_CONDITION] == "150.000"
+
+
+def test_a_jobs_process_imports_the_package_of_the_campaigns_tree(campaign, tmp_path, monkeypatch):
+    """A script run by its path from the campaign's tree (as the attack phases run
+    ``strongest_attack/run.py``) imports ``torchrl_tg`` from that tree, not from the venv's editable
+    install: a stand-in tree whose package says where it is."""
+    import subprocess
+    import sys
+
+    tree = tmp_path / "tree"
+    (tree / "torchrl_tg").mkdir(parents=True)
+    (tree / "torchrl_tg" / "__init__.py").write_text("WHERE = 'the campaign tree'\n")
+    script = tree / "docs" / "results" / "job.py"
+    script.parent.mkdir(parents=True)
+    script.write_text("import torchrl_tg\nprint(getattr(torchrl_tg, 'WHERE', torchrl_tg.__file__))\n")
+    monkeypatch.setattr(campaign, "ROOT", tree)
+    out = subprocess.run([sys.executable, str(script)], cwd=tree, env=campaign.child_env(),
+                         capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "the campaign tree"
+    assert campaign.child_env()["OMP_NUM_THREADS"] == "1"

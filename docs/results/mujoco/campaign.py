@@ -193,7 +193,7 @@ def train(worker: int, workers: int, only: list[str] | None) -> None:
                 f.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(command(env, method))}\n")
                 f.flush()
                 rc = subprocess.call(command(env, method), stdout=f, stderr=subprocess.STDOUT, cwd=ROOT,
-                                     env={**os.environ, "OMP_NUM_THREADS": "1"})
+                                     env=child_env())
         finally:
             job_dir(env, method).with_suffix(".lock").unlink(missing_ok=True)
         print(f"worker {worker}: {env}/{method} exit {rc} after {time.time() - tic:.0f} s", flush=True)
@@ -242,6 +242,20 @@ PHASES = {
 }
 
 
+def child_env() -> dict[str, str]:
+    """The environment of a job's process: one torch thread, and ``ROOT`` first on ``PYTHONPATH``.
+
+    Why the path: a script run by its path (``.../strongest_attack/run.py``) puts its own folder
+    first on ``sys.path``, not the tree's root, so ``import torchrl_tg`` would find the venv's
+    editable install, i.e. the developers' working tree, instead of the code of the tree this file
+    is in (which the attack phases did until 2026-12-21: PLAN.md change log). ``train.py`` and
+    ``-m`` commands run from ``ROOT`` found it already; the path makes every job say the same.
+    """
+    path = os.environ.get("PYTHONPATH")
+    return {**os.environ, "OMP_NUM_THREADS": "1",
+            "PYTHONPATH": str(ROOT) if not path else str(ROOT) + os.pathsep + path}
+
+
 def run_phase(phase: str, wait: bool) -> None:
     """Runs ``phase`` (:data:`PHASES`: ``evaluate`` every trained group with :data:`EVAL_ARGS`,
     ``attack`` every evaluated one with :data:`ATTACK_ARGS`, ``attack_strong`` with
@@ -268,8 +282,7 @@ def run_phase(phase: str, wait: bool) -> None:
             with open(out / f"{phase}.log", "a") as f:
                 f.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(cmd)}\n")
                 f.flush()
-                rc = subprocess.call(cmd, stdout=f, stderr=subprocess.STDOUT, cwd=ROOT,
-                                     env={**os.environ, "OMP_NUM_THREADS": "1"})
+                rc = subprocess.call(cmd, stdout=f, stderr=subprocess.STDOUT, cwd=ROOT, env=child_env())
         finally:
             job_dir(env, method).with_suffix(f".{phase}.lock").unlink(missing_ok=True)
         wall = time.time() - tic
