@@ -283,3 +283,21 @@ def test_the_all_agents_mean_action_step_equals_the_per_policy_path_with_fitted_
     assert calls
     for a, actor in enumerate(actors):
         assert got.episodes[a] == _per_policy(env_cfg, actor, episodes[a], chunk=3, max_steps=40), a
+
+
+@pytest.mark.parametrize(("hidden", "chunk", "stacked"), [(20, 3, False), (20, 16, True), (64, 3, True), (64, 1, False)])
+def test_the_stacked_mlp_is_only_offered_without_a_scalar_tail(hidden, chunk, stacked):
+    """The stacked forward is considered only when every activation's input (``chunk x hidden``
+    elements per slot) is a multiple of 64 elements, so that torch's vectorised loop never ends in
+    the scalar function, and for batched (``chunk > 1``) slots."""
+    from torch import nn
+
+    from torchrl_tg.evaluation.group_episodes import _MeanActions
+    from torchrl_tg.modules.stacked import layer_plan, run_layers
+
+    nets = [nn.Sequential(nn.Linear(11, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(),
+                          nn.Linear(hidden, 3)) for _ in range(2)]
+    parts = [(torch.zeros(11), torch.ones(11), 5.0, lambda h, n=n: run_layers(layer_plan(list(n)), h),
+              layer_plan(list(n))) for n in nets]
+    mean_actions = _MeanActions(parts, slots=2, chunk=chunk, obs_dim=11, act_dim=3, rows=4)
+    assert (mean_actions._stacked is not None) == stacked

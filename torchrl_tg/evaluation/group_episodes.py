@@ -199,8 +199,8 @@ class _MeanActions:
     check per shape), not promised by torch. Elementwise activations take the same vector path in
     both only when no input ends in a scalar tail (torch's vectorised loops finish a tensor's last
     ``< 2 x`` SIMD-width elements with the scalar function), so the stacked forward is used only
-    when every hidden layer's ``chunk x width`` is a multiple of 64 elements. The per-slot calls
-    were ~11% of a 15-agent HalfCheetah group evaluation (``docs/results/evaluation_speed/``).
+    when every hidden layer's ``chunk x width`` is a multiple of 64 elements. On 15 HalfCheetah
+    agents it made the group path ~1.04x cheaper (``docs/results/evaluation_speed/``).
     """
 
     #: a slot's activation inputs must be a multiple of this many elements (no scalar tail)
@@ -211,11 +211,11 @@ class _MeanActions:
 
         self.loc = [p[3] for p in parts]
         self._stacked = stack_layer_plans([p[4] for p in parts]) if chunk > 1 else None
-        width = obs_dim
+        features = obs_dim  # the width of the previous layer's output
         for _fn, _, w in self._stacked or ():
             if w is not None:
-                width = w.shape[1]
-            elif (chunk * width) % self.TAIL_FREE:  # an activation whose input would end in a tail
+                features = w.shape[1]
+            elif (chunk * features) % self.TAIL_FREE:  # an activation whose input would end in a tail
                 self._stacked = None
                 break
         self._checked: set[int] = set()  # numbers of live slots whose stacked forward gave the per-slot bits
