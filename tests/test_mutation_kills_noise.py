@@ -156,3 +156,51 @@ def test_draw_velocity_noise_rows_are_each_generators_own_draw(distribution):
     other = "uniform" if distribution == "gaussian" else "gaussian"
     assert not torch.equal(out[0], draw_velocity_noise(other, std, half_width, (4,),
                                                        torch.Generator().manual_seed(5)))
+
+
+def test_velocity_index_is_int64_or_none_for_the_whole_vector():
+    """Indices given as int32 (a NumPy config's) become an int64 index array; all the entries in
+    order give ``None`` (the whole vector)."""
+    import numpy as np
+
+    from torchrl_tg.envs.noise import velocity_index
+
+    class _Adapter:
+        velocity_size = 4
+
+    index = velocity_index(_Adapter(), np.array([0, 2], dtype=np.int32))
+    assert index.dtype == np.int64 and index.tolist() == [0, 2]
+    assert velocity_index(_Adapter(), range(4)) is None
+    assert velocity_index(_Adapter(), [1, 0, 2, 3]).tolist() == [1, 0, 2, 3]
+
+
+def test_perturb_velocity_adds_in_float64():
+    """A simulator that reports float32 velocities: the perturbed vector is written back in float64,
+    the float64 sum of the two (all entries, and the indexed ones only)."""
+    import numpy as np
+
+    from torchrl_tg.envs.noise import perturb_velocity
+
+    class _Adapter:
+        def __init__(self):
+            self.velocity = np.array([0.1, 0.2, 0.3], dtype=np.float32)
+
+        def get_velocity(self):
+            return self.velocity
+
+        def set_velocity(self, v):
+            self.written = v
+
+        def observe(self):
+            return self.written
+
+    noise = np.array([1e-3, 2e-3, 3e-3], dtype=np.float32)
+    a = _Adapter()
+    out = perturb_velocity(a, None, noise)
+    assert out.dtype == np.float64
+    assert np.array_equal(out, a.velocity.astype(np.float64) + noise.astype(np.float64))
+    b = _Adapter()
+    out = perturb_velocity(b, np.array([0, 2]), noise[:2])
+    ref = b.velocity.astype(np.float64)
+    ref[[0, 2]] += noise[:2].astype(np.float64)
+    assert out.dtype == np.float64 and np.array_equal(out, ref)

@@ -110,3 +110,23 @@ def test_truncated_normal_draws_use_float64_uniforms_from_the_generator():
     torch.manual_seed(123)  # the global generator must not matter
     out = sample_truncated_normal_in_cell(cells, 3, 0.1, generator=torch.Generator().manual_seed(4))
     assert torch.equal(out, sample_truncated_normal_in_cell(cells, 3, 0.1, uniform=u))
+
+
+# --- fourth run: the cell boundaries' and edges' dtype
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_cell_boundaries_and_edges_computed_in_float64_then_cast(dtype):
+    """``cell_boundaries``: the midpoints ``(n + 1/2) std sqrt(2 ln 2)`` computed in float64 (the
+    float32 arithmetic of a default-dtype ``arange`` differs) and cast to ``dtype``; ``cell_edges``
+    in the same dtype, with the infinite outer edges."""
+    from torchrl_tg.modules.sigma_points import SIGMA_POINT_SPACING, cell_boundaries, cell_edges
+
+    ref = ((torch.arange(-4, 4, dtype=torch.float64) + 0.5) * (0.1 * SIGMA_POINT_SPACING)).to(dtype)
+    got = cell_boundaries(9, 0.1, dtype=dtype)
+    assert got.dtype == dtype and torch.equal(got, ref)
+    lo, hi = cell_edges(9, 0.1, dtype=dtype)
+    assert lo.dtype == hi.dtype == dtype
+    assert torch.equal(lo[1:], ref) and torch.equal(hi[:-1], ref)
+    assert lo[0] == -math.inf and hi[-1] == math.inf
+    assert cell_boundaries(9, 0.1).dtype == torch.float64
