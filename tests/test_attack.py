@@ -430,18 +430,13 @@ def test_strongest_attack_group_evaluation_equals_the_per_attacker_loop(tmp_path
     import unittest.mock as mock
     from types import SimpleNamespace
 
+    from tests.test_group_evaluation import _actors
     from torchrl_tg.evaluation import group_episodes
     from torchrl_tg.evaluation.strongest_attack import StrongestAttackCondition, strongest_attack
     from torchrl_tg.training.config import compose_config
-    from torchrl_tg.training.factories import make_env, make_models
 
     cfg = compose_config(["env=hopper", "env.max_episode_steps=40"])
-    env = make_env(cfg.env, seed=0)
-    actors = []
-    for s in range(2):
-        torch.manual_seed(s)
-        actors.append(make_models(cfg.algo, cfg.adversary, cfg.env, env).actor)
-    env.close()
+    actors = [m.actor for m in _actors(cfg, 2)]
     runs = [SimpleNamespace(cfg=OmegaConf.create({"env": cfg.env, "eval": {"max_steps": 40}}),
                             models=SimpleNamespace(actor=a), run=f"r{i}", algorithm="A", env="Hopper-v5", seed=i)
             for i, a in enumerate(actors)]

@@ -365,9 +365,11 @@ def stack_layer_plans(plans: Sequence[list[tuple[Callable, tuple]]]) -> list[tup
         True
     """
     first = plans[0]
+    if any(len(plan) != len(first) for plan in plans):
+        return None
     out: list[tuple] = []
     for k, (fn, args) in enumerate(first):
-        layer = [plan[k] if len(plan) == len(first) else (None, ()) for plan in plans]
+        layer = [plan[k] for plan in plans]
         if fn is F.linear:
             if any(f is not F.linear or len(a) != 2 or a[1] is None or a[0].shape != args[0].shape
                    for f, a in layer):
@@ -383,7 +385,7 @@ def stack_layer_plans(plans: Sequence[list[tuple[Callable, tuple]]]) -> list[tup
                     for f, a in layer):
                 return None
             out.append((fn, None, None))
-    return out if all(len(plan) == len(first) for plan in plans) else None
+    return out
 
 
 def run_stacked_layers(plan: list[tuple[Callable | None, torch.Tensor | None, torch.Tensor | None]],
