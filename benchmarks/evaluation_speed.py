@@ -5,8 +5,10 @@ on done; ``gym.make`` excluded), :func:`torchrl_tg.evaluation.evaluate` with ``g
 with ``group=False`` on the same runs and condition (Gaussian velocity noise, std 0.1), each into a
 fresh folder, everything included (loading the runs, building envs, writing the CSVs). Speeds are
 episode steps (the sum of the episode lengths) per second of wall time, one process, one torch
-thread; the ratios to the raw rate of the same repetition are the result. The two paths' CSVs are
-checked equal.
+thread; the ratios to the raw rate of the same repetition are the result. Each is also given per CPU
+second of this process (``*_cpu``: ``time.process_time``), which on a loaded shared machine moves
+far less than wall time between identical runs (other processes still share the caches). The two
+paths' CSVs are checked equal.
 
 Runs: Hopper, the 12 committed agents (``experiments/state/evaluation/hopper``: four methods x
 three seeds, four experiments of three); HalfCheetah and Walker2d, three untrained agents (one
@@ -41,20 +43,26 @@ IDS = {"hopper": "Hopper-v5", "halfcheetah": "HalfCheetah-v5", "walker2d": "Walk
 
 
 def raw_rate(env_id: str, steps: int, seed: int = 0) -> float:
+    """Single-env ``env.step`` steps per second of wall time."""
+    return raw_rates(env_id, steps, seed)[0]
+
+
+def raw_rates(env_id: str, steps: int, seed: int = 0) -> tuple[float, float]:
+    """Single-env ``env.step`` steps per second of wall time and per CPU second of this process."""
     import gymnasium as gym
 
     env = gym.make(env_id)
     env.reset(seed=seed)
     env.action_space.seed(seed)
     actions = [env.action_space.sample() for _ in range(1000)]
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     for k in range(steps):
         _, _, term, trunc, _ = env.step(actions[k % 1000])
         if term or trunc:
             env.reset()
-    rate = steps / (time.perf_counter() - t)
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
     env.close()
-    return rate
+    return steps / wall, steps / cpu
 
 
 def untrained_runs(name: str, folder: Path, seeds=(0, 1, 2)) -> Path:
@@ -79,18 +87,19 @@ def untrained_runs(name: str, folder: Path, seeds=(0, 1, 2)) -> Path:
     return folder
 
 
-def timed_evaluate(runs: Path, episodes: int, group: bool, std: float = 0.1) -> tuple[float, int, str]:
-    """Wall time, episode steps and the ``episodes.csv`` text of one full ``evaluate()`` call."""
+def timed_evaluate(runs: Path, episodes: int, group: bool, std: float = 0.1) -> tuple[float, int, str, float]:
+    """Wall time, episode steps, the ``episodes.csv`` text and the CPU time of one full ``evaluate()``
+    call."""
     from torchrl_tg.evaluation import EvaluationConfig
     from torchrl_tg.evaluation.evaluate import evaluate
 
     cfg = EvaluationConfig(episodes=episodes, noise=["gaussian"], stds=[std], seed=12345)
     with tempfile.TemporaryDirectory() as out:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         report = evaluate(runs, cfg, out=out, log=lambda _: None, group=group)
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
         text = (Path(out) / "episodes.csv").read_text()
-    return wall, sum(int(r["length"]) for r in report["rows"]), text
+    return wall, sum(int(r["length"]) for r in report["rows"]), text, cpu
 
 
 def main(argv=None) -> int:
@@ -120,20 +129,23 @@ def main(argv=None) -> int:
                     else untrained_runs(name, Path(tmp) / name, seeds=range(a.seeds)))
             for rep in range(a.reps):
                 row = {"env": name, "rep": rep, "episodes_per_agent": episodes, "std": a.std}
-                raw_before = raw_rate(env_id, a.raw_steps)
-                g_wall, g_steps, g_csv = timed_evaluate(runs, episodes, True, a.std)
-                raw_mid = raw_rate(env_id, a.raw_steps)
-                raws = [raw_before, raw_mid]
-                row.update(group_wall_s=g_wall, steps=g_steps, group_steps_per_s=g_steps / g_wall,
+                raws = [raw_rates(env_id, a.raw_steps)]
+                g_wall, g_steps, g_csv, g_cpu = timed_evaluate(runs, episodes, True, a.std)
+                raws.append(raw_rates(env_id, a.raw_steps))
+                row.update(group_wall_s=g_wall, group_cpu_s=g_cpu, steps=g_steps, group_steps_per_s=g_steps / g_wall,
                            csv_sha256=hashlib.sha256(g_csv.replace(str(runs), "<runs>").encode()).hexdigest()[:16])
                 if not a.no_per_policy:
-                    p_wall, p_steps, p_csv = timed_evaluate(runs, episodes, False, a.std)
-                    raws.append(raw_rate(env_id, a.raw_steps))
-                    row.update(per_policy_wall_s=p_wall, per_policy_steps_per_s=p_steps / p_wall,
-                               per_policy_over_raw=p_steps / p_wall / statistics.mean(raws),
+                    p_wall, p_steps, p_csv, p_cpu = timed_evaluate(runs, episodes, False, a.std)
+                    raws.append(raw_rates(env_id, a.raw_steps))
+                    raw, raw_cpu = (statistics.mean(x) for x in zip(*raws))
+                    row.update(per_policy_wall_s=p_wall, per_policy_cpu_s=p_cpu,
+                               per_policy_steps_per_s=p_steps / p_wall,
+                               per_policy_over_raw=p_steps / p_wall / raw,
+                               per_policy_over_raw_cpu=p_steps / p_cpu / raw_cpu,
                                group_over_per_policy=p_wall / g_wall, same_csv=g_csv == p_csv)
-                raw = statistics.mean(raws)
-                row.update(raw_steps_per_s=raw, raw_spread=raws, group_over_raw=g_steps / g_wall / raw)
+                raw, raw_cpu = (statistics.mean(x) for x in zip(*raws))
+                row.update(raw_steps_per_s=raw, raw_steps_per_cpu_s=raw_cpu, raw_spread=[w for w, _ in raws],
+                           group_over_raw=g_steps / g_wall / raw, group_over_raw_cpu=g_steps / g_cpu / raw_cpu)
                 results.append(row)
                 print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()
                                   if k != "raw_spread"}), flush=True)
