@@ -120,3 +120,36 @@ def test_grid_table_on_hand_computed_points(analyze, tmp_path):
     # one agent, no nominal point run: no interval, no fraction
     lone = table[("ppo", 1.2, 0.8)]
     assert lone["agents"] == 1 and math.isnan(lone["ci_low"]) and math.isnan(lone["of_nominal"])
+
+
+def test_attack_budget_drops_only_overshooting_attackers(tmp_path):
+    """attack_budget.py: an agent's worst case over the attackers within (1 + tol) x radius, the
+    overshooting ones dropped (and only they), the test run on both definitions."""
+    spec = importlib.util.spec_from_file_location("mujoco_attack_budget", SCRIPT.parent / "attack_budget.py")
+    budget = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(budget)
+    fields = ("env", "std", "method", "seed", "kl_radius", "kl_check", "return_mean")
+    rows = []
+    for seed in range(4):
+        # tg_default: an overshooting attacker (KL 0.2) sets the worst case 100; within budget 900 + seed
+        rows += [("E", 0.01, "tg_default", seed, 0.1, 0.2, 100.0), ("E", 0.01, "tg_default", seed, 0.1, 0.109, 900.0 + seed),
+                 ("E", 0.01, "tg_default", seed, 0.1, 0.05, 950.0)]
+        rows += [("E", 0.01, "kl_ball", seed, 0.1, 0.1, 500.0 + seed), ("E", 0.01, "kl_ball", seed, 0.1, 0.111, 10.0)]
+    path = tmp_path / "attackers.csv"
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(fields)
+        w.writerows(rows)
+    cases = budget.worst_cases(list(csv.DictReader(path.open())), 0.1)
+    assert cases[("E", 0.01, "tg_default")][2] == (100.0, 902.0, 1)
+    assert cases[("E", 0.01, "kl_ball")][3] == (10.0, 503.0, 1)
+    assert budget.main([str(path), "--out", str(tmp_path), "--tol", "0.1"]) == 0
+    tests = list(csv.DictReader((tmp_path / "attack_budget_tests.csv").open()))
+    assert len(tests) == 1 and (tests[0]["x"], tests[0]["y"]) == ("tg_default", "kl_ball")
+    # all attackers: tg_default's worst (100) vs kl_ball's (10): greater; within budget 900s vs 500s: greater
+    assert float(tests[0]["p_greater_all"]) < 0.05 and float(tests[0]["p_greater_within_budget"]) < 0.05
+    cells = {r["method"]: r for r in csv.DictReader((tmp_path / "attack_budget.csv").open())}
+    assert cells["tg_default"]["attackers_dropped"] == "4" and cells["tg_default"]["agents_changed"] == "4"
+    assert float(cells["kl_ball"]["worst_mean_within_budget"]) == 501.5
+    with pytest.raises(ValueError, match="every attacker of .* seed 0 overshot"):
+        budget.worst_cases([dict(zip(fields, ("E", "0.01", "m", "0", "0.1", "0.5", "1")))], 0.1)
