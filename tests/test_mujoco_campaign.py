@@ -213,3 +213,79 @@ def test_a_jobs_process_imports_the_package_of_the_campaigns_tree(campaign, tmp_
                          capture_output=True, text=True, check=True).stdout.strip()
     assert out == "the campaign tree"
     assert campaign.child_env()["OMP_NUM_THREADS"] == "1"
+
+
+def _evaluated(campaign, method, ret):
+    """An evaluated group (one seed, one condition, two episodes) of hopper_v4 with returns ``ret + episode``."""
+    out = campaign.eval_dir("hopper_v4", method)
+    out.mkdir(parents=True)
+    with (out / "episodes.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["run", "env", "frames", "commit", "condition", "noise", "std",
+                                          "episode", "episode_seed", "return", "length"])
+        w.writeheader()
+        for ep in (0, 1):
+            w.writerow({"run": f"/x/hopper_v4/{method}/s0", "env": "Hopper-v4", "frames": 10, "commit": "abc",
+                        "condition": "gaussian_std0.1", "noise": "gaussian", "std": "0.1", "episode": ep,
+                        "episode_seed": ep, "return": ret + ep, "length": 5})
+    (out / "DONE.json").write_text(json.dumps({"wall_s": 1.0}))
+    return out
+
+
+def test_collect_keeps_the_committed_rows_of_a_group_missing_from_the_runs(campaign):
+    """A group evaluated earlier whose outputs are no longer in RUNS (a new machine, or its state dropped
+    once its results were committed) keeps its rows in episodes.csv; a group RUNS has replaces its own."""
+    import shutil
+
+    first = _evaluated(campaign, "tg_thesis", 100.0)
+    campaign.collect()
+    committed = campaign.EPISODES_CSV.read_text()
+    shutil.rmtree(first)
+    _evaluated(campaign, "ppo", 200.0)
+    campaign.collect()
+    with campaign.EPISODES_CSV.open() as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["method"], r["return"]) for r in rows] == [("ppo", "200.000"), ("ppo", "201.000"),
+                                                          ("tg_thesis", "100.000"), ("tg_thesis", "101.000")]
+    assert all(line in campaign.EPISODES_CSV.read_text().splitlines() for line in committed.splitlines())
+    shutil.rmtree(campaign.eval_dir("hopper_v4", "ppo"))
+    _evaluated(campaign, "ppo", 300.0)  # evaluated again: its new rows replace its committed ones
+    campaign.collect()
+    with campaign.EPISODES_CSV.open() as f:
+        assert [(r["method"], r["return"]) for r in csv.DictReader(f)] == [
+            ("ppo", "300.000"), ("ppo", "301.000"), ("tg_thesis", "100.000"), ("tg_thesis", "101.000")]
+
+
+def test_save_state_drops_a_final_group_only_once_its_rows_are_collected(campaign, tmp_path, monkeypatch):
+    """A group with every phase done leaves experiments/state at save-state once the tidy CSV holds
+    its evaluation's and both attacks' rows; before that (or with a phase missing) it is kept."""
+    monkeypatch.setattr(campaign, "STATE", tmp_path / "state")
+    _evaluated(campaign, "tg_thesis", 100.0)
+    run = campaign.job_dir("hopper_v4", "tg_thesis") / "s0"
+    run.mkdir(parents=True)
+    (run / "summary.json").write_text("{}")
+    saved = campaign.STATE / "hopper_v4" / "tg_thesis"
+    saved.mkdir(parents=True)
+    (saved / "old").write_text("x")
+    monkeypatch.setattr(campaign, "complete", lambda env, method: True)
+    campaign.collect()  # the evaluation's rows
+    for folder, _, _ in campaign.ATTACKS.values():
+        folder("hopper_v4", "tg_thesis").mkdir(parents=True)
+        (folder("hopper_v4", "tg_thesis") / "DONE.json").write_text("{}")
+    assert not campaign.final("hopper_v4", "tg_thesis", set())
+    campaign.grid_dir("hopper_v4", "tg_thesis").mkdir(parents=True)
+    (campaign.grid_dir("hopper_v4", "tg_thesis") / "DONE.json").write_text("{}")
+    rows = {("Hopper-v4", "tg_thesis", "gaussian_std0.1")}
+    assert not campaign.final("hopper_v4", "tg_thesis", rows)
+    rows |= {("Hopper-v4", "tg_thesis", cond) for _, _, cond in campaign.ATTACKS.values()}
+    assert campaign.final("hopper_v4", "tg_thesis", rows)
+    assert not campaign.final("hopper_v4", "tg_thesis", rows - {("Hopper-v4", "tg_thesis", "gaussian_std0.1")})
+    with campaign.EPISODES_CSV.open("a", newline="") as f:  # the attacks' rows, as collect writes them
+        w = csv.DictWriter(f, fieldnames=list(campaign.EPISODE_FIELDS))
+        for _, _, cond in campaign.ATTACKS.values():
+            w.writerow({"env": "Hopper-v4", "method": "tg_thesis", "seed": 0, "condition": cond, "episode": 0})
+    campaign.save_state(include_running=True)
+    assert not saved.exists()
+    saved.mkdir(parents=True)  # the grid not done: kept (here as a finished group's policies)
+    (campaign.grid_dir("hopper_v4", "tg_thesis") / "DONE.json").unlink()
+    campaign.save_state(include_running=True)
+    assert (saved / "s0" / "summary.json").is_file()

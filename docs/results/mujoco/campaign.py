@@ -301,7 +301,8 @@ def collect() -> None:
     and steps per second, from the evaluations' ``cost.csv``), ``train_cost.csv`` (each trained
     group's :func:`training_cost`), ``curves.csv`` (each trained group's :func:`learning_curve`) and,
     once groups are attacked and gridded, ``attackers.csv`` and ``grid_agents.csv`` (:func:`_grid_rows`)
-    beside this file."""
+    beside this file. Each file keeps its committed rows of the groups (and conditions) that ``RUNS``
+    no longer holds (:func:`_keep_committed`)."""
     rows, cost = [], []
     for env, method in JOBS:
         out = eval_dir(env, method)
@@ -325,23 +326,48 @@ def collect() -> None:
                 found, episodes = _attack_rows(env, method, phase)
                 attackers += found
                 rows += episodes
+    attackers = _keep_committed(HERE / "attackers.csv", attackers, ("env", "method", "std"))
     if attackers:
         _write(HERE / "attackers.csv", attackers, ATTACKER_FIELDS)
-    grid = [row for j in JOBS if gridded(*j) for row in _grid_rows(*j)]
+    grid = _keep_committed(HERE / "grid_agents.csv", [row for j in JOBS if gridded(*j) for row in _grid_rows(*j)],
+                           ("env", "method"))
     if grid:
         _write(HERE / "grid_agents.csv", grid, GRID_FIELDS)
-    curves = [row for j in JOBS if complete(*j) for row in learning_curve(*j)]
+    curves = _keep_committed(HERE / "curves.csv", [row for j in JOBS if complete(*j) for row in learning_curve(*j)],
+                             ("env", "method"))
     if curves:
         _write(HERE / "curves.csv", curves, list(curves[0]))
-    train_cost = [c for c in (training_cost(*j) for j in JOBS if complete(*j)) if c is not None]
+    train_cost = _keep_committed(HERE / "train_cost.csv",
+                                 [c for c in (training_cost(*j) for j in JOBS if complete(*j)) if c is not None],
+                                 ("job",))
     if train_cost:
         _write(HERE / "train_cost.csv", train_cost, list(train_cost[0]))
-    rows.sort(key=lambda r: (r["env"], r["method"], r["seed"], r["condition"], int(r["episode"])))
+    rows = _keep_committed(EPISODES_CSV, rows, ("env", "method", "condition"))
+    rows.sort(key=lambda r: (r["env"], r["method"], int(r["seed"]), r["condition"], int(r["episode"])))
     _write(EPISODES_CSV, rows, EPISODE_FIELDS)
+    cost = _keep_committed(HERE / "eval_cost.csv", cost, ("job", "condition"))
     if cost:
         _write(HERE / "eval_cost.csv", cost, list(cost[0]))
     print(f"collect: {len(rows)} episode rows of {len({(r['env'], r['method']) for r in rows})} groups -> "
           f"{EPISODES_CSV}")
+
+
+def _keep_committed(path: Path, rows: list[dict], key: tuple[str, ...]) -> list[dict]:
+    """``rows`` and, after them, the rows of the existing ``path`` whose ``key`` none of ``rows`` has.
+
+    ``collect`` rebuilds its CSVs from ``RUNS``; a group whose outputs are not there (a new machine,
+    or a finished group whose state was dropped from ``experiments/state`` once its results were
+    committed) keeps its committed rows instead of vanishing from the results. Rows of a key that
+    ``RUNS`` has again replace the committed ones."""
+    if not path.is_file():
+        return rows
+    fresh = {tuple(str(r[k]) for k in key) for r in rows}
+    with path.open() as f:
+        kept = [r for r in csv.DictReader(f) if tuple(r[k] for k in key) not in fresh]
+    for k in sorted({tuple(r[k] for k in key) for r in kept}):
+        n = sum(tuple(r[f] for f in key) == k for r in kept)
+        print(f"collect: {path.name}: kept the committed {n} rows of {'/'.join(k)} (not in {RUNS})")
+    return rows + kept
 
 
 def _attack_rows(env: str, method: str, phase: str = "attack") -> tuple[list[dict], list[dict]]:
@@ -470,8 +496,22 @@ KEEP_LOGS = ("train/episode_return.csv", "eval/return_mean.csv", "time/group_fps
              "adversary/beta.csv")
 
 
+def final(env: str, method: str, collected: set[tuple[str, str, str]]) -> bool:
+    """Whether a group has run every phase (evaluate, both attacks, grid) and the tidy CSV holds its
+    evaluation's and attacks' rows (``collected``: its ``(env, method, condition)`` triples): then its
+    results are all in the committed CSVs, and by experiments/state/README.md its state goes."""
+    if not (evaluated(env, method) and gridded(env, method) and all(done(env, method) for _, done, _ in ATTACKS.values())):
+        return False
+    with (eval_dir(env, method) / "episodes.csv").open() as f:
+        evaluation = {(r["env"], r["condition"]) for r in csv.DictReader(f)}
+    env_ids = {e for e, _ in evaluation}
+    wanted = evaluation | {(e, cond) for e in env_ids for _, _, cond in ATTACKS.values()}
+    return bool(evaluation) and all((e, method, c) in collected for e, c in wanted)
+
+
 def save_state(include_running: bool, min_fraction: float = 0.0) -> None:
-    """Copies each job's state into ``experiments/state/mujoco``: a finished group's policies
+    """Copies each job's state into ``experiments/state/mujoco``: a :func:`final` group's is removed
+    (run ``collect`` first: its rows must be in the tidy CSV), a finished group's policies
     (:func:`~torchrl_tg.training.checkpoint.policy_checkpoint`: actor and normaliser only), a group in progress (with ``include_running``, and at least ``min_fraction``
     of its frames done) with the full ``last.pt`` of each seed so that it resumes exactly; for both,
     the index, summaries, markers, the stored config and the logs in :data:`KEEP_LOGS` (a restored
@@ -481,9 +521,17 @@ def save_state(include_running: bool, min_fraction: float = 0.0) -> None:
     sys.path.insert(0, str(ROOT))
     from torchrl_tg.training.checkpoint import policy_checkpoint
 
+    collected = set()
+    if EPISODES_CSV.is_file():
+        with EPISODES_CSV.open() as f:
+            collected = {(r["env"], r["method"], r["condition"]) for r in csv.DictReader(f)}
     for env, method in JOBS:
         src = job_dir(env, method)
         if not (src / "s0").is_dir():
+            continue
+        if final(env, method, collected):
+            shutil.rmtree(STATE / env / method, ignore_errors=True)
+            print(f"final {env}/{method}: every phase collected into {EPISODES_CSV.name}; its state is not kept")
             continue
         done = complete(env, method)
         if not done and (not include_running or min(frames_done(env, method)) < min_fraction * FRAMES):
