@@ -255,28 +255,37 @@ def test_collect_keeps_the_committed_rows_of_a_group_missing_from_the_runs(campa
             ("ppo", "300.000"), ("ppo", "301.000"), ("tg_thesis", "100.000"), ("tg_thesis", "101.000")]
 
 
-def test_save_state_drops_a_final_group_only_once_its_rows_are_collected(campaign, tmp_path, monkeypatch):
-    """A group with every phase done leaves experiments/state at save-state once the tidy CSV holds
-    its evaluation's and both attacks' rows; before that (or with a phase missing) it is kept."""
-    monkeypatch.setattr(campaign, "STATE", tmp_path / "state")
+def test_a_final_group_leaves_the_state_and_comes_back_from_its_commit(campaign, tmp_path, monkeypatch):
+    """A group with every phase done leaves experiments/state at save-state once the tidy CSV holds its
+    evaluation's and both attacks' rows and its saved state is committed (FINAL.json records the
+    commit); before that, or with a phase missing, it is kept. restore-state brings it back from that
+    commit, and the phases skip it."""
+    import subprocess
+
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    git = ["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run([*git, "init", "-q"], check=True)
+    monkeypatch.setattr(campaign, "ROOT", repo)
+    monkeypatch.setattr(campaign, "STATE", repo / "experiments" / "state" / "mujoco")
+    monkeypatch.setattr(campaign, "FINAL", campaign.STATE / "FINAL.json")
     _evaluated(campaign, "tg_thesis", 100.0)
     run = campaign.job_dir("hopper_v4", "tg_thesis") / "s0"
     run.mkdir(parents=True)
-    (run / "summary.json").write_text("{}")
-    saved = campaign.STATE / "hopper_v4" / "tg_thesis"
-    saved.mkdir(parents=True)
-    (saved / "old").write_text("x")
+    (run / "summary.json").write_text('{"a": 1}')
     monkeypatch.setattr(campaign, "complete", lambda env, method: True)
+    campaign.save_state(include_running=True)  # not final yet: its policies (here its summary) saved
+    saved = campaign.STATE / "hopper_v4" / "tg_thesis"
+    assert (saved / "s0" / "summary.json").read_text() == '{"a": 1}'
     campaign.collect()  # the evaluation's rows
     for folder, _, _ in campaign.ATTACKS.values():
         folder("hopper_v4", "tg_thesis").mkdir(parents=True)
         (folder("hopper_v4", "tg_thesis") / "DONE.json").write_text("{}")
-    assert not campaign.final("hopper_v4", "tg_thesis", set())
     campaign.grid_dir("hopper_v4", "tg_thesis").mkdir(parents=True)
-    (campaign.grid_dir("hopper_v4", "tg_thesis") / "DONE.json").write_text("{}")
     rows = {("Hopper-v4", "tg_thesis", "gaussian_std0.1")}
-    assert not campaign.final("hopper_v4", "tg_thesis", rows)
     rows |= {("Hopper-v4", "tg_thesis", cond) for _, _, cond in campaign.ATTACKS.values()}
+    assert not campaign.final("hopper_v4", "tg_thesis", rows)  # no grid yet
+    (campaign.grid_dir("hopper_v4", "tg_thesis") / "DONE.json").write_text("{}")
     assert campaign.final("hopper_v4", "tg_thesis", rows)
     assert not campaign.final("hopper_v4", "tg_thesis", rows - {("Hopper-v4", "tg_thesis", "gaussian_std0.1")})
     with campaign.EPISODES_CSV.open("a", newline="") as f:  # the attacks' rows, as collect writes them
@@ -284,8 +293,22 @@ def test_save_state_drops_a_final_group_only_once_its_rows_are_collected(campaig
         for _, _, cond in campaign.ATTACKS.values():
             w.writerow({"env": "Hopper-v4", "method": "tg_thesis", "seed": 0, "condition": cond, "episode": 0})
     campaign.save_state(include_running=True)
-    assert not saved.exists()
-    saved.mkdir(parents=True)  # the grid not done: kept (here as a finished group's policies)
-    (campaign.grid_dir("hopper_v4", "tg_thesis") / "DONE.json").unlink()
+    assert saved.is_dir()  # final, but its state is not committed: kept
+    subprocess.run([*git, "add", "-A"], check=True)
+    subprocess.run([*git, "commit", "-q", "-m", "state"], check=True)
+    head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     campaign.save_state(include_running=True)
-    assert (saved / "s0" / "summary.json").is_file()
+    assert not saved.exists() and json.loads(campaign.FINAL.read_text()) == {"hopper_v4/tg_thesis": head}
+    calls = []
+    monkeypatch.setattr(campaign.subprocess, "call", lambda *a, **k: calls.append(a) or 0)
+    for name, (_, _, folder, _) in campaign.PHASES.items():  # each phase with only its own output gone
+        marker = folder("hopper_v4", "tg_thesis") / "DONE.json"
+        marker.unlink()
+        campaign.run_phase(name, wait=False)
+        marker.write_text("{}")
+    assert calls == []  # every phase skips the final group
+    import shutil
+
+    shutil.rmtree(campaign.job_dir("hopper_v4", "tg_thesis"))  # a new machine
+    campaign.restore_state()
+    assert (campaign.job_dir("hopper_v4", "tg_thesis") / "s0" / "summary.json").read_text() == '{"a": 1}'

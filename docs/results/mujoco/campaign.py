@@ -40,6 +40,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[3]
 RUNS = Path(os.environ.get("TG_CAMPAIGN_RUNS", "/work/runs/mujoco"))
 STATE = ROOT / "experiments" / "state" / "mujoco"
+#: groups whose every phase is collected and whose state left STATE: ``"<env>/<method>"`` -> the
+#: commit that last held it (``restore-state`` brings it back from there; the phases skip them)
+FINAL = STATE / "FINAL.json"
 
 FRAMES = 1_000_000
 SEEDS = 15
@@ -265,10 +268,11 @@ def run_phase(phase: str, wait: bool) -> None:
     trained attackers (``attackers.pt``) once they are all trained."""
     ready, done, folder, command_of = PHASES[phase]
     while True:
-        todo = [j for j in JOBS if ready(*j) and not done(*j)]
+        finals = _finals()  # their results are committed (collect keeps them)
+        todo = [j for j in JOBS if ready(*j) and not done(*j) and "/".join(j) not in finals]
         job = next((j for j in todo if _claim(*j, suffix=f".{phase}.lock")), None)
         if job is None:
-            if not wait or all(done(*j) for j in JOBS):
+            if not wait or all(done(*j) or "/".join(j) in finals for j in JOBS):
                 print(f"{phase}: nothing left to do now", flush=True)
                 return
             time.sleep(60)
@@ -530,9 +534,14 @@ def save_state(include_running: bool, min_fraction: float = 0.0) -> None:
         if not (src / "s0").is_dir():
             continue
         if final(env, method, collected):
-            shutil.rmtree(STATE / env / method, ignore_errors=True)
-            print(f"final {env}/{method}: every phase collected into {EPISODES_CSV.name}; its state is not kept")
-            continue
+            commit = _last_commit(STATE / env / method)
+            if commit is not None or f"{env}/{method}" in _finals():
+                if commit is not None:
+                    _write_finals({**_finals(), f"{env}/{method}": commit})
+                shutil.rmtree(STATE / env / method, ignore_errors=True)
+                print(f"final {env}/{method}: every phase collected into {EPISODES_CSV.name}; its state is "
+                      f"not kept (at {_finals()[f'{env}/{method}'][:12]})")
+                continue
         done = complete(env, method)
         if not done and (not include_running or min(frames_done(env, method)) < min_fraction * FRAMES):
             continue
@@ -566,8 +575,47 @@ def save_state(include_running: bool, min_fraction: float = 0.0) -> None:
         print(f"saved {env}/{method} ({'finished: policies' if done else 'in progress: full state'})")
 
 
+def _finals() -> dict[str, str]:
+    return json.loads(FINAL.read_text()) if FINAL.is_file() else {}
+
+
+def _write_finals(finals: dict[str, str]) -> None:
+    FINAL.parent.mkdir(parents=True, exist_ok=True)
+    FINAL.write_text(json.dumps(dict(sorted(finals.items())), indent=1) + "\n")
+
+
+def _last_commit(path: Path) -> str | None:
+    """The last commit whose tree holds ``path`` as it is now (``None`` if it is not committed as is)."""
+    if not path.is_dir():
+        return None
+    rel = path.relative_to(ROOT)
+    git = ["git", "-C", str(ROOT)]
+    changed = subprocess.run([*git, "status", "--porcelain", "--", str(rel)], capture_output=True, text=True)
+    commit = subprocess.run([*git, "log", "-1", "--format=%H", "--", str(rel)], capture_output=True, text=True)
+    if changed.returncode or changed.stdout.strip() or commit.returncode or not commit.stdout.strip():
+        return None
+    return commit.stdout.strip()
+
+
 def restore_state() -> None:
-    """Copies saved jobs back to ``RUNS`` where a job's folder is missing or behind the saved one."""
+    """Copies saved jobs back to ``RUNS`` where a job's folder is missing or behind the saved one; a
+    :data:`FINAL` group's from the commit that last held it."""
+    import io
+    import tarfile
+    import tempfile
+
+    for group, commit in _finals().items():
+        env, method = group.split("/")
+        if (STATE / env / method).is_dir() or job_dir(env, method).exists():
+            continue
+        rel = (STATE / env / method).relative_to(ROOT)
+        with tempfile.TemporaryDirectory() as tmp:
+            archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit, str(rel)], capture_output=True,
+                                     check=True).stdout
+            with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+                tar.extractall(tmp, filter="data")
+            shutil.copytree(Path(tmp) / rel, job_dir(env, method))
+        print(f"restored {env}/{method} from {commit[:12]} (final: its phases are skipped)")
     for env, method in JOBS:
         src = STATE / env / method
         if not src.is_dir():
