@@ -71,7 +71,8 @@ def _checked(meta: Path) -> int:
 def summarize(root: Path = ROOT, *more: Path) -> tuple[list[dict], list[str]]:
     """Per-module counts; with several roots, each module's counts come from the root whose
     ``mutants/`` holds the most verdicts for it (runs split over checkouts, README)."""
-    conf = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["mutmut"]
+    # the configuration (the files to report) is this checkout's, as is the triage list
+    conf = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["mutmut"]
     mutants_dirs = [r / conf.get("mutants_dir", "mutants") for r in (root, *more)]
     triage = load_triage()
     rows, unexplained = [], []
