@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 from omegaconf import OmegaConf
@@ -336,6 +338,76 @@ def test_strongest_attack_keeps_every_attacker_and_the_minimum(tmp_path):
     assert "read from" in lines[-len(rows) - 1]
     assert again["attackers"] == rows
     assert (tmp_path / "attackers.csv").read_text().count("\n") == 5
+
+
+def test_a_diverged_attacker_is_listed_not_evaluated_and_not_the_worst_case(tmp_path):
+    """An attacker whose training left NaN parameters (walker2d_v4/ppo-U's std-0.1 attack, one of
+    its 20) is no kernel inside the ball: strongest_attack lists it with ``diverged = 1`` and no
+    return, evaluates the others as before (the same episodes), and the worst case is over them."""
+    from types import SimpleNamespace
+
+    from torchrl_tg.evaluation.aggregate import strongest_of
+    from torchrl_tg.evaluation.strongest_attack import StrongestAttackCondition, strongest_attack
+
+    policies, _ = _group_case()
+    runs = [SimpleNamespace(cfg=OmegaConf.create({"env": _cartpole_env_cfg(), "eval": {"max_steps": 60}}),
+                            models=SimpleNamespace(actor=p), run=f"r{i}", algorithm="A", env="CartPole-v1", seed=i)
+            for i, p in enumerate([policies[0], policies[2]])]
+    cond = StrongestAttackCondition(0.05, 100)
+    base = AttackConfig(beta=0.5, gamma=1.0, lmbda=1.0, frames_per_batch=100, epochs=1, minibatch=50)
+    clean = strongest_attack(runs, cond, base=base, restarts=1, episodes=3, out=tmp_path, log=lambda _: None)
+    assert all(r["diverged"] == 0 for r in clean["attackers"])
+    saved = torch.load(tmp_path / "attackers.pt", weights_only=False)
+    broken = [a for a in saved["attackers"] if (a.agent, a.family) == (0, "sd")]
+    assert len(broken) == 1 and not broken[0].diverged
+    with torch.no_grad():
+        next(broken[0].adversary.parameters()).fill_(float("nan"))
+    assert broken[0].diverged
+    torch.save(saved, tmp_path / "attackers.pt")
+    lines = []
+    res = strongest_attack(runs, cond, base=base, restarts=1, episodes=3, out=tmp_path, log=lines.append)
+    rows = res["attackers"]
+    assert [(r["run"], r["family"], r["diverged"]) for r in rows] == [
+        ("r0", "si", 0), ("r0", "sd", 1), ("r1", "si", 0), ("r1", "sd", 0)]
+    assert "return_mean" not in rows[1] and any("diverged" in line for line in lines)
+    assert [r for k, r in enumerate(rows) if k != 1] == [r for k, r in enumerate(clean["attackers"]) if k != 1]
+    assert [e for e in res["episodes"]] == [e for e in clean["episodes"] if (e["run"], e["family"]) != ("r0", "sd")]
+    worst = strongest_of(rows)["agents"]
+    assert [(w["worst"], w["diverged"], w["attackers"]) for w in worst] == [
+        (rows[0]["return_mean"], 1, 1), (min(rows[2]["return_mean"], rows[3]["return_mean"]), 0, 2)]
+    text = (tmp_path / "attackers.csv").read_text().splitlines()
+    assert text[0].endswith(",diverged") and text[2].endswith(",1") and ",," in text[2]
+    with pytest.raises(ValueError, match="every attacker of r0 .* diverged"):
+        strongest_of([rows[1]])
+
+
+def test_train_attackers_reports_an_attacker_that_diverged_with_several_check_batches(monkeypatch):
+    """An attacker whose parameters turn NaN before its check batches (as one of walker2d_v4/ppo-U's
+    std-0.1 attackers did in training) gets a NaN ``kl_check`` and SE and ``diverged``; the others'
+    numbers are those of the same run without it (with ``check_batches`` > 1 the SE over NaN
+    check KLs raised inside ``statistics.stdev``)."""
+    from torchrl_tg.evaluation import attack as attack_module
+
+    policies, _ = _group_case()
+    base = AttackConfig(std=STD, beta=0.5, frames=100, frames_per_batch=100, epochs=1, minibatch=50)
+    args = ([policies[0]], [_cartpole_env_cfg()], [3])
+    kw = dict(radii=[0.05], std=STD, base=base, restarts=1, check_batches=3)
+    clean = attack_module.train_attackers(*args, **kw)
+    real = attack_module.train_attack_group
+
+    def breaking(*a, on_extra, **k):
+        def hook(g, adversary, step, batch):
+            if g == 1 and step == 1:  # the sd attacker, at its first check batch (one projection batch)
+                with torch.no_grad():
+                    next(adversary.parameters()).fill_(float("nan"))
+            return on_extra(g, adversary, step, batch)
+        return real(*a, on_extra=hook, **k)
+
+    monkeypatch.setattr(attack_module, "train_attack_group", breaking)
+    si, sd = attack_module.train_attackers(*args, **kw)
+    assert sd.diverged and math.isnan(sd.kl_check) and math.isnan(sd.kl_check_se)
+    assert not si.diverged and (si.kl_check, si.kl_check_se) == (clean[0].kl_check, clean[0].kl_check_se)
+    assert math.isfinite(clean[1].kl_check_se) and not clean[1].diverged
 
 
 def test_reprojection_moves_a_state_dependent_attacker_back_onto_its_radius_on_its_own_states(monkeypatch):

@@ -124,6 +124,50 @@ def test_collect_keeps_every_attacker_and_the_worst_attackers_episodes(campaign)
     assert rows[0]["commit"] == "c" * 12 and rows[0]["std"] == "0.01"
 
 
+
+def test_a_diverged_attacker_is_kept_but_never_the_worst_case(campaign):
+    """A ``diverged`` attacker (no return: strongest_attack did not evaluate it) is listed in
+    attackers.csv with ``diverged = 1`` and the worst case is over the others; a file from before
+    the column reads as ``diverged = 0``."""
+    ev, at = campaign.eval_dir("hopper_v4", "ppo"), campaign.attack_dir("hopper_v4", "ppo")
+    ev.mkdir(parents=True)
+    at.mkdir(parents=True)
+    _write_one_evaluated_episode(ev)
+    fields = ["run", "env", "seed", "family", "restart", "kl_radius", "std", "kl_check", "episodes", "return_mean",
+              "diverged"]
+    with (at / "attackers.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        for fam, m, bad in (("si", 900.0, 0), ("sd", "", 1)):
+            w.writerow({"run": "/x/hopper_v4/ppo/s0", "env": "Hopper-v4", "seed": 0, "family": fam, "restart": 0,
+                        "kl_radius": 0.1, "std": 0.01, "kl_check": 0.1 if not bad else "nan",
+                        "episodes": 0 if bad else 2, "return_mean": m, "diverged": bad})
+    with (at / "attack_episodes.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["run", "condition", "family", "restart", "episode", "episode_seed",
+                                          "return", "length"])
+        w.writeheader()
+        for ep in range(2):
+            w.writerow({"run": "/x/hopper_v4/ppo/s0", "condition": "strongest_kl0.1", "family": "si", "restart": 0,
+                        "episode": ep, "episode_seed": 10 + ep, "return": 900.0 + ep, "length": 100})
+    for folder in (ev, at):
+        (folder / "DONE.json").write_text("{}")
+    campaign.collect()
+    with (campaign.HERE / "attackers.csv").open() as f:
+        attackers = list(csv.DictReader(f))
+    assert [(a["family"], a["diverged"], a["worst"]) for a in attackers] == [("si", "0", "1"), ("sd", "1", "0")]
+    with campaign.EPISODES_CSV.open() as f:
+        rows = [r for r in csv.DictReader(f) if r["condition"] == campaign.ATTACK_CONDITION]
+    assert [r["return"] for r in rows] == ["900.000", "901.000"]
+    with (at / "attackers.csv").open("w", newline="") as f:  # a file from before the column
+        w = csv.DictWriter(f, fieldnames=fields[:-1])
+        w.writeheader()
+        for fam, m, kl in (("si", 900.0, 0.1), ("sd", -5.0, "nan")):  # sd evaluated with NaN logits
+            w.writerow({"run": "/x/hopper_v4/ppo/s0", "env": "Hopper-v4", "seed": 0, "family": fam, "restart": 0,
+                        "kl_radius": 0.1, "std": 0.01, "kl_check": kl, "episodes": 2, "return_mean": m})
+    campaign.collect()  # the NaN kl_check marks it, and its (lower) return is not the worst case
+    with (campaign.HERE / "attackers.csv").open() as f:
+        assert [(a["diverged"], a["worst"]) for a in csv.DictReader(f)] == [("0", "1"), ("1", "0")]
+
 def test_learning_curve_is_the_mean_and_se_across_seeds_of_window_means(campaign):
     for s in range(campaign.SEEDS):
         log = campaign.job_dir("hopper_v4", "ppo") / f"s{s}" / "logs" / "run" / "scalars" / "train" / "episode_return.csv"

@@ -267,6 +267,9 @@ def strongest_of(attacker_rows: Sequence[Mapping[str, Any]]) -> dict[str, list[d
     (:mod:`torchrl_tg.evaluation.strongest_attack`): per agent the lowest attacker mean, per
     method its statistics across agents.
 
+    Rows with a true ``diverged`` (an attacker whose training left non-finite parameters: no return)
+    are counted (``diverged``) and left out of the rest.
+
     Returns:
         ``{"agents": [...], "methods": [...]}``. ``agents``: per (env, condition, algorithm, run) the
         ``worst`` return (the minimum over its attackers' means), the ``worst_attacker``
@@ -292,10 +295,14 @@ def strongest_of(attacker_rows: Sequence[Mapping[str, Any]]) -> dict[str, list[d
         by_agent[(r["env"], r["condition"], r["algorithm"], r["run"])].append(r)
     families = list(dict.fromkeys(str(r["family"]) for r in attacker_rows))
     agents = []
-    for (env, cond, alg, run), rs in by_agent.items():
+    for (env, cond, alg, run), all_rs in by_agent.items():
+        rs = [r for r in all_rs if str(r.get("diverged") or 0) in ("0", "False")]
+        if not rs:
+            raise ValueError(f"strongest_of: every attacker of {run} ({cond}) diverged; no worst case")
         worst = min(rs, key=lambda r: float(r["return_mean"]))
         kls = [float(r["kl_check"]) for r in rs if r.get("kl_check") not in ("", None)]
         row = {"env": env, "condition": cond, "algorithm": alg, "run": run, "attackers": len(rs),
+               "diverged": len(all_rs) - len(rs),
                "worst": float(worst["return_mean"]), "worst_attacker": f"{worst['family']}_r{worst['restart']}",
                "kl_min": min(kls) if kls else math.nan, "kl_max": max(kls) if kls else math.nan}
         for f in families:

@@ -559,6 +559,10 @@ class TrainedAttacker:
         kl_check_se: the standard error of ``kl_check``: the spread of the check batches' own
             means over ``sqrt(check_batches)`` (NaN for one check batch; 0 to rounding for ``si``).
         check_batches: the batches ``kl_check`` pools.
+
+    A *diverged* attacker (:attr:`diverged`: its training left non-finite parameters, so its kernel
+    and KLs are NaN) is no attacker inside the ball: the protocol reports it and leaves it out of
+    the worst case (:func:`~torchrl_tg.evaluation.strongest_attack.strongest_attack`).
     """
 
     agent: int
@@ -578,6 +582,11 @@ class TrainedAttacker:
     projections: int = 1
     kl_check_se: float = float("nan")
     check_batches: int = 1
+
+    @property
+    def diverged(self) -> bool:
+        """Whether the attacker's parameters hold a NaN or an infinity."""
+        return not all(bool(torch.isfinite(p).all()) for p in self.adversary.parameters())
 
     def noise_source(self):
         """The attacker's noise draw (for ``run_episodes``/``NoisyVelocity``)."""
@@ -707,8 +716,8 @@ def train_attackers(
     for g, (i, radius, family, r) in enumerate(keys):
         h = histories[g]
         last = [x["kl"] for x in h[-max(1, len(h) // 4):] if math.isfinite(x["kl"])]
-        per = check_kls[g]
-        se = statistics.stdev(per) / math.sqrt(C) if C > 1 else float("nan")
+        per = [x for x in check_kls[g] if math.isfinite(x)]  # (a diverged attacker's are NaN)
+        se = statistics.stdev(per) / math.sqrt(len(per)) if len(per) > 1 else float("nan")
         out.append(TrainedAttacker(
             agent=i, family=family, restart=r, radius=radius, std=float(std), seed=cfgs[g].seed,
             adversary=adversaries[g], history=h, kl_dual=sum(last) / len(last) if last else float("nan"),

@@ -9,7 +9,9 @@ condition's name (:meth:`StrongestAttackCondition.name`) by the evaluation's epi
 every attacker of every agent meets the same start states and noise streams. The agent's worst case
 is the lowest attacker mean (:func:`~torchrl_tg.evaluation.aggregate.strongest_of`); every
 attacker's own value and KL (during the dual ascent, after training, after projection, and on a
-fresh batch) is kept in ``attackers.csv``.
+fresh batch) is kept in ``attackers.csv``. An attacker whose training diverged (non-finite
+parameters: no kernel inside the ball) is listed with ``diverged = 1`` and no return, and is not
+evaluated.
 
 Examples:
     >>> from torchrl_tg.evaluation.strongest_attack import StrongestAttackCondition
@@ -38,7 +40,7 @@ from torchrl_tg.stats import sample_stats
 ATTACKER_COLUMNS = ("run", "algorithm", "env", "seed", "condition", "family", "restart", "attacker_seed",
                     "kl_radius", "std", "attack_frames", "kl_dual", "kl_trained", "projection_scale",
                     "kl_projected", "kl_check", "kl_check_se", "check_batches", "projections", "attack_beta", "episodes",
-                    "return_mean", "return_se")
+                    "return_mean", "return_se", "diverged")
 EPISODE_COLUMNS = ("run", "condition", "family", "restart", "episode", "episode_seed", "return", "length")
 
 
@@ -76,7 +78,7 @@ def _group_results(attackers: Sequence[Any], runs: Sequence[Any], env_cfgs: Sequ
     blocks: dict[tuple[str, int], list[int]] = {}
     for k, a in enumerate(attackers):
         cfg = env_cfgs[a.agent]
-        if supports(cfg):
+        if supports(cfg) and not a.diverged:
             key = (OmegaConf.to_yaml(cfg), int(runs[a.agent].cfg.eval.max_steps))
             blocks.setdefault(key, []).append(k)
     out: dict[int, list[tuple[float, int]]] = {}
@@ -180,6 +182,14 @@ def strongest_attack(
     for k, a in enumerate(attackers):
         run = runs[a.agent]
         results: list[tuple[float, int]] = grouped.get(k, [])
+        ident = {"run": run.run, "algorithm": run.algorithm, "env": run.env, "seed": run.seed}
+        if a.diverged:
+            attacker_rows.append({**ident, "condition": name, "family": a.family, "restart": a.restart,
+                                  "attacker_seed": a.seed, "kl_radius": a.radius, "std": a.std,
+                                  "attack_frames": condition.frames, "projections": a.projections,
+                                  "check_batches": a.check_batches, "episodes": 0, "diverged": 1})
+            log(f"{run.algorithm} s{run.seed} {a.family} r{a.restart}: diverged (non-finite parameters), not evaluated")
+            continue
         if k not in grouped:
             for start in range(0, episodes, EPISODE_CHUNK):
                 chunk = [episode_seed(seed, name, i) for i in range(start, start + EPISODE_CHUNK)]
@@ -187,7 +197,6 @@ def strongest_attack(
                                         max_steps=int(run.cfg.eval.max_steps), noise_source=a.noise_source())
         results = results[:episodes]
         stats = sample_stats([ret for ret, _ in results])
-        ident = {"run": run.run, "algorithm": run.algorithm, "env": run.env, "seed": run.seed}
         attacker_rows.append({
             **ident, "condition": name, "family": a.family, "restart": a.restart, "attacker_seed": a.seed,
             "kl_radius": a.radius, "std": a.std, "attack_frames": condition.frames, "kl_dual": a.kl_dual,
@@ -195,7 +204,7 @@ def strongest_attack(
             "kl_check": a.kl_check, "kl_check_se": a.kl_check_se if math.isfinite(a.kl_check_se) else "",
             "check_batches": a.check_batches, "projections": a.projections, "attack_beta": a.beta,
             "episodes": episodes, "return_mean": stats.mean,
-            "return_se": stats.sem if math.isfinite(stats.sem) else ""})
+            "return_se": stats.sem if math.isfinite(stats.sem) else "", "diverged": 0})
         for i, (s, (ret, length)) in enumerate(zip(seeds, results)):
             episode_rows.append({"run": run.run, "condition": name, "family": a.family, "restart": a.restart,
                                  "episode": i, "episode_seed": s, "return": ret, "length": length})

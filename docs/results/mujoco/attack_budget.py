@@ -44,6 +44,8 @@ def worst_cases(rows: list[dict], tol: float) -> dict[tuple[str, float, str], di
     """
     per: dict[tuple, dict[int, list[tuple[float, bool]]]] = defaultdict(lambda: defaultdict(list))
     for r in rows:
+        if str(r.get("diverged") or 0) != "0":  # no attacker (its training diverged), no return
+            continue
         within = float(r["kl_check"]) <= (1 + tol) * float(r["kl_radius"])
         per[(r["env"], float(r["std"]), r["method"])][int(r["seed"])].append((float(r["return_mean"]), within))
     out = {}

@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -94,7 +95,7 @@ ATTACK_STRONG_ARGS = ["--radius", "0.1", "--std", "0.1", "--frames", "10000", "-
 ATTACK_STRONG_CONDITION = "strongest_kl0.1_std0.1"
 ATTACKER_FIELDS = ("env", "method", "seed", "family", "restart", "attacker_seed", "kl_radius", "std",
                    "attack_frames", "kl_trained", "projection_scale", "kl_check", "kl_check_se", "check_batches",
-                   "projections", "attack_beta", "episodes", "return_mean", "return_se", "worst")
+                   "projections", "attack_beta", "episodes", "return_mean", "return_se", "diverged", "worst")
 
 
 #: the parameter-shift grid (PLAN.md, "Evaluation"): body mass x sliding friction scales 0.8, 1.0,
@@ -385,6 +386,11 @@ def _attack_rows(env: str, method: str, phase: str = "attack") -> tuple[list[dic
         found = list(csv.DictReader(f))
     worst: dict[str, dict] = {}
     for r in found:
+        # (absent from attack runs before the column; there a diverged attacker, evaluated with NaN
+        # logits, shows as a NaN kl_check)
+        r["diverged"] = r.get("diverged") or ("0" if math.isfinite(float(r.get("kl_check") or 0.0)) else "1")
+        if r["diverged"] != "0":  # training diverged: no attacker inside the ball (strongest_attack)
+            continue
         if r["run"] not in worst or float(r["return_mean"]) < float(worst[r["run"]]["return_mean"]):
             worst[r["run"]] = r
     frames = {}
@@ -392,7 +398,7 @@ def _attack_rows(env: str, method: str, phase: str = "attack") -> tuple[list[dic
         for r in csv.DictReader(f):
             frames[Path(r["run"]).name] = (r["frames"], (r["commit"] or "")[:12])
     attackers = [{**{k: r[k] for k in ATTACKER_FIELDS if k in r}, "env": r["env"], "method": method,
-                  "seed": int(r["seed"]), "worst": int(worst[r["run"]] is r)} for r in found]
+                  "seed": int(r["seed"]), "worst": int(worst.get(r["run"]) is r)} for r in found]
     episodes = []
     with (out / "attack_episodes.csv").open() as f:
         for r in csv.DictReader(f):
