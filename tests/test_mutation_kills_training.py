@@ -48,14 +48,12 @@ def test_reward_scaler_scales_by_the_std_of_the_discounted_return():
     R, last = _returns_by_hand(r, d, 0.9, torch.zeros(2))
     x = R.reshape(-1)
     n, prior = x.numel(), 1e-4
-    mean = x.mean() * n / (n + prior)
     m2 = prior * 1.0 + ((x - x.mean()) ** 2).sum() + x.mean() ** 2 * prior * n / (n + prior)
     var = m2 / (n + prior)
     torch.testing.assert_close(sc.var.double().reshape(()), var, rtol=1e-6, atol=0.0)
     torch.testing.assert_close(sc.returns.reshape(2), last, rtol=1e-12, atol=0.0)
     torch.testing.assert_close(out, (r.double() / torch.sqrt(sc.var.double() + 1e-8)).float(), rtol=1e-6, atol=0.0)
     assert out.dtype == r.dtype and out.shape == r.shape
-    assert mean is not None
     r2, d2 = _rewards(seed=1)
     sc.scale(r2, d2)
     R2, last2 = _returns_by_hand(r2, d2, 0.9, last)
