@@ -54,13 +54,39 @@ def test_public_draw_takes_the_cpu_path_and_equals_the_reference_on_expanded_inp
 
 
 def test_far_tails_use_the_torch_path():
-    """Where a cell's mass underflows (many cells, tiny spacing relative to the tails) the draw
-    takes the torch path's exponential-tail branch and still lands in its cell."""
-    k, std = 17, 1.0
+    """Where a cell's mass underflows in float64 (beyond ~37 std: the first K is 65, outer edges at
+    +-37.1 std) the draw takes the torch path's exponential-tail branch and still lands in its cell.
+    (Until the tables' lower-tail CDF was fixed, K = 17 "underflowed" at 9.4 std: torch's ``ndtr``
+    returns 0 from about -8.3 on.)"""
+    assert not _cell_tables(63, 1.0, "cpu").any_underflow
+    k, std = 65, 1.0
     assert _cell_tables(k, std, "cpu").any_underflow
-    cells = torch.tensor([0, 1, 8, 15, 16])
+    cells = torch.tensor([0, 1, 32, 63, 64])
     x = sample_truncated_normal_in_cell(cells, k, std, generator=torch.Generator().manual_seed(0))
     assert torch.equal(cell_index(x, k, std), cells)
+
+
+@pytest.mark.parametrize("k", [9, 11, 13, 15, 17, 21, 31, 63])
+def test_cell_tables_tail_cdfs_are_the_closed_form_far_in_the_tail(k):
+    """The in-cell sampler's ``Phi(tail_lo)``, ``Phi(tail_hi)`` against ``erfc`` (accurate to
+    ~1e-15 relative on the lower tail): within 1e-12 relative below -5 std (``exp`` of a
+    ``log_ndtr`` of ~-650 at -36 std: 2e-13), where torch's ``ndtr`` was 2.3e-6 off at -7, 1.8%
+    at -8 (K = 15's outer edge is -8.2 std) and 0 below -8.3 (found by the mutation check,
+    docs/results/mutation/); within ``ndtr``'s own 5e-11 above, where it is kept (K = 9's tables
+    keep their bits)."""
+    import math
+
+    t = _cell_tables(k, 1.0, "cpu")
+    for x, cdf in ((t.tail_lo, t.tail_cdf_lo), (t.tail_hi, t.tail_cdf_hi)):
+        exact = torch.tensor([0.5 * math.erfc(-v / math.sqrt(2)) for v in x.tolist()], dtype=torch.float64)
+        finite = exact > 0
+        assert torch.equal(cdf[~finite], exact[~finite])  # Phi(-inf) = 0
+        rel = (cdf[finite] - exact[finite]).abs() / exact[finite]
+        far = x[finite] < -5
+        assert bool((rel[far] < 1e-12).all()) and bool((rel[~far] < 5e-11).all())
+        assert bool(far.any()) == (k >= 11)  # K = 11's outer edge: -5.3 std
+        if k <= 9:
+            assert torch.equal(cdf, torch.special.ndtr(x))
 
 
 @pytest.mark.parametrize("scale", [0.01, 1.0, 30.0])

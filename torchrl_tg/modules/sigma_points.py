@@ -12,7 +12,8 @@ mass on it.
 
 All functions are pure tensor functions. Probabilities are computed in ``float64`` with
 ``torch.special.ndtr`` / ``log_ndtr`` / ``ndtri``, always on the side of the distribution that
-keeps the computed masses away from ``1 - tiny`` cancellation, so they stay accurate far in the tails.
+keeps the computed masses away from ``1 - tiny`` cancellation, so they stay accurate far in the tails
+(below ``-5`` the lower-tail CDF is ``exp(log_ndtr)``: :func:`_lower_tail_cdf`).
 
 Examples:
     >>> import torch
@@ -119,6 +120,28 @@ class _CellTables(NamedTuple):
     stacked: np.ndarray
 
 
+#: below this standardised value the lower-tail CDF is taken as ``exp(log_ndtr(x))``
+_NDTR_ACCURATE_FROM = -5.0
+
+
+def _lower_tail_cdf(x: torch.Tensor) -> torch.Tensor:
+    """``Phi(x)`` in float64, accurate to rounding on the whole lower tail.
+
+    torch 2.13's CPU ``ndtr`` loses relative accuracy below about ``-5`` (``ndtr(-8)`` is 1.8% low,
+    and it is 0 from about ``-8.3`` on, where ``Phi`` is still ~1e-17), while ``log_ndtr`` stays
+    accurate; at and above ``-5`` ``ndtr`` is within ~4e-11 relative, and it is kept there so that
+    the tables of ``K <= 9`` cells (outer edges at ``-4.12``) keep their bits.
+
+    Examples:
+        >>> import math, torch
+        >>> x = torch.tensor([-9.0, -8.0, -6.0, -1.0], dtype=torch.float64)
+        >>> exact = torch.tensor([0.5 * math.erfc(-v / math.sqrt(2)) for v in x.tolist()], dtype=torch.float64)
+        >>> bool(((_lower_tail_cdf(x) - exact).abs() / exact < 1e-13).all())
+        True
+    """
+    return torch.where(x < _NDTR_ACCURATE_FROM, torch.special.log_ndtr(x).exp(), torch.special.ndtr(x))
+
+
 @functools.lru_cache(maxsize=64)
 def _cell_tables(num_sigma_points: int, std: float, device: str) -> _CellTables:
     """Per-(K, std, device) constants; arguments are validated here once."""
@@ -133,7 +156,7 @@ def _cell_tables(num_sigma_points: int, std: float, device: str) -> _CellTables:
     upper = n > 0
     tail_lo = torch.where(upper, -std_hi, std_lo)
     tail_hi = torch.where(upper, -std_lo, std_hi)
-    tail_cdf_lo, tail_cdf_hi = torch.special.ndtr(tail_lo), torch.special.ndtr(tail_hi)
+    tail_cdf_lo, tail_cdf_hi = _lower_tail_cdf(tail_lo), _lower_tail_cdf(tail_hi)
     sign = torch.where(upper, -1.0, 1.0).to(torch.float64)
     return _CellTables(
         points,
