@@ -218,8 +218,8 @@ def test_far_tail_draw_is_the_truncated_exponential_inverse_cdf(std):
     image ``[a, b]`` below zero (``b < -37``), ``b - x`` is ``Exp(|b|)`` truncated to ``b - a``, so
     ``P(b - X <= b - x) = (1 - exp(-|b| (b - x))) / (1 - exp(-|b| (b - a)))`` is the uniform
     (mirrored for the cells above zero); the outer cells are untruncated. Every cell the table marks
-    as underflowing is checked (``torch.special.ndtr`` returns 0 from about -8.5 on, so these start
-    at the cells beyond ~8.8 std, where the truncation factor ``exp(-|b| (b - a))`` is ~3e-5, not 0)."""
+    as underflowing is checked (at K = 81: the cells beyond ~37 std, since the tables' lower-tail
+    CDF no longer takes torch's ``ndtr`` there, which returned 0 from about -8.3 on)."""
     from torchrl_tg.modules.sigma_points import _cell_tables, cell_index
 
     k = 81
