@@ -358,25 +358,27 @@ def test_a_diverged_attacker_is_listed_not_evaluated_and_not_the_worst_case(tmp_
     clean = strongest_attack(runs, cond, base=base, restarts=1, episodes=3, out=tmp_path, log=lambda _: None)
     assert all(r["diverged"] == 0 for r in clean["attackers"])
     saved = torch.load(tmp_path / "attackers.pt", weights_only=False)
-    broken = [a for a in saved["attackers"] if (a.agent, a.family) == (0, "sd")]
-    assert len(broken) == 1 and not broken[0].diverged
+    broken = [a for a in saved["attackers"] if a.family == "sd"]  # the second and the last attacker
+    assert len(broken) == 2 and not any(a.diverged for a in broken)
     with torch.no_grad():
-        next(broken[0].adversary.parameters()).fill_(float("nan"))
-    assert broken[0].diverged
+        for a in broken:
+            next(a.adversary.parameters()).fill_(float("nan"))
+    assert all(a.diverged for a in broken)
     torch.save(saved, tmp_path / "attackers.pt")
     lines = []
     res = strongest_attack(runs, cond, base=base, restarts=1, episodes=3, out=tmp_path, log=lines.append)
     rows = res["attackers"]
     assert [(r["run"], r["family"], r["diverged"]) for r in rows] == [
-        ("r0", "si", 0), ("r0", "sd", 1), ("r1", "si", 0), ("r1", "sd", 0)]
-    assert "return_mean" not in rows[1] and any("diverged" in line for line in lines)
-    assert [r for k, r in enumerate(rows) if k != 1] == [r for k, r in enumerate(clean["attackers"]) if k != 1]
-    assert [e for e in res["episodes"]] == [e for e in clean["episodes"] if (e["run"], e["family"]) != ("r0", "sd")]
+        ("r0", "si", 0), ("r0", "sd", 1), ("r1", "si", 0), ("r1", "sd", 1)]
+    assert "return_mean" not in rows[1] and sum(line.endswith("not evaluated") for line in lines) == 2
+    assert [rows[0], rows[2]] == [clean["attackers"][0], clean["attackers"][2]]
+    assert [e for e in res["episodes"]] == [e for e in clean["episodes"] if e["family"] != "sd"]
     worst = strongest_of(rows)["agents"]
     assert [(w["worst"], w["diverged"], w["attackers"]) for w in worst] == [
-        (rows[0]["return_mean"], 1, 1), (min(rows[2]["return_mean"], rows[3]["return_mean"]), 0, 2)]
-    text = (tmp_path / "attackers.csv").read_text().splitlines()
-    assert text[0].endswith(",diverged") and text[2].endswith(",1") and ",," in text[2]
+        (rows[0]["return_mean"], 1, 1), (rows[2]["return_mean"], 1, 1)]
+    text = (tmp_path / "attackers.csv").read_text().splitlines()  # the last attacker's row too
+    assert len(text) == 5 and text[0].endswith(",diverged") and text[2].endswith(",1") and text[4].endswith(",1")
+    assert ",," in text[2]
     with pytest.raises(ValueError, match="every attacker of r0 .* diverged"):
         strongest_of([rows[1]])
 

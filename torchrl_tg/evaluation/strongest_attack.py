@@ -189,6 +189,8 @@ def strongest_attack(
                                   "attack_frames": condition.frames, "projections": a.projections,
                                   "check_batches": a.check_batches, "episodes": 0, "diverged": 1})
             log(f"{run.algorithm} s{run.seed} {a.family} r{a.restart}: diverged (non-finite parameters), not evaluated")
+            if out is not None:
+                write_csv(Path(out) / "attackers.csv", attacker_rows, ATTACKER_COLUMNS)
             continue
         if k not in grouped:
             for start in range(0, episodes, EPISODE_CHUNK):
