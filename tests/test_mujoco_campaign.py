@@ -26,6 +26,18 @@ def campaign(tmp_path, monkeypatch):
     return module
 
 
+#: the columns of an evaluation's episodes.csv that collect reads
+EVAL_FIELDS = ["run", "env", "frames", "commit", "condition", "noise", "std", "episode", "episode_seed", "return",
+               "length"]
+
+
+def _write_eval_episodes(folder: Path, rows: list[dict]) -> None:
+    """An evaluation's ``episodes.csv`` in ``folder`` with ``rows``."""
+    with (folder / "episodes.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=EVAL_FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+
 def test_a_live_workers_lock_holds_and_a_dead_ones_is_reclaimed(campaign):
     assert campaign._claim("hopper_v4", "ppo")
     assert not campaign._claim("hopper_v4", "ppo")  # held by this (live) process
@@ -38,17 +50,11 @@ def test_a_live_workers_lock_holds_and_a_dead_ones_is_reclaimed(campaign):
 def test_collect_writes_one_tidy_row_per_agent_condition_and_episode(campaign):
     out = campaign.eval_dir("hopper_v4", "tg_thesis")
     out.mkdir(parents=True)
-    with (out / "episodes.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["run", "env", "frames", "commit", "condition", "noise", "std",
-                                          "episode", "episode_seed", "return", "length"])
-        w.writeheader()
-        for seed in (1, 0):
-            for cond, std in (("gaussian_std0.1", "0.1"), ("gaussian_std0.01", "0.01")):
-                for ep in (1, 0):
-                    w.writerow({"run": f"/x/hopper_v4/tg_thesis/s{seed}", "env": "Hopper-v4", "frames": 1001472,
-                                "commit": "0123456789abcdef", "condition": cond, "noise": "gaussian", "std": std,
-                                "episode": ep, "episode_seed": 100 + ep, "return": 1000.123456 + seed + ep,
-                                "length": 1000})
+    _write_eval_episodes(out, [
+        {"run": f"/x/hopper_v4/tg_thesis/s{seed}", "env": "Hopper-v4", "frames": 1001472, "commit": "0123456789abcdef",
+         "condition": cond, "noise": "gaussian", "std": std, "episode": ep, "episode_seed": 100 + ep,
+         "return": 1000.123456 + seed + ep, "length": 1000}
+        for seed in (1, 0) for cond, std in (("gaussian_std0.1", "0.1"), ("gaussian_std0.01", "0.01")) for ep in (1, 0)])
     campaign.eval_dir("hopper_v4", "ppo").mkdir(parents=True)  # not evaluated (no DONE.json): not collected
     campaign.collect()
     assert campaign.EPISODES_CSV.read_text().splitlines() == [",".join(campaign.EPISODE_FIELDS)]
@@ -78,13 +84,9 @@ def test_training_cost_sums_the_batches_wall_time(campaign):
 def _write_one_evaluated_episode(ev: Path) -> None:
     """The evaluation's ``episodes.csv`` of hopper_v4/ppo's seed 0: one strong-noise episode (the
     attack rows read the agent's frames and commit from it)."""
-    with (ev / "episodes.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["run", "env", "frames", "commit", "condition", "noise", "std",
-                                          "episode", "episode_seed", "return", "length"])
-        w.writeheader()
-        w.writerow({"run": "/x/hopper_v4/ppo/s0", "env": "Hopper-v4", "frames": 1001472, "commit": "c" * 40,
-                    "condition": "gaussian_std0.1", "noise": "gaussian", "std": 0.1, "episode": 0,
-                    "episode_seed": 1, "return": 500.0, "length": 200})
+    _write_eval_episodes(ev, [{"run": "/x/hopper_v4/ppo/s0", "env": "Hopper-v4", "frames": 1001472, "commit": "c" * 40,
+                               "condition": "gaussian_std0.1", "noise": "gaussian", "std": 0.1, "episode": 0,
+                               "episode_seed": 1, "return": 500.0, "length": 200}])
 
 
 def test_collect_keeps_every_attacker_and_the_worst_attackers_episodes(campaign):
@@ -263,14 +265,9 @@ def _evaluated(campaign, method, ret):
     """An evaluated group (one seed, one condition, two episodes) of hopper_v4 with returns ``ret + episode``."""
     out = campaign.eval_dir("hopper_v4", method)
     out.mkdir(parents=True)
-    with (out / "episodes.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["run", "env", "frames", "commit", "condition", "noise", "std",
-                                          "episode", "episode_seed", "return", "length"])
-        w.writeheader()
-        for ep in (0, 1):
-            w.writerow({"run": f"/x/hopper_v4/{method}/s0", "env": "Hopper-v4", "frames": 10, "commit": "abc",
-                        "condition": "gaussian_std0.1", "noise": "gaussian", "std": "0.1", "episode": ep,
-                        "episode_seed": ep, "return": ret + ep, "length": 5})
+    _write_eval_episodes(out, [{"run": f"/x/hopper_v4/{method}/s0", "env": "Hopper-v4", "frames": 10, "commit": "abc",
+                                "condition": "gaussian_std0.1", "noise": "gaussian", "std": "0.1", "episode": ep,
+                                "episode_seed": ep, "return": ret + ep, "length": 5} for ep in (0, 1)])
     (out / "DONE.json").write_text(json.dumps({"wall_s": 1.0}))
     return out
 
