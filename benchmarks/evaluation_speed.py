@@ -137,13 +137,13 @@ def main(argv=None) -> int:
                 if not a.no_per_policy:
                     p_wall, p_steps, p_csv, p_cpu = timed_evaluate(runs, episodes, False, a.std)
                     raws.append(raw_rates(env_id, a.raw_steps))
-                    raw, raw_cpu = (statistics.mean(x) for x in zip(*raws))
+                raw, raw_cpu = (statistics.mean(x) for x in zip(*raws))
+                if not a.no_per_policy:
                     row.update(per_policy_wall_s=p_wall, per_policy_cpu_s=p_cpu,
                                per_policy_steps_per_s=p_steps / p_wall,
                                per_policy_over_raw=p_steps / p_wall / raw,
                                per_policy_over_raw_cpu=p_steps / p_cpu / raw_cpu,
                                group_over_per_policy=p_wall / g_wall, same_csv=g_csv == p_csv)
-                raw, raw_cpu = (statistics.mean(x) for x in zip(*raws))
                 row.update(raw_steps_per_s=raw, raw_steps_per_cpu_s=raw_cpu, raw_spread=[w for w, _ in raws],
                            group_over_raw=g_steps / g_wall / raw, group_over_raw_cpu=g_steps / g_cpu / raw_cpu)
                 results.append(row)
