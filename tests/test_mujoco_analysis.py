@@ -82,6 +82,41 @@ def test_verdicts_on_known_answers(analyze, tmp_path):
     assert "verdict" not in missing  # no Walker2d data: no verdict
 
 
+def test_the_3m_extension_is_its_own_family_and_its_own_thesis_rows(analyze, tmp_path):
+    """C5 (PLAN.md change log 2026-12-21 06:00): both TG-PPO variants at 3M frames against DR-G at 3M
+    on Hopper, weak and strong, Holm over those 4 only; the 1M claims and cells are untouched, and
+    the 3M cells sit beside the thesis's Hopper numbers on rows of their own."""
+    weak, strong = "gaussian_std0.01", "gaussian_std0.1"
+    base = {"tg_thesis": (1698, 2000), "ppo": (1000, 1000), "ppo-G": (1700, 1000), "ppo-U": (5000, 1000),
+            "tg_default": (1500, 1500), "kl_ball": (1500, 1499)}
+    returns = {}
+    for method, (w, s) in base.items():
+        returns[(method, weak)], returns[(method, strong)] = w, s
+    _write(tmp_path / "one.csv", returns)
+    one = analyze.analyze(tmp_path / "one.csv", {"weak": weak, "strong": strong, "attack": ""}, reps=50)
+    long = {"tg_thesis_3M": (3000, 1400), "tg_default_3M": (2000, 1200), "ppo-G_3M": (2000, 1198)}
+    for method, (w, s) in long.items():
+        returns[(method, weak)], returns[(method, strong)] = w, s
+    _write(tmp_path / "both.csv", returns)
+    both = analyze.analyze(tmp_path / "both.csv", {"weak": weak, "strong": strong, "attack": ""}, reps=50)
+    c5 = {(t["condition"], t["x"]): t for t in both["tests"] if t["claim"] == "C5"}
+    assert sorted(c5) == sorted((c, x) for c in (weak, strong) for x in ("tg_thesis_3M", "tg_default_3M"))
+    assert all(t["y"] == "ppo-G_3M" and t["family_size"] == 4 == t["family_measured"] for t in c5.values())
+    assert c5[(weak, "tg_thesis_3M")]["verdict"] == "agrees"  # 3000 + i vs 2000 + i
+    assert c5[(strong, "tg_thesis_3M")]["verdict"] == "agrees"  # 1400 + i vs 1198 + i
+    assert c5[(weak, "tg_default_3M")]["verdict"] == "unresolved"  # level
+    assert c5[(strong, "tg_default_3M")]["verdict"] == "unresolved"  # 2 apart on a spread of 15
+    assert [t for t in both["tests"] if t["claim"] != "C5"] == one["tests"]
+    rows = {(r["table"], r["env"], r["method"]): r for r in both["thesis"]}
+    assert [r for r in both["thesis"] if not r["method"].endswith("_3M")] == one["thesis"]
+    assert {k for k in rows if k[2].endswith("_3M")} == {(t, "Hopper", m) for t in ("5.2", "5.3")
+                                                           for m in ("tg_thesis_3M", "ppo-G_3M")}
+    cell = rows[("5.3", "Hopper", "tg_thesis_3M")]  # thesis 1392 vs ours 1400 + 7.15, CI +- 2.5
+    assert cell["thesis_mean"] == 1392 and cell["ours_mean"] == pytest.approx(1407.15)
+    assert cell["verdict"] == "ours higher"
+    assert rows[("5.3", "Hopper", "ppo-G_3M")]["verdict"] == "agrees"  # 1204 inside 1205.15 +- 2.5 (t-interval)
+
+
 def test_the_campaigns_tidy_csv_reads_as_the_evaluations(analyze, tmp_path):
     """``campaign.py collect``'s columns (``method``, ``seed``) give the same agents as the run paths."""
     returns = {("tg_thesis", "gaussian_std0.1"): 1000.0, ("ppo", "gaussian_std0.1"): 990.0}

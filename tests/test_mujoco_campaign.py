@@ -353,3 +353,25 @@ def test_a_final_group_leaves_the_state_and_comes_back_from_its_commit(campaign,
     shutil.rmtree(campaign.job_dir("hopper_v4", "tg_thesis"))  # a new machine
     campaign.restore_state()
     assert (campaign.job_dir("hopper_v4", "tg_thesis") / "s0" / "summary.json").read_text() == '{"a": 1}'
+
+
+def test_the_3m_extension_runs_after_the_18_with_its_1m_methods_overrides(campaign):
+    """PLAN.md change log 2026-12-21 06:00: Hopper's DR-G and both TG-PPO variants for 3M frames,
+    each its 1M method's command but for the frames (the lr annealed over 3M), queued after the 18."""
+    from torchrl_tg.training.config import compose_config
+
+    planned = [(e, m) for e in ("hopper_v4", "walker2d_v4", "halfcheetah_v4")
+               for m in ("tg_thesis", "ppo-G", "ppo-U", "ppo", "tg_default", "kl_ball")]
+    long = [("hopper_v4", m) for m in ("ppo-G_3M", "tg_thesis_3M", "tg_default_3M")]
+    assert campaign.JOBS == planned + long
+    for env, method in long:
+        base = method.removesuffix("_3M")
+        cmd, ref = campaign.command(env, method), campaign.command(env, base)
+        assert cmd[-1] == f"hydra.run.dir={campaign.job_dir(env, method)}" != ref[-1]
+        swap = {"collector.total_frames=1000000": "collector.total_frames=3000000",
+                "eval.interval=1000000": "eval.interval=3000000"}
+        assert cmd[:-1] == [swap.get(a, a) for a in ref[:-1]] != ref[:-1]
+        cfg = compose_config(cmd[2:-1])  # the overrides as train.py composes them
+        assert cfg.collector.total_frames == 3_000_000 == cfg.eval.interval
+        assert cfg.num_seeds == 15 and cfg.algo.name == "ppo"
+        assert campaign.frames_of(method) == 3_000_000 and campaign.frames_of(base) == 1_000_000

@@ -118,6 +118,10 @@ def comparisons(conditions: dict[str, str]) -> list[tuple[str, str, str, str, st
         for cond in ("strong", "attack"):
             if conditions.get(cond):
                 out.append(("C4", env, conditions[cond], "tg_default", "kl_ball"))
+    # C5: C1-C3's Hopper comparisons against DR-G at the thesis's 3M frames (its own Holm family)
+    for x in ("tg_thesis_3M", "tg_default_3M"):
+        for cond in ("strong", "weak"):
+            out.append(("C5", "Hopper-v4", conditions[cond], x, "ppo-G_3M"))
     return out
 
 
@@ -168,13 +172,21 @@ def analyze(episodes: Path, conditions: dict[str, str], *, reps: int = 2000) -> 
                 ours = by_cell.get((env_id, conditions[level], method))
                 row = {"table": "5.2" if level == "weak" else "5.3", "env": name, "method": method,
                        "thesis_mean": mean, "thesis_se_pooled": se}
+                long = by_cell.get((env_id, conditions[level], f"{method}_3M"))
                 if ours is not None:
-                    inside = ours["ci_low"] <= mean <= ours["ci_high"]
-                    row.update(ours_mean=ours["mean"], ours_ci_low=ours["ci_low"], ours_ci_high=ours["ci_high"],
-                               ours_se_agents=ours["se_agents"], ours_se_pooled=ours["se_pooled"],
-                               verdict="agrees" if inside else ("ours lower" if ours["mean"] < mean else "ours higher"))
+                    row.update(_ours(ours, mean))
                 thesis.append(row)
+                if long is not None:  # the 3M-frame extension's cell (PLAN.md), on its own row
+                    thesis.append({**row, "method": f"{method}_3M", **_ours(long, mean)})
     return {"cells": cells, "tests": tests, "thesis": thesis}
+
+
+def _ours(cell: dict, thesis_mean: float) -> dict:
+    """Our cell beside a thesis number: our mean, its CI and SEs, and the verdict (PLAN.md)."""
+    inside = cell["ci_low"] <= thesis_mean <= cell["ci_high"]
+    return {"ours_mean": cell["mean"], "ours_ci_low": cell["ci_low"], "ours_ci_high": cell["ci_high"],
+            "ours_se_agents": cell["se_agents"], "ours_se_pooled": cell["se_pooled"],
+            "verdict": "agrees" if inside else ("ours lower" if cell["mean"] < thesis_mean else "ours higher")}
 
 
 def grid_table(path: Path) -> list[dict]:

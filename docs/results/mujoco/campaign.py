@@ -59,10 +59,25 @@ METHODS = {
     "kl_ball": ["algo=ppo", "env.noise.distribution=kl_ball", "env.noise.std=0.01", "env.noise.kl_radius=0.1"],
 }
 ENVS = ["hopper_v4", "walker2d_v4", "halfcheetah_v4"]
-#: the jobs in training order (PLAN.md, "Order")
-JOBS = [(env, method) for env in ENVS for method in METHODS]
-COMMON = [f"num_seeds={SEEDS}", "seed=0", f"collector.total_frames={FRAMES}", "checkpoint_interval=50000",
-          f"eval.interval={FRAMES}", "eval.episodes=5", "logger=csv", "logger.progress_bar=false"]
+#: the 3M-frame extension (PLAN.md, "Scale" and change log 2026-12-21 06:00): on Hopper, DR-G and both
+#: TG-PPO variants trained for the thesis's 3M frames, each a fresh group with its 1M method's
+#: overrides (the learning rate annealed over 3M frames, as the thesis's CleanRL PPO), after the 18
+LONG_FRAMES = 3_000_000
+LONG = {f"{m}_3M": m for m in ("ppo-G", "tg_thesis", "tg_default")}
+#: the jobs in training order (PLAN.md, "Order"), the extension last
+JOBS = [(env, method) for env in ENVS for method in METHODS] + [("hopper_v4", m) for m in LONG]
+
+
+def frames_of(method: str) -> int:
+    """A job's frames per seed."""
+    return LONG_FRAMES if method in LONG else FRAMES
+
+
+def common(method: str) -> list[str]:
+    """The overrides every job shares, at its own number of frames."""
+    frames = frames_of(method)
+    return [f"num_seeds={SEEDS}", "seed=0", f"collector.total_frames={frames}", "checkpoint_interval=50000",
+            f"eval.interval={frames}", "eval.episodes=5", "logger=csv", "logger.progress_bar=false"]
 
 
 #: the thesis's two conditions (PLAN.md, "Evaluation"): 50 deterministic episodes per agent, the same
@@ -126,7 +141,7 @@ def eval_dir(env: str, method: str) -> Path:
 def command(env: str, method: str) -> list[str]:
     """The ``train.py`` command of a job (rerun as it is, it continues the group)."""
     out = job_dir(env, method)
-    cmd = [sys.executable, str(ROOT / "train.py"), f"env={env}", *METHODS[method], *COMMON,
+    cmd = [sys.executable, str(ROOT / "train.py"), f"env={env}", *METHODS[LONG.get(method, method)], *common(method),
            f"hydra.run.dir={out}"]
     if (out / "s0" / "checkpoints" / "last.pt").is_file():
         cmd.append(f"resume={out}")
@@ -498,7 +513,7 @@ def status() -> None:
                  else "complete" if complete(env, method)
                  else "running" if d.with_suffix(".lock").exists() else "")
         frames = frames_done(env, method) if d.exists() else [0] * SEEDS
-        print(f"{env:16s} {method:11s} {state:9s} frames per seed {min(frames):>9,d}..{max(frames):>9,d}")
+        print(f"{env:16s} {method:13s} {state:9s} frames per seed {min(frames):>9,d}..{max(frames):>9,d}")
 
 
 #: per seed, what a finished group keeps (experiments/state/README.md: the policy, summaries, curves)
@@ -549,7 +564,7 @@ def save_state(include_running: bool, min_fraction: float = 0.0) -> None:
                       f"not kept (at {_finals()[f'{env}/{method}'][:12]})")
                 continue
         done = complete(env, method)
-        if not done and (not include_running or min(frames_done(env, method)) < min_fraction * FRAMES):
+        if not done and (not include_running or min(frames_done(env, method)) < min_fraction * frames_of(method)):
             continue
         dst = STATE / env / method
         shutil.rmtree(dst, ignore_errors=True)
