@@ -188,3 +188,30 @@ def test_attack_budget_drops_only_overshooting_attackers(tmp_path):
     assert float(cells["kl_ball"]["worst_mean_within_budget"]) == 501.5
     with pytest.raises(ValueError, match="every attacker of .* seed 0 overshot"):
         budget.worst_cases([dict(zip(fields, ("E", "0.01", "m", "0", "0.1", "0.5", "1")))], 0.1)
+
+
+def test_gaps_are_the_differences_of_means_and_their_intervals_shrink_to_them_without_spread(analyze):
+    """The extension's exploratory gaps: exact point values; an interval around each; with no spread
+    between agents the bootstrap intervals are the point; with spread they are about the normal
+    interval of a difference of independent means."""
+    weak = "gaussian_std0.01"
+    spread = [float(i) for i in range(15)]
+    means = {("Hopper-v4", weak, "tg_thesis"): [1000 + v for v in spread],
+             ("Hopper-v4", weak, "ppo-G"): [900 + v for v in spread],
+             ("Hopper-v4", weak, "tg_thesis_3M"): [1300 + v for v in spread],
+             ("Hopper-v4", weak, "ppo-G_3M"): [1000 + v for v in spread]}
+    [row] = analyze.gaps(means, {"weak": weak, "strong": "gaussian_std0.1", "attack": ""}, reps=4000)
+    assert (row["x"], row["y"], row["condition"]) == ("tg_thesis", "ppo-G", weak)
+    assert (row["gap_1M"], row["gap_3M"], row["growth"]) == (100.0, 300.0, 200.0)
+    # sd of 0..14 = sqrt(20): SE of a difference of two means of 15 = sqrt(2 * 20 / 15) ~ 1.63, and
+    # the bootstrap's SE is sqrt(14/15) of it; growth: four groups, sqrt(2) times that
+    se = math.sqrt(2 * 20 / 15 * 14 / 15)
+    for name, centre, width in (("gap_1M", 100, se), ("gap_3M", 300, se), ("growth", 200, se * math.sqrt(2))):
+        low, high = row[f"{name}_low"], row[f"{name}_high"]
+        assert low < centre < high
+        assert (high - low) / 2 == pytest.approx(1.96 * width, rel=0.1)
+    flat = {k: [v[0]] * 15 for k, v in means.items()}
+    [row] = analyze.gaps(flat, {"weak": weak, "strong": "", "attack": ""}, reps=200)
+    assert row["gap_1M_low"] == row["gap_1M_high"] == 100.0 and row["growth_low"] == row["growth_high"] == 200.0
+    del means[("Hopper-v4", weak, "ppo-G_3M")]  # one group missing: no row
+    assert analyze.gaps(means, {"weak": weak, "strong": "", "attack": ""}, reps=200) == []

@@ -178,7 +178,37 @@ def analyze(episodes: Path, conditions: dict[str, str], *, reps: int = 2000) -> 
                 thesis.append(row)
                 if long is not None:  # the 3M-frame extension's cell (PLAN.md), on its own row
                     thesis.append({**row, "method": f"{method}_3M", **_ours(long, mean)})
-    return {"cells": cells, "tests": tests, "thesis": thesis}
+    return {"cells": cells, "tests": tests, "thesis": thesis, "gaps": gaps(means_of, conditions, reps=reps)}
+
+
+def gaps(means_of: dict[tuple[str, str, str], list[float]], conditions: dict[str, str], *,
+         reps: int = 2000, seed: int = 0) -> list[dict]:
+    """The 3M-frame extension's exploratory question (PLAN.md change log 2026-12-21 06:00): does a
+    TG-PPO variant's lead over DR-G grow with training? Per Hopper condition and variant with all
+    four groups measured: ``gap_1M`` = mean(TG) - mean(DR-G) at 1M frames, ``gap_3M`` the same at
+    3M, ``growth`` = gap_3M - gap_1M, each with a 95% percentile bootstrap interval (the agents of
+    each of the four groups resampled independently, ``reps`` times). No test: descriptive."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for level in ("weak", "strong", "attack"):
+        cond = conditions.get(level)
+        for x in ("tg_thesis", "tg_default"):
+            keys = [("Hopper-v4", cond, m) for m in (x, "ppo-G", f"{x}_3M", "ppo-G_3M")]
+            if not cond or not all(k in means_of for k in keys):
+                continue
+            groups = [np.asarray(means_of[k], np.float64) for k in keys]
+            boot = [g[rng.integers(0, len(g), (reps, len(g)))].mean(axis=1) for g in groups]
+            row = {"env": "Hopper-v4", "condition": cond, "x": x, "y": "ppo-G"}
+            for name, (i, j) in (("gap_1M", (0, 1)), ("gap_3M", (2, 3))):
+                row[name] = groups[i].mean() - groups[j].mean()
+                row[f"{name}_low"], row[f"{name}_high"] = np.percentile(boot[i] - boot[j], [2.5, 97.5])
+            row["growth"] = row["gap_3M"] - row["gap_1M"]
+            row["growth_low"], row["growth_high"] = np.percentile(
+                (boot[2] - boot[3]) - (boot[0] - boot[1]), [2.5, 97.5])
+            out.append({k: float(v) if isinstance(v, np.floating) else v for k, v in row.items()})
+    return out
 
 
 def _ours(cell: dict, thesis_mean: float) -> dict:
