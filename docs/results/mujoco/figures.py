@@ -24,10 +24,13 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[2]
 #: methods in the order of PLAN.md, with the labels the figures show
 METHODS = {"ppo": "PPO", "ppo-G": "DR-G PPO", "ppo-U": "DR-U PPO", "tg_thesis": "TG-PPO (thesis)",
-           "tg_default": "TG-PPO (default)", "kl_ball": "DR over TG's KL ball"}
+           "tg_default": "TG-PPO (default)", "kl_ball": "DR over TG's KL ball",
+           "ppo-G_3M": "DR-G PPO, 3M", "tg_thesis_3M": "TG-PPO (thesis), 3M", "tg_default_3M": "TG-PPO (default), 3M"}
 #: one colour per method in every figure (the thesis's: DR-G blue, DR-U red, TG-PPO green)
 COLORS = {"ppo": "tab:gray", "ppo-G": "tab:blue", "ppo-U": "tab:red", "tg_thesis": "tab:green",
-          "tg_default": "tab:olive", "kl_ball": "tab:purple"}
+          "tg_default": "tab:olive", "kl_ball": "tab:purple",
+          # the 3M-frame extension (PLAN.md change log 2026-12-21 06:00): darker shades of its 1M methods'
+          "ppo-G_3M": "navy", "tg_thesis_3M": "darkgreen", "tg_default_3M": "darkolivegreen"}
 #: the campaign's env names (curves.csv) -> the env ids (episodes.csv), which name the figures
 ENV_IDS = {"hopper_v4": "Hopper-v4", "walker2d_v4": "Walker2d-v4", "halfcheetah_v4": "HalfCheetah-v4"}
 CONDITIONS = {"gaussian_std0.01": "weak (std 0.01)", "gaussian_std0.1": "strong (std 0.1)",
