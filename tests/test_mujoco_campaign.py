@@ -375,3 +375,36 @@ def test_the_3m_extension_runs_after_the_18_with_its_1m_methods_overrides(campai
         assert cfg.collector.total_frames == 3_000_000 == cfg.eval.interval
         assert cfg.num_seeds == 15 and cfg.algo.name == "ppo"
         assert campaign.frames_of(method) == 3_000_000 and campaign.frames_of(base) == 1_000_000
+
+
+def test_a_final_group_saved_in_progress_is_saved_again_as_policies_not_recorded_final(campaign, tmp_path,
+                                                                                      monkeypatch):
+    """A group that finished and ran every phase within one session has, as its last committed
+    state, the full checkpoints of its last save in progress: FINAL.json must not point there (that
+    commit lacks the finished policies); save-state writes the policies first, to be committed."""
+    import torch
+
+    from torchrl_tg.training.checkpoint import FORMAT_VERSION
+
+    def full(frames):
+        return {"format_version": FORMAT_VERSION, "config": {}, "frames": frames, "iteration": 1,
+                "models": {"actor": {}, "normalizer": {}, "critic": {}}, "optimizers": {}, "extra": {}}
+
+    monkeypatch.setattr(campaign, "STATE", tmp_path / "state")
+    monkeypatch.setattr(campaign, "FINAL", campaign.STATE / "FINAL.json")
+    saved = campaign.STATE / "hopper_v4" / "ppo" / "s0" / "checkpoints"
+    run = campaign.job_dir("hopper_v4", "ppo") / "s0" / "checkpoints"
+    for folder, frames in ((saved, 600_000), (run, 1_001_472)):
+        folder.mkdir(parents=True)
+        torch.save(full(frames), folder / "last.pt")
+    monkeypatch.setattr(campaign, "final", lambda env, method, collected: (env, method) == ("hopper_v4", "ppo"))
+    monkeypatch.setattr(campaign, "complete", lambda env, method: (env, method) == ("hopper_v4", "ppo"))
+    monkeypatch.setattr(campaign, "_last_commit", lambda path: "c0ffee")  # "committed as it is now"
+    assert not campaign._policies_only(saved.parents[1])
+    campaign.save_state(include_running=True)
+    assert "hopper_v4/ppo" not in campaign._finals()
+    kept = torch.load(saved / "last.pt", weights_only=True)
+    assert kept["frames"] == 1_001_472 and kept["extra"]["policy_only"] and "optimizers" not in kept
+    assert campaign._policies_only(saved.parents[1])
+    campaign.save_state(include_running=True)  # now the committed state is the policies: final
+    assert campaign._finals() == {"hopper_v4/ppo": "c0ffee"} and not saved.parents[1].exists()

@@ -27,6 +27,20 @@ def _finished(pt: Path) -> bool:
     return (run / "summary.json").is_file() and not (run / "PREEMPTED").exists()
 
 
+def test_git_commits_the_checkpoints_kept_here():
+    """The budget is measured on disk; what is ignored by git would be measured and never committed
+    (the MuJoCo campaign's checkpoints were, until ``.gitignore`` excepted this folder from ``*.pt``)."""
+    import subprocess
+
+    root = STATE.parents[1]
+    if subprocess.run(["git", "-C", str(root), "rev-parse", "--git-dir"], capture_output=True).returncode:
+        pytest.skip("not a git work tree")
+    for rel in ("mujoco/hopper_v4/ppo/s0/checkpoints/last.pt", "evaluation/hopper/ppo-G/s0/checkpoints/last.pt"):
+        path = (STATE / rel).relative_to(root)
+        ignored = subprocess.run(["git", "-C", str(root), "check-ignore", "-q", str(path)]).returncode == 0
+        assert not ignored, f"{path} is ignored by git: experiments/state would not be resumable from a clone"
+
+
 def test_state_fits_its_budget():
     total = sum(p.stat().st_size for p in STATE.rglob("*") if p.is_file())
     assert total <= BUDGET_BYTES, f"experiments/state holds {total / 2**20:.1f} MB (budget 16 MB): prune or delete"

@@ -555,7 +555,8 @@ def save_state(include_running: bool, min_fraction: float = 0.0) -> None:
         if not (src / "s0").is_dir():
             continue
         if final(env, method, collected):
-            commit = _last_commit(STATE / env / method)
+            # the commit must hold the finished policies, not an earlier save of the group in progress
+            commit = _last_commit(STATE / env / method) if _policies_only(STATE / env / method) else None
             if commit is not None or f"{env}/{method}" in _finals():
                 if commit is not None:
                     _write_finals({**_finals(), f"{env}/{method}": commit})
@@ -594,6 +595,15 @@ def save_state(include_running: bool, min_fraction: float = 0.0) -> None:
                     payload = policy_checkpoint(payload)
                 torch.save(payload, b / "checkpoints" / "last.pt")
         print(f"saved {env}/{method} ({'finished: policies' if done else 'in progress: full state'})")
+
+
+def _policies_only(folder: Path) -> bool:
+    """Whether every checkpoint saved in ``folder`` is a finished group's policy
+    (:func:`~torchrl_tg.training.checkpoint.policy_checkpoint` marks it ``policy_only``)."""
+    import torch
+
+    return all(torch.load(p, weights_only=True, map_location="cpu").get("extra", {}).get("policy_only")
+               for p in folder.glob("s*/checkpoints/last.pt"))
 
 
 def _finals() -> dict[str, str]:
