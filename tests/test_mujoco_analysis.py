@@ -82,6 +82,33 @@ def test_verdicts_on_known_answers(analyze, tmp_path):
     assert "verdict" not in missing  # no Walker2d data: no verdict
 
 
+def test_a_claim_agrees_only_when_every_planned_comparison_agrees(analyze):
+    planned = [("C1", env, "strong", "tg_thesis", b) for env in ("Hopper-v4", "Walker2d-v4") for b in ("ppo", "ppo-G")]
+    planned.append(("C4", "Hopper-v4", "strong", "tg_default", "kl_ball"))
+
+    def t(claim, env, y, verdict):
+        return {"claim": claim, "env": env, "y": y, "verdict": verdict}
+
+    tests = [t("C1", "Hopper-v4", "ppo", "agrees"), t("C1", "Hopper-v4", "ppo-G", "agrees"),
+             t("C1", "Walker2d-v4", "ppo", "agrees")]  # Walker2d's ppo-G comparison not measured yet
+    by = {(r["claim"], r["scope"]): r for r in analyze.claims(tests, planned)}
+    assert [k for k in by] == [("C1", "all"), ("C1", "Hopper-v4"), ("C1", "Walker2d-v4"), ("C4", "all"),
+                               ("C4", "Hopper-v4")]
+    assert by[("C1", "Hopper-v4")]["verdict"] == "agrees"
+    assert (by[("C1", "all")]["planned"], by[("C1", "all")]["measured"], by[("C1", "all")]["agrees"]) == (4, 3, 3)
+    # three of four agree and the fourth is missing: not yet the claim
+    assert by[("C1", "all")]["verdict"] == "unresolved" and by[("C1", "Walker2d-v4")]["verdict"] == "unresolved"
+    assert by[("C4", "all")] == {"claim": "C4", "scope": "all", "planned": 1, "measured": 0, "agrees": 0,
+                                 "disagrees": 0, "unresolved": 0, "verdict": "unresolved"}
+    # one comparison resolved the other way decides the claim, whatever the rest
+    tests.append(t("C1", "Walker2d-v4", "ppo-G", "disagrees"))
+    by = {(r["claim"], r["scope"]): r for r in analyze.claims(tests, planned)}
+    assert by[("C1", "all")]["verdict"] == "disagrees" and by[("C1", "Hopper-v4")]["verdict"] == "agrees"
+    tests[-1] = t("C1", "Walker2d-v4", "ppo-G", "agrees")
+    by = {(r["claim"], r["scope"]): r for r in analyze.claims(tests, planned)}
+    assert by[("C1", "all")]["verdict"] == "agrees" and by[("C1", "all")]["unresolved"] == 0
+
+
 def test_the_3m_extension_is_its_own_family_and_its_own_thesis_rows(analyze, tmp_path):
     """C5 (PLAN.md change log 2026-12-21 06:00): both TG-PPO variants at 3M frames against DR-G at 3M
     on Hopper, weak and strong, Holm over those 4 only; the 1M claims and cells are untouched, and

@@ -12,6 +12,9 @@ parent), and writes:
 - ``tests.csv``: every pre-registered comparison (claims C1-C4): one-sided Mann-Whitney U on the
   agents' mean returns, P(X > Y) with its bootstrap CI, the Holm-adjusted p within the claim's
   family, and the verdict (*agrees* / *disagrees* / *unresolved*);
+- ``claims.csv``: per claim, over all its environments and per environment, how many of its planned
+  comparisons are measured and how many agree, disagree or are unresolved, and the claim's verdict
+  (:func:`claims`);
 - ``thesis.csv``: each cell of the thesis's Tables 5.2-5.3 beside ours, with its verdict;
 - ``grid.csv`` (with ``--grid grid_agents.csv``, the mass x friction phase): per (env, method, grid
   point) the agents, mean +- SE across the agents' mean returns, its 95% t-interval, the median
@@ -178,7 +181,27 @@ def analyze(episodes: Path, conditions: dict[str, str], *, reps: int = 2000) -> 
                 thesis.append(row)
                 if long is not None:  # the 3M-frame extension's cell (PLAN.md), on its own row
                     thesis.append({**row, "method": f"{method}_3M", **_ours(long, mean)})
-    return {"cells": cells, "tests": tests, "thesis": thesis, "gaps": gaps(means_of, conditions, reps=reps)}
+    return {"cells": cells, "tests": tests, "claims": claims(tests, planned), "thesis": thesis,
+            "gaps": gaps(means_of, conditions, reps=reps)}
+
+
+def claims(tests: list[dict], planned: list[tuple[str, str, str, str, str]]) -> list[dict]:
+    """Each claim's verdict from its comparisons' (PLAN.md change log 2026-12-21 07:50). A claim
+    says "in each of" its comparisons, so over a scope (all its environments, or one): *agrees* if
+    every planned comparison is measured and agrees, *disagrees* if any measured one disagrees,
+    *unresolved* otherwise (``measured`` < ``planned`` says whether data are still missing)."""
+    out = []
+    for claim in dict.fromkeys(c[0] for c in planned):
+        envs = list(dict.fromkeys(c[1] for c in planned if c[0] == claim))
+        for scope in ["all", *envs]:
+            n = sum(c[0] == claim and scope in ("all", c[1]) for c in planned)
+            got = [t for t in tests if t["claim"] == claim and scope in ("all", t["env"])]
+            count = {v: sum(t["verdict"] == v for t in got) for v in ("agrees", "disagrees", "unresolved")}
+            verdict = ("disagrees" if count["disagrees"] else
+                       "agrees" if count["agrees"] == n else "unresolved")
+            out.append({"claim": claim, "scope": scope, "planned": n, "measured": len(got), **count,
+                        "verdict": verdict})
+    return out
 
 
 def gaps(means_of: dict[tuple[str, str, str], list[float]], conditions: dict[str, str], *,
