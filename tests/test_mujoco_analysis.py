@@ -82,6 +82,24 @@ def test_verdicts_on_known_answers(analyze, tmp_path):
     assert "verdict" not in missing  # no Walker2d data: no verdict
 
 
+def test_summary_rows_are_the_cells_in_the_readmes_form(analyze, tmp_path):
+    weak, strong = "gaussian_std0.01", "gaussian_std0.1"
+    _write(tmp_path / "episodes.csv", {("ppo", weak): 1000, ("ppo", strong): 500, ("tg_thesis", strong): 2000,
+                                       ("tg_thesis", "strongest_kl0.1_std0.01"): 1500})
+    out = analyze.analyze(tmp_path / "episodes.csv", {"weak": weak, "strong": strong, "attack": ""}, reps=50)
+    rows = out["summary"]
+    # PLAN.md's order (the thesis's TG-PPO first), weak and strong before the attack; agent i's mean
+    # is base + i + 0.15, so the mean and the median agent are base + 7.15 and the SE sqrt(20 / 15)
+    assert [r["method"] for r in rows] == ["tg_thesis", "ppo"]
+    assert list(rows[0]) == ["env", "method", weak, strong, "strongest_kl0.1_std0.01"]
+    assert rows[0] == {"env": "Hopper-v4", "method": "tg_thesis", weak: "", strong: "2007 +- 1 (2007)",
+                       "strongest_kl0.1_std0.01": "1507 +- 1 (1507)"}
+    assert rows[1][weak] == "1007 +- 1 (1007)" and rows[1]["strongest_kl0.1_std0.01"] == ""
+    few = [{"env": "Hopper-v4", "method": "ppo", "condition": weak, "agents": 5, "mean": 10.4,
+            "se_agents": 2.6, "median_agent": 9.5}]
+    assert analyze.summary(few, {"weak": weak, "strong": strong})[0][weak] == "10 +- 3 (10) [5 agents]"
+
+
 def test_a_claim_agrees_only_when_every_planned_comparison_agrees(analyze):
     planned = [("C1", env, "strong", "tg_thesis", b) for env in ("Hopper-v4", "Walker2d-v4") for b in ("ppo", "ppo-G")]
     planned.append(("C4", "Hopper-v4", "strong", "tg_default", "kl_ball"))

@@ -12,6 +12,8 @@ parent), and writes:
 - ``tests.csv``: every pre-registered comparison (claims C1-C4): one-sided Mann-Whitney U on the
   agents' mean returns, P(X > Y) with its bootstrap CI, the Holm-adjusted p within the claim's
   family, and the verdict (*agrees* / *disagrees* / *unresolved*);
+- ``summary.csv``: one row per (env, method), one column per condition: "mean +- SE (median
+  agent)" across agents, the form of the README's tables (:func:`summary`);
 - ``claims.csv``: per claim, over all its environments and per environment, how many of its planned
   comparisons are measured and how many agree, disagree or are unresolved, and the claim's verdict
   (:func:`claims`);
@@ -181,8 +183,36 @@ def analyze(episodes: Path, conditions: dict[str, str], *, reps: int = 2000) -> 
                 thesis.append(row)
                 if long is not None:  # the 3M-frame extension's cell (PLAN.md), on its own row
                     thesis.append({**row, "method": f"{method}_3M", **_ours(long, mean)})
-    return {"cells": cells, "tests": tests, "claims": claims(tests, planned), "thesis": thesis,
+    return {"cells": cells, "summary": summary(cells, conditions), "tests": tests,
+            "claims": claims(tests, planned), "thesis": thesis,
             "gaps": gaps(means_of, conditions, reps=reps)}
+
+
+#: the order of PLAN.md's methods (the README's rows)
+METHOD_ORDER = ("tg_thesis", "tg_default", "ppo-G", "ppo-U", "ppo", "kl_ball",
+                "tg_thesis_3M", "tg_default_3M", "ppo-G_3M")
+
+
+def summary(cells: list[dict], conditions: dict[str, str]) -> list[dict]:
+    """Per (env, method): each condition's cell as "mean +- SE (median agent)", rounded to whole
+    returns, with the agents' count where it is not 15; the weak and strong conditions first, then
+    the others (the attacks) by name; a condition the method was not measured under is empty."""
+    named = [conditions["weak"], conditions["strong"]]
+    conds = named + sorted({c["condition"] for c in cells} - set(named))
+    by = {(c["env"], c["method"], c["condition"]): c for c in cells}
+    rank = {m: i for i, m in enumerate(METHOD_ORDER)}
+    out = []
+    for env, method in sorted({(c["env"], c["method"]) for c in cells},
+                              key=lambda k: (list(ENV_NAMES).index(k[0]) if k[0] in ENV_NAMES else len(ENV_NAMES),
+                                             rank.get(k[1], len(rank)), k)):
+        row = {"env": env, "method": method}
+        for cond in conds:
+            c = by.get((env, method, cond))
+            row[cond] = "" if c is None else (
+                f"{c['mean']:.0f} +- {c['se_agents']:.0f} ({c['median_agent']:.0f})"
+                + ("" if c["agents"] == 15 else f" [{c['agents']} agents]"))
+        out.append(row)
+    return out
 
 
 def claims(tests: list[dict], planned: list[tuple[str, str, str, str, str]]) -> list[dict]:
