@@ -35,10 +35,16 @@ def test_git_commits_the_checkpoints_kept_here():
     root = STATE.parents[1]
     if subprocess.run(["git", "-C", str(root), "rev-parse", "--git-dir"], capture_output=True).returncode:
         pytest.skip("not a git work tree")
-    for rel in ("mujoco/hopper_v4/ppo/s0/checkpoints/last.pt", "evaluation/hopper/ppo-G/s0/checkpoints/last.pt"):
+    for rel in ("mujoco/hopper_v4/ppo/s0/checkpoints/last.pt", "evaluation/hopper/ppo-G/s0/checkpoints/last.pt",
+                # the logs too (the root .gitignore's ``logs/`` kept the campaign's out until the seventh session)
+                "mujoco/hopper_v4/ppo/s0/logs/ppo_hopper_v4_s0/scalars/train/episode_return.csv"):
         path = (STATE / rel).relative_to(root)
         ignored = subprocess.run(["git", "-C", str(root), "check-ignore", "-q", str(path)]).returncode == 0
         assert not ignored, f"{path} is ignored by git: experiments/state would not be resumable from a clone"
+    # and whatever a save wrote here that these paths do not name
+    ignored = subprocess.run(["git", "-C", str(root), "ls-files", "--others", "--ignored", "--exclude-standard", "--",
+                              str(STATE.relative_to(root))], capture_output=True, text=True, check=True).stdout.split()
+    assert not ignored, f"ignored by git, so never committed: {ignored[:3]} ({len(ignored)} files)"
 
 
 def test_state_fits_its_budget():
