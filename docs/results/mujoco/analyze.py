@@ -216,7 +216,7 @@ def summary(cells: list[dict], conditions: dict[str, str]) -> list[dict]:
 
 
 def claims(tests: list[dict], planned: list[tuple[str, str, str, str, str]]) -> list[dict]:
-    """Each claim's verdict from its comparisons' (PLAN.md change log 2026-12-21 07:50). A claim
+    """Each claim's verdict from its comparisons (PLAN.md change log 2026-12-21 07:50). A claim
     says "in each of" its comparisons, so over a scope (all its environments, or one): *agrees* if
     every planned comparison is measured and agrees, *disagrees* if any measured one disagrees,
     *unresolved* otherwise (``measured`` < ``planned`` says whether data are still missing)."""
