@@ -188,7 +188,8 @@ def analyze(episodes: Path, conditions: dict[str, str], *, reps: int = 2000) -> 
             "gaps": gaps(means_of, conditions, reps=reps)}
 
 
-#: the order of PLAN.md's methods (the README's rows)
+#: the README tables' rows: the two TG-PPO variants first, then the baselines, the control and the
+#: 3M extension (``figures.METHODS`` keeps PLAN.md's own order, vanilla PPO first)
 METHOD_ORDER = ("tg_thesis", "tg_default", "ppo-G", "ppo-U", "ppo", "kl_ball",
                 "tg_thesis_3M", "tg_default_3M", "ppo-G_3M")
 
