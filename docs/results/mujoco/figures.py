@@ -48,7 +48,10 @@ def curves_figures(path: Path, out: Path) -> list[Path]:
             by_env[ENV_IDS.get(r["env"], r["env"])][r["method"]].append(r)
     written = []
     for env, methods in by_env.items():
-        fig, ax = plt.subplots(figsize=(6, 4))
+        # up to six methods the legend fits in the empty upper left; Hopper's nine (the 3M
+        # extension) go in two columns under the axes, where they cover no curve
+        below = len(methods) > 6
+        fig, ax = plt.subplots(figsize=(6, 5.6) if below else (6, 4))
         for method in [m for m in METHODS if m in methods]:
             rows = methods[method]
             x = [int(r["frames"]) for r in rows]
@@ -61,7 +64,10 @@ def curves_figures(path: Path, out: Path) -> list[Path]:
         ax.set_xlabel("training frames per agent")
         ax.set_ylabel("training episode return (mean +- SE)")
         ax.set_title(env)
-        ax.legend(loc="upper left")
+        if below:
+            ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncols=2, frameon=False)
+        else:
+            ax.legend(loc="upper left")
         written += save_figure(fig, out / f"curves_{env}.png")
     return written
 
