@@ -197,10 +197,44 @@ def test_the_grid_is_kept_as_one_row_per_agent_and_point(campaign):
                 w.writerow({"run": f"/x/hopper_v4/ppo/s{seed}", "env": "Hopper-v4",
                             "condition": "shift_m0.8_f1.2_gaussian_std0.01", "mass_scale": 0.8, "friction_scale": 1.2,
                             "noise": "gaussian", "std": 0.01, "return": ret + seed})
-    rows = campaign._grid_rows("hopper_v4", "ppo")
+    rows = campaign._agent_rows(out, "ppo")
     assert [(r["seed"], r["episodes"], r["return_mean"]) for r in rows] == [(0, 3, 113.333), (1, 3, 114.333)]
     assert rows[0]["return_sd"] == pytest.approx(15.275, abs=1e-3)  # sd of 100, 110, 130
     assert (rows[0]["mass_scale"], rows[0]["friction_scale"]) == ("0.8", "1.2")
+
+
+def test_the_sweep_runs_every_evaluated_group_with_its_policies_here_final_or_not(campaign, monkeypatch):
+    """PLAN.md change log 2026-12-21 10:20: the sweep's stds (HalfCheetah's five, the others' three)
+    on every evaluated group whose checkpoints are on this machine, a final group included; its
+    episodes are kept in ``sweep_agents.csv`` as one row per agent and std."""
+    monkeypatch.setattr(campaign, "STATE", campaign.HERE / "state")  # not the repository's
+    monkeypatch.setattr(campaign, "FINAL", campaign.STATE / "FINAL.json")
+    _evaluated(campaign, "tg_thesis", 100.0)
+    _evaluated(campaign, "ppo", 100.0)  # evaluated, but its agents are not here
+    (campaign.job_dir("hopper_v4", "tg_thesis") / "s0" / "checkpoints").mkdir(parents=True)
+    campaign.FINAL.parent.mkdir(parents=True, exist_ok=True)
+    campaign.FINAL.write_text(json.dumps({"hopper_v4/tg_thesis": "abc"}))
+    calls = []
+    monkeypatch.setattr(campaign.subprocess, "call", lambda cmd, **k: calls.append(cmd) or 0)
+    campaign.run_phase("sweep", wait=False)
+    assert len(calls) == 1 and str(campaign.job_dir("hopper_v4", "tg_thesis")) in calls[0]
+    assert calls[0][calls[0].index("--std") + 1:] == ["0.02", "0.03", "0.05"]
+    assert campaign.swept("hopper_v4", "tg_thesis") and not campaign.swept("hopper_v4", "ppo")
+    cheetah = campaign.PHASES["sweep"][3]("halfcheetah_v4", "ppo")
+    assert cheetah[cheetah.index("--std") + 1:] == ["0.02", "0.03", "0.05", "0.2", "0.3"]
+    calls.clear()
+    campaign.run_phase("evaluate", wait=False)
+    assert calls == []  # the planned phases still skip a final group
+    _write_eval_episodes(campaign.sweep_dir("hopper_v4", "tg_thesis"), [
+        {"run": "/x/hopper_v4/tg_thesis/s0", "env": "Hopper-v4", "frames": 10, "commit": "abc",
+         "condition": f"gaussian_std{std}", "noise": "gaussian", "std": std, "episode": ep, "episode_seed": ep,
+         "return": 10.0 * ep + (std == "0.05"), "length": 5} for std in ("0.02", "0.05") for ep in (0, 1, 2)])
+    campaign.collect()
+    with (campaign.HERE / "sweep_agents.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["method"], r["seed"], r["std"], r["episodes"], r["return_mean"]) for r in rows] == [
+        ("tg_thesis", "0", "0.02", "3", "10.0"), ("tg_thesis", "0", "0.05", "3", "11.0")]
+    assert float(rows[0]["return_sd"]) == 10.0
 
 
 def test_collect_keeps_each_attack_phase_apart(campaign):
@@ -343,6 +377,8 @@ def test_a_final_group_leaves_the_state_and_comes_back_from_its_commit(campaign,
     calls = []
     monkeypatch.setattr(campaign.subprocess, "call", lambda *a, **k: calls.append(a) or 0)
     for name, (_, _, folder, _) in campaign.PHASES.items():  # each phase with only its own output gone
+        if name in campaign.AFTER_FINAL:
+            continue
         marker = folder("hopper_v4", "tg_thesis") / "DONE.json"
         marker.unlink()
         campaign.run_phase(name, wait=False)

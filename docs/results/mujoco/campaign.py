@@ -8,6 +8,7 @@
     python docs/results/mujoco/campaign.py attack [--wait]                 # strongest of 4 attackers per agent
     python docs/results/mujoco/campaign.py attack_strong [--wait]          # the same around std 0.1, 5 agents
     python docs/results/mujoco/campaign.py grid [--wait]                   # mass x friction under the weak noise
+    python docs/results/mujoco/campaign.py sweep [--wait]                  # exploratory: std 0.02-0.05 (0.3)
     python docs/results/mujoco/campaign.py collect                         # -> episodes.csv, cost.csv here
 
 Each job is one 15-seed group (``train.py ... num_seeds=15``) in ``RUNS/<env>/<method>/``
@@ -125,6 +126,19 @@ def grid_dir(env: str, method: str) -> Path:
     return RUNS / "grid" / env / method
 
 
+#: the exploratory noise-level sweep (PLAN.md change log 2026-12-21 10:20): Gaussian velocity noise
+#: between the weak and the strong std (HalfCheetah, which loses little at 0.1, also above it), 50
+#: episodes per agent on the evaluation's episode seeds
+SWEEP_STDS = {"halfcheetah_v4": ("0.02", "0.03", "0.05", "0.2", "0.3")}
+SWEEP_STDS_DEFAULT = ("0.02", "0.03", "0.05")
+SWEEP_ARGS = ["--noise", "gaussian", "--episodes", "50", "--seed", "12345", "--no-figures"]
+SWEEP_FIELDS = ("env", "method", "seed", "condition", "noise", "std", "episodes", "return_mean", "return_sd")
+
+
+def sweep_dir(env: str, method: str) -> Path:
+    return RUNS / "sweep" / env / method
+
+
 def attack_dir(env: str, method: str) -> Path:
     return RUNS / "attack" / env / method
 
@@ -237,6 +251,16 @@ def gridded(env: str, method: str) -> bool:
     return (grid_dir(env, method) / "DONE.json").is_file()
 
 
+def swept(env: str, method: str) -> bool:
+    return (sweep_dir(env, method) / "DONE.json").is_file()
+
+
+def sweepable(env: str, method: str) -> bool:
+    """Evaluated, with its agents still on this machine (the sweep came after the 18 groups were
+    final: it runs where their policies are, not from the committed state)."""
+    return evaluated(env, method) and (job_dir(env, method) / "s0" / "checkpoints").is_dir()
+
+
 #: the two attack phases: their output folder, done flag and condition name in the tidy CSV
 ATTACKS = {"attack": (attack_dir, attacked, ATTACK_CONDITION),
            "attack_strong": (attack_strong_dir, attacked_strong, ATTACK_STRONG_CONDITION)}
@@ -258,7 +282,13 @@ PHASES = {
     "grid": (evaluated, gridded, grid_dir,
              lambda env, method: [sys.executable, "-m", "torchrl_tg.evaluation.cli", str(job_dir(env, method)),
                                   "--out", str(grid_dir(env, method)), *GRID_ARGS]),
+    "sweep": (sweepable, swept, sweep_dir,
+              lambda env, method: [sys.executable, "-m", "torchrl_tg.evaluation.cli", str(job_dir(env, method)),
+                                   "--out", str(sweep_dir(env, method)), *SWEEP_ARGS,
+                                   "--std", *SWEEP_STDS.get(env, SWEEP_STDS_DEFAULT)]),
 }
+#: phases that run on final groups too (their results are not part of what makes a group final)
+AFTER_FINAL = ("sweep",)
 
 
 def child_env() -> dict[str, str]:
@@ -285,10 +315,10 @@ def run_phase(phase: str, wait: bool) -> None:
     ready, done, folder, command_of = PHASES[phase]
     while True:
         finals = _finals()  # their results are committed (collect keeps them)
-        todo = [j for j in JOBS if ready(*j) and not done(*j) and "/".join(j) not in finals]
+        todo = [j for j in JOBS if ready(*j) and not done(*j) and (phase in AFTER_FINAL or "/".join(j) not in finals)]
         job = next((j for j in todo if _claim(*j, suffix=f".{phase}.lock")), None)
         if job is None:
-            if not wait or all(done(*j) or "/".join(j) in finals for j in JOBS):
+            if not wait or all(done(*j) or (phase not in AFTER_FINAL and "/".join(j) in finals) for j in JOBS):
                 print(f"{phase}: nothing left to do now", flush=True)
                 return
             time.sleep(60)
@@ -320,8 +350,8 @@ def collect() -> None:
     episode, over every evaluated group), ``eval_cost.csv`` (each evaluated block's wall time
     and steps per second, from the evaluations' ``cost.csv``), ``train_cost.csv`` (each trained
     group's :func:`training_cost`), ``curves.csv`` (each trained group's :func:`learning_curve`) and,
-    once groups are attacked and gridded, ``attackers.csv`` and ``grid_agents.csv`` (:func:`_grid_rows`)
-    beside this file. Each file keeps its committed rows of the groups (and conditions) that ``RUNS``
+    once groups are attacked, gridded and swept, ``attackers.csv``, ``grid_agents.csv`` and
+    ``sweep_agents.csv`` (:func:`_agent_rows`) beside this file. Each file keeps its committed rows of the groups (and conditions) that ``RUNS``
     no longer holds (:func:`_keep_committed`)."""
     rows, cost = [], []
     for env, method in JOBS:
@@ -349,10 +379,12 @@ def collect() -> None:
     attackers = _keep_committed(HERE / "attackers.csv", attackers, ("env", "method", "std"))
     if attackers:
         _write(HERE / "attackers.csv", attackers, ATTACKER_FIELDS)
-    grid = _keep_committed(HERE / "grid_agents.csv", [row for j in JOBS if gridded(*j) for row in _grid_rows(*j)],
-                           ("env", "method"))
-    if grid:
-        _write(HERE / "grid_agents.csv", grid, GRID_FIELDS)
+    for name, flag, folder, fields in (("grid_agents.csv", gridded, grid_dir, GRID_FIELDS),
+                                       ("sweep_agents.csv", swept, sweep_dir, SWEEP_FIELDS)):
+        agents = _keep_committed(HERE / name, [row for j in JOBS if flag(*j) for row in _agent_rows(folder(*j), j[1])],
+                                 ("env", "method"))
+        if agents:
+            _write(HERE / name, agents, fields)
     curves = _keep_committed(HERE / "curves.csv", [row for j in JOBS if complete(*j) for row in learning_curve(*j)],
                              ("env", "method"))
     if curves:
@@ -456,11 +488,12 @@ def learning_curve(env: str, method: str) -> list[dict]:
     return out
 
 
-def _grid_rows(env: str, method: str) -> list[dict]:
-    """A group's shift grid as one row per (agent, grid point): the mean and SD of its episodes'
-    returns (20 per point; the episodes themselves stay in the run folder's ``episodes.csv``)."""
+def _agent_rows(folder: Path, method: str) -> list[dict]:
+    """A group's grid or sweep evaluation (its ``folder``) as one row per (agent, condition): the
+    mean and SD of its episodes' returns (the episodes themselves stay in the run folder's
+    ``episodes.csv``); the grid's rows also carry their point's mass and friction scales."""
     per: dict[tuple, list[dict]] = {}
-    with (grid_dir(env, method) / "episodes.csv").open() as f:
+    with (folder / "episodes.csv").open() as f:
         for r in csv.DictReader(f):
             per.setdefault((int(Path(r["run"]).name[1:]), r["condition"]), []).append(r)
     out = []
@@ -468,10 +501,12 @@ def _grid_rows(env: str, method: str) -> list[dict]:
         x = [float(r["return"]) for r in rows]
         m = sum(x) / len(x)
         sd = (sum((v - m) ** 2 for v in x) / (len(x) - 1)) ** 0.5 if len(x) > 1 else 0.0
-        out.append({"env": rows[0]["env"], "method": method, "seed": seed, "condition": cond,
-                    "mass_scale": rows[0]["mass_scale"], "friction_scale": rows[0]["friction_scale"],
-                    "noise": rows[0]["noise"], "std": rows[0]["std"], "episodes": len(x),
-                    "return_mean": round(m, 3), "return_sd": round(sd, 3)})
+        row = {"env": rows[0]["env"], "method": method, "seed": seed, "condition": cond,
+               "noise": rows[0]["noise"], "std": rows[0]["std"], "episodes": len(x),
+               "return_mean": round(m, 3), "return_sd": round(sd, 3)}
+        if "mass_scale" in rows[0]:
+            row.update(mass_scale=rows[0]["mass_scale"], friction_scale=rows[0]["friction_scale"])
+        out.append(row)
     return out
 
 
