@@ -260,3 +260,38 @@ def test_gaps_are_the_differences_of_means_and_their_intervals_shrink_to_them_wi
     assert row["gap_1M_low"] == row["gap_1M_high"] == 100.0 and row["growth_low"] == row["growth_high"] == 200.0
     del means[("Hopper-v4", weak, "ppo-G_3M")]  # one group missing: no row
     assert analyze.gaps(means, {"weak": weak, "strong": "", "attack": ""}, reps=200) == []
+
+
+def test_sweep_pairs_each_agent_with_its_own_weak_noise_mean(analyze, tmp_path):
+    """The sweep's ``of_weak`` is the ratio of the same agents' means (PLAN.md change log
+    2026-12-21 10:00): with every agent at half its weak return the interval is exactly 0.5 (an
+    unpaired resampling would spread it); the weak and strong stds come from the tidy CSV's
+    conditions, the others from ``sweep_agents.csv``; P(TG > baseline) at each std."""
+    agents = {("Hopper-v4", "gaussian_std0.01", "tg_default"): {"tg_default/s0": [100.0, 100.0],
+                                                                  "tg_default/s1": [300.0]},
+              ("Hopper-v4", "gaussian_std0.1", "tg_default"): {"tg_default/s0": [10.0], "tg_default/s1": [30.0]},
+              ("Hopper-v4", "gaussian_std0.01", "ppo"): {"ppo/s0": [50.0], "ppo/s1": [60.0]},
+              ("Hopper-v4", "strongest_kl0.1_std0.01", "ppo"): {"ppo/s0": [1.0]}}  # not Gaussian: left out
+    sweep = tmp_path / "sweep_agents.csv"
+    with sweep.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["env", "method", "seed", "std", "return_mean"])
+        w.writeheader()
+        w.writerows([{"env": "Hopper-v4", "method": "tg_default", "seed": 0, "std": "0.05", "return_mean": 50.0},
+                     {"env": "Hopper-v4", "method": "tg_default", "seed": 1, "std": "0.05", "return_mean": 150.0},
+                     {"env": "Hopper-v4", "method": "ppo", "seed": 0, "std": "0.05", "return_mean": 40.0},
+                     {"env": "Hopper-v4", "method": "ppo", "seed": 1, "std": "0.05", "return_mean": 20.0}])
+    means = analyze.sweep_agent_means(agents, sweep)
+    assert sorted(means) == [("Hopper-v4", "ppo", 0.01), ("Hopper-v4", "ppo", 0.05), ("Hopper-v4", "tg_default", 0.01),
+                             ("Hopper-v4", "tg_default", 0.05), ("Hopper-v4", "tg_default", 0.1)]
+    cells, poi = analyze.sweep_tables(means, 0.01, reps=500)
+    by = {(c["method"], c["std"]): c for c in cells}
+    half = by[("tg_default", 0.05)]
+    assert (half["mean"], half["median_agent"], half["agents"]) == (100.0, 100.0, 2)
+    assert (half["of_weak"], half["of_weak_low"], half["of_weak_high"]) == pytest.approx((0.5, 0.5, 0.5))
+    assert by[("tg_default", 0.1)]["of_weak"] == pytest.approx(0.1)
+    assert by[("tg_default", 0.01)]["of_weak"] == 1.0
+    mixed = by[("ppo", 0.05)]  # 40/50 and 20/60: the ratio of means 60/110, inside [1/3, 0.8]
+    assert mixed["of_weak"] == pytest.approx(60 / 110)
+    assert 1 / 3 - 1e-12 <= mixed["of_weak_low"] < mixed["of_weak"] < mixed["of_weak_high"] <= 0.8 + 1e-12
+    assert [(r["std"], r["x"], r["y"], r["poi"]) for r in poi] == [(0.01, "tg_default", "ppo", 1.0),
+                                                                   (0.05, "tg_default", "ppo", 1.0)]

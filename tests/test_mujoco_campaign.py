@@ -204,7 +204,7 @@ def test_the_grid_is_kept_as_one_row_per_agent_and_point(campaign):
 
 
 def test_the_sweep_runs_every_evaluated_group_with_its_policies_here_final_or_not(campaign, monkeypatch):
-    """PLAN.md change log 2026-12-21 10:20: the sweep's stds (HalfCheetah's five, the others' three)
+    """PLAN.md change log 2026-12-21 10:00: the sweep's stds (HalfCheetah's five, the others' three)
     on every evaluated group whose checkpoints are on this machine, a final group included; its
     episodes are kept in ``sweep_agents.csv`` as one row per agent and std."""
     monkeypatch.setattr(campaign, "STATE", campaign.HERE / "state")  # not the repository's
@@ -225,10 +225,14 @@ def test_the_sweep_runs_every_evaluated_group_with_its_policies_here_final_or_no
     calls.clear()
     campaign.run_phase("evaluate", wait=False)
     assert calls == []  # the planned phases still skip a final group
-    _write_eval_episodes(campaign.sweep_dir("hopper_v4", "tg_thesis"), [
-        {"run": "/x/hopper_v4/tg_thesis/s0", "env": "Hopper-v4", "frames": 10, "commit": "abc",
-         "condition": f"gaussian_std{std}", "noise": "gaussian", "std": std, "episode": ep, "episode_seed": ep,
-         "return": 10.0 * ep + (std == "0.05"), "length": 5} for std in ("0.02", "0.05") for ep in (0, 1, 2)])
+    with (campaign.sweep_dir("hopper_v4", "tg_thesis") / "episodes.csv").open("w", newline="") as f:
+        # the evaluation's columns: the grid's scales are there, empty off the grid
+        w = csv.DictWriter(f, fieldnames=[*EVAL_FIELDS, "mass_scale", "friction_scale"])
+        w.writeheader()
+        w.writerows([{"run": "/x/hopper_v4/tg_thesis/s0", "env": "Hopper-v4", "frames": 10, "commit": "abc",
+                      "condition": f"gaussian_std{std}", "noise": "gaussian", "std": std, "episode": ep,
+                      "episode_seed": ep, "return": 10.0 * ep + (std == "0.05"), "length": 5, "mass_scale": "",
+                      "friction_scale": ""} for std in ("0.02", "0.05") for ep in (0, 1, 2)])
     campaign.collect()
     with (campaign.HERE / "sweep_agents.csv").open() as f:
         rows = list(csv.DictReader(f))

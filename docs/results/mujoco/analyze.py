@@ -21,6 +21,11 @@ parent), and writes:
 - ``grid.csv`` (with ``--grid grid_agents.csv``, the mass x friction phase): per (env, method, grid
   point) the agents, mean +- SE across the agents' mean returns, its 95% t-interval, the median
   agent, and the mean as a fraction of the method's own mean at the nominal point (1.0, 1.0);
+- ``sweep.csv`` and ``sweep_poi.csv`` (with ``--sweep sweep_agents.csv``, the exploratory
+  noise-level sweep, PLAN.md change log 2026-12-21 10:00): per (env, method, std) the agents' mean
+  +- SE, the median agent and the mean as a fraction of the method's weak-noise mean with a paired
+  bootstrap interval; per (env, std) P(TG agent > baseline agent) with its interval
+  (:func:`sweep_tables`); the weak and strong stds come from the tidy CSV, the others from the sweep;
 - ``analysis.md``: the same as Markdown tables.
 """
 
@@ -29,6 +34,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import re
 import statistics
 from collections import defaultdict
 from collections.abc import Sequence
@@ -297,6 +303,70 @@ def grid_table(path: Path) -> list[dict]:
     return rows
 
 
+#: the sweep's exploratory comparisons (PLAN.md change log 2026-12-21 10:00): each TG-PPO variant
+#: against each baseline, the default also against its control, and the 3M groups against DR-G at 3M
+SWEEP_PAIRS = (*((x, y) for x in ("tg_thesis", "tg_default") for y in BASELINES), ("tg_default", "kl_ball"),
+               ("tg_thesis_3M", "ppo-G_3M"), ("tg_default_3M", "ppo-G_3M"))
+_GAUSSIAN = re.compile(r"^gaussian_std([0-9.]+)$")
+
+
+def sweep_agent_means(agents: dict[tuple[str, str, str], dict[str, list[float]]],
+                      sweep: Path) -> dict[tuple[str, str, float], dict[str, float]]:
+    """``(env, method, std) -> {agent: mean return}`` under Gaussian velocity noise: the tidy CSV's
+    Gaussian conditions (``agents``, :func:`read_agents`: the weak and the strong std) and the
+    sweep's per-agent means (``sweep``: ``sweep_agents.csv``); agents are named as
+    :func:`read_agents` names them (``method/s<seed>``), so each agent pairs across stds."""
+    out: dict[tuple[str, str, float], dict[str, float]] = defaultdict(dict)
+    for (env, cond, method), per in agents.items():
+        m = _GAUSSIAN.match(cond)
+        if m:
+            out[(env, method, float(m.group(1)))] = {a: sum(v) / len(v) for a, v in per.items()}
+    with sweep.open() as f:
+        for r in csv.DictReader(f):
+            out[(r["env"], r["method"], float(r["std"]))][f"{r['method']}/s{r['seed']}"] = float(r["return_mean"])
+    return out
+
+
+def sweep_tables(means: dict[tuple[str, str, float], dict[str, float]], weak_std: float = 0.01, *,
+                 reps: int = 2000, seed: int = 0) -> tuple[list[dict], list[dict]]:
+    """The noise-level sweep's two tables from :func:`sweep_agent_means`: the cells (per env, method
+    and std: agents, mean +- SE across agents, the median agent, and ``of_weak``, the mean over the
+    same agents' mean at ``weak_std``, with a 95% percentile interval from resampling the agents,
+    paired across the two stds, ``reps`` times) and P(X agent > Y agent) for :data:`SWEEP_PAIRS` at
+    every std both were measured at. Descriptive: no test, no correction (PLAN.md)."""
+    import numpy as np
+
+    from torchrl_tg.evaluation.aggregate import probability_of_improvement
+    from torchrl_tg.stats import sample_stats
+
+    rng = np.random.default_rng(seed)
+    cells = []
+    for (env, method, std), per in sorted(means.items()):
+        a = sample_stats(list(per.values()))
+        row = {"env": env, "method": method, "std": std, "agents": a.n, "mean": a.mean, "se_agents": a.sem,
+               "median_agent": statistics.median(per.values())}
+        weak = means.get((env, method, weak_std))
+        shared = sorted(set(per) & set(weak or {}))
+        if shared:
+            x = np.array([per[k] for k in shared])
+            w = np.array([weak[k] for k in shared])
+            idx = rng.integers(0, len(shared), (reps, len(shared)))
+            ratio = x[idx].mean(axis=1) / w[idx].mean(axis=1)
+            row["of_weak"] = float(x.mean() / w.mean())
+            row["of_weak_low"], row["of_weak_high"] = (float(v) for v in np.percentile(ratio, [2.5, 97.5]))
+        cells.append(row)
+    poi = []
+    for env, std in sorted({(e, s) for e, _, s in means}):
+        for x, y in SWEEP_PAIRS:
+            if (env, x, std) in means and (env, y, std) in means:
+                a, b = list(means[(env, x, std)].values()), list(means[(env, y, std)].values())
+                p, lo, hi = probability_of_improvement(a, b, reps=reps)
+                poi.append({"env": env, "std": std, "x": x, "y": y, "n_x": len(a), "n_y": len(b),
+                            "mean_x": sum(a) / len(a), "mean_y": sum(b) / len(b),
+                            "poi": p, "poi_low": lo, "poi_high": hi})
+    return cells, poi
+
+
 def _fmt(v) -> str:
     if isinstance(v, float):
         return "" if math.isnan(v) else (f"{v:.3g}" if abs(v) < 1 else f"{v:.1f}")
@@ -333,11 +403,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--strong", default="gaussian_std0.1", help="the strong condition's name")
     p.add_argument("--attack", default="", help="the worst-case attack condition's name (C4)")
     p.add_argument("--grid", type=Path, default=None, help="the grid phase's per-agent CSV (grid_agents.csv)")
+    p.add_argument("--sweep", type=Path, default=None,
+                   help="the noise-level sweep's per-agent CSV (sweep_agents.csv)")
     p.add_argument("--reps", type=int, default=2000)
     a = p.parse_args(argv)
     tables = analyze(a.episodes, {"weak": a.weak, "strong": a.strong, "attack": a.attack}, reps=a.reps)
     if a.grid is not None:
         tables["grid"] = grid_table(a.grid)
+    if a.sweep is not None:
+        weak = _GAUSSIAN.match(a.weak)
+        tables["sweep"], tables["sweep_poi"] = sweep_tables(
+            sweep_agent_means(read_agents(a.episodes), a.sweep), float(weak.group(1)) if weak else 0.01, reps=a.reps)
     a.out.mkdir(parents=True, exist_ok=True)
     for name, rows in tables.items():
         if rows:

@@ -126,7 +126,7 @@ def grid_dir(env: str, method: str) -> Path:
     return RUNS / "grid" / env / method
 
 
-#: the exploratory noise-level sweep (PLAN.md change log 2026-12-21 10:20): Gaussian velocity noise
+#: the exploratory noise-level sweep (PLAN.md change log 2026-12-21 10:00): Gaussian velocity noise
 #: between the weak and the strong std (HalfCheetah, which loses little at 0.1, also above it), 50
 #: episodes per agent on the evaluation's episode seeds
 SWEEP_STDS = {"halfcheetah_v4": ("0.02", "0.03", "0.05", "0.2", "0.3")}
@@ -504,7 +504,7 @@ def _agent_rows(folder: Path, method: str) -> list[dict]:
         row = {"env": rows[0]["env"], "method": method, "seed": seed, "condition": cond,
                "noise": rows[0]["noise"], "std": rows[0]["std"], "episodes": len(x),
                "return_mean": round(m, 3), "return_sd": round(sd, 3)}
-        if "mass_scale" in rows[0]:
+        if rows[0].get("mass_scale"):  # (the evaluation's CSV has the columns, empty off the grid)
             row.update(mass_scale=rows[0]["mass_scale"], friction_scale=rows[0]["friction_scale"])
         out.append(row)
     return out

@@ -11,6 +11,10 @@
 - ``grid_<env>.png``: the mass x friction phase (``grid_agents.csv``), one panel per method: the
   mean across agents at each grid point as a colour (one scale for every panel of an env) and as
   text with its SE across agents.
+- ``sweep_<env>.png``: the exploratory noise-level sweep (``sweep.csv``, written by ``analyze.py
+  --sweep``): per method the mean across agents +- SE against the Gaussian std, and the mean as a
+  fraction of the method's weak-noise mean with its 95% interval; a grey band marks what the
+  thesis's own tables lose from its weak to its strong condition (the range over its three methods).
 """
 
 from __future__ import annotations
@@ -148,6 +152,51 @@ def grid_figures(path: Path, out: Path) -> list[Path]:
     return written
 
 
+def sweep_figures(path: Path, out: Path) -> list[Path]:
+    from analyze import THESIS
+
+    from torchrl_tg.evaluation.figures import pyplot, save_figure
+
+    plt = pyplot({"font.size": 9, "legend.fontsize": 7})
+    per: dict[str, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    with path.open() as f:
+        for r in csv.DictReader(f):
+            per[r["env"]][r["method"]].append(r)
+    written = []
+    for env, methods in per.items():
+        fig, (ax, rel) = plt.subplots(1, 2, figsize=(10, 4.2))
+        for method in [m for m in METHODS if m in methods]:
+            rows = sorted(methods[method], key=lambda r: float(r["std"]))
+            x = [float(r["std"]) for r in rows]
+            m, se = [float(r["mean"]) for r in rows], [float(r["se_agents"]) for r in rows]
+            style = {"color": COLORS[method], "marker": "o", "markersize": 3,
+                     "linestyle": "--" if method.endswith("_3M") else "-"}
+            ax.errorbar(x, m, yerr=se, capsize=2, label=METHODS[method], **style)
+            kept = [r for r in rows if r.get("of_weak")]
+            rel.plot([float(r["std"]) for r in kept], [float(r["of_weak"]) for r in kept], **style)
+            rel.fill_between([float(r["std"]) for r in kept], [float(r["of_weak_low"]) for r in kept],
+                             [float(r["of_weak_high"]) for r in kept], color=COLORS[method], alpha=0.12, linewidth=0)
+        name = env.split("-")[0]
+        kept_thesis = [THESIS["strong"][m][name][0] / THESIS["weak"][m][name][0] for m in THESIS["strong"]
+                       if name in THESIS["strong"][m]]
+        if kept_thesis:
+            rel.axhspan(min(kept_thesis), max(kept_thesis), color="0.6", alpha=0.35, linewidth=0,
+                        label="thesis: its strong / its weak")
+            rel.legend(loc="lower left")
+        stds = sorted({float(r["std"]) for rows in methods.values() for r in rows})
+        for a in (ax, rel):
+            a.set_xscale("log")
+            a.set_xticks(stds, [f"{x:g}" for x in stds])
+            a.minorticks_off()
+            a.set_xlabel("Gaussian velocity noise std (log scale)")
+        ax.set_ylabel("mean return across agents (+- SE)")
+        rel.set_ylabel("fraction of the method's std-0.01 mean (95% CI)")
+        ax.legend(loc="lower left")
+        fig.suptitle(f"{env}: evaluation under velocity noise of growing std (exploratory)")
+        written += save_figure(fig, out / f"sweep_{env}.png")
+    return written
+
+
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
@@ -156,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--curves", type=Path, default=HERE / "curves.csv")
     p.add_argument("--episodes", type=Path, default=HERE / "episodes.csv")
     p.add_argument("--grid", type=Path, default=HERE / "grid_agents.csv")
+    p.add_argument("--sweep", type=Path, default=HERE / "sweep.csv")
     p.add_argument("--out", type=Path, default=HERE / "figures")
     a = p.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
@@ -166,6 +216,9 @@ def main(argv: list[str] | None = None) -> int:
         written += boxes_figures(a.episodes, a.out)
     if a.grid.is_file():
         written += grid_figures(a.grid, a.out)
+    if a.sweep.is_file():
+        sys.path.insert(0, str(HERE))  # analyze.py's THESIS table
+        written += sweep_figures(a.sweep, a.out)
     print("\n".join(map(str, written)) or "no data yet")
     return 0
 
