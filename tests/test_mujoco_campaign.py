@@ -22,6 +22,9 @@ def campaign(tmp_path, monkeypatch):
     spec.loader.exec_module(module)
     monkeypatch.setattr(module, "HERE", tmp_path / "results")
     monkeypatch.setattr(module, "EPISODES_CSV", tmp_path / "results" / "episodes.csv")
+    # the saved state too: no test reads or writes the repository's experiments/state
+    monkeypatch.setattr(module, "STATE", tmp_path / "state" / "mujoco")
+    monkeypatch.setattr(module, "FINAL", module.STATE / "FINAL.json")
     (tmp_path / "results").mkdir()
     return module
 
@@ -207,8 +210,6 @@ def test_the_sweep_runs_every_evaluated_group_with_its_policies_here_final_or_no
     """PLAN.md change log 2026-12-21 10:00: the sweep's stds (HalfCheetah's five, the others' three)
     on every evaluated group whose checkpoints are on this machine, a final group included; its
     episodes are kept in ``sweep_agents.csv`` as one row per agent and std."""
-    monkeypatch.setattr(campaign, "STATE", campaign.HERE / "state")  # not the repository's
-    monkeypatch.setattr(campaign, "FINAL", campaign.STATE / "FINAL.json")
     _evaluated(campaign, "tg_thesis", 100.0)
     _evaluated(campaign, "ppo", 100.0)  # evaluated, but its agents are not here
     (campaign.job_dir("hopper_v4", "tg_thesis") / "s0" / "checkpoints").mkdir(parents=True)
