@@ -136,7 +136,11 @@ def comparisons(conditions: dict[str, str]) -> list[tuple[str, str, str, str, st
     return out
 
 
-def analyze(episodes: Path, conditions: dict[str, str], *, reps: int = 2000) -> dict[str, list[dict]]:
+def analyze(episodes: Path, conditions: dict[str, str], *, reps: int = 2000,
+            grid: Path | None = None, sweep: Path | None = None) -> dict[str, list[dict]]:
+    """Every table from ``episodes`` (see the module docstring); with ``grid`` (``grid_agents.csv``)
+    also the grid's (:func:`grid_table`), with ``sweep`` (``sweep_agents.csv``) the sweep's two, its
+    weak std read from ``conditions["weak"]``."""
     from torchrl_tg.evaluation.aggregate import (
         agent_stats,
         iqm_interval,
@@ -189,9 +193,16 @@ def analyze(episodes: Path, conditions: dict[str, str], *, reps: int = 2000) -> 
                 thesis.append(row)
                 if long is not None:  # the 3M-frame extension's cell (PLAN.md), on its own row
                     thesis.append({**row, "method": f"{method}_3M", **_ours(long, mean)})
-    return {"cells": cells, "summary": summary(cells, conditions), "tests": tests,
-            "claims": claims(tests, planned), "thesis": thesis,
-            "gaps": gaps(means_of, conditions, reps=reps)}
+    tables = {"cells": cells, "summary": summary(cells, conditions), "tests": tests,
+              "claims": claims(tests, planned), "thesis": thesis,
+              "gaps": gaps(means_of, conditions, reps=reps)}
+    if grid is not None:
+        tables["grid"] = grid_table(grid)
+    if sweep is not None:
+        weak = _GAUSSIAN.match(conditions["weak"])
+        tables["sweep"], tables["sweep_poi"] = sweep_tables(
+            sweep_agent_means(agents, sweep), float(weak.group(1)) if weak else 0.01, reps=reps)
+    return tables
 
 
 #: the README tables' rows: the two TG-PPO variants first, then the baselines, the control and the
@@ -407,13 +418,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="the noise-level sweep's per-agent CSV (sweep_agents.csv)")
     p.add_argument("--reps", type=int, default=2000)
     a = p.parse_args(argv)
-    tables = analyze(a.episodes, {"weak": a.weak, "strong": a.strong, "attack": a.attack}, reps=a.reps)
-    if a.grid is not None:
-        tables["grid"] = grid_table(a.grid)
-    if a.sweep is not None:
-        weak = _GAUSSIAN.match(a.weak)
-        tables["sweep"], tables["sweep_poi"] = sweep_tables(
-            sweep_agent_means(read_agents(a.episodes), a.sweep), float(weak.group(1)) if weak else 0.01, reps=a.reps)
+    tables = analyze(a.episodes, {"weak": a.weak, "strong": a.strong, "attack": a.attack}, reps=a.reps,
+                     grid=a.grid, sweep=a.sweep)
     a.out.mkdir(parents=True, exist_ok=True)
     for name, rows in tables.items():
         if rows:

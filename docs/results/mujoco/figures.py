@@ -153,6 +153,7 @@ def grid_figures(path: Path, out: Path) -> list[Path]:
 
 
 def sweep_figures(path: Path, out: Path) -> list[Path]:
+    sys.path.insert(0, str(HERE))  # analyze.py's THESIS table, beside this file
     from analyze import THESIS
 
     from torchrl_tg.evaluation.figures import pyplot, save_figure
@@ -217,7 +218,6 @@ def main(argv: list[str] | None = None) -> int:
     if a.grid.is_file():
         written += grid_figures(a.grid, a.out)
     if a.sweep.is_file():
-        sys.path.insert(0, str(HERE))  # analyze.py's THESIS table
         written += sweep_figures(a.sweep, a.out)
     print("\n".join(map(str, written)) or "no data yet")
     return 0
