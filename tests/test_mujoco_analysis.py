@@ -12,6 +12,7 @@ import importlib.util
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("scipy")
@@ -295,3 +296,26 @@ def test_sweep_pairs_each_agent_with_its_own_weak_noise_mean(analyze, tmp_path):
     assert 1 / 3 - 1e-12 <= mixed["of_weak_low"] < mixed["of_weak"] < mixed["of_weak_high"] <= 0.8 + 1e-12
     assert [(r["std"], r["x"], r["y"], r["poi"]) for r in poi] == [(0.01, "tg_default", "ppo", 1.0),
                                                                    (0.05, "tg_default", "ppo", 1.0)]
+
+
+def test_a_sweep_or_gap_rows_intervals_do_not_move_when_other_groups_are_added(analyze):
+    """Each row resamples with its own generator: adding a group (the 3M extension's, sorted before
+    Hopper's 1M rows) leaves every other row's bootstrap interval as it was."""
+    rng = np.random.default_rng(3)
+    means = {("Walker2d-v4", "ppo", s): {f"ppo/s{k}": float(v) for k, v in enumerate(rng.uniform(100, 900, 15))}
+             for s in (0.01, 0.05)}
+    before, _ = analyze.sweep_tables(means, 0.01, reps=300)
+    more = {**means, **{("Hopper-v4", "ppo-G_3M", s): {f"g/s{k}": float(k + 1) for k in range(15)} for s in (0.01, 0.05)}}
+    after, _ = analyze.sweep_tables(more, 0.01, reps=300)
+    assert [r for r in after if r["env"] == "Walker2d-v4"] == before
+    assert before[1]["of_weak_low"] < before[1]["of_weak"] < before[1]["of_weak_high"]
+    weak, strong = "gaussian_std0.01", "gaussian_std0.1"
+    groups = {(c, m): [float(v) for v in rng.uniform(100, 900, 15)]
+              for c in (weak, strong) for m in ("tg_thesis", "ppo-G", "tg_thesis_3M", "ppo-G_3M", "tg_default",
+                                                 "tg_default_3M")}
+    means_of = {("Hopper-v4", c, m): v for (c, m), v in groups.items()}
+    conditions = {"weak": weak, "strong": strong, "attack": ""}
+    only = {k: v for k, v in means_of.items() if not k[2].startswith("tg_default")}
+    lone = analyze.gaps(only, conditions, reps=300)
+    both = [r for r in analyze.gaps(means_of, conditions, reps=300) if r["x"] == "tg_thesis"]
+    assert len(lone) == 2 and both == lone

@@ -261,7 +261,6 @@ def gaps(means_of: dict[tuple[str, str, str], list[float]], conditions: dict[str
     each of the four groups resampled independently, ``reps`` times). No test: descriptive."""
     import numpy as np
 
-    rng = np.random.default_rng(seed)
     out = []
     for level in ("weak", "strong", "attack"):
         cond = conditions.get(level)
@@ -270,6 +269,7 @@ def gaps(means_of: dict[tuple[str, str, str], list[float]], conditions: dict[str
             if not cond or not all(k in means_of for k in keys):
                 continue
             groups = [np.asarray(means_of[k], np.float64) for k in keys]
+            rng = np.random.default_rng(seed)  # per row: a row's intervals do not depend on the others
             boot = [g[rng.integers(0, len(g), (reps, len(g)))].mean(axis=1) for g in groups]
             row = {"env": "Hopper-v4", "condition": cond, "x": x, "y": "ppo-G"}
             for name, (i, j) in (("gap_1M", (0, 1)), ("gap_3M", (2, 3))):
@@ -350,7 +350,6 @@ def sweep_tables(means: dict[tuple[str, str, float], dict[str, float]], weak_std
     from torchrl_tg.evaluation.aggregate import probability_of_improvement
     from torchrl_tg.stats import sample_stats
 
-    rng = np.random.default_rng(seed)
     cells = []
     for (env, method, std), per in sorted(means.items()):
         a = sample_stats(list(per.values()))
@@ -361,7 +360,8 @@ def sweep_tables(means: dict[tuple[str, str, float], dict[str, float]], weak_std
         if shared:
             x = np.array([per[k] for k in shared])
             w = np.array([weak[k] for k in shared])
-            idx = rng.integers(0, len(shared), (reps, len(shared)))
+            # a generator per row, so that a row's interval does not move when groups are added
+            idx = np.random.default_rng(seed).integers(0, len(shared), (reps, len(shared)))
             ratio = x[idx].mean(axis=1) / w[idx].mean(axis=1)
             row["of_weak"] = float(x.mean() / w.mean())
             row["of_weak_low"], row["of_weak_high"] = (float(v) for v in np.percentile(ratio, [2.5, 97.5]))
