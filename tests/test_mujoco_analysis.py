@@ -298,7 +298,7 @@ def test_sweep_pairs_each_agent_with_its_own_weak_noise_mean(analyze, tmp_path):
                                                                    (0.05, "tg_default", "ppo", 1.0)]
 
 
-def test_a_sweep_or_gap_rows_intervals_do_not_move_when_other_groups_are_added(analyze):
+def test_sweep_and_gap_intervals_do_not_move_when_other_groups_are_added(analyze):
     """Each row resamples with its own generator: adding a group (the 3M extension's, sorted before
     Hopper's 1M rows) leaves every other row's bootstrap interval as it was."""
     rng = np.random.default_rng(3)
