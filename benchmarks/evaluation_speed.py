@@ -16,6 +16,15 @@ experiment; random-init actors: HalfCheetah episodes always run 1,000 steps, Wal
 
     .venv/bin/python benchmarks/evaluation_speed.py --out docs/results/evaluation_speed
 
+**The closed-loop raw rate** (``--closed-loop``, with ``--runs``): the same single-env ``env.step``
+calls timed one by one inside a closed loop of the group's first agent (its deterministic action,
+Gaussian velocity noise of ``--std`` added to ``qvel`` after each step), the policy call and the
+noise outside the timer. It is what one env's step costs in any evaluation, where a policy runs
+between steps: on a quiet machine it measured 1.15-1.20x the hot random-action rate on Walker2d,
+HalfCheetah and Hopper v4 (``docs/results/evaluation_speed/2026-12-21-quiet/``), the same with
+random actions and the policy call in between, so the difference is the caches the policy evicts,
+not the trajectories' physics. The group path is reported against both.
+
 ``--runs FOLDER --env-id ID`` times a trained group instead (e.g. a MuJoCo campaign group of 15
 agents), ``--std`` sets the noise, ``--no-per-policy`` skips the per-policy path (raw and group
 only, interleaved: raw, group, raw per repetition), ``--seeds N`` the number of untrained agents.
@@ -87,6 +96,37 @@ def untrained_runs(name: str, folder: Path, seeds=(0, 1, 2)) -> Path:
     return folder
 
 
+def closed_loop_rate(run: Path, env_id: str, steps: int, std: float, seed: int = 0) -> float:
+    """``env.step`` calls per CPU second of those calls alone, inside a closed loop of ``run``'s
+    deterministic policy with Gaussian velocity noise ``std`` added to every ``qvel`` entry after
+    each step (the policy, the noise and the resets outside the timer; see the module docstring)."""
+    import gymnasium as gym
+    import numpy as np
+
+    from torchrl_tg.evaluation.group_episodes import _policy
+    from torchrl_tg.evaluation.runs import load_run
+
+    policy = _policy(load_run(run).models.actor)
+    env = gym.make(env_id)
+    rng = np.random.default_rng(seed)
+    low, high = float(env.action_space.low.min()), float(env.action_space.high.max())
+    obs, _ = env.reset(seed=seed)
+    data, nv = env.unwrapped.data, env.unwrapped.model.nv
+    clock, spent = time.process_time, 0.0
+    for k in range(steps):
+        with torch.no_grad():
+            action = policy(torch.as_tensor(obs, dtype=torch.float32)[None])["action"][0].clamp(low, high).numpy()
+        c = clock()
+        obs, _, term, trunc, _ = env.step(action)
+        spent += clock() - c
+        data.qvel[:] = data.qvel + rng.normal(0.0, std, nv)
+        obs = env.unwrapped._get_obs()
+        if term or trunc:
+            obs, _ = env.reset(seed=seed + k + 1)
+    env.close()
+    return steps / spent
+
+
 def timed_evaluate(runs: Path, episodes: int, group: bool, std: float = 0.1) -> tuple[float, int, str, float]:
     """Wall time, episode steps, the ``episodes.csv`` text and the CPU time of one full ``evaluate()``
     call."""
@@ -115,9 +155,13 @@ def main(argv=None) -> int:
     p.add_argument("--std", type=float, default=0.1, help="Gaussian velocity noise std (default 0.1)")
     p.add_argument("--no-per-policy", action="store_true", help="time raw stepping and the group path only")
     p.add_argument("--seeds", type=int, default=3, help="untrained agents per env (default 3)")
+    p.add_argument("--closed-loop", action="store_true",
+                   help="with --runs: also the closed-loop env.step rate of the group's first agent")
     a = p.parse_args(argv)
     if (a.runs is None) != (a.env_id is None):
         p.error("--runs and --env-id go together")
+    if a.closed_loop and a.runs is None:
+        p.error("--closed-loop needs --runs (a trained group)")
     torch.set_num_threads(1)
     results = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -130,8 +174,17 @@ def main(argv=None) -> int:
             for rep in range(a.reps):
                 row = {"env": name, "rep": rep, "episodes_per_agent": episodes, "std": a.std}
                 raws = [raw_rates(env_id, a.raw_steps)]
+                if a.closed_loop:
+                    from torchrl_tg.evaluation.runs import discover_runs
+
+                    first = discover_runs([runs])[0]
+                    loops = [closed_loop_rate(first, env_id, a.raw_steps, a.std)]
                 g_wall, g_steps, g_csv, g_cpu = timed_evaluate(runs, episodes, True, a.std)
                 raws.append(raw_rates(env_id, a.raw_steps))
+                if a.closed_loop:
+                    loops.append(closed_loop_rate(first, env_id, a.raw_steps, a.std, seed=1))
+                    loop = statistics.mean(loops)
+                    row.update(closed_loop_env_step_per_cpu_s=loop, group_over_closed_loop_cpu=g_steps / g_cpu / loop)
                 row.update(group_wall_s=g_wall, group_cpu_s=g_cpu, steps=g_steps, group_steps_per_s=g_steps / g_wall,
                            csv_sha256=hashlib.sha256(g_csv.replace(str(runs), "<runs>").encode()).hexdigest()[:16])
                 if not a.no_per_policy:
