@@ -171,13 +171,14 @@ def main(argv=None) -> int:
         for name, episodes, env_id, given in jobs:
             runs = (given if given is not None else ROOT / "experiments/state/evaluation/hopper" if name == "hopper"
                     else untrained_runs(name, Path(tmp) / name, seeds=range(a.seeds)))
+            if a.closed_loop:  # the group's first agent runs the closed loop
+                from torchrl_tg.evaluation.runs import discover_runs
+
+                first = discover_runs([runs])[0]
             for rep in range(a.reps):
                 row = {"env": name, "rep": rep, "episodes_per_agent": episodes, "std": a.std}
                 raws = [raw_rates(env_id, a.raw_steps)]
                 if a.closed_loop:
-                    from torchrl_tg.evaluation.runs import discover_runs
-
-                    first = discover_runs([runs])[0]
                     loops = [closed_loop_rate(first, env_id, a.raw_steps, a.std)]
                 g_wall, g_steps, g_csv, g_cpu = timed_evaluate(runs, episodes, True, a.std)
                 raws.append(raw_rates(env_id, a.raw_steps))
